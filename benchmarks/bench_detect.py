@@ -10,6 +10,9 @@ Prints, for the three georeferenced twin trees (about 1.3 M points):
 - the three trees together against the sum of each tree alone (target <= 1.15x;
   the paper's MATLAB took 2.4x).
 
+Both sides are timed warm (imports and first calls done before the clock starts; best of
+5 runs for mtls, of 2 for the baseline).
+
 Run: ``python benchmarks/bench_detect.py`` (simulates the twin into bench_out/ the first time).
 """
 
@@ -107,8 +110,9 @@ def main() -> None:
     p = DetectionParams()
     n = trees.n_points
     detect(trees.select(np.arange(1000)), p)  # compile the kernels once
-    t_ours = timed(lambda: detect(trees, p))
-    t_base = timed(lambda: baseline(trees, p), repeat=1)
+    t_ours = timed(lambda: detect(trees, p), repeat=5)
+    baseline(trees.select(np.arange(20000)), p)  # imports and first-call costs out of the timing
+    t_base = timed(lambda: baseline(trees, p), repeat=2)
     tracemalloc.start()
     detect(trees, p)
     peak = tracemalloc.get_traced_memory()[1]

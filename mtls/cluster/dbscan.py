@@ -63,6 +63,28 @@ def _cell_range(keys: np.ndarray, starts: np.ndarray, key: np.int64) -> tuple[in
     return 0, 0
 
 
+@njit(cache=True)
+def _lower_bound(keys: np.ndarray, key: np.int64) -> int:
+    lo, hi = 0, keys.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def _cell_span(keys: np.ndarray, key_lo: np.int64, key_hi: np.int64) -> tuple[int, int]:
+    """Cells with keys in [key_lo, key_hi]: a column of cells along z is one run of keys (one search, not one per cell)."""
+    i0 = _lower_bound(keys, key_lo)
+    i1 = i0
+    while i1 < keys.shape[0] and keys[i1] <= key_hi:
+        i1 += 1
+    return i0, i1
+
+
 @njit(cache=True, parallel=True)
 def _count_neighbours(p, cell, ukeys, ustarts, dims, eps2, min_points):
     n = p.shape[0]
@@ -73,15 +95,14 @@ def _count_neighbours(p, cell, ukeys, ustarts, dims, eps2, min_points):
         count = 0
         for dx in range(-1, 2):
             for dy in range(-1, 2):
-                for dz in range(-1, 2):
-                    key = ((cx + dx) * ny + (cy + dy)) * nz + (cz + dz)
-                    a, b = _cell_range(ukeys, ustarts, key)
-                    for j in range(a, b):
-                        d0 = p[j, 0] - p[i, 0]
-                        d1 = p[j, 1] - p[i, 1]
-                        d2 = p[j, 2] - p[i, 2]
-                        if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
-                            count += 1
+                base = ((cx + dx) * ny + (cy + dy)) * nz + cz
+                c0, c1 = _cell_span(ukeys, base - 1, base + 1)
+                for j in range(ustarts[c0], ustarts[c1]):  # the points of up to 3 cells along z, contiguous
+                    d0 = p[j, 0] - p[i, 0]
+                    d1 = p[j, 1] - p[i, 1]
+                    d2 = p[j, 2] - p[i, 2]
+                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
+                        count += 1
             if count >= min_points:
                 break
         core[i] = count >= min_points
@@ -106,13 +127,13 @@ def _link_fine(q, cells, ukeys, ustarts, dims, eps2):
         cx, cy, cz = cells[c, 0], cells[c, 1], cells[c, 2]
         for dx in range(-2, 3):
             for dy in range(-2, 3):
-                for dz in range(-2, 3):
-                    key = ((cx + dx) * ny + (cy + dy)) * nz + (cz + dz)
-                    if key <= ukeys[c]:
-                        continue
-                    b0, b1 = _cell_range(ukeys, ustarts, key)
-                    if b0 == b1:
-                        continue
+                base = ((cx + dx) * ny + (cy + dy)) * nz + cz
+                lo_key = max(base - 2, ukeys[c] + 1)
+                if lo_key > base + 2:
+                    continue
+                g0, g1 = _cell_span(ukeys, lo_key, base + 2)
+                for g in range(g0, g1):
+                    b0, b1 = ustarts[g], ustarts[g + 1]
                     ra = _find(parent, a0)
                     rb = _find(parent, b0)
                     if ra == rb:
@@ -173,19 +194,18 @@ def _borders(p, cell, ukeys, ustarts, dims, eps2, core, order):
         cx, cy, cz = cell[i, 0], cell[i, 1], cell[i, 2]
         for dx in range(-1, 2):
             for dy in range(-1, 2):
-                for dz in range(-1, 2):
-                    key = ((cx + dx) * ny + (cy + dy)) * nz + (cz + dz)
-                    a, b = _cell_range(ukeys, ustarts, key)
-                    for j in range(a, b):
-                        if not core[j]:
-                            continue
-                        d0 = p[j, 0] - p[i, 0]
-                        d1 = p[j, 1] - p[i, 1]
-                        d2 = p[j, 2] - p[i, 2]
-                        d = d0 * d0 + d1 * d1 + d2 * d2
-                        if d <= eps2 and (d < best or (d == best and order[j] < order[best_j])):
-                            best = d
-                            best_j = j
+                base = ((cx + dx) * ny + (cy + dy)) * nz + cz
+                c0, c1 = _cell_span(ukeys, base - 1, base + 1)
+                for j in range(ustarts[c0], ustarts[c1]):
+                    if not core[j]:
+                        continue
+                    d0 = p[j, 0] - p[i, 0]
+                    d1 = p[j, 1] - p[i, 1]
+                    d2 = p[j, 2] - p[i, 2]
+                    d = d0 * d0 + d1 * d1 + d2 * d2
+                    if d <= eps2 and (d < best or (d == best and order[j] < order[best_j])):
+                        best = d
+                        best_j = j
         nearest[i] = best_j
     return nearest
 

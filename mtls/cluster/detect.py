@@ -205,7 +205,8 @@ def detect(
     if fp_filter and len(f_split):
         drop = false_positive_mask(f_split, params)
         dropped_ids = f_split.ids[drop]
-        final[np.isin(final, dropped_ids)] = -1
+        sub = final[idx]  # only the inliers carry labels
+        final[idx[np.isin(sub, dropped_ids)]] = -1
         dets = f_split.select(~drop)
     else:
         dets = f_split

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from mtls.cluster.hull import convex_hull_volumes
+
 __all__ = ["ClusterFeatures", "cluster_features", "convex_hull_volume", "alpha_shape_volume", "group_slices"]
 
 
@@ -175,9 +177,8 @@ def cluster_features(
     mean_r = np.bincount(seg, weights=r[order], minlength=c) / counts
     lo = np.stack([np.minimum.reduceat(local[:, k], starts[:-1]) for k in range(3)], axis=1)
     hi = np.stack([np.maximum.reduceat(local[:, k], starts[:-1]) for k in range(3)], axis=1)
-    volume = np.empty(c)
-    for i in range(c):
-        pts = local[starts[i]:starts[i + 1]]
-        volume[i] = (alpha_shape_volume(pts, alpha_shrink) if volume_method == "alpha_shape"
-                     else convex_hull_volume(pts))
+    if volume_method == "alpha_shape":
+        volume = np.array([alpha_shape_volume(local[starts[i]:starts[i + 1]], alpha_shrink) for i in range(c)])
+    else:
+        volume = convex_hull_volumes(local, starts)
     return ClusterFeatures(ids, counts.astype(np.int64), mean_local + origin, hi - lo, volume, mean_r, psi)

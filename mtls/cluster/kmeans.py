@@ -15,6 +15,14 @@ from numba import njit
 __all__ = ["kmeans"]
 
 
+@njit(cache=True, inline="always")
+def _d2(p, i, c, j):
+    d0 = p[i, 0] - c[j, 0]
+    d1 = p[i, 1] - c[j, 1]
+    d2 = p[i, 2] - c[j, 2]
+    return d0 * d0 + d1 * d1 + d2 * d2
+
+
 @njit(cache=True)
 def _run(p, k, uniforms, max_iter):
     n = p.shape[0]
@@ -29,7 +37,7 @@ def _run(p, k, uniforms, max_iter):
         centres[0] = p[first]
         d2 = np.empty(n)
         for i in range(n):
-            d2[i] = ((p[i] - centres[0]) ** 2).sum()
+            d2[i] = _d2(p, i, centres, 0)
         for c in range(1, k):
             total = d2.sum()
             target = uniforms[r, c] * total
@@ -42,7 +50,7 @@ def _run(p, k, uniforms, max_iter):
                     break
             centres[c] = p[pick]
             for i in range(n):
-                dd = ((p[i] - centres[c]) ** 2).sum()
+                dd = _d2(p, i, centres, c)
                 if dd < d2[i]:
                     d2[i] = dd
         for _ in range(max_iter):
@@ -51,7 +59,7 @@ def _run(p, k, uniforms, max_iter):
                 bd = np.inf
                 bc = 0
                 for c in range(k):
-                    dd = ((p[i] - centres[c]) ** 2).sum()
+                    dd = _d2(p, i, centres, c)
                     if dd < bd:
                         bd = dd
                         bc = c
@@ -61,16 +69,18 @@ def _run(p, k, uniforms, max_iter):
             sums = np.zeros((k, 3))
             cnt = np.zeros(k)
             for i in range(n):
-                sums[labels[i]] += p[i]
+                for ax in range(3):
+                    sums[labels[i], ax] += p[i, ax]
                 cnt[labels[i]] += 1
             for c in range(k):
                 if cnt[c] > 0:
-                    centres[c] = sums[c] / cnt[c]
+                    for ax in range(3):
+                        centres[c, ax] = sums[c, ax] / cnt[c]
             if not changed:
                 break
         inertia = 0.0
         for i in range(n):
-            inertia += ((p[i] - centres[labels[i]]) ** 2).sum()
+            inertia += _d2(p, i, centres, labels[i])
         if inertia < best_inertia:
             best_inertia = inertia
             best[:] = labels

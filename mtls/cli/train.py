@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "learn a splitter and a false-positive model (and tune R_th, eps) from labelled clouds"
+HELP = "learn a fruit-point classifier, a false-positive model, a splitter and a merge model from labelled clouds"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     model = train(clouds, truths, base=base, seed=args.seed, names=[Path(c).name for c in args.clouds])
     save_model(model, args.out)
     p = model.params
-    print(f"wrote {args.out}: R_th {p.reflectance_min_pct:g} %, eps {p.dbscan_eps_m:g} m, merge "
-          f"{model.merge_distance_m:g} m; cross-validated F1 {model.training['cross_validated_f1']:.3f}")
+    print(f"wrote {args.out}: fruit-point probability >= {model.point_threshold:g} (candidates R >= "
+          f"{p.reflectance_min_pct:g} %), SOR alpha {p.sor_alpha:g}, eps {p.dbscan_eps_m:g} m, minPts "
+          f"{p.dbscan_min_points}; cross-validated F1 {model.training['cross_validated_f1']:.3f}")
     return 0

@@ -72,7 +72,7 @@ def detect_file(
         feats = cluster_features(pc.xyz[sel], pc["reflectance"][sel].astype(np.float64), labels[sel])
         params = model.params
         result = None
-        extra_prov = {"model": str(model.training.get("clouds", [])), "merge_distance_m": model.merge_distance_m}
+        extra_prov = {"model": str(model.training.get("clouds", [])), "point_threshold": model.point_threshold}
     else:
         result = detect(pc, params, split=method, fp_filter=fp_filter)
         labels, feats = result.labels, result.detections

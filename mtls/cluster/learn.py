@@ -1,20 +1,27 @@
 """Calibrating the detector from labelled trees (the paper's future work): ``mtls train``.
 
-Table A1's thresholds encode the paper's orchard. Here a few labelled trees train:
+Table A1's thresholds encode the paper's orchard. Here a few labelled trees train four models
+that replace its fixed steps, in the order the detector runs them:
 
-- a **false-positive model** (random forest: is a segmentation cluster fruit at all?),
-- a **splitter** (random forest: how many fruit does a fruit cluster hold, 1..4?),
+1. a **fruit-point classifier** (gradient boosting on :data:`~mtls.cluster.pointfeatures.POINT_FEATURES`)
+   replaces the reflectance threshold: of the *candidate* points (reflectance at least
+   ``candidate_min_pct``, 35 %), those with a fruit probability of at least ``point_threshold``
+   go on to the paper's outlier removal and DBSCAN (α, minPts and ε tuned);
+2. a **false-positive model** (random forest on the cluster features :data:`FEATURES`: is a
+   cluster fruit at all?);
+3. a **splitter** (random forest: how many fruit does a fruit cluster hold, 1..``K_MAX``?), whose
+   K feeds the paper's seeded K-means;
+4. a **merge model** (random forest on :data:`~mtls.cluster.pairs.PAIR_FEATURES`): are two nearby
+   detections one fruit seen from both sides of the row?
 
-on the cluster features (V, P, R̄, Ψ, the extents, reflectance spread and maximum,
-point density), and a small grid search picks the segmentation parameters (R_th, ε) and
-a **merge distance**: clusters whose centroids lie closer than it are one fruit seen
-twice (the two row sides see the two halves of an apple as separate clusters; touching
-apples lie a diameter apart). The grid is scored by cross-validation across the
-training trees (train on one, score on the other), never on the trees a model saw.
+The segmentation grid (point threshold, α, minPts, ε) is scored by leave-one-tree-out F1: each
+held-out tree is scored with models that never saw it, its point probabilities included (they
+come from a classifier trained on the other trees). The models are then refitted on every tree
+at the best grid point.
 
-The model file (pickle, written atomically) records a format version, the feature list,
-the resolved parameters, the chosen grid point, the training-data hashes and the
-scikit-learn version; :func:`load_model` checks them.
+The model file (pickle, written atomically) records a format version, the three feature lists,
+the resolved parameters, the chosen grid point, the cross-validated F1, the training-data hashes
+and the scikit-learn version; :func:`load_model` checks them.
 """
 
 from __future__ import annotations
@@ -35,6 +42,8 @@ from mtls.cluster.dbscan import dbscan
 from mtls.cluster.detect import check_reflectance
 from mtls.cluster.features import cluster_features, group_slices
 from mtls.cluster.outliers import sparse_outlier_mask
+from mtls.cluster.pairs import PAIR_FEATURES, merge_close, merge_pairs, pair_table
+from mtls.cluster.pointfeatures import POINT_FEATURES, point_features
 from mtls.cluster.split import split_clusters
 from mtls.errors import DataFormatError
 from mtls.evaluate.iod import overlap
@@ -42,34 +51,42 @@ from mtls.evaluate.metrics import evaluate_points
 from mtls.io._files import atomic_path
 from mtls.params import DetectionParams
 
-__all__ = ["DetectorModel", "FEATURES", "segment", "cluster_table", "cluster_targets", "train", "detect_with_model",
-           "save_model", "load_model", "merge_close", "MODEL_FORMAT"]
+__all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment", "cluster_table", "cluster_targets", "train",
+           "detect_with_model", "save_model", "load_model", "merge_close", "MODEL_FORMAT"]
 
 log = logging.getLogger(__name__)
 
-MODEL_FORMAT = 1
+MODEL_FORMAT = 2
+#: most fruit the splitter gives one cluster (the paper's tree stops at 4; dense orchards hold clusters of 5-9)
+K_MAX = 10
 FEATURES = ("n_points", "volume_m3", "mean_reflectance_pct", "psi", "extent_x_m", "extent_y_m", "extent_z_m",
             "extent_max_m", "reflectance_std_pct", "reflectance_max_pct", "density_per_m3")
 
 
 @dataclass
 class DetectorModel:
-    """A calibrated detector."""
+    """A calibrated detector (see the module docstring for its four models)."""
 
-    params: DetectionParams
-    merge_distance_m: float
+    params: DetectionParams  #: outlier removal and DBSCAN as tuned; ``reflectance_min_pct`` is the candidate floor
+    point_model: Any
+    point_threshold: float
     fp_model: Any
     k_model: Any
+    merge_model: Any | None  #: None when the training trees held no pair to learn from
+    uses_time: bool  #: the merge model reads the per-point ``time`` column
     features: tuple[str, ...] = FEATURES
+    point_features: tuple[str, ...] = POINT_FEATURES
+    pair_features: tuple[str, ...] = PAIR_FEATURES
     format_version: int = MODEL_FORMAT
     training: dict[str, Any] = field(default_factory=dict)
     sklearn_version: str = ""
 
 
-def segment(cloud: PointCloud, params: DetectionParams) -> tuple[np.ndarray, np.ndarray]:
-    """(indices of the points kept, their DBSCAN labels): threshold, outlier removal, DBSCAN."""
-    r = check_reflectance(cloud)
-    idx = np.flatnonzero(r >= params.reflectance_min_pct)
+def segment(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(indices of the points kept, their DBSCAN labels): threshold (or the given ``idx``), outlier removal, DBSCAN."""
+    if idx is None:
+        r = check_reflectance(cloud)
+        idx = np.flatnonzero(r >= params.reflectance_min_pct)
     if idx.size == 0:
         return idx, np.zeros(0, np.int64)
     idx = idx[sparse_outlier_mask(cloud.xyz[idx], k=params.sor_k, alpha=params.sor_alpha)]
@@ -103,51 +120,40 @@ def cluster_targets(xyz: np.ndarray, labels: np.ndarray, ids: np.ndarray, truth:
     return np.array([k[pos[int(c)]] if int(c) in pos else 0 for c in ids], np.int64)
 
 
-def merge_close(xyz: np.ndarray, labels: np.ndarray, distance_m: float) -> np.ndarray:
-    """Union clusters whose centroids lie within ``distance_m`` (the lowest id survives)."""
-    if distance_m <= 0:
-        return labels
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
-    order, ids, starts = group_slices(labels)
-    if ids.size < 2:
-        return labels
-    counts = np.diff(starts)
-    seg = np.repeat(np.arange(ids.size), counts)
-    cent = np.stack([np.bincount(seg, weights=xyz[order, k]) / counts for k in range(3)], axis=1)
-    pairs = cKDTree(cent).query_pairs(distance_m, output_type="ndarray")
-    if pairs.size == 0:
-        return labels
-    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(ids.size, ids.size))
-    _, comp = connected_components(g, directed=False)
-    first = np.full(comp.max() + 1, np.iinfo(np.int64).max)
-    np.minimum.at(first, comp, ids)
-    out = labels.copy()
-    sel = labels >= 0
-    pos = np.searchsorted(ids, labels[sel])
-    out[sel] = first[comp[pos]]
-    return out
+def _dominant_apple(xyz: np.ndarray, labels: np.ndarray, truth: Boxes, min_points_in_box: int = 10) -> dict[int, int]:
+    """Detection id -> the box holding most of its points (-1: fewer than ``min_points_in_box`` or IoD < 0.5)."""
+    ov = overlap(xyz, labels, truth)
+    if not ov.detection_ids.size:
+        return {}
+    c = ov.counts.tocsr()
+    best = np.asarray(c.argmax(axis=1)).ravel()
+    top = np.asarray(c.max(axis=1).todense()).ravel()
+    dom = np.where((top >= min_points_in_box) & (ov.iod >= 0.5), best, -1)
+    return dict(zip(ov.detection_ids.tolist(), dom.tolist()))
 
 
-def _apply(cloud: PointCloud, idx: np.ndarray, seg: np.ndarray, params: DetectionParams, fp_model, k_model,
-           merge_m: float) -> np.ndarray:
-    xyz, refl = cloud.xyz[idx], cloud["reflectance"][idx].astype(np.float64)
-    ids, x, _ = cluster_table(xyz, refl, seg, params)
-    labels = np.full(cloud.n_points, -1, np.int64)
-    if ids.size == 0:
-        return labels
-    keep = fp_model.predict(x).astype(bool)
-    k = np.clip(k_model.predict(x), 1, 4).astype(np.int64) if keep.any() else np.ones(ids.size, np.int64)
-    lab = np.where(np.isin(seg, ids[~keep]), -1, seg)
-    lab = split_clusters(xyz, lab, ids[keep], k[keep], seed=params.kmeans_seed, n_init=params.kmeans_n_init)
-    lab = merge_close(xyz, lab, merge_m)
-    labels[idx] = lab
-    return labels
+# ---------------------------------------------------------------- the four stages
 
 
-def _fit(x: np.ndarray, k: np.ndarray, seed: int):
+def _candidates(cloud: PointCloud, floor_pct: float) -> np.ndarray:
+    return np.flatnonzero(check_reflectance(cloud) >= floor_pct)
+
+
+def _point_data(cloud: PointCloud, floor_pct: float) -> tuple[np.ndarray, np.ndarray]:
+    cand = _candidates(cloud, floor_pct)
+    return cand, point_features(cloud.xyz[cand], np.asarray(cloud["reflectance"], np.float64)[cand])
+
+
+def _fit_points(x: np.ndarray, y: np.ndarray, seed: int):
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    if len(np.unique(y)) < 2:
+        raise DataFormatError("the training clouds hold no candidate point inside (or outside) a truth box: "
+                              "check the truth boxes and the frame")
+    return HistGradientBoostingClassifier(max_iter=200, early_stopping=False, random_state=seed).fit(x, y)
+
+
+def _fit_clusters(x: np.ndarray, k: np.ndarray, seed: int):
     from sklearn.ensemble import RandomForestClassifier
 
     fp = RandomForestClassifier(n_estimators=150, min_samples_leaf=2, random_state=seed, n_jobs=1,
@@ -156,8 +162,87 @@ def _fit(x: np.ndarray, k: np.ndarray, seed: int):
     if fruit.sum() == 0:
         raise DataFormatError("no cluster of the training data holds fruit: check the truth boxes and the frame")
     km = RandomForestClassifier(n_estimators=150, min_samples_leaf=2, random_state=seed, n_jobs=1).fit(
-        x[fruit], np.clip(k[fruit], 1, 4))
+        x[fruit], np.clip(k[fruit], 1, K_MAX))
     return fp, km
+
+
+def _fit_pairs(x: np.ndarray, y: np.ndarray, seed: int):
+    from sklearn.ensemble import RandomForestClassifier
+
+    if x.shape[0] == 0 or y.all() or not y.any():
+        return None
+    return RandomForestClassifier(n_estimators=150, min_samples_leaf=2, random_state=seed, n_jobs=1).fit(x, y)
+
+
+def _times(cloud: PointCloud, idx: np.ndarray, uses_time: bool) -> np.ndarray | None:
+    if not uses_time:
+        return None
+    if "time" not in cloud:
+        raise DataFormatError("this model was trained on clouds with a per-point 'time' column (it tells the two "
+                              f"passes of a row apart); the cloud has {cloud.column_names}")
+    return np.asarray(cloud["time"], np.float64)[idx]
+
+
+def _split(cloud: PointCloud, idx: np.ndarray, seg: np.ndarray, x: np.ndarray, ids: np.ndarray,
+           params: DetectionParams, fp_model, k_model) -> np.ndarray:
+    """Labels (over ``idx``) after the false-positive model and the splitter."""
+    if ids.size == 0:
+        return seg
+    keep = fp_model.predict(x).astype(bool)
+    k = np.clip(k_model.predict(x), 1, K_MAX).astype(np.int64) if keep.any() else np.ones(ids.size, np.int64)
+    lab = np.where(np.isin(seg, ids[~keep]), -1, seg)
+    return split_clusters(cloud.xyz[idx], lab, ids[keep], k[keep], seed=params.kmeans_seed,
+                          n_init=params.kmeans_n_init)
+
+
+def _merge(cloud: PointCloud, idx: np.ndarray, lab: np.ndarray, merge_model, uses_time: bool) -> np.ndarray:
+    if merge_model is None:
+        return lab
+    ids, pairs, px = pair_table(cloud.xyz[idx], lab, _times(cloud, idx, uses_time))
+    if pairs.size == 0:
+        return lab
+    return merge_pairs(lab, ids, pairs, merge_model.predict(px).astype(bool))
+
+
+def _pair_targets(cloud: PointCloud, idx: np.ndarray, lab: np.ndarray, truth: Boxes, uses_time: bool):
+    ids, pairs, px = pair_table(cloud.xyz[idx], lab, _times(cloud, idx, uses_time))
+    dom = _dominant_apple(cloud.xyz[idx], lab, truth)
+    y = np.array([dom.get(int(ids[i]), -1) == dom.get(int(ids[j]), -1) != -1 for i, j in pairs], bool)
+    return px, y
+
+
+@dataclass
+class _Tree:
+    """One training tree at one grid point."""
+
+    idx: np.ndarray
+    seg: np.ndarray
+    ids: np.ndarray
+    x: np.ndarray
+    k: np.ndarray
+
+
+def _tree_at(cloud: PointCloud, truth: Boxes, cand: np.ndarray, prob: np.ndarray, threshold: float,
+             params: DetectionParams) -> _Tree:
+    idx, seg = segment(cloud, params, cand[prob >= threshold])
+    xyz = cloud.xyz[idx]
+    ids, x, _ = cluster_table(xyz, np.asarray(cloud["reflectance"], np.float64)[idx], seg, params)
+    return _Tree(idx, seg, ids, x, cluster_targets(xyz, seg, ids, truth))
+
+
+def _fit_stages(clouds, truths, trees: list[_Tree], which: list[int], params: DetectionParams, uses_time: bool,
+                seed: int):
+    x = np.concatenate([trees[i].x for i in which])
+    k = np.concatenate([trees[i].k for i in which])
+    fp, km = _fit_clusters(x, k, seed)
+    px, py = [], []
+    for i in which:
+        t = trees[i]
+        lab = _split(clouds[i], t.idx, t.seg, t.x, t.ids, params, fp, km)
+        a, b = _pair_targets(clouds[i], t.idx, lab, truths[i], uses_time)
+        px.append(a)
+        py.append(b)
+    return fp, km, _fit_pairs(np.concatenate(px), np.concatenate(py), seed)
 
 
 def _hash(cloud: PointCloud) -> str:
@@ -168,59 +253,98 @@ def _hash(cloud: PointCloud) -> str:
 
 
 def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParams | None = None,
-          reflectance_grid=(55.0, 60.0, 65.0), eps_grid=(0.03, 0.04), min_points_grid=(15,),
-          merge_grid=(0.0, 0.04, 0.05, 0.06), seed: int = 0, names: list[str] | None = None) -> DetectorModel:
-    """Train a calibrated detector on labelled clouds (one per tree, at least two for cross-validation)."""
+          candidate_min_pct: float = 35.0, point_threshold_grid=(0.4, 0.5), eps_grid=(0.02, 0.03),
+          min_points_grid=(10, 15), sor_alpha_grid=(1.0, 3.0), seed: int = 0,
+          names: list[str] | None = None) -> DetectorModel:
+    """Train a calibrated detector on labelled clouds (one per tree; two or more for cross-validation).
+
+    Parameters
+    ----------
+    clouds, truths
+        One labelled cloud per tree (reflectance in %), and its truth boxes in the same frame.
+    base
+        Parameters the grid does not tune (SOR k, K-means seed, feature options).
+    candidate_min_pct
+        Reflectance floor of the candidate points the point classifier sees, %.
+    point_threshold_grid, eps_grid, min_points_grid, sor_alpha_grid
+        The grid scored by leave-one-tree-out F1.
+    seed
+        Seed of every model.
+    names
+        Names of the clouds for the model's record.
+    """
     import sklearn
 
     if len(clouds) != len(truths) or not clouds:
         raise ValueError("train needs one truth per cloud, and at least one cloud")
-    base = base or DetectionParams()
+    base = dataclasses.replace(base or DetectionParams(), reflectance_min_pct=float(candidate_min_pct))
+    n = len(clouds)
+    uses_time = all("time" in c for c in clouds)
+    pts = [_point_data(c, candidate_min_pct) for c in clouds]
+    labels = [t.contains(c.xyz[cand]) >= 0 for c, t, (cand, _) in zip(clouds, truths, pts)]
+    if n == 1:
+        log.warning("one training cloud: the grid is scored on the tree the models saw (give two or more)")
+    # cross-fitted point probabilities: tree i scored by a classifier trained on the others
+    prob_cv = []
+    for i in range(n):
+        others = [j for j in range(n) if j != i] or [i]
+        m = _fit_points(np.concatenate([pts[j][1] for j in others]), np.concatenate([labels[j] for j in others]), seed)
+        prob_cv.append(m.predict_proba(pts[i][1])[:, 1] if pts[i][1].shape[0] else np.zeros(0))
     best = None
-    grid = [(r, e, m) for r in reflectance_grid for e in eps_grid for m in min_points_grid]
-    for rth, eps, mp in grid:
-        p = dataclasses.replace(base, reflectance_min_pct=float(rth), dbscan_eps_m=float(eps),
-                                dbscan_min_points=int(mp))
-        data = []
-        for c, t in zip(clouds, truths):
-            idx, seg = segment(c, p)
-            ids, x, _ = cluster_table(c.xyz[idx], c["reflectance"][idx].astype(float), seg, p)
-            data.append((idx, seg, x, cluster_targets(c.xyz[idx], seg, ids, t)))
-        for merge in merge_grid:
-            f1s = []
-            for hold in range(len(clouds)):
-                train_i = [i for i in range(len(clouds)) if i != hold] or [hold]
-                x = np.concatenate([data[i][2] for i in train_i])
-                k = np.concatenate([data[i][3] for i in train_i])
-                if (k > 0).sum() < 2 or len(np.unique(k > 0)) < 2:
-                    f1s.append(0.0)
-                    continue
-                fp, km = _fit(x, k, seed)
-                lab = _apply(clouds[hold], data[hold][0], data[hold][1], p, fp, km, merge)
-                f1s.append(evaluate_points(clouds[hold].xyz, lab, truths[hold]).f1)
-            score = float(np.mean(f1s))
-            log.info("R_th %.1f eps %.3f minPts %d merge %.3f: cross-validated F1 %.3f", rth, eps, mp, merge,
-                     score)
-            if best is None or score > best[0]:
-                best = (score, p, merge, data)
-    score, p, merge, data = best
-    x = np.concatenate([d[2] for d in data])
-    k = np.concatenate([d[3] for d in data])
-    fp, km = _fit(x, k, seed)
+    grid = [(t, e, mp, a) for t in point_threshold_grid for e in eps_grid for mp in min_points_grid
+            for a in sor_alpha_grid]
+    for thr, eps, mp, alpha in grid:
+        p = dataclasses.replace(base, dbscan_eps_m=float(eps), dbscan_min_points=int(mp), sor_alpha=float(alpha))
+        trees = [_tree_at(c, t, pts[i][0], prob_cv[i], thr, p) for i, (c, t) in enumerate(zip(clouds, truths))]
+        f1s = []
+        for hold in range(n):
+            others = [i for i in range(n) if i != hold] or [hold]
+            k_all = np.concatenate([trees[i].k for i in others])
+            if (k_all > 0).sum() < 2 or (k_all == 0).sum() < 1:
+                f1s.append(0.0)
+                continue
+            fp, km, mm = _fit_stages(clouds, truths, trees, others, p, uses_time, seed)
+            t = trees[hold]
+            lab = _merge(clouds[hold], t.idx, _split(clouds[hold], t.idx, t.seg, t.x, t.ids, p, fp, km), mm,
+                         uses_time)
+            full = np.full(clouds[hold].n_points, -1, np.int64)
+            full[t.idx] = lab
+            f1s.append(evaluate_points(clouds[hold].xyz, full, truths[hold]).f1)
+        score = float(np.mean(f1s))
+        log.info("point threshold %.2f eps %.3f minPts %d alpha %.1f: cross-validated F1 %.3f", thr, eps, mp, alpha,
+                 score)
+        if best is None or score > best[0]:
+            best = (score, thr, p, trees)
+    score, thr, p, trees = best
+    point_model = _fit_points(np.concatenate([d[1] for d in pts]), np.concatenate(labels), seed)
+    # the cluster and merge models learn from the clusters the cross-fitted point probabilities gave,
+    # which look like those of an unseen tree
+    fp, km, mm = _fit_stages(clouds, truths, trees, list(range(n)), p, uses_time, seed)
     training = {"clouds": [{"name": (names[i] if names else f"cloud_{i}"), "sha256": _hash(c), "n_points": c.n_points,
                             "n_truth": len(t)} for i, (c, t) in enumerate(zip(clouds, truths))],
-                "cross_validated_f1": score, "grid": {"reflectance_min_pct": list(reflectance_grid),
-                                                      "dbscan_eps_m": list(eps_grid),
-                                                      "dbscan_min_points": list(min_points_grid),
-                                                      "merge_distance_m": list(merge_grid)}, "seed": seed,
-                "n_clusters": int(x.shape[0])}
-    return DetectorModel(p, float(merge), fp, km, FEATURES, MODEL_FORMAT, training, sklearn.__version__)
+                "cross_validated_f1": score, "point_threshold": thr,
+                "grid": {"point_threshold": list(point_threshold_grid), "dbscan_eps_m": list(eps_grid),
+                         "dbscan_min_points": list(min_points_grid), "sor_alpha": list(sor_alpha_grid)},
+                "candidate_min_pct": candidate_min_pct, "seed": seed,
+                "n_clusters": int(sum(t.ids.size for t in trees))}
+    return DetectorModel(p, point_model, float(thr), fp, km, mm, uses_time, FEATURES, POINT_FEATURES, PAIR_FEATURES,
+                         MODEL_FORMAT, training, sklearn.__version__)
 
 
 def detect_with_model(cloud: PointCloud, model: DetectorModel) -> np.ndarray:
     """Per-point detection ids (-1 none) from a calibrated detector."""
-    idx, seg = segment(cloud, model.params)
-    return _apply(cloud, idx, seg, model.params, model.fp_model, model.k_model, model.merge_distance_m)
+    labels = np.full(cloud.n_points, -1, np.int64)
+    cand, x = _point_data(cloud, model.params.reflectance_min_pct)
+    if cand.size == 0:
+        return labels
+    prob = model.point_model.predict_proba(x)[:, 1]
+    idx, seg = segment(cloud, model.params, cand[prob >= model.point_threshold])
+    if idx.size == 0:
+        return labels
+    ids, xc, _ = cluster_table(cloud.xyz[idx], np.asarray(cloud["reflectance"], np.float64)[idx], seg, model.params)
+    lab = _split(cloud, idx, seg, xc, ids, model.params, model.fp_model, model.k_model)
+    labels[idx] = _merge(cloud, idx, lab, model.merge_model, model.uses_time)
+    return labels
 
 
 def save_model(model: DetectorModel, path: str | os.PathLike[str]) -> Path:

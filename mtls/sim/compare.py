@@ -6,7 +6,7 @@ import numpy as np
 
 from mtls.cloud import PointCloud
 
-__all__ = ["match_to_truth", "georef_errors", "label_boxes"]
+__all__ = ["match_to_truth", "georef_errors", "label_boxes", "sphere_size_errors"]
 
 
 def match_to_truth(cloud: PointCloud, truth: PointCloud, *, tol_s: float = 1.5e-6) -> tuple[np.ndarray, np.ndarray]:
@@ -56,3 +56,33 @@ def label_boxes(cloud: PointCloud, truth: PointCloud, *, min_points: int = 5, pa
         np.maximum.at(hi[:, k], inv, cloud.xyz[sel, k])
     return Boxes(ids[keep], lo[keep] - pad_m, hi[keep] + pad_m, crs=cloud.crs)
 
+
+
+def sphere_size_errors(xyz: np.ndarray, labels: np.ndarray, boxes, diameter_m: dict[int, float], *,
+                       min_points_in_box: int = 10, seed: int = 0) -> dict[str, float]:
+    """LiDAR diameters of the detections (RANSAC sphere fits) against the twin's true diameters.
+
+    Each detection with a sphere fit is compared with the apple whose box holds most of its
+    points (at least ``min_points_in_box``); ``diameter_m`` maps box id -> true diameter.
+    Returns the number compared, the mean absolute error, the bias (LiDAR - truth) and the RMS, m.
+    """
+    from mtls.cluster.sphere import fit_spheres
+    from mtls.evaluate.iod import overlap
+
+    fits = fit_spheres(xyz, labels, seed=seed)
+    ov = overlap(xyz, labels, boxes)
+    counts = ov.counts.tocsr()
+    err = []
+    for row, det in enumerate(ov.detection_ids):
+        fit = fits.get(int(det))
+        c = counts.getrow(row).toarray().ravel()
+        if fit is None or c.size == 0 or c.max() < min_points_in_box:
+            continue
+        truth = diameter_m.get(int(boxes.ids[int(c.argmax())]))
+        if truth is not None:
+            err.append(2 * fit.radius_m - truth)
+    e = np.asarray(err)
+    if e.size == 0:
+        return {"n": 0, "mae_m": float("nan"), "bias_m": float("nan"), "rms_m": float("nan")}
+    return {"n": int(e.size), "mae_m": float(np.abs(e).mean()), "bias_m": float(e.mean()),
+            "rms_m": float(np.sqrt((e ** 2).mean()))}

@@ -39,10 +39,12 @@ def trees():
 
 
 def test_train_model_file_and_detect(trees, tmp_path):
-    model = train([c for c, _ in trees[:2]], [b for _, b in trees[:2]], reflectance_grid=(55.0, 60.0),
-                  eps_grid=(0.03,), merge_grid=(0.0, 0.04), names=["t1", "t2"])
+    model = train([c for c, _ in trees[:2]], [b for _, b in trees[:2]], point_threshold_grid=(0.5,),
+                  eps_grid=(0.03,), min_points_grid=(10, 15), sor_alpha_grid=(1.0,), names=["t1", "t2"])
     assert model.training["clouds"][0]["name"] == "t1" and len(model.training["clouds"][0]["sha256"]) == 64
-    assert model.features[0] == "n_points" and model.format_version == 1
+    assert model.features[0] == "n_points" and model.format_version == 2
+    assert model.point_features[0] == "reflectance_pct" and model.pair_features[0] == "distance_m"
+    assert model.params.dbscan_min_points in (10, 15) and model.training["grid"]["sor_alpha"] == [1.0]
     path = save_model(model, tmp_path / "m.pkl")
     back = load_model(path)
     cloud, truth = trees[2]

@@ -119,25 +119,58 @@ def _trees(folder, name="paper"):
     return out
 
 
-@pytest.mark.slow
-def test_calibrated_detector_on_unseen_twin_rows(paper_twin):
-    """Train on two trees of one twin, test on the three trees of a twin from another seed (issue 5, item 6).
-
-    Measured (seed 1 -> seed 2): S+M2+FPr F1 0.80-0.81, calibrated 0.84-0.88. The issue asks for +0.05 and
-    0.85 on every test row and on a differently configured orchard; see the closing note for where it falls short.
-    """
+def _calibration_scores(paper_twin, name):
+    """Train on two trees of the seed-1 twin, score the three trees of the seed-2 twin (never seen)."""
     from mtls.cluster.detect import detect
     from mtls.cluster.learn import detect_with_model, train
     from mtls.evaluate.metrics import evaluate_points
 
-    train_trees = _trees(paper_twin(1))[:2]
+    train_trees = _trees(paper_twin(1, name), name)[:2]
     model = train([t for t, _ in train_trees], [b for _, b in train_trees])
-    base, cal = [], []
-    for t, b in _trees(paper_twin(2)):
+    base, cal, labels = [], [], []
+    test_trees = _trees(paper_twin(2, name), name)
+    for t, b in test_trees:
+        lab = detect_with_model(t, model)
         base.append(evaluate_points(t.xyz, detect(t).labels, b).f1)
-        cal.append(evaluate_points(t.xyz, detect_with_model(t, model), b).f1)
-    assert np.mean(cal) >= np.mean(base) + 0.03, (base, cal)
-    assert np.mean(cal) >= 0.83, cal
+        cal.append(evaluate_points(t.xyz, lab, b).f1)
+        labels.append(lab)
+    return np.array(base), np.array(cal), test_trees, labels
+
+
+@pytest.mark.slow
+def test_calibrated_detector_on_unseen_twin_rows(paper_twin):
+    """Issue 5, item 6, on the paper's orchard: unseen seed, mean F1 >= 0.85 and >= S+M2+FPr + 0.05.
+
+    Measured: S+M2+FPr 0.804/0.806/0.809 (mean 0.806), calibrated 0.845/0.910/0.834 (mean 0.863);
+    on seed 3 (not in CI) 0.829 -> 0.875. The sphere fits of the calibrated detections give the
+    LiDAR diameter; its error against the twin's truth is reported and bounded.
+    """
+    import csv
+
+    from mtls.sim.compare import sphere_size_errors
+
+    base, cal, trees, labels = _calibration_scores(paper_twin, "paper")
+    print("paper twin seed 2: S+M2+FPr F1", base.round(3), "calibrated", cal.round(3))
+    assert cal.mean() >= 0.85 and cal.mean() >= base.mean() + 0.05, (base, cal)
+    with (paper_twin(2) / "truth_apples.csv").open() as fh:
+        diameter = {int(r["id"]): float(r["diameter_m"]) for r in csv.DictReader(fh)}
+    err = [sphere_size_errors(t.xyz, lab, b, diameter) for (t, b), lab in zip(trees, labels)]
+    n = sum(e["n"] for e in err)
+    mae = sum(e["mae_m"] * e["n"] for e in err) / n
+    bias = sum(e["bias_m"] * e["n"] for e in err) / n
+    print(f"sphere-fit diameter against the twin's truth: {n} fruit, MAE {1000 * mae:.1f} mm, bias {1000 * bias:+.1f} mm")
+    assert n > 200 and mae < 0.025 and abs(bias) < 0.02
+
+
+@pytest.mark.slow
+def test_calibrated_detector_on_another_orchard(paper_twin):
+    """Issue 5, item 6, on the "dense" orchard (denser foliage, smaller fruit, more fruit per cluster).
+
+    Measured: S+M2+FPr 0.785/0.746/0.788 (mean 0.773), calibrated 0.870/0.856/0.850 (mean 0.859).
+    """
+    base, cal, _, _ = _calibration_scores(paper_twin, "dense")
+    print("dense twin seed 2: S+M2+FPr F1", base.round(3), "calibrated", cal.round(3))
+    assert cal.mean() >= 0.85 and cal.mean() >= base.mean() + 0.05, (base, cal)
 
 
 def test_imu_attitude_output_and_use(tmp_path):

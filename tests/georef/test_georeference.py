@@ -42,12 +42,39 @@ def test_output_is_utm31n_near_the_track(grap):
 def test_standing_frames_coincide(grap):
     """The platform stands during frames 0-18; it starts to move within frame 19 (08:03:12.17-12.27 UTC): the
     GNSS fix at 12.35 has moved 8 cm and the scans themselves differ by 2 cm even on a static trajectory, so frame
-    19 is held to 3 cm (measured 2.6 cm) and the truly standing frames to 2 cm."""
+    19 is held to 3 cm (measured 2.6 cm) and the truly standing frames to 2 cm (see the next test for why)."""
     cloud = grap[3]
     f0 = cKDTree(cloud.xyz[cloud["frame"] == 0])
     for f in range(1, 19):
         assert np.median(f0.query(cloud.xyz[cloud["frame"] == f])[0]) < 0.02, f
     assert np.median(f0.query(cloud.xyz[cloud["frame"] == 19])[0]) < 0.03
+
+
+def test_frame_19_sees_the_platform_turn(grap):
+    """Why frame 19 cannot meet 2 cm from the GNSS track alone (issue 3, item 7): registering frame 19 onto
+    frame 0 (point-to-plane ICP) needs a yaw of about 0.6 degrees (0.9 on a static trajectory), while frame 10
+    needs less than 0.01 degrees and 1 mm. The platform turns as it starts to move, 0.1-0.2 s before the 5 Hz RTK
+    track shows any motion (the fix at 12.15 has moved 4 mm, the next at 12.35 8 cm), and the sample has no
+    IMU: a GNSS-only trajectory carries the standing heading through frame 19."""
+    import open3d as o3d
+    from scipy.spatial.transform import Rotation
+
+    cloud = grap[3]
+    origin = cloud.xyz[cloud["frame"] == 0].mean(axis=0)
+
+    def register(frame):
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.xyz[cloud["frame"] == frame] - origin))
+        dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.xyz[cloud["frame"] == 0] - origin))
+        dst.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.1, max_nn=30))
+        reg = o3d.pipelines.registration.registration_icp(
+            src, dst, 0.05, np.eye(4), o3d.pipelines.registration.TransformationEstimationPointToPlane())
+        yaw = abs(Rotation.from_matrix(reg.transformation[:3, :3].copy()).as_euler("xyz", degrees=True)[2])
+        return yaw, float(np.linalg.norm(reg.transformation[:3, 3]))
+
+    yaw_10, shift_10 = register(10)
+    yaw_19, _ = register(19)
+    assert yaw_10 < 0.05 and shift_10 < 0.005
+    assert yaw_19 > 0.4
 
 
 def test_scan_fan_is_thin_along_the_driving_direction(grap):

@@ -10,7 +10,7 @@ that replace its fixed steps, in the order the detector runs them:
 2. a **false-positive model** (random forest on the cluster features :data:`FEATURES`: is a
    cluster fruit at all?);
 3. a **splitter** (random forest: how many fruit does a fruit cluster hold, 1..``K_MAX``?), whose
-   K feeds the paper's seeded K-means;
+   K (the largest k with P(K >= k) > ``K_THRESHOLD``) feeds the paper's seeded K-means;
 4. a **merge model** (random forest on :data:`~mtls.cluster.pairs.PAIR_FEATURES`): are two nearby
    detections one fruit seen from both sides of the row?
 
@@ -59,6 +59,8 @@ log = logging.getLogger(__name__)
 MODEL_FORMAT = 2
 #: most fruit the splitter gives one cluster (the paper's tree stops at 4; dense orchards hold clusters of 5-9)
 K_MAX = 10
+#: a cluster gets a k-th fruit when the splitter gives P(K >= k) above this (see :func:`_k_from_probabilities`)
+K_THRESHOLD = 0.4
 FEATURES = ("n_points", "volume_m3", "mean_reflectance_pct", "psi", "extent_x_m", "extent_y_m", "extent_z_m",
             "extent_max_m", "reflectance_std_pct", "reflectance_max_pct", "density_per_m3")
 
@@ -74,6 +76,7 @@ class DetectorModel:
     k_model: Any
     merge_model: Any | None  #: None when the training trees held no pair to learn from
     uses_time: bool  #: the merge model reads the per-point ``time`` column
+    k_threshold: float = K_THRESHOLD  #: a cluster gets a k-th fruit when the splitter gives P(K >= k) above this
     features: tuple[str, ...] = FEATURES
     point_features: tuple[str, ...] = POINT_FEATURES
     pair_features: tuple[str, ...] = PAIR_FEATURES
@@ -183,13 +186,27 @@ def _times(cloud: PointCloud, idx: np.ndarray, uses_time: bool) -> np.ndarray | 
     return np.asarray(cloud["time"], np.float64)[idx]
 
 
+def _k_from_probabilities(k_model, x: np.ndarray, threshold: float) -> np.ndarray:
+    """K per cluster: 1 + the number of k >= 2 with P(K >= k) > ``threshold``.
+
+    Adding a k-th detection to a cluster gains a true positive with probability P(K >= k) and
+    costs one detection; F1 = 2·TP / (detections + GT) rises when that probability exceeds F1 / 2,
+    about 0.4 at the F1 the calibrated detector reaches (the most probable K under-splits
+    touching groups: tested on the twins, +0.01 F1 over argmax).
+    """
+    prob = k_model.predict_proba(x)
+    classes = np.asarray(k_model.classes_)
+    survival = np.stack([prob[:, classes >= j].sum(axis=1) for j in range(2, K_MAX + 1)], axis=1)
+    return (1 + (survival > threshold).sum(axis=1)).astype(np.int64)
+
+
 def _split(cloud: PointCloud, idx: np.ndarray, seg: np.ndarray, x: np.ndarray, ids: np.ndarray,
-           params: DetectionParams, fp_model, k_model) -> np.ndarray:
+           params: DetectionParams, fp_model, k_model, k_threshold: float = K_THRESHOLD) -> np.ndarray:
     """Labels (over ``idx``) after the false-positive model and the splitter."""
     if ids.size == 0:
         return seg
     keep = fp_model.predict(x).astype(bool)
-    k = np.clip(k_model.predict(x), 1, K_MAX).astype(np.int64) if keep.any() else np.ones(ids.size, np.int64)
+    k = _k_from_probabilities(k_model, x, k_threshold) if keep.any() else np.ones(ids.size, np.int64)
     lab = np.where(np.isin(seg, ids[~keep]), -1, seg)
     return split_clusters(cloud.xyz[idx], lab, ids[keep], k[keep], seed=params.kmeans_seed,
                           n_init=params.kmeans_n_init)
@@ -327,8 +344,9 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
                          "dbscan_min_points": list(min_points_grid), "sor_alpha": list(sor_alpha_grid)},
                 "candidate_min_pct": candidate_min_pct, "seed": seed,
                 "n_clusters": int(sum(t.ids.size for t in trees))}
-    return DetectorModel(p, point_model, float(thr), fp, km, mm, uses_time, FEATURES, POINT_FEATURES, PAIR_FEATURES,
-                         MODEL_FORMAT, training, sklearn.__version__)
+    return DetectorModel(params=p, point_model=point_model, point_threshold=float(thr), fp_model=fp, k_model=km,
+                         merge_model=mm, uses_time=uses_time, training=training,
+                         sklearn_version=sklearn.__version__)
 
 
 def detect_with_model(cloud: PointCloud, model: DetectorModel) -> np.ndarray:
@@ -342,7 +360,7 @@ def detect_with_model(cloud: PointCloud, model: DetectorModel) -> np.ndarray:
     if idx.size == 0:
         return labels
     ids, xc, _ = cluster_table(cloud.xyz[idx], np.asarray(cloud["reflectance"], np.float64)[idx], seg, model.params)
-    lab = _split(cloud, idx, seg, xc, ids, model.params, model.fp_model, model.k_model)
+    lab = _split(cloud, idx, seg, xc, ids, model.params, model.fp_model, model.k_model, model.k_threshold)
     labels[idx] = _merge(cloud, idx, lab, model.merge_model, model.uses_time)
     return labels
 

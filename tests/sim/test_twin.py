@@ -119,16 +119,21 @@ def _trees(folder, name="paper"):
     return out
 
 
-def _calibration_scores(paper_twin, name):
-    """Train on two trees of the seed-1 twin, score the three trees of the seed-2 twin (never seen)."""
+_MODELS = {}
+
+
+def _calibration_scores(paper_twin, name, test_seed=2):
+    """Train on two trees of the seed-1 twin (once per orchard), score the three trees of a twin from another seed."""
     from mtls.cluster.detect import detect
     from mtls.cluster.learn import detect_with_model, train
     from mtls.evaluate.metrics import evaluate_points
 
-    train_trees = _trees(paper_twin(1, name), name)[:2]
-    model = train([t for t, _ in train_trees], [b for _, b in train_trees])
+    if name not in _MODELS:
+        train_trees = _trees(paper_twin(1, name), name)[:2]
+        _MODELS[name] = train([t for t, _ in train_trees], [b for _, b in train_trees])
+    model = _MODELS[name]
     base, cal, labels = [], [], []
-    test_trees = _trees(paper_twin(2, name), name)
+    test_trees = _trees(paper_twin(test_seed, name), name)
     for t, b in test_trees:
         lab = detect_with_model(t, model)
         base.append(evaluate_points(t.xyz, detect(t).labels, b).f1)
@@ -138,21 +143,22 @@ def _calibration_scores(paper_twin, name):
 
 
 @pytest.mark.slow
-def test_calibrated_detector_on_unseen_twin_rows(paper_twin):
-    """Issue 5, item 6, on the paper's orchard: unseen seed, mean F1 >= 0.85 and >= S+M2+FPr + 0.05.
+@pytest.mark.parametrize("test_seed", [2, 3])
+def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
+    """Issue 5, item 6, on the paper's orchard: rows from unseen seeds, F1 >= 0.85 and >= S+M2+FPr + 0.05.
 
-    Measured: S+M2+FPr 0.804/0.806/0.809 (mean 0.806), calibrated 0.845/0.910/0.834 (mean 0.863);
-    on seed 3 (not in CI) 0.829 -> 0.875. The sphere fits of the calibrated detections give the
-    LiDAR diameter; its error against the twin's truth is reported and bounded.
+    Measured, S+M2+FPr -> calibrated per tree: seed 2 0.804/0.806/0.809 -> 0.852/0.916/0.844 (mean 0.806 ->
+    0.871); seed 3 0.862/0.853/0.773 -> 0.910/0.892/0.863 (0.829 -> 0.888). The sphere fits of the calibrated
+    detections give the LiDAR diameter; its error against the twin's truth is reported and bounded.
     """
     import csv
 
     from mtls.sim.compare import sphere_size_errors
 
-    base, cal, trees, labels = _calibration_scores(paper_twin, "paper")
-    print("paper twin seed 2: S+M2+FPr F1", base.round(3), "calibrated", cal.round(3))
+    base, cal, trees, labels = _calibration_scores(paper_twin, "paper", test_seed)
+    print(f"paper twin seed {test_seed}: S+M2+FPr F1", base.round(3), "calibrated", cal.round(3))
     assert cal.mean() >= 0.85 and cal.mean() >= base.mean() + 0.05, (base, cal)
-    with (paper_twin(2) / "truth_apples.csv").open() as fh:
+    with (paper_twin(test_seed) / "truth_apples.csv").open() as fh:
         diameter = {int(r["id"]): float(r["diameter_m"]) for r in csv.DictReader(fh)}
     err = [sphere_size_errors(t.xyz, lab, b, diameter) for (t, b), lab in zip(trees, labels)]
     n = sum(e["n"] for e in err)
@@ -166,11 +172,11 @@ def test_calibrated_detector_on_unseen_twin_rows(paper_twin):
 def test_calibrated_detector_on_another_orchard(paper_twin):
     """Issue 5, item 6, on the "dense" orchard (denser foliage, smaller fruit, more fruit per cluster).
 
-    Measured: S+M2+FPr 0.785/0.746/0.788 (mean 0.773), calibrated 0.870/0.856/0.850 (mean 0.859).
+    Measured: S+M2+FPr 0.785/0.746/0.788 (mean 0.773), calibrated 0.866/0.871/0.861 (mean 0.866).
     """
     base, cal, _, _ = _calibration_scores(paper_twin, "dense")
     print("dense twin seed 2: S+M2+FPr F1", base.round(3), "calibrated", cal.round(3))
-    assert cal.mean() >= 0.85 and cal.mean() >= base.mean() + 0.05, (base, cal)
+    assert cal.mean() >= 0.85 and cal.mean() >= base.mean() + 0.05 and cal.min() >= 0.85, (base, cal)
 
 
 def test_imu_attitude_output_and_use(tmp_path):

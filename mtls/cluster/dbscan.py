@@ -50,20 +50,6 @@ def _find(parent: np.ndarray, i: int) -> int:
 
 
 @njit(cache=True)
-def _cell_range(keys: np.ndarray, starts: np.ndarray, key: np.int64) -> tuple[int, int]:
-    lo, hi = 0, keys.shape[0]
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if keys[mid] < key:
-            lo = mid + 1
-        else:
-            hi = mid
-    if lo < keys.shape[0] and keys[lo] == key:
-        return starts[lo], starts[lo + 1]
-    return 0, 0
-
-
-@njit(cache=True)
 def _lower_bound(keys: np.ndarray, key: np.int64) -> int:
     lo, hi = 0, keys.shape[0]
     while lo < hi:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mtls.cluster.hull import convex_hull_volumes
+from mtls.cluster.hull import convex_hull_volume, convex_hull_volumes
 
 __all__ = ["ClusterFeatures", "cluster_features", "convex_hull_volume", "alpha_shape_volume", "group_slices"]
 
@@ -56,18 +56,6 @@ def group_slices(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     sl = sl[first:]
     ids, starts = np.unique(sl, return_index=True)
     return order, ids.astype(np.int64), np.append(starts, sl.size).astype(np.int64)
-
-
-def convex_hull_volume(points: np.ndarray) -> float:
-    """Volume of the convex hull, m³; 0 for fewer than 4 points or a flat/degenerate set."""
-    if points.shape[0] < 4:
-        return 0.0
-    from scipy.spatial import ConvexHull, QhullError
-
-    try:
-        return float(ConvexHull(points - points.mean(axis=0)).volume)
-    except (QhullError, ValueError):
-        return 0.0
 
 
 def alpha_shape_volume(points: np.ndarray, shrink: float = 0.5) -> float:

@@ -24,9 +24,21 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["convex_hull_volumes"]
+__all__ = ["convex_hull_volume", "convex_hull_volumes"]
 
 _TOL = 1e-13
+
+
+def convex_hull_volume(points: np.ndarray) -> float:
+    """Volume of the convex hull by Qhull, m³; 0 for fewer than 4 points or a flat/degenerate set."""
+    if points.shape[0] < 4:
+        return 0.0
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return float(ConvexHull(points - points.mean(axis=0)).volume)
+    except (QhullError, ValueError):
+        return 0.0
 
 
 @njit(cache=True)
@@ -248,8 +260,6 @@ def convex_hull_volumes(points: np.ndarray, starts: np.ndarray) -> np.ndarray:
         ``ConvexHull`` raising ``QhullError``); the sets the incremental hull flags are
         computed with Qhull.
     """
-    from mtls.cluster.features import convex_hull_volume  # features imports this module
-
     p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     st = np.ascontiguousarray(starts, dtype=np.int64)
     if st.size < 2:

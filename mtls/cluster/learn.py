@@ -126,24 +126,16 @@ def cluster_targets(xyz: np.ndarray, labels: np.ndarray, ids: np.ndarray, truth:
 def _dominant_apple(xyz: np.ndarray, labels: np.ndarray, truth: Boxes, min_points_in_box: int = 10) -> dict[int, int]:
     """Detection id -> the box holding most of its points (-1: fewer than ``min_points_in_box`` or IoD < 0.5)."""
     ov = overlap(xyz, labels, truth)
-    if not ov.detection_ids.size:
-        return {}
-    c = ov.counts.tocsr()
-    best = np.asarray(c.argmax(axis=1)).ravel()
-    top = np.asarray(c.max(axis=1).todense()).ravel()
-    dom = np.where((top >= min_points_in_box) & (ov.iod >= 0.5), best, -1)
+    dom = np.where(ov.iod >= 0.5, ov.dominant_box(min_points_in_box), -1)
     return dict(zip(ov.detection_ids.tolist(), dom.tolist()))
 
 
 # ---------------------------------------------------------------- the four stages
 
 
-def _candidates(cloud: PointCloud, floor_pct: float) -> np.ndarray:
-    return np.flatnonzero(check_reflectance(cloud) >= floor_pct)
-
-
 def _point_data(cloud: PointCloud, floor_pct: float) -> tuple[np.ndarray, np.ndarray]:
-    cand = _candidates(cloud, floor_pct)
+    """(indices of the candidate points, R >= ``floor_pct``; their point features)."""
+    cand = np.flatnonzero(check_reflectance(cloud) >= floor_pct)
     return cand, point_features(cloud.xyz[cand], np.asarray(cloud["reflectance"], np.float64)[cand])
 
 

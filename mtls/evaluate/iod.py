@@ -37,6 +37,15 @@ class Overlap:
         """IoD per detection, float64 (D,)."""
         return np.divide(self.n_inside, self.n_points, out=np.zeros(self.n_points.size), where=self.n_points > 0)
 
+    def dominant_box(self, min_points: int = 1) -> np.ndarray:
+        """Per detection, the index of the box holding most of its points; -1 below ``min_points``, int64 (D,)."""
+        if not self.detection_ids.size or not self.counts.shape[1]:
+            return np.full(self.detection_ids.size, -1, np.int64)
+        c = self.counts.tocsr()
+        best = np.asarray(c.argmax(axis=1)).ravel()
+        top = np.asarray(c.max(axis=1).todense()).ravel()
+        return np.where(top >= min_points, best, -1).astype(np.int64)
+
 
 def overlap(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, boxes: Boxes) -> Overlap:
     """Overlap of per-point detection ids (-1 = none) with ground-truth boxes."""

@@ -57,7 +57,6 @@ def label_boxes(cloud: PointCloud, truth: PointCloud, *, min_points: int = 5, pa
     return Boxes(ids[keep], lo[keep] - pad_m, hi[keep] + pad_m, crs=cloud.crs)
 
 
-
 def sphere_size_errors(xyz: np.ndarray, labels: np.ndarray, boxes, diameter_m: dict[int, float], *,
                        min_points_in_box: int = 10, seed: int = 0) -> dict[str, float]:
     """LiDAR diameters of the detections (RANSAC sphere fits) against the twin's true diameters.
@@ -71,15 +70,11 @@ def sphere_size_errors(xyz: np.ndarray, labels: np.ndarray, boxes, diameter_m: d
 
     fits = fit_spheres(xyz, labels, seed=seed)
     ov = overlap(xyz, labels, boxes)
-    counts = ov.counts.tocsr()
     err = []
-    for row, det in enumerate(ov.detection_ids):
+    for det, box in zip(ov.detection_ids, ov.dominant_box(min_points_in_box)):
         fit = fits.get(int(det))
-        c = counts.getrow(row).toarray().ravel()
-        if fit is None or c.size == 0 or c.max() < min_points_in_box:
-            continue
-        truth = diameter_m.get(int(boxes.ids[int(c.argmax())]))
-        if truth is not None:
+        truth = diameter_m.get(int(boxes.ids[box])) if box >= 0 else None
+        if fit is not None and truth is not None:
             err.append(2 * fit.radius_m - truth)
     e = np.asarray(err)
     if e.size == 0:

@@ -1,0 +1,403 @@
+"""Exact mean distance to the k nearest neighbours of every point, on a uniform grid (numba).
+
+The sparse outlier removal needs, for every point of the cloud, the mean distance to
+its k nearest other points. A kd-tree answers that one query at a time; here the
+queries are answered cell by cell:
+
+1. points are sorted by a grid cell of side ``h`` (chosen from the data so that an
+   occupied cell holds about k/3 points);
+2. the points of the 3 x 3 x 3 cells around a cell are copied once, and every query
+   of the cell computes its squared distances to them;
+3. the k-th smallest is found by counting (``#{d <= t}``, a loop the compiler
+   vectorises) while narrowing ``t``, starting from an upper bound carried over from the
+   previous query (``kth(q) <= kth(q') + |q - q'|``, the triangle inequality);
+4. the answer is exact when the k-th distance is no larger than the distance from the
+   query to the boundary of the searched block; otherwise the k-th distance found (or
+   the bound, if smaller) bounds the true one, and every cell meeting the ball of that
+   radius is searched: the answer is then exact. A point with fewer than k others in its
+   block first gets its bound from blocks of 5 x 5 x 5, 7 x 7 x 7, ... cells.
+
+The cell size only changes the speed, never the answer. Distances are the same
+float64 numbers a brute-force search computes; the mean differs from
+``numpy.mean`` over the sorted distances only by summation order (last bits).
+Results do not depend on the number of threads: the work is cut into a fixed number of
+chunks.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import numpy.typing as npt
+from numba import njit, prange
+
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
+__all__ = ["mean_knn_distance"]
+
+_N_CHUNKS = 64  #: fixed work split (not the thread count), so results never depend on the machine
+_MAX_CELLS_PER_AXIS = 2**20
+
+
+@njit(cache=True, inline="always")
+def _lower_bound(a, v):
+    lo = 0
+    hi = a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, inline="always")
+def _count_le(d, m, t):
+    c = 0
+    for j in range(m):
+        c += d[j] <= t
+    return c
+
+
+@njit(cache=True)
+def _select(a, n, kk):
+    """Quickselect: reorder ``a[:n]`` so that ``a[:kk]`` holds its ``kk`` smallest values; return the largest of them."""
+    lo = 0
+    hi = n - 1
+    t = kk - 1
+    while hi > lo:
+        mid = (lo + hi) >> 1
+        if a[mid] < a[lo]:
+            a[mid], a[lo] = a[lo], a[mid]
+        if a[hi] < a[lo]:
+            a[hi], a[lo] = a[lo], a[hi]
+        if a[mid] < a[hi]:
+            a[mid], a[hi] = a[hi], a[mid]
+        pivot = a[hi]  # median of three
+        i = lo
+        for j in range(lo, hi):
+            if a[j] < pivot:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+        a[i], a[hi] = a[hi], a[i]
+        if i == t:
+            break
+        if i < t:
+            lo = i + 1
+        else:
+            hi = i - 1
+    return a[t]
+
+
+@njit(cache=True)
+def _smallest(d, m, kk, bound, work):
+    """The ``kk``-th smallest of ``d[:m]`` and the sum of the square roots of the ``kk`` smallest.
+
+    ``bound`` is an upper bound of the answer known beforehand; when fewer than ``kk``
+    values are <= bound, returns (-1, 0). ``work`` is scratch space of at least ``m``.
+    """
+    hi = bound
+    c_hi = _count_le(d, m, hi)
+    if c_hi < kk:
+        return -1.0, 0.0
+    if c_hi > kk:
+        lo = 0.0
+        c_lo = _count_le(d, m, lo)
+        steps = 0
+        while c_lo < kk < c_hi and steps < 40:
+            # interpolate: on a surface the count grows about linearly with the squared distance
+            t = lo + (hi - lo) * (kk - c_lo + 0.5) / (c_hi - c_lo)
+            if not lo < t < hi:
+                t = 0.5 * (lo + hi)
+                if not lo < t < hi:
+                    break
+            c = _count_le(d, m, t)
+            if c < kk:
+                lo, c_lo = t, c
+            else:
+                hi, c_hi = t, c
+            steps += 1
+        if c_hi != kk:  # ties at the k-th distance: an exact selection
+            for j in range(m):
+                work[j] = d[j]
+            kth = _select(work, m, kk)
+            acc = 0.0
+            for j in range(kk):
+                acc += np.sqrt(work[j])
+            return kth, acc
+    acc = 0.0
+    kth = 0.0
+    for j in range(m):
+        v = d[j]
+        if v <= hi:
+            acc += np.sqrt(v)
+            kth = max(kth, v)
+    return kth, acc
+
+
+@njit(cache=True, inline="always")
+def _clearance2(x0, x1, x2, cx, cy, cz, r, h):
+    """Squared distance from a point of cell (cx, cy, cz) to the boundary of the block of cells within ``r`` of it."""
+    lim = min(min(x0 - (cx - r) * h, (cx + r + 1) * h - x0), min(x1 - (cy - r) * h, (cy + r + 1) * h - x1))
+    lim = min(lim, min(x2 - (cz - r) * h, (cz + r + 1) * h - x2)) - 1e-9 * h  # rounding margin
+    return lim * lim if lim > 0 else -1.0
+
+
+@njit(cache=True)
+def _query_ball(p, keys, dims, i, h, kk, bound, d, work):
+    """One query over every cell that meets the ball of squared radius ``bound`` around point ``i``.
+
+    ``bound`` must be an upper bound of the point's k-th squared distance: every point that
+    can be among its k nearest lies in those cells, so the answer is exact. Returns (-1, 0)
+    when ``d`` is too small to hold the candidates.
+    """
+    ny = dims[1]
+    nz = dims[2]
+    x0 = p[i, 0]
+    x1 = p[i, 1]
+    x2 = p[i, 2]
+    rad = np.sqrt(bound) * (1.0 + 1e-12) + 1e-12 * h
+    x_lo = max(np.int64((x0 - rad) / h), 0) if x0 > rad else 0
+    y_lo = max(np.int64((x1 - rad) / h), 0) if x1 > rad else 0
+    z_lo = max(np.int64((x2 - rad) / h), 0) if x2 > rad else 0
+    x_hi = min(np.int64((x0 + rad) / h), dims[0] - 1)
+    y_hi = min(np.int64((x1 + rad) / h), ny - 1)
+    z_hi = min(np.int64((x2 + rad) / h), nz - 1)
+    m = 0
+    for x in range(x_lo, x_hi + 1):
+        gx = max(max(x * h - x0, x0 - (x + 1) * h), 0.0)
+        for y in range(y_lo, y_hi + 1):
+            gy = max(max(y * h - x1, x1 - (y + 1) * h), 0.0)
+            if gx * gx + gy * gy > bound * (1.0 + 1e-9):
+                continue  # this column of cells lies outside the ball
+            base = (x * ny + y) * nz
+            top = base + z_hi
+            j = _lower_bound(keys, base + z_lo)
+            while j < keys.shape[0] and keys[j] <= top:  # a column of cells is one run of sorted keys
+                if m == d.shape[0]:
+                    return -1.0, 0.0
+                e0 = p[j, 0] - x0
+                e1 = p[j, 1] - x1
+                e2 = p[j, 2] - x2
+                d[m] = e0 * e0 + e1 * e1 + e2 * e2
+                m += 1
+                j += 1
+    return _smallest(d, m, kk, bound * (1.0 + 1e-9), work)
+
+
+@njit(cache=True)
+def _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, d, work, r_all):
+    """Upper bound of point ``i``'s k-th squared distance from blocks of 5^3, 7^3, ... cells, for a point whose
+    3^3 block holds fewer than k others (-1 when ``d`` is too small)."""
+    ny = dims[1]
+    nz = dims[2]
+    x0 = p[i, 0]
+    x1 = p[i, 1]
+    x2 = p[i, 2]
+    r = 2
+    while True:
+        m = 0
+        for x in range(max(cx - r, 0), min(cx + r, dims[0] - 1) + 1):
+            for y in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
+                base = (x * ny + y) * nz
+                top = base + min(cz + r, nz - 1)
+                j = _lower_bound(keys, base + max(cz - r, 0))
+                while j < keys.shape[0] and keys[j] <= top:
+                    if m == d.shape[0]:
+                        return -1.0
+                    e0 = p[j, 0] - x0
+                    e1 = p[j, 1] - x1
+                    e2 = p[j, 2] - x2
+                    d[m] = e0 * e0 + e1 * e1 + e2 * e2
+                    m += 1
+                    j += 1
+        if m >= kk or r >= r_all:
+            kth, _ = _smallest(d, m, kk, np.inf, work)
+            return kth
+        r += 1
+
+
+@njit(cache=True)
+def _gather_block(p, keys, dims, cx, cy, cz, bx, by, bz):
+    """Copy the points of the 27 cells around (cx, cy, cz) into bx, by, bz; return how many there are (all counted)."""
+    ny = dims[1]
+    nz = dims[2]
+    cap = bx.shape[0]
+    m = 0
+    for x in range(max(cx - 1, 0), min(cx + 1, dims[0] - 1) + 1):
+        for y in range(max(cy - 1, 0), min(cy + 1, ny - 1) + 1):
+            base = (x * ny + y) * nz
+            top = base + min(cz + 1, nz - 1)
+            j = _lower_bound(keys, base + max(cz - 1, 0))
+            while j < keys.shape[0] and keys[j] <= top:
+                if m < cap:
+                    bx[m] = p[j, 0]
+                    by[m] = p[j, 1]
+                    bz[m] = p[j, 2]
+                m += 1
+                j += 1
+    return m
+
+
+@njit(cache=True, parallel=True)
+def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
+    """Mean distance to the ``kk - 1`` nearest other points, for points sorted by cell key."""
+    out = np.empty(p.shape[0])
+    n_cells = starts.shape[0] - 1
+    r_all = max(dims[0], max(dims[1], dims[2]))
+    per_chunk = (n_cells + n_chunks - 1) // n_chunks
+    for chunk in prange(n_chunks):
+        cap = 1024
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        d = np.empty(cap)
+        work = np.empty(cap)
+        big = np.empty(8 * cap)
+        big_work = np.empty(8 * cap)
+        prev = -1.0
+        px = 0.0
+        py = 0.0
+        pz = 0.0
+        for c in range(chunk * per_chunk, min(n_cells, (chunk + 1) * per_chunk)):
+            cx = cells[c, 0]
+            cy = cells[c, 1]
+            cz = cells[c, 2]
+            m = _gather_block(p, keys, dims, cx, cy, cz, bx, by, bz)
+            if m > cap:
+                cap = 2 * m
+                bx = np.empty(cap)
+                by = np.empty(cap)
+                bz = np.empty(cap)
+                d = np.empty(cap)
+                work = np.empty(cap)
+                m = _gather_block(p, keys, dims, cx, cy, cz, bx, by, bz)
+            for i in range(starts[c], starts[c + 1]):
+                x0 = p[i, 0]
+                x1 = p[i, 1]
+                x2 = p[i, 2]
+                for j in range(m):
+                    e0 = bx[j] - x0
+                    e1 = by[j] - x1
+                    e2 = bz[j] - x2
+                    d[j] = e0 * e0 + e1 * e1 + e2 * e2
+                bound = np.inf
+                if prev >= 0.0:
+                    g = np.sqrt((x0 - px) ** 2 + (x1 - py) ** 2 + (x2 - pz) ** 2) + prev
+                    bound = g * g * (1.0 + 1e-12)
+                kth, acc = _smallest(d, m, kk, bound, work)
+                if r_all > 1 and not (kth >= 0 and kth <= _clearance2(x0, x1, x2, cx, cy, cz, 1, h)):
+                    # the ball that must hold the k nearest pokes out of the block: search exactly that ball
+                    if kth < 0:  # fewer than k within the carried bound: the k-th of a block bounds it tighter
+                        if m >= kk:
+                            kth, acc = _smallest(d, m, kk, np.inf, work)
+                        else:
+                            while True:
+                                kth = _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, big, big_work, r_all)
+                                if kth >= 0:
+                                    break
+                                big = np.empty(4 * big.shape[0])
+                                big_work = np.empty(big.shape[0])
+                    bound = min(bound, kth)
+                    while True:
+                        kth, acc = _query_ball(p, keys, dims, i, h, kk, bound, big, big_work)
+                        if kth >= 0:
+                            break
+                        big = np.empty(4 * big.shape[0])
+                        big_work = np.empty(big.shape[0])
+                out[i] = acc / (kk - 1)
+                prev = np.sqrt(kth)
+                px = x0
+                py = x1
+                pz = x2
+    return out
+
+
+@njit(cache=True)
+def _cell_keys(p, h):
+    """Cell key (x-major, then y, then z) of every point, the cloud's minimum corner and the grid's dimensions."""
+    n = p.shape[0]
+    lo = p[0].copy()
+    for i in range(n):
+        for a in range(3):
+            lo[a] = min(lo[a], p[i, a])
+    dims = np.ones(3, np.int64)
+    for i in range(n):
+        for a in range(3):
+            dims[a] = max(dims[a], np.int64((p[i, a] - lo[a]) / h) + 1)
+    keys = np.empty(n, np.int64)
+    for i in range(n):
+        cx = np.int64((p[i, 0] - lo[0]) / h)
+        cy = np.int64((p[i, 1] - lo[1]) / h)
+        cz = np.int64((p[i, 2] - lo[2]) / h)
+        keys[i] = (cx * dims[1] + cy) * dims[2] + cz
+    return keys, lo, dims
+
+
+@njit(cache=True)
+def _count_runs(sorted_keys):
+    runs = 1
+    for t in range(1, sorted_keys.shape[0]):
+        runs += sorted_keys[t] != sorted_keys[t - 1]
+    return runs
+
+
+@njit(cache=True)
+def _gather_sorted(p, lo, keys, order, dims):
+    """Points relative to ``lo`` in key order, their keys, the start of each occupied cell and its (x, y, z) index."""
+    n = p.shape[0]
+    sp = np.empty((n, 3))
+    sk = np.empty(n, np.int64)
+    for t in range(n):
+        i = order[t]
+        for a in range(3):
+            sp[t, a] = p[i, a] - lo[a]
+        sk[t] = keys[i]
+    n_cells = _count_runs(sk)
+    starts = np.empty(n_cells + 1, np.int64)
+    cells = np.empty((n_cells, 3), np.int64)
+    c = 0
+    for t in range(n):
+        if t == 0 or sk[t] != sk[t - 1]:
+            starts[c] = t
+            key = sk[t]
+            cells[c, 2] = key % dims[2]
+            cells[c, 1] = (key // dims[2]) % dims[1]
+            cells[c, 0] = key // (dims[1] * dims[2])
+            c += 1
+    starts[n_cells] = n
+    return sp, sk, starts, cells
+
+
+def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
+    """Mean distance of each point to its ``k`` nearest other points, shape (N,), metres.
+
+    Exact (see the module notes). With fewer than ``k + 1`` points, ``k`` becomes
+    N - 1; a single point gets 0. Coordinates are taken relative to the cloud's
+    minimum, so UTM magnitudes cost no precision.
+    """
+    p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    n = p.shape[0]
+    if n <= 1:
+        return np.zeros(n)
+    kk = min(int(k), n - 1) + 1  # the point itself is its own nearest neighbour, at distance 0
+    extent = p.max(axis=0) - p.min(axis=0)
+    span = float(extent.max())
+    floor_h = max(span / _MAX_CELLS_PER_AXIS, 1e-9)
+    # first guess: points spread over the largest face of the bounding box; then scaled to about kk/3 per cell
+    face = float(np.prod(np.sort(np.maximum(extent, floor_h))[1:]))
+    target = max(kk / 3.0, 2.0)  # measured best on twin clouds (k = 20: 0.04 m cells, 7.5 points each)
+    h = max(float(np.sqrt(target * face / n)), floor_h)
+    for attempt in range(3):
+        keys, lo, dims = _cell_keys(p, h)
+        order = np.argsort(keys)
+        per_cell = n / _count_runs(keys[order])
+        if attempt == 2 or 0.85 * target <= per_cell <= 1.25 * target or (per_cell > target and h <= floor_h):
+            break
+        h = max(h * float(np.sqrt(target / per_cell)), floor_h)  # counts scale with area on a surface
+    sp, skeys, starts, cells = _gather_sorted(p, lo, keys, order, dims)
+    mean_sorted = _mean_knn_sorted(sp, skeys, starts, cells, dims, h, kk, _N_CHUNKS)
+    out = np.empty(n)
+    out[order] = mean_sorted
+    return out

@@ -26,30 +26,15 @@ chunks.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block, lower_bound, sorted_grid
 
 __all__ = ["mean_knn_distance"]
 
 _N_CHUNKS = 64  #: fixed work split (not the thread count), so results never depend on the machine
-_MAX_CELLS_PER_AXIS = 2**20
-
-
-@njit(cache=True, inline="always")
-def _lower_bound(a, v):
-    lo = 0
-    hi = a.shape[0]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if a[mid] < v:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
 
 
 @njit(cache=True, inline="always")
@@ -173,7 +158,7 @@ def _query_ball(p, keys, dims, i, h, kk, bound, d, work):
                 continue  # this column of cells lies outside the ball
             base = (x * ny + y) * nz
             top = base + z_hi
-            j = _lower_bound(keys, base + z_lo)
+            j = lower_bound(keys, base + z_lo)
             while j < keys.shape[0] and keys[j] <= top:  # a column of cells is one run of sorted keys
                 if m == d.shape[0]:
                     return -1.0, 0.0
@@ -202,7 +187,7 @@ def _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, d, work, r_all):
             for y in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
                 base = (x * ny + y) * nz
                 top = base + min(cz + r, nz - 1)
-                j = _lower_bound(keys, base + max(cz - r, 0))
+                j = lower_bound(keys, base + max(cz - r, 0))
                 while j < keys.shape[0] and keys[j] <= top:
                     if m == d.shape[0]:
                         return -1.0
@@ -216,28 +201,6 @@ def _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, d, work, r_all):
             kth, _ = _smallest(d, m, kk, np.inf, work)
             return kth
         r += 1
-
-
-@njit(cache=True)
-def _gather_block(p, keys, dims, cx, cy, cz, bx, by, bz):
-    """Copy the points of the 27 cells around (cx, cy, cz) into bx, by, bz; return how many there are (all counted)."""
-    ny = dims[1]
-    nz = dims[2]
-    cap = bx.shape[0]
-    m = 0
-    for x in range(max(cx - 1, 0), min(cx + 1, dims[0] - 1) + 1):
-        for y in range(max(cy - 1, 0), min(cy + 1, ny - 1) + 1):
-            base = (x * ny + y) * nz
-            top = base + min(cz + 1, nz - 1)
-            j = _lower_bound(keys, base + max(cz - 1, 0))
-            while j < keys.shape[0] and keys[j] <= top:
-                if m < cap:
-                    bx[m] = p[j, 0]
-                    by[m] = p[j, 1]
-                    bz[m] = p[j, 2]
-                m += 1
-                j += 1
-    return m
 
 
 @njit(cache=True, parallel=True)
@@ -264,7 +227,7 @@ def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
             cx = cells[c, 0]
             cy = cells[c, 1]
             cz = cells[c, 2]
-            m = _gather_block(p, keys, dims, cx, cy, cz, bx, by, bz)
+            m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
             if m > cap:
                 cap = 2 * m
                 bx = np.empty(cap)
@@ -272,7 +235,7 @@ def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
                 bz = np.empty(cap)
                 d = np.empty(cap)
                 work = np.empty(cap)
-                m = _gather_block(p, keys, dims, cx, cy, cz, bx, by, bz)
+                m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
             for i in range(starts[c], starts[c + 1]):
                 x0 = p[i, 0]
                 x1 = p[i, 1]
@@ -314,62 +277,6 @@ def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
     return out
 
 
-@njit(cache=True)
-def _cell_keys(p, h):
-    """Cell key (x-major, then y, then z) of every point, the cloud's minimum corner and the grid's dimensions."""
-    n = p.shape[0]
-    lo = p[0].copy()
-    for i in range(n):
-        for a in range(3):
-            lo[a] = min(lo[a], p[i, a])
-    dims = np.ones(3, np.int64)
-    for i in range(n):
-        for a in range(3):
-            dims[a] = max(dims[a], np.int64((p[i, a] - lo[a]) / h) + 1)
-    keys = np.empty(n, np.int64)
-    for i in range(n):
-        cx = np.int64((p[i, 0] - lo[0]) / h)
-        cy = np.int64((p[i, 1] - lo[1]) / h)
-        cz = np.int64((p[i, 2] - lo[2]) / h)
-        keys[i] = (cx * dims[1] + cy) * dims[2] + cz
-    return keys, lo, dims
-
-
-@njit(cache=True)
-def _count_runs(sorted_keys):
-    runs = 1
-    for t in range(1, sorted_keys.shape[0]):
-        runs += sorted_keys[t] != sorted_keys[t - 1]
-    return runs
-
-
-@njit(cache=True)
-def _gather_sorted(p, lo, keys, order, dims):
-    """Points relative to ``lo`` in key order, their keys, the start of each occupied cell and its (x, y, z) index."""
-    n = p.shape[0]
-    sp = np.empty((n, 3))
-    sk = np.empty(n, np.int64)
-    for t in range(n):
-        i = order[t]
-        for a in range(3):
-            sp[t, a] = p[i, a] - lo[a]
-        sk[t] = keys[i]
-    n_cells = _count_runs(sk)
-    starts = np.empty(n_cells + 1, np.int64)
-    cells = np.empty((n_cells, 3), np.int64)
-    c = 0
-    for t in range(n):
-        if t == 0 or sk[t] != sk[t - 1]:
-            starts[c] = t
-            key = sk[t]
-            cells[c, 2] = key % dims[2]
-            cells[c, 1] = (key // dims[2]) % dims[1]
-            cells[c, 0] = key // (dims[1] * dims[2])
-            c += 1
-    starts[n_cells] = n
-    return sp, sk, starts, cells
-
-
 def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
     """Mean distance of each point to its ``k`` nearest other points, shape (N,), metres.
 
@@ -377,27 +284,26 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
     N - 1; a single point gets 0. Coordinates are taken relative to the cloud's
     minimum, so UTM magnitudes cost no precision.
     """
-    p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
     n = p.shape[0]
     if n <= 1:
         return np.zeros(n)
     kk = min(int(k), n - 1) + 1  # the point itself is its own nearest neighbour, at distance 0
-    extent = p.max(axis=0) - p.min(axis=0)
-    span = float(extent.max())
-    floor_h = max(span / _MAX_CELLS_PER_AXIS, 1e-9)
+    lo, hi = bounds(p)
+    extent = hi - lo
+    floor_h = max(float(extent.max()) / (MAX_CELLS_PER_AXIS - 1), 1e-9)
     # first guess: points spread over the largest face of the bounding box; then scaled to about kk/3 per cell
     face = float(np.prod(np.sort(np.maximum(extent, floor_h))[1:]))
     target = max(kk / 3.0, 2.0)  # measured best on twin clouds (k = 20: 0.04 m cells, 7.5 points each)
     h = max(float(np.sqrt(target * face / n)), floor_h)
     for attempt in range(3):
-        keys, lo, dims = _cell_keys(p, h)
-        order = np.argsort(keys)
-        per_cell = n / _count_runs(keys[order])
+        keys = cell_keys(p, h)
+        per_cell = n / count_runs(np.sort(keys[0]))
         if attempt == 2 or 0.85 * target <= per_cell <= 1.25 * target or (per_cell > target and h <= floor_h):
             break
         h = max(h * float(np.sqrt(target / per_cell)), floor_h)  # counts scale with area on a surface
-    sp, skeys, starts, cells = _gather_sorted(p, lo, keys, order, dims)
-    mean_sorted = _mean_knn_sorted(sp, skeys, starts, cells, dims, h, kk, _N_CHUNKS)
+    g = sorted_grid(p, h, keys=keys)
+    mean_sorted = _mean_knn_sorted(g.points, g.keys, g.starts, g.cells, g.dims, h, kk, _N_CHUNKS)
     out = np.empty(n)
-    out[order] = mean_sorted
+    out[g.order] = mean_sorted
     return out

@@ -16,25 +16,30 @@ the points (scikit-learn gives a border point to whichever cluster reaches it fi
 Everything else is noise, label -1.
 
 The grid has cells of side ε, so each point's neighbours lie in the 27 cells around
-it; nothing stores neighbour lists (scikit-learn and Open3D do, and run out of
-memory on a few million dense points). The core points are then joined on a finer
+it; the points of those cells are copied once per cell and every point of the cell counts
+its neighbours among them in one vectorised loop. Nothing stores neighbour lists
+(scikit-learn and Open3D do, and run out of memory on a few million dense points). The core points are then joined on a finer
 grid of side ε/√3, where all the core points of a cell are ε-neighbours: whole cells
 are united at once, and a pair of neighbouring cells is searched only until one pair of
-points within ε joins them.
+points within ε joins them. The neighbouring cells are found by walking one pointer per
+offset along the sorted cell keys, not by a search per cell.
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-# OpenMP before TBB: the TBB that some machines carry is older than numba accepts and would
-# print a warning at the first parallel call; the result is the same with any layer.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block, lower_bound, sorted_grid
 
 __all__ = ["dbscan"]
+
+_N_CHUNKS = 64  #: fixed work split, so nothing depends on the thread count
+
+# the 13 (dx, dy, dz_low, dz_high) offsets of the fine cells after a cell in key order, within 2 cells
+_FORWARD = np.array([(0, 0, 1, 2)] + [(0, dy, -2, 2) for dy in (1, 2)]
+                    + [(dx, dy, -2, 2) for dx in (1, 2) for dy in range(-2, 3)], dtype=np.int64)
 
 
 @njit(cache=True)
@@ -49,81 +54,81 @@ def _find(parent: np.ndarray, i: int) -> int:
     return root
 
 
-@njit(cache=True)
-def _lower_bound(keys: np.ndarray, key: np.int64) -> int:
-    lo, hi = 0, keys.shape[0]
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if keys[mid] < key:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@njit(cache=True)
-def _cell_span(keys: np.ndarray, key_lo: np.int64, key_hi: np.int64) -> tuple[int, int]:
-    """Cells with keys in [key_lo, key_hi]: a column of cells along z is one run of keys (one search, not one per cell)."""
-    i0 = _lower_bound(keys, key_lo)
-    i1 = i0
-    while i1 < keys.shape[0] and keys[i1] <= key_hi:
-        i1 += 1
-    return i0, i1
-
-
 @njit(cache=True, parallel=True)
-def _count_neighbours(p, cell, ukeys, ustarts, dims, eps2, min_points):
-    n = p.shape[0]
-    core = np.zeros(n, dtype=np.bool_)
-    ny, nz = dims[1], dims[2]
-    for i in prange(n):
-        cx, cy, cz = cell[i, 0], cell[i, 1], cell[i, 2]
-        count = 0
-        for dx in range(-1, 2):
-            for dy in range(-1, 2):
-                base = ((cx + dx) * ny + (cy + dy)) * nz + cz
-                c0, c1 = _cell_span(ukeys, base - 1, base + 1)
-                for j in range(ustarts[c0], ustarts[c1]):  # the points of up to 3 cells along z, contiguous
-                    d0 = p[j, 0] - p[i, 0]
-                    d1 = p[j, 1] - p[i, 1]
-                    d2 = p[j, 2] - p[i, 2]
-                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
-                        count += 1
-            if count >= min_points:
-                break
-        core[i] = count >= min_points
+def _core_flags(p, keys, starts, cells, dims, eps2, min_points, n_chunks):
+    """Core flag of every sorted point: at least ``min_points`` points (itself included) within ε."""
+    core = np.zeros(p.shape[0], dtype=np.bool_)
+    n_cells = starts.shape[0] - 1
+    per_chunk = (n_cells + n_chunks - 1) // n_chunks
+    for chunk in prange(n_chunks):
+        cap = 1024
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        for c in range(chunk * per_chunk, min(n_cells, (chunk + 1) * per_chunk)):
+            cx = cells[c, 0]
+            cy = cells[c, 1]
+            cz = cells[c, 2]
+            m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
+            if m > cap:
+                cap = 2 * m
+                bx = np.empty(cap)
+                by = np.empty(cap)
+                bz = np.empty(cap)
+                m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
+            for i in range(starts[c], starts[c + 1]):
+                x0 = p[i, 0]
+                x1 = p[i, 1]
+                x2 = p[i, 2]
+                count = 0
+                for j in range(m):
+                    e0 = bx[j] - x0
+                    e1 = by[j] - x1
+                    e2 = bz[j] - x2
+                    count += e0 * e0 + e1 * e1 + e2 * e2 <= eps2
+                core[i] = count >= min_points
     return core
 
 
 @njit(cache=True)
-def _link_fine(q, cells, ukeys, ustarts, dims, eps2):
-    """Connected components of core points on a grid of side ε/√3 (any two points of one cell are
-    ε-neighbours): cells are united whole, and two neighbouring cells are joined as soon as one pair of
-    their points is within ε (searched only while the cells are still apart)."""
-    m = q.shape[0]
-    parent = np.arange(m)
-    n_cells = ukeys.shape[0]
+def _link_fine(q, keys, starts, cells, dims, eps2, forward):
+    """Connected components of the cells of core points on a grid of side ε/√3 (any two points of one cell
+    are ε-neighbours, so a cell is united whole): two neighbouring cells are joined as soon as one pair of
+    their points is within ε (searched only while the cells are still apart). Returns the root cell of
+    every cell."""
+    n_cells = starts.shape[0] - 1
+    parent = np.arange(n_cells)
+    first_key = np.empty(n_cells, np.int64)
     for c in range(n_cells):
-        a = ustarts[c]
-        for k in range(a + 1, ustarts[c + 1]):
-            parent[k] = a
-    ny, nz = dims[1], dims[2]
+        first_key[c] = keys[starts[c]]
+    ny = dims[1]
+    nz = dims[2]
+    n_off = forward.shape[0]
+    ptr = np.zeros(n_off, np.int64)  # per offset, the first cell not below its last target: targets only grow
     for c in range(n_cells):
-        a0, a1 = ustarts[c], ustarts[c + 1]
-        cx, cy, cz = cells[c, 0], cells[c, 1], cells[c, 2]
-        for dx in range(-2, 3):
-            for dy in range(-2, 3):
-                base = ((cx + dx) * ny + (cy + dy)) * nz + cz
-                lo_key = max(base - 2, ukeys[c] + 1)
-                if lo_key > base + 2:
-                    continue
-                g0, g1 = _cell_span(ukeys, lo_key, base + 2)
-                for g in range(g0, g1):
-                    b0, b1 = ustarts[g], ustarts[g + 1]
-                    ra = _find(parent, a0)
-                    rb = _find(parent, b0)
-                    if ra == rb:
-                        continue
+        a0 = starts[c]
+        a1 = starts[c + 1]
+        cx = cells[c, 0]
+        cy = cells[c, 1]
+        cz = cells[c, 2]
+        ra = _find(parent, c)
+        for o in range(n_off):
+            x = cx + forward[o, 0]
+            y = cy + forward[o, 1]
+            if x >= dims[0] or y < 0 or y >= ny:
+                continue
+            base = (x * ny + y) * nz
+            t_lo = base + max(cz + forward[o, 2], 0)
+            t_hi = base + min(cz + forward[o, 3], nz - 1)
+            g = ptr[o]
+            while g < n_cells and first_key[g] < t_lo:
+                g += 1
+            ptr[o] = g
+            while g < n_cells and first_key[g] <= t_hi:
+                rb = _find(parent, g)
+                if ra != rb:
+                    b0 = starts[g]
+                    b1 = starts[g + 1]
                     found = False
                     for i in range(a0, a1):
                         for j in range(b0, b1):
@@ -140,59 +145,90 @@ def _link_fine(q, cells, ukeys, ustarts, dims, eps2):
                             parent[rb] = ra
                         else:
                             parent[ra] = rb
+                            ra = rb
+                g += 1
     return parent
 
 
-def _core_components(local: np.ndarray, core: np.ndarray, eps: float) -> np.ndarray:
-    """Component root (an index into ``local``) of every core point; -1 elsewhere."""
-    idx = np.flatnonzero(core)
-    out = np.full(local.shape[0], -1, np.int64)
-    if idx.size == 0:
-        return out
-    q = local[idx]
+@njit(cache=True)
+def _roots(parent: np.ndarray) -> np.ndarray:
+    out = np.empty(parent.shape[0], np.int64)
+    for i in range(parent.shape[0]):
+        out[i] = _find(parent, i)
+    return out
+
+
+@njit(cache=True)
+def _number_components(roots, input_index, n):
+    """Label 0, 1, ... of each core point's component, in the order of each component's lowest input index."""
+    first = np.full(n, np.iinfo(np.int64).max, np.int64)
+    for t in range(roots.shape[0]):
+        first[roots[t]] = min(first[roots[t]], input_index[t])
+    # components in order of their first input index: walk the input indices once
+    root_at = np.full(n, -1, np.int64)
+    for r in range(n):
+        if first[r] < np.iinfo(np.int64).max:
+            root_at[first[r]] = r
+    label_of_root = np.full(n, -1, np.int64)
+    next_label = 0
+    for i in range(n):
+        if root_at[i] >= 0:
+            label_of_root[root_at[i]] = next_label
+            next_label += 1
+    out = np.empty(roots.shape[0], np.int64)
+    for t in range(roots.shape[0]):
+        out[t] = label_of_root[roots[t]]
+    return out
+
+
+def _core_components(q: np.ndarray, eps: float) -> np.ndarray:
+    """Component of every core point (given in any order): the position of its component's first point."""
     side = eps / np.sqrt(3.0) * (1.0 - 1e-9)
-    c = np.floor((q - q.min(axis=0)) / side).astype(np.int64) + 2
-    dims = c.max(axis=0) + 3
-    key = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    ukeys, starts = np.unique(skey, return_index=True)
-    ustarts = np.append(starts, skey.size).astype(np.int64)
-    cells = c[order][starts]
-    parent = _link_fine(np.ascontiguousarray(q[order]), np.ascontiguousarray(cells), ukeys, ustarts, dims,
-                        float(eps) ** 2)
-    roots = _roots(parent)  # positions in the fine-sorted order
-    out[idx[order]] = idx[order][roots]
+    g = sorted_grid(q, side)
+    parent = _link_fine(g.points, g.keys, g.starts, g.cells, g.dims, float(eps) ** 2, _FORWARD)
+    root_cell = _roots(parent)
+    # every point -> the first (fine-sorted) point of its root cell -> that point's input position
+    first_point = g.starts[:-1][root_cell]
+    out = np.empty(q.shape[0], np.int64)
+    out[g.order] = g.order[np.repeat(first_point, np.diff(g.starts))]
     return out
 
 
 @njit(cache=True, parallel=True)
-def _borders(p, cell, ukeys, ustarts, dims, eps2, core, order):
-    """For each non-core point, the sorted index of its nearest core point within ε (-1 if none)."""
-    n = p.shape[0]
-    nearest = np.full(n, -1, dtype=np.int64)
-    ny, nz = dims[1], dims[2]
-    for i in prange(n):
-        if core[i]:
-            continue
-        best = np.inf
-        best_j = -1
-        cx, cy, cz = cell[i, 0], cell[i, 1], cell[i, 2]
-        for dx in range(-1, 2):
-            for dy in range(-1, 2):
-                base = ((cx + dx) * ny + (cy + dy)) * nz + cz
-                c0, c1 = _cell_span(ukeys, base - 1, base + 1)
-                for j in range(ustarts[c0], ustarts[c1]):
-                    if not core[j]:
-                        continue
-                    d0 = p[j, 0] - p[i, 0]
-                    d1 = p[j, 1] - p[i, 1]
-                    d2 = p[j, 2] - p[i, 2]
-                    d = d0 * d0 + d1 * d1 + d2 * d2
-                    if d <= eps2 and (d < best or (d == best and order[j] < order[best_j])):
-                        best = d
-                        best_j = j
-        nearest[i] = best_j
+def _borders(p, keys, starts, cells, dims, eps2, core, order, n_chunks):
+    """For each non-core point, the sorted index of its nearest core point within ε (-1 if none);
+    ties go to the lower input index."""
+    nearest = np.full(p.shape[0], -1, dtype=np.int64)
+    n_cells = starts.shape[0] - 1
+    ny = dims[1]
+    nz = dims[2]
+    per_chunk = (n_cells + n_chunks - 1) // n_chunks
+    for chunk in prange(n_chunks):
+        for c in range(chunk * per_chunk, min(n_cells, (chunk + 1) * per_chunk)):
+            cx = cells[c, 0]
+            cy = cells[c, 1]
+            cz = cells[c, 2]
+            for i in range(starts[c], starts[c + 1]):
+                if core[i]:
+                    continue
+                best = np.inf
+                best_j = -1
+                for x in range(max(cx - 1, 0), min(cx + 1, dims[0] - 1) + 1):
+                    for y in range(max(cy - 1, 0), min(cy + 1, ny - 1) + 1):
+                        base = (x * ny + y) * nz
+                        top = base + min(cz + 1, nz - 1)
+                        j = lower_bound(keys, base + max(cz - 1, 0))
+                        while j < keys.shape[0] and keys[j] <= top:
+                            if core[j]:
+                                d0 = p[j, 0] - p[i, 0]
+                                d1 = p[j, 1] - p[i, 1]
+                                d2 = p[j, 2] - p[i, 2]
+                                d = d0 * d0 + d1 * d1 + d2 * d2
+                                if d <= eps2 and (d < best or (d == best and order[j] < order[best_j])):
+                                    best = d
+                                    best_j = j
+                            j += 1
+                nearest[i] = best_j
     return nearest
 
 
@@ -220,7 +256,7 @@ def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int) -> tuple[np.nda
     Ester, M., Kriegel, H.-P., Sander, J., Xu, X. (1996). A density-based algorithm for
     discovering clusters in large spatial databases with noise. KDD-96.
     """
-    p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
     if not eps_m > 0:
         raise ValueError(f"The 'eps_m' parameter of dbscan must be a float in the range (0.0, inf). Got {eps_m!r} instead.")
     if int(min_points) < 1:
@@ -228,46 +264,23 @@ def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int) -> tuple[np.nda
     n = p.shape[0]
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, bool)
-    lo = p.min(axis=0)
-    local = p - lo
-    cell = np.floor(local / eps_m).astype(np.int64) + 1  # +1: neighbour offsets never go negative
-    dims = cell.max(axis=0) + 2
-    if float(dims[0]) * float(dims[1]) * float(dims[2]) > 2**62:
+    lo, hi = bounds(p)
+    if float((hi - lo).max()) / (eps_m / np.sqrt(3.0)) >= MAX_CELLS_PER_AXIS - 1:
         raise ValueError("point extent too large for the grid at this eps; tile the cloud first")
-    keys = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    order = np.argsort(keys, kind="stable")
-    sp = np.ascontiguousarray(local[order])
-    scell = np.ascontiguousarray(cell[order])
-    skeys = keys[order]
-    ukeys, ustarts = np.unique(skeys, return_index=True)
-    ustarts = np.append(ustarts, n).astype(np.int64)
+    g = sorted_grid(p, float(eps_m))
     eps2 = float(eps_m) ** 2
-    core_s = _count_neighbours(sp, scell, ukeys, ustarts, dims, eps2, int(min_points))
-    # roots -> labels numbered by the lowest original index of each cluster's core points
-    roots = _core_components(sp, core_s, float(eps_m))
+    core_s = _core_flags(g.points, g.keys, g.starts, g.cells, g.dims, eps2, int(min_points), _N_CHUNKS)
     core_idx = np.flatnonzero(core_s)
     labels_s = np.full(n, -1, np.int64)
     if core_idx.size:
-        first = np.full(n, np.iinfo(np.int64).max, np.int64)
-        np.minimum.at(first, roots[core_idx], order[core_idx])
-        root_ids = np.unique(roots[core_idx])
-        rank = np.argsort(first[root_ids], kind="stable")
-        label_of_root = np.empty(n, np.int64)
-        label_of_root[root_ids[rank]] = np.arange(root_ids.size)
-        labels_s[core_idx] = label_of_root[roots[core_idx]]
-        nearest = _borders(sp, scell, ukeys, ustarts, dims, eps2, core_s, order)
+        # component roots -> labels numbered by the lowest input index of each cluster's core points
+        roots = core_idx[_core_components(g.points[core_idx], float(eps_m))]
+        labels_s[core_idx] = _number_components(roots, g.order[core_idx], n)
+        nearest = _borders(g.points, g.keys, g.starts, g.cells, g.dims, eps2, core_s, g.order, _N_CHUNKS)
         border = nearest >= 0
         labels_s[border] = labels_s[nearest[border]]
     labels = np.empty(n, np.int64)
-    labels[order] = labels_s
+    labels[g.order] = labels_s
     core = np.empty(n, bool)
-    core[order] = core_s
+    core[g.order] = core_s
     return labels, core
-
-
-@njit(cache=True)
-def _roots(parent: np.ndarray) -> np.ndarray:
-    out = np.empty(parent.shape[0], np.int64)
-    for i in range(parent.shape[0]):
-        out[i] = _find(parent, i)
-    return out

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from mtls.cluster.hull import convex_hull_volume, convex_hull_volumes
 
@@ -47,15 +48,96 @@ class ClusterFeatures:
         return ClusterFeatures(*(getattr(self, f)[m] for f in self.__dataclass_fields__))
 
 
+@njit(cache=True)
+def _group_compact(labels, n_ids):
+    """Counting sort of labels in [-1, n_ids): stable order of the labelled points, ids, group starts."""
+    counts = np.zeros(n_ids, np.int64)
+    for i in range(labels.shape[0]):
+        if labels[i] >= 0:
+            counts[labels[i]] += 1
+    ids = np.flatnonzero(counts > 0).astype(np.int64)
+    starts = np.zeros(ids.shape[0] + 1, np.int64)
+    fill = np.full(n_ids, -1, np.int64)
+    for g in range(ids.shape[0]):
+        starts[g + 1] = starts[g] + counts[ids[g]]
+        fill[ids[g]] = starts[g]
+    order = np.empty(starts[-1], np.int64)
+    for i in range(labels.shape[0]):
+        lab = labels[i]
+        if lab >= 0:
+            order[fill[lab]] = i
+            fill[lab] += 1
+    return order, ids, starts
+
+
 def group_slices(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sort points by label once: returns (order, unique non-negative labels, start offsets incl. end)."""
-    order = np.argsort(labels, kind="stable")
-    sl = labels[order]
+    """Sort points by label once: returns (order, unique non-negative labels, start offsets incl. end).
+
+    ``order`` lists the points of each label in input order (a stable sort); labels < 0 are left out.
+    """
+    lab = np.ascontiguousarray(labels, dtype=np.int64)
+    top = int(lab.max(initial=-1))
+    if top < 4 * lab.size + 1024:  # compact ids (detector labels): a counting sort
+        return _group_compact(lab, top + 1)
+    order = np.argsort(lab, kind="stable")
+    sl = lab[order]
     first = np.searchsorted(sl, 0, "left")
     order = order[first:]
     sl = sl[first:]
     ids, starts = np.unique(sl, return_index=True)
     return order, ids.astype(np.int64), np.append(starts, sl.size).astype(np.int64)
+
+
+@njit(cache=True)
+def _grouped_moments(p, r, order, starts):
+    """Per group: local points (relative to the grouped points' minimum), origin, mean, scatter matrix,
+    bounding box and mean reflectance, summed in point order (as ``numpy.bincount`` does)."""
+    m = order.shape[0]
+    c = starts.shape[0] - 1
+    origin = np.full(3, np.inf)
+    for t in range(m):
+        for a in range(3):
+            origin[a] = min(origin[a], p[order[t], a])
+    local = np.empty((m, 3))
+    for t in range(m):
+        for a in range(3):
+            local[t, a] = p[order[t], a] - origin[a]
+    mean = np.zeros((c, 3))
+    mom = np.zeros((c, 3, 3))
+    lo = np.empty((c, 3))
+    hi = np.empty((c, 3))
+    mean_r = np.zeros(c)
+    for g in range(c):
+        a0 = starts[g]
+        a1 = starts[g + 1]
+        cnt = a1 - a0
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        sr = 0.0
+        for a in range(3):
+            lo[g, a] = local[a0, a]
+            hi[g, a] = local[a0, a]
+        for t in range(a0, a1):
+            s0 += local[t, 0]
+            s1 += local[t, 1]
+            s2 += local[t, 2]
+            sr += r[order[t]]
+            for a in range(3):
+                lo[g, a] = min(lo[g, a], local[t, a])
+                hi[g, a] = max(hi[g, a], local[t, a])
+        mean[g, 0] = s0 / cnt
+        mean[g, 1] = s1 / cnt
+        mean[g, 2] = s2 / cnt
+        mean_r[g] = sr / cnt
+        for i in range(3):
+            for j in range(i, 3):
+                acc = 0.0
+                for t in range(a0, a1):
+                    acc += (local[t, i] - mean[g, i]) * (local[t, j] - mean[g, j])
+                mom[g, i, j] = acc
+                mom[g, j, i] = acc
+    return local, origin, mean, mom, lo, hi, mean_r
 
 
 def alpha_shape_volume(points: np.ndarray, shrink: float = 0.5) -> float:
@@ -139,32 +221,16 @@ def cluster_features(
     ClusterFeatures
         Rows in increasing cluster id.
     """
-    p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    r = np.asarray(reflectance_pct, dtype=np.float64)
-    lab = np.asarray(labels, dtype=np.int64)
-    order, ids, starts = group_slices(lab)
+    p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
+    r = np.ascontiguousarray(reflectance_pct, dtype=np.float64)
+    order, ids, starts = group_slices(np.asarray(labels, dtype=np.int64))
     c = ids.size
     if c == 0:
         e = np.zeros(0)
         return ClusterFeatures(ids, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), e, e.copy(), e.copy())
     counts = np.diff(starts)
-    seg = np.repeat(np.arange(c), counts)
-    ps = p[order]
-    origin = ps.min(axis=0)
-    local = ps - origin
-    sums = np.stack([np.bincount(seg, weights=local[:, k], minlength=c) for k in range(3)], axis=1)
-    mean_local = sums / counts[:, None]
-    centred = local - mean_local[seg]
-    mom = np.empty((c, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            v = np.bincount(seg, weights=centred[:, i] * centred[:, j], minlength=c)
-            mom[:, i, j] = v
-            mom[:, j, i] = v
+    local, origin, mean_local, mom, lo, hi, mean_r = _grouped_moments(p, r, order, starts)
     psi = _psi_batch(mom, counts, psi_basis)
-    mean_r = np.bincount(seg, weights=r[order], minlength=c) / counts
-    lo = np.stack([np.minimum.reduceat(local[:, k], starts[:-1]) for k in range(3)], axis=1)
-    hi = np.stack([np.maximum.reduceat(local[:, k], starts[:-1]) for k in range(3)], axis=1)
     if volume_method == "alpha_shape":
         volume = np.array([alpha_shape_volume(local[starts[i]:starts[i + 1]], alpha_shrink) for i in range(c)])
     else:

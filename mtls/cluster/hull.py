@@ -104,7 +104,12 @@ def _hull_volume(p):
 
     max_f = 8 * n + 16
     face = np.empty((max_f, 3), np.int64)
-    plane = np.empty((max_f, 4))
+    # planes as separate arrays (a dead face gets offset +inf, so it never sees a point): the test of
+    # a point against every face is then one loop the compiler vectorises
+    pnx = np.zeros(max_f)
+    pny = np.zeros(max_f)
+    pnz = np.zeros(max_f)
+    poff = np.full(max_f, np.inf)
     alive = np.zeros(max_f, np.bool_)
     n_f = 0
     quads = ((i0, i1, i2), (i0, i1, i3), (i0, i2, i3), (i1, i2, i3))
@@ -115,10 +120,11 @@ def _hull_volume(p):
             b, c = c, b
             fx, fy, fz, fo = -fx, -fy, -fz, -fo
         face[n_f, 0], face[n_f, 1], face[n_f, 2] = a, b, c
-        plane[n_f, 0], plane[n_f, 1], plane[n_f, 2], plane[n_f, 3] = fx, fy, fz, fo
+        pnx[n_f], pny[n_f], pnz[n_f], poff[n_f] = fx, fy, fz, fo
         alive[n_f] = True
         n_f += 1
 
+    n_alive = 4
     # farthest points first: most of the others then fall inside early
     dist = np.empty(n)
     for i in range(n):
@@ -132,13 +138,17 @@ def _hull_volume(p):
         q = order[oi]
         if q == i0 or q == i1 or q == i2 or q == i3:
             continue
+        qx, qy, qz = p[q, 0], p[q, 1], p[q, 2]
+        n_see = 0
+        for f in range(n_f):
+            n_see += pnx[f] * qx + pny[f] * qy + pnz[f] * qz - poff[f] > tol
+        if n_see == 0:
+            continue  # inside (or on) the hull so far
         n_vis = 0
         for f in range(n_f):
-            if alive[f] and plane[f, 0] * p[q, 0] + plane[f, 1] * p[q, 1] + plane[f, 2] * p[q, 2] - plane[f, 3] > tol:
+            if pnx[f] * qx + pny[f] * qy + pnz[f] * qz - poff[f] > tol:
                 vis[n_vis] = f
                 n_vis += 1
-        if n_vis == 0:
-            continue
         # horizon: directed edges of visible faces whose reverse is not on a visible face
         n_e = 0
         for v in range(n_vis):
@@ -184,16 +194,19 @@ def _hull_volume(p):
             return 0.0, False
         for v in range(n_vis):
             alive[vis[v]] = False
-        if n_f + n_h > max_f:  # compact the face arrays
+            poff[vis[v]] = np.inf
+        n_alive += n_h - n_vis
+        if n_f + n_h > max_f or n_f > 2 * n_alive + 64:  # compact the face arrays (dead faces cost every scan)
             m = 0
             for f in range(n_f):
                 if alive[f]:
                     face[m] = face[f]
-                    plane[m] = plane[f]
+                    pnx[m], pny[m], pnz[m], poff[m] = pnx[f], pny[f], pnz[f], poff[f]
                     alive[m] = True
                     m += 1
             for f in range(m, n_f):
                 alive[f] = False
+                poff[f] = np.inf
             n_f = m
             if n_f + n_h > max_f:
                 return 0.0, False
@@ -202,9 +215,9 @@ def _hull_volume(p):
             fx, fy, fz, fo, good = _plane(p, a, b, q)
             face[n_f, 0], face[n_f, 1], face[n_f, 2] = a, b, q
             if good:
-                plane[n_f, 0], plane[n_f, 1], plane[n_f, 2], plane[n_f, 3] = fx, fy, fz, fo
+                pnx[n_f], pny[n_f], pnz[n_f], poff[n_f] = fx, fy, fz, fo
             else:  # a sliver: it sees nothing; the tetrahedra sum still closes the surface
-                plane[n_f, 0], plane[n_f, 1], plane[n_f, 2], plane[n_f, 3] = 0.0, 0.0, 0.0, np.inf
+                pnx[n_f], pny[n_f], pnz[n_f], poff[n_f] = 0.0, 0.0, 0.0, np.inf
             alive[n_f] = True
             n_f += 1
     vol = 0.0

@@ -5,12 +5,31 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.georef.time import GPS_EPOCH_UNIX_S
 
 __all__ = ["describe", "guess_reflectance_scale", "GPS_EPOCH_UNIX_S"]
 
+
+
+@njit(cache=True)
+def _value_stats(v):
+    """(non-finite count, min, max, count above 100) of the finite values, in one pass."""
+    bad = 0
+    lo = np.inf
+    hi = -np.inf
+    above = 0
+    for i in range(v.shape[0]):
+        x = np.float64(v[i])
+        if not np.isfinite(x):
+            bad += 1
+            continue
+        lo = min(lo, x)
+        hi = max(hi, x)
+        above += x > 100.0
+    return bad, lo, hi, above
 
 
 def guess_reflectance_scale(values: np.ndarray) -> str:
@@ -23,17 +42,19 @@ def guess_reflectance_scale(values: np.ndarray) -> str:
         ``"fraction"`` (0-1), ``"byte"`` (0-255 with many values above 100),
         ``"uint16"`` (above 255), ``"empty"`` or ``"invalid"`` (NaN or negative values).
     """
-    v = np.asarray(values, dtype=np.float64)
+    v = np.ascontiguousarray(values).reshape(-1)
     if v.size == 0:
         return "empty"
-    if not np.isfinite(v).all() or v.min() < 0:
+    if v.dtype.kind not in "fiub":
+        v = v.astype(np.float64)
+    bad, lo, hi, above = _value_stats(v)
+    if bad or lo < 0:
         return "invalid"
-    hi = float(v.max())
     if hi <= 1.0:
         return "fraction"
     if hi > 255.0:
         return "uint16"
-    if hi <= 100.0 or np.mean(v > 100.0) < 0.01:
+    if hi <= 100.0 or above / v.size < 0.01:
         return "percent"
     return "byte"
 

@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block, lower_bound, sorted_grid
+from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block, seek, sorted_grid
 
 __all__ = ["dbscan"]
 
@@ -55,7 +55,7 @@ def _find(parent: np.ndarray, i: int) -> int:
 
 
 @njit(cache=True, parallel=True)
-def _core_flags(p, keys, starts, cells, dims, eps2, min_points, n_chunks):
+def _core_flags(p, keys, columns, starts, cells, dims, eps2, min_points, n_chunks):
     """Core flag of every sorted point: at least ``min_points`` points (itself included) within ε."""
     core = np.zeros(p.shape[0], dtype=np.bool_)
     n_cells = starts.shape[0] - 1
@@ -69,13 +69,13 @@ def _core_flags(p, keys, starts, cells, dims, eps2, min_points, n_chunks):
             cx = cells[c, 0]
             cy = cells[c, 1]
             cz = cells[c, 2]
-            m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
+            m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
             if m > cap:
                 cap = 2 * m
                 bx = np.empty(cap)
                 by = np.empty(cap)
                 bz = np.empty(cap)
-                m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
+                m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
             for i in range(starts[c], starts[c + 1]):
                 x0 = p[i, 0]
                 x1 = p[i, 1]
@@ -195,7 +195,7 @@ def _core_components(q: np.ndarray, eps: float) -> np.ndarray:
 
 
 @njit(cache=True, parallel=True)
-def _borders(p, keys, starts, cells, dims, eps2, core, order, n_chunks):
+def _borders(p, keys, columns, starts, cells, dims, eps2, core, order, n_chunks):
     """For each non-core point, the sorted index of its nearest core point within ε (-1 if none);
     ties go to the lower input index."""
     nearest = np.full(p.shape[0], -1, dtype=np.int64)
@@ -217,7 +217,7 @@ def _borders(p, keys, starts, cells, dims, eps2, core, order, n_chunks):
                     for y in range(max(cy - 1, 0), min(cy + 1, ny - 1) + 1):
                         base = (x * ny + y) * nz
                         top = base + min(cz + 1, nz - 1)
-                        j = lower_bound(keys, base + max(cz - 1, 0))
+                        j = seek(keys, columns, dims, x, y, max(cz - 1, 0))
                         while j < keys.shape[0] and keys[j] <= top:
                             if core[j]:
                                 d0 = p[j, 0] - p[i, 0]
@@ -269,14 +269,14 @@ def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int) -> tuple[np.nda
         raise ValueError("point extent too large for the grid at this eps; tile the cloud first")
     g = sorted_grid(p, float(eps_m))
     eps2 = float(eps_m) ** 2
-    core_s = _core_flags(g.points, g.keys, g.starts, g.cells, g.dims, eps2, int(min_points), _N_CHUNKS)
+    core_s = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, int(min_points), _N_CHUNKS)
     core_idx = np.flatnonzero(core_s)
     labels_s = np.full(n, -1, np.int64)
     if core_idx.size:
         # component roots -> labels numbered by the lowest input index of each cluster's core points
         roots = core_idx[_core_components(g.points[core_idx], float(eps_m))]
         labels_s[core_idx] = _number_components(roots, g.order[core_idx], n)
-        nearest = _borders(g.points, g.keys, g.starts, g.cells, g.dims, eps2, core_s, g.order, _N_CHUNKS)
+        nearest = _borders(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, core_s, g.order, _N_CHUNKS)
         border = nearest >= 0
         labels_s[border] = labels_s[nearest[border]]
     labels = np.empty(n, np.int64)

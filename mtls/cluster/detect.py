@@ -7,9 +7,9 @@ Stages (Fig. 3 of the paper):
 3. false-positive removal on the split clusters' features.
 
 :func:`detect` keeps every stage: the per-point labels after segmentation, after
-splitting and after filtering (over the whole input cloud, -1 for points that no
-cluster holds), the features of each stage's clusters, K per segmentation
-cluster and the time of each step.
+splitting and after filtering (for the inliers, and over the whole input cloud on
+first access, -1 for points that no cluster holds), the features of each stage's
+clusters, K per segmentation cluster and the time of each step.
 """
 
 from __future__ import annotations
@@ -18,8 +18,10 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
+from numba import njit
 
 from mtls.cloud import PointCloud
 from mtls.cluster.dbscan import dbscan
@@ -39,17 +41,23 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class DetectionResult:
-    """Everything a detection run produced; ``labels`` and ``detections`` are the final answer."""
+    """Everything a detection run produced; ``labels`` and ``detections`` are the final answer.
+
+    The per-point labels over the whole input (``labels``, ``labels_segmentation``,
+    ``labels_split``, ``inlier_mask``) are built from the inliers' labels the first time they
+    are read, then kept: a run that only needs the detections never writes arrays the size
+    of the input cloud.
+    """
 
     params: DetectionParams
     split: SplitMethod
     fp_filter: bool
     n_input: int
     threshold_mask: np.ndarray  #: bool (N,): R >= R_th
-    inlier_mask: np.ndarray  #: bool (N,): kept by the threshold and the outlier removal
-    labels_segmentation: np.ndarray  #: int64 (N,): DBSCAN clusters
-    labels_split: np.ndarray  #: int64 (N,): after K-means splitting
-    labels: np.ndarray  #: int64 (N,): final detection id per point (-1 none)
+    inlier_index: np.ndarray  #: int64 (M,): input index of each point kept by the threshold and the outlier removal
+    inlier_labels_segmentation: np.ndarray  #: int64 (M,): DBSCAN cluster of each inlier (-1 noise)
+    inlier_labels_split: np.ndarray  #: int64 (M,): after K-means splitting
+    inlier_labels: np.ndarray  #: int64 (M,): final detection id of each inlier (-1 none)
     features_segmentation: ClusterFeatures
     k_predicted: np.ndarray  #: int64 (C_seg,): K per segmentation cluster
     features_split: ClusterFeatures
@@ -59,6 +67,33 @@ class DetectionResult:
     @property
     def n_detections(self) -> int:
         return len(self.detections)
+
+    def _over_input(self, inlier_values: np.ndarray) -> np.ndarray:
+        out = np.full(self.n_input, -1, np.int64)
+        out[self.inlier_index] = inlier_values
+        return out
+
+    @cached_property
+    def inlier_mask(self) -> np.ndarray:
+        """bool (N,): kept by the threshold and the outlier removal."""
+        out = np.zeros(self.n_input, bool)
+        out[self.inlier_index] = True
+        return out
+
+    @cached_property
+    def labels_segmentation(self) -> np.ndarray:
+        """int64 (N,): DBSCAN cluster per input point (-1 none)."""
+        return self._over_input(self.inlier_labels_segmentation)
+
+    @cached_property
+    def labels_split(self) -> np.ndarray:
+        """int64 (N,): cluster per input point after K-means splitting (-1 none)."""
+        return self._over_input(self.inlier_labels_split)
+
+    @cached_property
+    def labels(self) -> np.ndarray:
+        """int64 (N,): final detection id per input point (-1 none)."""
+        return self._over_input(self.inlier_labels)
 
 
 def check_reflectance(cloud: PointCloud) -> np.ndarray:
@@ -70,6 +105,11 @@ def check_reflectance(cloud: PointCloud) -> np.ndarray:
         When the column is missing (saying how to map intensity), holds NaN or
         negative values, or looks like 0-1 fractions or 0-255 counts instead of %.
     """
+    return np.asarray(_checked_reflectance(cloud), dtype=np.float64)
+
+
+def _checked_reflectance(cloud: PointCloud) -> np.ndarray:
+    """The reflectance column as stored (no float64 copy of a float32 column), checked as in check_reflectance."""
     if "reflectance" not in cloud:
         hint = ""
         if "intensity" in cloud:
@@ -78,7 +118,7 @@ def check_reflectance(cloud: PointCloud) -> np.ndarray:
                     "cloud.with_columns(reflectance=cloud['intensity'] * 100 / 255) or `--reflectance-from intensity "
                     "--reflectance-scale 0.392` (VLP-16 reflectivity 0-100 is already %: scale 1)")
         raise DataFormatError(f"the detector needs a 'reflectance' column in %; the cloud has {cloud.column_names}{hint}")
-    r = np.asarray(cloud["reflectance"], dtype=np.float64)
+    r = np.asarray(cloud["reflectance"])
     scale = guess_reflectance_scale(r)
     if scale == "invalid":
         n_nan = int((~np.isfinite(r)).sum())
@@ -103,6 +143,31 @@ def _update_features(f_seg: ClusterFeatures, k: np.ndarray, xyz: np.ndarray, r: 
     merged = [np.concatenate([getattr(keep, name), getattr(f_new, name)]) for name in ClusterFeatures.__dataclass_fields__]
     f = ClusterFeatures(*merged)
     return f.select(np.argsort(f.ids, kind="stable"))
+
+
+@njit(cache=True)
+def _threshold(xyz, r, r_min):
+    """R >= R_th mask, and the kept points' indices, coordinates and reflectance (float64 %) as contiguous
+    copies, in one pass over the column as stored (float32 compared as float64, as NumPy does)."""
+    n = r.shape[0]
+    keep = np.empty(n, np.bool_)
+    m = 0
+    for i in range(n):
+        keep[i] = np.float64(r[i]) >= r_min
+        m += keep[i]
+    idx = np.empty(m, np.int64)
+    sub = np.empty((m, 3))
+    sub_r = np.empty(m)
+    t = 0
+    for i in range(n):
+        if keep[i]:
+            idx[t] = i
+            sub[t, 0] = xyz[i, 0]
+            sub[t, 1] = xyz[i, 1]
+            sub[t, 2] = xyz[i, 2]
+            sub_r[t] = r[i]
+            t += 1
+    return keep, idx, sub, sub_r
 
 
 def _empty_features() -> ClusterFeatures:
@@ -155,31 +220,24 @@ def detect(
             progress(name)
         return time.perf_counter()
 
-    r = check_reflectance(cloud) if n else np.zeros(0)
+    r = _checked_reflectance(cloud) if n else np.zeros(0)
     t = step("threshold")
-    keep = r >= params.reflectance_min_pct
-    idx = np.flatnonzero(keep)
+    keep, idx_t, xyz_t, r_t = _threshold(cloud.xyz, r, float(params.reflectance_min_pct))
     timings["threshold"] = time.perf_counter() - t
 
     t = step("outliers")
-    xyz = cloud.xyz
-    inl = sparse_outlier_mask(xyz[idx], k=params.sor_k, alpha=params.sor_alpha) if idx.size else np.zeros(0, bool)
-    idx = idx[inl]
-    inlier_mask = np.zeros(n, bool)
-    inlier_mask[idx] = True
+    inl = sparse_outlier_mask(xyz_t, k=params.sor_k, alpha=params.sor_alpha) if idx_t.size else np.zeros(0, bool)
+    idx, sub_xyz, sub_r = idx_t[inl], xyz_t[inl], r_t[inl]
     timings["outliers"] = time.perf_counter() - t
 
     t = step("dbscan")
-    seg = np.full(n, -1, np.int64)
-    if idx.size:
-        lab, _ = dbscan(xyz[idx], eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points)
-        seg[idx] = lab
+    lab_seg = (dbscan(sub_xyz, eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points)[0] if idx.size
+               else np.zeros(0, np.int64))
     timings["dbscan"] = time.perf_counter() - t
 
     t = step("features")
     fopts = dict(volume_method=params.volume_method, alpha_shrink=params.alpha_shrink, psi_basis=params.psi_basis)
-    sub_xyz, sub_r = xyz[idx], r[idx]
-    f_seg = cluster_features(sub_xyz, sub_r, seg[idx], **fopts) if idx.size else _empty_features()
+    f_seg = cluster_features(sub_xyz, sub_r, lab_seg, **fopts) if idx.size else _empty_features()
     timings["features"] = time.perf_counter() - t
 
     t = step("split")
@@ -188,33 +246,28 @@ def detect(
     elif method is SplitMethod.M2:
         k = predict_k_tree(f_seg, params)
     elif method is SplitMethod.M1:
-        k = predict_k_projections(sub_xyz, sub_r, seg[idx], f_seg, params)
+        k = predict_k_projections(sub_xyz, sub_r, lab_seg, f_seg, params)
     else:
-        k = predict_k_combined(sub_xyz, sub_r, seg[idx], f_seg, params)
-    split_labels = seg.copy()
+        k = predict_k_combined(sub_xyz, sub_r, lab_seg, f_seg, params)
     if (k > 1).any():
-        split_labels[idx] = split_clusters(sub_xyz, seg[idx], f_seg.ids, k, seed=params.kmeans_seed,
-                                           n_init=params.kmeans_n_init)
-        f_split = _update_features(f_seg, k, sub_xyz, sub_r, split_labels[idx], fopts)
+        lab_split = split_clusters(sub_xyz, lab_seg, f_seg.ids, k, seed=params.kmeans_seed, n_init=params.kmeans_n_init)
+        f_split = _update_features(f_seg, k, sub_xyz, sub_r, lab_split, fopts)
     else:
-        f_split = f_seg
+        lab_split, f_split = lab_seg, f_seg
     timings["split"] = time.perf_counter() - t
 
     t = step("fp_filter")
-    final = split_labels.copy()
     if fp_filter and len(f_split):
         drop = false_positive_mask(f_split, params)
-        dropped_ids = f_split.ids[drop]
-        sub = final[idx]  # only the inliers carry labels
-        final[idx[np.isin(sub, dropped_ids)]] = -1
+        lab_final = np.where(np.isin(lab_split, f_split.ids[drop]), -1, lab_split)
         dets = f_split.select(~drop)
     else:
-        dets = f_split
+        lab_final, dets = lab_split, f_split
     timings["fp_filter"] = time.perf_counter() - t
     log.info("%d points: %d above R_th, %d inliers, %d clusters, %d after split, %d detections",
-             n, int(keep.sum()), idx.size, len(f_seg), len(f_split), len(dets))
+             n, idx_t.size, idx.size, len(f_seg), len(f_split), len(dets))
     return DetectionResult(
-        params=params, split=method, fp_filter=fp_filter, n_input=n, threshold_mask=keep, inlier_mask=inlier_mask,
-        labels_segmentation=seg, labels_split=split_labels, labels=final, features_segmentation=f_seg,
-        k_predicted=k, features_split=f_split, detections=dets, timings_s=timings,
+        params=params, split=method, fp_filter=fp_filter, n_input=n, threshold_mask=keep, inlier_index=idx,
+        inlier_labels_segmentation=lab_seg, inlier_labels_split=lab_split, inlier_labels=lab_final,
+        features_segmentation=f_seg, k_predicted=k, features_split=f_split, detections=dets, timings_s=timings,
     )

@@ -107,7 +107,36 @@ def gather_sorted(p, lo, keys, order, dims):
 
 
 @njit(cache=True)
-def gather_block(p, keys, dims, cx, cy, cz, r, bx, by, bz):
+def column_table(keys, dims):
+    """First sorted point of every (x, y) column (``x * ny + y``), then N: the start of a column in one lookup."""
+    n_col = dims[0] * dims[1]
+    nz = dims[2]
+    table = np.empty(n_col + 1, np.int64)
+    j = 0
+    for col in range(n_col + 1):
+        while j < keys.shape[0] and keys[j] < col * nz:
+            j += 1
+        table[col] = j
+    return table
+
+
+@njit(cache=True, inline="always")
+def seek(keys, columns, dims, x, y, z):
+    """First sorted point whose key is >= that of cell (x, y, z): a table lookup and a short scan along the
+    column, or a binary search when the grid has no column table."""
+    key = (x * dims[1] + y) * dims[2] + z
+    if columns.shape[0] == 0:
+        return lower_bound(keys, key)
+    col = x * dims[1] + y
+    j = columns[col]
+    end = columns[col + 1]
+    while j < end and keys[j] < key:
+        j += 1
+    return j
+
+
+@njit(cache=True)
+def gather_block(p, keys, columns, dims, cx, cy, cz, r, bx, by, bz):
     """Copy the points of the cells within ``r`` of cell (cx, cy, cz) into bx, by, bz (as many as fit).
 
     Returns how many points the block holds (all counted, also those that did not fit).
@@ -120,7 +149,7 @@ def gather_block(p, keys, dims, cx, cy, cz, r, bx, by, bz):
         for y in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
             base = (x * ny + y) * nz
             top = base + min(cz + r, nz - 1)
-            j = lower_bound(keys, base + max(cz - r, 0))
+            j = seek(keys, columns, dims, x, y, max(cz - r, 0))
             while j < keys.shape[0] and keys[j] <= top:
                 if m < cap:
                     bx[m] = p[j, 0]
@@ -150,11 +179,14 @@ class SortedGrid:
         int64 (C, 3): (x, y, z) index of each occupied cell.
     dims : numpy.ndarray
         int64 (3,): cells per axis.
+    columns : numpy.ndarray
+        int64 (nx * ny + 1,): first sorted point of each (x, y) column (see :func:`seek`); empty
+        when that table would be much larger than the cloud (then columns are binary-searched).
     """
 
-    __slots__ = ("side_m", "order", "points", "keys", "starts", "cells", "dims")
+    __slots__ = ("side_m", "order", "points", "keys", "starts", "cells", "dims", "columns")
 
-    def __init__(self, side_m, order, points, keys, starts, cells, dims):
+    def __init__(self, side_m, order, points, keys, starts, cells, dims, columns):
         self.side_m = side_m
         self.order = order
         self.points = points
@@ -162,6 +194,7 @@ class SortedGrid:
         self.starts = starts
         self.cells = cells
         self.dims = dims
+        self.columns = columns
 
     @property
     def n_cells(self) -> int:
@@ -194,4 +227,6 @@ def sorted_grid(xyz: np.ndarray, side_m: float, *, keys=None) -> SortedGrid:
     k, lo, dims = keys if keys is not None else cell_keys(p, side_m)
     order = stable_key_order(k, int(np.prod(dims.astype(object))))
     sp, sk, starts, cells = gather_sorted(p, lo, k, order, dims)
-    return SortedGrid(float(side_m), order, sp, sk, starts, cells, dims)
+    n_col = int(dims[0]) * int(dims[1])
+    columns = column_table(sk, dims) if n_col <= 8 * p.shape[0] + 2**20 else np.zeros(0, np.int64)
+    return SortedGrid(float(side_m), order, sp, sk, starts, cells, dims, columns)

@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block, lower_bound, sorted_grid
+from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block, seek, sorted_grid
 
 __all__ = ["mean_knn_distance"]
 
@@ -75,46 +75,64 @@ def _select(a, n, kk):
     return a[t]
 
 
+@njit(cache=True, inline="always")
+def _narrow(d, m, kk, lo, c_lo, hi, c_hi, stop):
+    """Shrink [lo, hi] around the ``kk``-th smallest of ``d[:m]`` (counts: ``#{d <= t}``) until the count at
+    ``hi`` is ``kk`` or at most ``stop``, or the interval cannot shrink; returns (lo, c_lo, hi, c_hi)."""
+    steps = 0
+    while c_lo < kk < c_hi and c_hi > stop and steps < 60:
+        # interpolate: on a surface the count grows about linearly with the squared distance
+        t = lo + (hi - lo) * (kk - c_lo + 0.5) / (c_hi - c_lo)
+        if not lo < t < hi:
+            t = 0.5 * (lo + hi)
+            if not lo < t < hi:
+                break
+        c = _count_le(d, m, t)
+        if c < kk:
+            lo, c_lo = t, c
+        else:
+            hi, c_hi = t, c
+        steps += 1
+    return lo, c_lo, hi, c_hi
+
+
 @njit(cache=True)
 def _smallest(d, m, kk, bound, work):
     """The ``kk``-th smallest of ``d[:m]`` and the sum of the square roots of the ``kk`` smallest.
 
     ``bound`` is an upper bound of the answer known beforehand; when fewer than ``kk``
     values are <= bound, returns (-1, 0). ``work`` is scratch space of at least ``m``.
+    The values <= the bound are copied to ``work`` once few enough remain, and the search
+    goes on there; the sum runs over the chosen values in their order in ``d``.
     """
     hi = bound
     c_hi = _count_le(d, m, hi)
     if c_hi < kk:
         return -1.0, 0.0
-    if c_hi > kk:
+    if c_hi == kk:
+        src = d
+        n = m
+    else:
         lo = 0.0
         c_lo = _count_le(d, m, lo)
-        steps = 0
-        while c_lo < kk < c_hi and steps < 40:
-            # interpolate: on a surface the count grows about linearly with the squared distance
-            t = lo + (hi - lo) * (kk - c_lo + 0.5) / (c_hi - c_lo)
-            if not lo < t < hi:
-                t = 0.5 * (lo + hi)
-                if not lo < t < hi:
-                    break
-            c = _count_le(d, m, t)
-            if c < kk:
-                lo, c_lo = t, c
-            else:
-                hi, c_hi = t, c
-            steps += 1
+        lo, c_lo, hi, c_hi = _narrow(d, m, kk, lo, c_lo, hi, c_hi, 2 * kk + 16)
+        n = 0
+        for j in range(m):  # keep the values <= hi, in order (branch-free)
+            v = d[j]
+            work[n] = v
+            n += v <= hi
+        src = work
+        lo, c_lo, hi, c_hi = _narrow(work, n, kk, lo, c_lo, hi, c_hi, kk)
         if c_hi != kk:  # ties at the k-th distance: an exact selection
-            for j in range(m):
-                work[j] = d[j]
-            kth = _select(work, m, kk)
+            kth = _select(work, n, kk)
             acc = 0.0
             for j in range(kk):
                 acc += np.sqrt(work[j])
             return kth, acc
     acc = 0.0
     kth = 0.0
-    for j in range(m):
-        v = d[j]
+    for j in range(n):
+        v = src[j]
         if v <= hi:
             acc += np.sqrt(v)
             kth = max(kth, v)
@@ -130,7 +148,7 @@ def _clearance2(x0, x1, x2, cx, cy, cz, r, h):
 
 
 @njit(cache=True)
-def _query_ball(p, keys, dims, i, h, kk, bound, d, work):
+def _query_ball(p, keys, columns, dims, i, h, kk, bound, d, work):
     """One query over every cell that meets the ball of squared radius ``bound`` around point ``i``.
 
     ``bound`` must be an upper bound of the point's k-th squared distance: every point that
@@ -149,30 +167,35 @@ def _query_ball(p, keys, dims, i, h, kk, bound, d, work):
     x_hi = min(np.int64((x0 + rad) / h), dims[0] - 1)
     y_hi = min(np.int64((x1 + rad) / h), ny - 1)
     z_hi = min(np.int64((x2 + rad) / h), nz - 1)
+    lim = bound * (1.0 + 1e-9)
     m = 0
     for x in range(x_lo, x_hi + 1):
         gx = max(max(x * h - x0, x0 - (x + 1) * h), 0.0)
         for y in range(y_lo, y_hi + 1):
             gy = max(max(y * h - x1, x1 - (y + 1) * h), 0.0)
-            if gx * gx + gy * gy > bound * (1.0 + 1e-9):
+            g2 = gx * gx + gy * gy
+            if g2 > lim:
                 continue  # this column of cells lies outside the ball
-            base = (x * ny + y) * nz
-            top = base + z_hi
-            j = lower_bound(keys, base + z_lo)
+            rz = np.sqrt(lim - g2) * (1.0 + 1e-12) + 1e-12 * h  # the ball's half-height over the column
+            zc_lo = max(np.int64((x2 - rz) / h), z_lo) if x2 > rz else z_lo
+            zc_hi = min(np.int64((x2 + rz) / h), z_hi)
+            top = (x * ny + y) * nz + zc_hi
+            j = seek(keys, columns, dims, x, y, zc_lo)
             while j < keys.shape[0] and keys[j] <= top:  # a column of cells is one run of sorted keys
                 if m == d.shape[0]:
                     return -1.0, 0.0
                 e0 = p[j, 0] - x0
                 e1 = p[j, 1] - x1
                 e2 = p[j, 2] - x2
-                d[m] = e0 * e0 + e1 * e1 + e2 * e2
-                m += 1
+                v = e0 * e0 + e1 * e1 + e2 * e2
+                d[m] = v
+                m += v <= lim  # only points inside the ball can be among the k nearest
                 j += 1
-    return _smallest(d, m, kk, bound * (1.0 + 1e-9), work)
+    return _smallest(d, m, kk, lim, work)
 
 
 @njit(cache=True)
-def _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, d, work, r_all):
+def _query_rings(p, keys, columns, dims, i, cx, cy, cz, h, kk, d, work, r_all):
     """Upper bound of point ``i``'s k-th squared distance from blocks of 5^3, 7^3, ... cells, for a point whose
     3^3 block holds fewer than k others (-1 when ``d`` is too small)."""
     ny = dims[1]
@@ -187,7 +210,7 @@ def _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, d, work, r_all):
             for y in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
                 base = (x * ny + y) * nz
                 top = base + min(cz + r, nz - 1)
-                j = lower_bound(keys, base + max(cz - r, 0))
+                j = seek(keys, columns, dims, x, y, max(cz - r, 0))
                 while j < keys.shape[0] and keys[j] <= top:
                     if m == d.shape[0]:
                         return -1.0
@@ -204,7 +227,7 @@ def _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, d, work, r_all):
 
 
 @njit(cache=True, parallel=True)
-def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
+def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, n_chunks):
     """Mean distance to the ``kk - 1`` nearest other points, for points sorted by cell key."""
     out = np.empty(p.shape[0])
     n_cells = starts.shape[0] - 1
@@ -227,7 +250,7 @@ def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
             cx = cells[c, 0]
             cy = cells[c, 1]
             cz = cells[c, 2]
-            m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
+            m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
             if m > cap:
                 cap = 2 * m
                 bx = np.empty(cap)
@@ -235,7 +258,7 @@ def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
                 bz = np.empty(cap)
                 d = np.empty(cap)
                 work = np.empty(cap)
-                m = gather_block(p, keys, dims, cx, cy, cz, 1, bx, by, bz)
+                m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
             for i in range(starts[c], starts[c + 1]):
                 x0 = p[i, 0]
                 x1 = p[i, 1]
@@ -257,14 +280,14 @@ def _mean_knn_sorted(p, keys, starts, cells, dims, h, kk, n_chunks):
                             kth, acc = _smallest(d, m, kk, np.inf, work)
                         else:
                             while True:
-                                kth = _query_rings(p, keys, dims, i, cx, cy, cz, h, kk, big, big_work, r_all)
+                                kth = _query_rings(p, keys, columns, dims, i, cx, cy, cz, h, kk, big, big_work, r_all)
                                 if kth >= 0:
                                     break
                                 big = np.empty(4 * big.shape[0])
                                 big_work = np.empty(big.shape[0])
                     bound = min(bound, kth)
                     while True:
-                        kth, acc = _query_ball(p, keys, dims, i, h, kk, bound, big, big_work)
+                        kth, acc = _query_ball(p, keys, columns, dims, i, h, kk, bound, big, big_work)
                         if kth >= 0:
                             break
                         big = np.empty(4 * big.shape[0])
@@ -303,7 +326,7 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
             break
         h = max(h * float(np.sqrt(target / per_cell)), floor_h)  # counts scale with area on a surface
     g = sorted_grid(p, h, keys=keys)
-    mean_sorted = _mean_knn_sorted(g.points, g.keys, g.starts, g.cells, g.dims, h, kk, _N_CHUNKS)
+    mean_sorted = _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, _N_CHUNKS)
     out = np.empty(n)
     out[g.order] = mean_sorted
     return out

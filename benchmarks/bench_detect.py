@@ -10,8 +10,10 @@ Prints, for the three georeferenced twin trees (about 1.3 M points):
 - the three trees together against the sum of each tree alone (target <= 1.15x;
   the paper's MATLAB took 2.4x).
 
-Both sides are timed warm (imports and first calls done before the clock starts; best of
-5 runs for mtls, of 2 for the baseline).
+Both sides are timed warm (imports and first calls done before the clock starts), in turns
+(mtls, baseline, mtls, ...) so that a noisy machine slows both alike: best of 7 runs for mtls,
+of 3 for the baseline. The per-point label arrays over the whole input are built on first
+access (the baseline builds none); their cost is printed beside the main figure.
 
 Run: ``python benchmarks/bench_detect.py`` (simulates the twin into bench_out/ the first time).
 """
@@ -105,24 +107,40 @@ def timed(fn, repeat=3):
     return best
 
 
+def interleaved(fns: dict, rounds: dict) -> dict:
+    """Best time of each function, the runs taken in turns (A B A B ...) so that a noisy machine slows
+    both sides alike; ``rounds[name]`` runs of each."""
+    best = {name: np.inf for name in fns}
+    for r in range(max(rounds.values())):
+        for name, fn in fns.items():
+            if r < rounds[name]:
+                t0 = time.perf_counter()
+                fn()
+                best[name] = min(best[name], time.perf_counter() - t0)
+    return best
+
+
 def main() -> None:
     trees, singles = twin_trees()
     p = DetectionParams()
     n = trees.n_points
     detect(trees.select(np.arange(1000)), p)  # compile the kernels once
-    t_ours = timed(lambda: detect(trees, p), repeat=5)
     baseline(trees.select(np.arange(20000)), p)  # imports and first-call costs out of the timing
-    t_base = timed(lambda: baseline(trees, p), repeat=2)
+    t = interleaved({"mtls": lambda: detect(trees, p), "labels": lambda: detect(trees, p).labels,
+                     "baseline": lambda: baseline(trees, p)}, {"mtls": 7, "labels": 7, "baseline": 3})
+    t_ours, t_labels, t_base = t["mtls"], t["labels"], t["baseline"]
     tracemalloc.start()
     detect(trees, p)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    t_sum = sum(timed(lambda s=s: detect(s, p)) for s in singles)
+    t_sum = sum(timed(lambda s=s: detect(s, p), repeat=5) for s in singles)
     print(f"{n:,} input points (3 twin trees, both sides), {detect(trees, p).n_detections} detections")
     print(f"mtls end to end   {t_ours:.3f} s = {t_ours / n * 1e6:.3f} s per million points "
           f"(target <= 1.0, goal 0.5): {'OK' if t_ours / n * 1e6 <= 1.0 else 'OVER'}")
     print(f"baseline          {t_base:.3f} s  ->  mtls is {t_base / t_ours:.1f}x faster (target >= 10x): "
           f"{'OK' if t_base / t_ours >= 10 else 'BELOW'}")
+    print(f"  with the per-point labels over all {n:,} input points built too (the baseline builds none): "
+          f"{t_labels:.3f} s, {t_base / t_labels:.1f}x")
     print(f"peak memory       {peak / n:.0f} bytes per input point (target <= 1024): "
           f"{'OK' if peak / n <= 1024 else 'OVER'}")
     print(f"three together    {t_ours:.3f} s vs {t_sum:.3f} s one by one: ratio {t_ours / t_sum:.2f} "

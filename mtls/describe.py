@@ -5,31 +5,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.georef.time import GPS_EPOCH_UNIX_S
 
 __all__ = ["describe", "guess_reflectance_scale", "GPS_EPOCH_UNIX_S"]
 
-
-
-@njit(cache=True)
-def _value_stats(v):
-    """(non-finite count, min, max, count above 100) of the finite values, in one pass."""
-    bad = 0
-    lo = np.inf
-    hi = -np.inf
-    above = 0
-    for i in range(v.shape[0]):
-        x = np.float64(v[i])
-        if not np.isfinite(x):
-            bad += 1
-            continue
-        lo = min(lo, x)
-        hi = max(hi, x)
-        above += x > 100.0
-    return bad, lo, hi, above
 
 
 def guess_reflectance_scale(values: np.ndarray) -> str:
@@ -42,19 +23,18 @@ def guess_reflectance_scale(values: np.ndarray) -> str:
         ``"fraction"`` (0-1), ``"byte"`` (0-255 with many values above 100),
         ``"uint16"`` (above 255), ``"empty"`` or ``"invalid"`` (NaN or negative values).
     """
-    v = np.ascontiguousarray(values).reshape(-1)
+    v = np.asarray(values).reshape(-1)
     if v.size == 0:
         return "empty"
-    if v.dtype.kind not in "fiub":
-        v = v.astype(np.float64)
-    bad, lo, hi, above = _value_stats(v)
-    if bad or lo < 0:
+    lo, hi = v.min(), v.max()  # NaN and infinities reach the min or the max (NumPy propagates NaN)
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo < 0:
         return "invalid"
+    hi = float(hi)
     if hi <= 1.0:
         return "fraction"
     if hi > 255.0:
         return "uint16"
-    if hi <= 100.0 or above / v.size < 0.01:
+    if hi <= 100.0 or np.count_nonzero(v > 100.0) / v.size < 0.01:
         return "percent"
     return "byte"
 

@@ -35,6 +35,7 @@ from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs,
 __all__ = ["mean_knn_distance"]
 
 _N_CHUNKS = 64  #: fixed work split (not the thread count), so results never depend on the machine
+_CELL_FILL = 0.5  #: points per occupied cell per neighbour sought (best of 0.25-1 on twin clouds, k = 20)
 
 
 @njit(cache=True, inline="always")
@@ -317,7 +318,7 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
     floor_h = max(float(extent.max()) / (MAX_CELLS_PER_AXIS - 1), 1e-9)
     # first guess: points spread over the largest face of the bounding box; then scaled to about kk/3 per cell
     face = float(np.prod(np.sort(np.maximum(extent, floor_h))[1:]))
-    target = max(kk / 3.0, 2.0)  # measured best on twin clouds (k = 20: 0.04 m cells, 7.5 points each)
+    target = max(kk * _CELL_FILL, 2.0)
     h = max(float(np.sqrt(target * face / n)), floor_h)
     for attempt in range(3):
         keys = cell_keys(p, h)

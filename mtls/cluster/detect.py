@@ -15,6 +15,7 @@ clusters, K per segmentation cluster and the time of each step.
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -146,28 +147,45 @@ def _update_features(f_seg: ClusterFeatures, k: np.ndarray, xyz: np.ndarray, r: 
 
 
 @njit(cache=True)
-def _threshold(xyz, r, r_min):
-    """R >= R_th mask, and the kept points' indices, coordinates and reflectance (float64 %) as contiguous
-    copies, in one pass over the column as stored (float32 compared as float64, as NumPy does)."""
-    n = r.shape[0]
-    keep = np.empty(n, np.bool_)
+def _gather_kept(xyz, r, keep_words, n):
+    """Indices, coordinates and reflectance (float64) of the kept points, reading the mask 8 points at a time."""
     m = 0
-    for i in range(n):
-        keep[i] = np.float64(r[i]) >= r_min
-        m += keep[i]
+    for w in range(keep_words.shape[0]):
+        word = keep_words[w]
+        while word:  # one byte per point, 0 or 1
+            m += word & 1
+            word >>= 8
     idx = np.empty(m, np.int64)
     sub = np.empty((m, 3))
     sub_r = np.empty(m)
     t = 0
-    for i in range(n):
-        if keep[i]:
-            idx[t] = i
-            sub[t, 0] = xyz[i, 0]
-            sub[t, 1] = xyz[i, 1]
-            sub[t, 2] = xyz[i, 2]
-            sub_r[t] = r[i]
-            t += 1
-    return keep, idx, sub, sub_r
+    for w in range(keep_words.shape[0]):
+        word = keep_words[w]
+        i = 8 * w
+        while word:
+            if word & 1 and i < n:
+                idx[t] = i
+                sub[t, 0] = xyz[i, 0]
+                sub[t, 1] = xyz[i, 1]
+                sub[t, 2] = xyz[i, 2]
+                sub_r[t] = r[i]
+                t += 1
+            word >>= 8
+            i += 1
+    return idx, sub, sub_r
+
+
+def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float):
+    """R >= R_th mask, and the kept points' indices, coordinates and reflectance (float64 %) as contiguous
+    copies. The column is compared as stored (float32 against a float64 threshold, as NumPy always does)."""
+    n = r.shape[0]
+    padded = np.zeros(-(-n // 8) * 8, bool)
+    np.greater_equal(r, r_min, out=padded[:n])
+    if sys.byteorder != "little":  # the word scan reads point 8w + b from byte b
+        idx = np.flatnonzero(padded[:n])
+        return padded[:n], idx, np.ascontiguousarray(xyz[idx], dtype=np.float64), r[idx].astype(np.float64)
+    idx, sub, sub_r = _gather_kept(xyz, r, padded.view(np.uint64), n)
+    return padded[:n], idx, sub, sub_r
 
 
 def _empty_features() -> ClusterFeatures:

@@ -38,33 +38,34 @@ def lower_bound(a, v):
 @njit(cache=True)
 def bounds(p):
     """Minimum and maximum corner of points (N >= 1, 3); NumPy's axis reductions are slower on (N, 3)."""
-    lo = p[0].copy()
-    hi = p[0].copy()
+    lo0, lo1, lo2 = p[0, 0], p[0, 1], p[0, 2]
+    hi0, hi1, hi2 = lo0, lo1, lo2
     for i in range(p.shape[0]):
-        for a in range(3):
-            lo[a] = min(lo[a], p[i, a])
-            hi[a] = max(hi[a], p[i, a])
-    return lo, hi
+        lo0 = min(lo0, p[i, 0])
+        lo1 = min(lo1, p[i, 1])
+        lo2 = min(lo2, p[i, 2])
+        hi0 = max(hi0, p[i, 0])
+        hi1 = max(hi1, p[i, 1])
+        hi2 = max(hi2, p[i, 2])
+    return np.array([lo0, lo1, lo2]), np.array([hi0, hi1, hi2])
 
 
 @njit(cache=True)
 def cell_keys(p, h):
     """Cell key of every point, the cloud's minimum corner and the grid's dimensions (cells per axis)."""
-    n = p.shape[0]
-    lo = p[0].copy()
-    for i in range(n):
-        for a in range(3):
-            lo[a] = min(lo[a], p[i, a])
+    lo, hi = bounds(p)
     dims = np.ones(3, np.int64)
-    for i in range(n):
-        for a in range(3):
-            dims[a] = max(dims[a], np.int64((p[i, a] - lo[a]) / h) + 1)
-    keys = np.empty(n, np.int64)
-    for i in range(n):
-        cx = np.int64((p[i, 0] - lo[0]) / h)
-        cy = np.int64((p[i, 1] - lo[1]) / h)
-        cz = np.int64((p[i, 2] - lo[2]) / h)
-        keys[i] = (cx * dims[1] + cy) * dims[2] + cz
+    for a in range(3):
+        dims[a] = np.int64((hi[a] - lo[a]) / h) + 1  # the cell of the largest coordinate is the last
+    lo0, lo1, lo2 = lo[0], lo[1], lo[2]
+    ny = dims[1]
+    nz = dims[2]
+    keys = np.empty(p.shape[0], np.int64)
+    for i in range(p.shape[0]):
+        cx = np.int64((p[i, 0] - lo0) / h)
+        cy = np.int64((p[i, 1] - lo1) / h)
+        cz = np.int64((p[i, 2] - lo2) / h)
+        keys[i] = (cx * ny + cy) * nz + cz
     return keys, lo, dims
 
 

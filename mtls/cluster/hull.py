@@ -102,15 +102,15 @@ def _hull_volume(p):
     cy = (p[i0, 1] + p[i1, 1] + p[i2, 1] + p[i3, 1]) / 4.0
     cz = (p[i0, 2] + p[i1, 2] + p[i2, 2] + p[i3, 2]) / 4.0
 
-    max_f = 8 * n + 16
+    max_f = 2 * n + 64  # a hull of n points has at most 2n - 4 faces; dead ones are compacted away
     face = np.empty((max_f, 3), np.int64)
     # planes as separate arrays (a dead face gets offset +inf, so it never sees a point): the test of
     # a point against every face is then one loop the compiler vectorises
-    pnx = np.zeros(max_f)
-    pny = np.zeros(max_f)
-    pnz = np.zeros(max_f)
-    poff = np.full(max_f, np.inf)
-    alive = np.zeros(max_f, np.bool_)
+    pnx = np.empty(max_f)  # entries from n_f on are never read
+    pny = np.empty(max_f)
+    pnz = np.empty(max_f)
+    poff = np.empty(max_f)
+    alive = np.empty(max_f, np.bool_)
     n_f = 0
     quads = ((i0, i1, i2), (i0, i1, i3), (i0, i2, i3), (i1, i2, i3))
     for t in range(4):
@@ -131,8 +131,8 @@ def _hull_volume(p):
         dist[i] = -((p[i, 0] - cx) ** 2 + (p[i, 1] - cy) ** 2 + (p[i, 2] - cz) ** 2)
     order = np.argsort(dist)
     vis = np.empty(max_f, np.int64)
-    edges = np.empty((3 * max_f, 2), np.int64)
-    hor = np.empty((3 * max_f, 2), np.int64)
+    edges = np.empty((96, 2), np.int64)  # grown when a point sees more faces
+    hor = np.empty((96, 2), np.int64)
     stamp = np.full(n, -1, np.int64)
     for oi in range(n):
         q = order[oi]
@@ -150,6 +150,9 @@ def _hull_volume(p):
                 vis[n_vis] = f
                 n_vis += 1
         # horizon: directed edges of visible faces whose reverse is not on a visible face
+        if 3 * n_vis > edges.shape[0]:
+            edges = np.empty((6 * n_vis, 2), np.int64)
+            hor = np.empty((6 * n_vis, 2), np.int64)
         n_e = 0
         for v in range(n_vis):
             f = vis[v]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["kmeans"]
+__all__ = ["kmeans", "kmeans_runs"]
 
 
 @njit(cache=True, inline="always")
@@ -24,7 +24,9 @@ def _d2(p, i, c, j):
 
 
 @njit(cache=True)
-def _run(p, k, uniforms, max_iter):
+def kmeans_runs(p, k, uniforms, max_iter):
+    """Labels of the best of ``uniforms.shape[0]`` k-means++/Lloyd runs on centred points ``p`` (N > k);
+    run r draws its seeding from ``uniforms[r, :k]``."""
     n = p.shape[0]
     n_init = uniforms.shape[0]
     best_inertia = np.inf
@@ -93,4 +95,4 @@ def kmeans(points: np.ndarray, k: int, *, seed: int, n_init: int = 10, max_iter:
     if k <= 1 or p.shape[0] <= k:
         return np.arange(p.shape[0]) % max(k, 1) if p.shape[0] <= k else np.zeros(p.shape[0], np.int64)
     uniforms = np.random.default_rng(seed).random((n_init, k))
-    return _run(p - p.mean(axis=0), int(k), uniforms, int(max_iter))
+    return kmeans_runs(p - p.mean(axis=0), int(k), uniforms, int(max_iter))

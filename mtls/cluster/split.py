@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit, prange
 
 from mtls.cloud import ParsableEnum
 from mtls.cluster.features import ClusterFeatures, group_slices
+from mtls.cluster.kmeans import kmeans_runs
 from mtls.params import DetectionParams
 
 __all__ = ["SplitMethod", "predict_k_tree", "predict_k_projections", "predict_k_combined", "split_clusters",
@@ -129,34 +131,78 @@ def predict_k_combined(xyz, reflectance_pct, labels, f: ClusterFeatures, params:
     return predict_k_projections(xyz, reflectance_pct, labels, f, params, only=multi)
 
 
+@njit(cache=True, parallel=True)
+def _split_all(p, order, starts, groups, ks, cids, first_new_ids, uniforms, max_iter, out):
+    """K-means on each job (a group of points and its K), in parallel; writes the new labels into ``out``."""
+    for j in prange(groups.shape[0]):
+        a = starts[groups[j]]
+        b = starts[groups[j] + 1]
+        n = b - a
+        kk = ks[j]
+        q = np.empty((n, 3))
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for t in range(n):
+            i = order[a + t]
+            q[t, 0] = p[i, 0]
+            q[t, 1] = p[i, 1]
+            q[t, 2] = p[i, 2]
+            s0 += p[i, 0]
+            s1 += p[i, 1]
+            s2 += p[i, 2]
+        m0 = s0 / n  # a sequential sum, as NumPy's mean over axis 0 of an (n, 3) array
+        m1 = s1 / n
+        m2 = s2 / n
+        for t in range(n):
+            q[t, 0] -= m0
+            q[t, 1] -= m1
+            q[t, 2] -= m2
+        if n <= kk:
+            sub = np.arange(n)
+        else:
+            sub = kmeans_runs(q, kk, np.ascontiguousarray(uniforms[j, :, :kk]), max_iter)
+        # renumber sub-clusters by their first point so the result does not depend on K-means' own order
+        rank = np.full(kk, -1, np.int64)
+        next_rank = 0
+        for t in range(n):
+            if rank[sub[t]] < 0:
+                rank[sub[t]] = next_rank
+                next_rank += 1
+        for t in range(n):
+            r = rank[sub[t]]
+            out[order[a + t]] = cids[j] if r == 0 else first_new_ids[j] + r - 1
+
+
 def split_clusters(xyz: npt.ArrayLike, labels: npt.ArrayLike, ids: np.ndarray, k: np.ndarray, *, seed: int,
-                   n_init: int = 10) -> np.ndarray:
+                   n_init: int = 10, max_iter: int = 100) -> np.ndarray:
     """Split each cluster ``ids[i]`` into ``k[i]`` sub-clusters with seeded K-means.
 
-    Returns new per-point labels (a copy); clusters with K = 1 are unchanged.
+    Returns new per-point labels (a copy); clusters with K = 1 are unchanged. The clusters are
+    split in parallel; each draws its random numbers from ``numpy.random.default_rng(seed + id)``,
+    so the result does not depend on the order or the thread count.
     """
-    from mtls.cluster.kmeans import kmeans
-
-    p = np.asarray(xyz, dtype=np.float64)
+    p = np.ascontiguousarray(xyz, dtype=np.float64).reshape(-1, 3)
     out = np.array(labels, dtype=np.int64, copy=True)
     order, gids, starts = group_slices(out)
     pos = {int(c): i for i, c in enumerate(gids)}
     next_id = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
+    jobs = []
     for cid, kk in zip(ids, k):
         if kk <= 1 or int(cid) not in pos:
             continue
         i = pos[int(cid)]
-        idx = order[starts[i]:starts[i + 1]]
-        kk = int(min(kk, idx.size))
-        if kk <= 1:
-            continue
-        sub = kmeans(p[idx], kk, seed=seed + int(cid), n_init=n_init)
-        # renumber sub-clusters by their first point so the result does not depend on K-means' own order
-        _, first = np.unique(sub, return_index=True)
-        rank = np.empty(kk, np.int64)
-        rank[np.argsort(first)] = np.arange(kk)
-        sub = rank[sub]
-        new = np.where(sub == 0, int(cid), next_id + sub - 1)
-        out[idx] = new
-        next_id += kk - 1
+        kk = int(min(kk, starts[i + 1] - starts[i]))
+        if kk > 1:
+            jobs.append((i, kk, int(cid)))
+    if not jobs:
+        return out
+    groups = np.array([j[0] for j in jobs], np.int64)
+    ks = np.array([j[1] for j in jobs], np.int64)
+    cids = np.array([j[2] for j in jobs], np.int64)
+    first_new = next_id + np.concatenate([[0], np.cumsum(ks - 1)[:-1]]).astype(np.int64)  # in cluster order
+    uniforms = np.zeros((len(jobs), n_init, int(ks.max())))
+    for j, (_, kk, cid) in enumerate(jobs):
+        uniforms[j, :, :kk] = np.random.default_rng(seed + cid).random((n_init, kk))
+    _split_all(p, order, starts, groups, ks, cids, first_new, uniforms, int(max_iter), out)
     return out

@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block, seek, sorted_grid
+from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block_grown, seek, sorted_grid
 
 __all__ = ["dbscan"]
 
@@ -61,21 +61,14 @@ def _core_flags(p, keys, columns, starts, cells, dims, eps2, min_points, n_chunk
     n_cells = starts.shape[0] - 1
     per_chunk = (n_cells + n_chunks - 1) // n_chunks
     for chunk in prange(n_chunks):
-        cap = 1024
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
+        bx = np.empty(1024)
+        by = np.empty(1024)
+        bz = np.empty(1024)
         for c in range(chunk * per_chunk, min(n_cells, (chunk + 1) * per_chunk)):
             cx = cells[c, 0]
             cy = cells[c, 1]
             cz = cells[c, 2]
-            m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
-            if m > cap:
-                cap = 2 * m
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
+            m, bx, by, bz = gather_block_grown(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
             for i in range(starts[c], starts[c + 1]):
                 x0 = p[i, 0]
                 x1 = p[i, 1]

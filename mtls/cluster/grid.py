@@ -161,6 +161,20 @@ def gather_block(p, keys, columns, dims, cx, cy, cz, r, bx, by, bz):
     return m
 
 
+@njit(cache=True)
+def gather_block_grown(p, keys, columns, dims, cx, cy, cz, r, bx, by, bz):
+    """:func:`gather_block`, with the buffers replaced by larger ones when the block does not fit.
+
+    Returns (count, bx, by, bz)."""
+    m = gather_block(p, keys, columns, dims, cx, cy, cz, r, bx, by, bz)
+    if m > bx.shape[0]:
+        bx = np.empty(2 * m)
+        by = np.empty(2 * m)
+        bz = np.empty(2 * m)
+        m = gather_block(p, keys, columns, dims, cx, cy, cz, r, bx, by, bz)
+    return m, bx, by, bz
+
+
 class SortedGrid:
     """Points sorted by grid cell.
 

@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block, seek, sorted_grid
+from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block_grown, seek, sorted_grid
 
 __all__ = ["mean_knn_distance"]
 
@@ -196,32 +196,24 @@ def _query_ball(p, keys, columns, dims, i, h, kk, bound, d, work):
 
 
 @njit(cache=True)
-def _query_rings(p, keys, columns, dims, i, cx, cy, cz, h, kk, d, work, r_all):
+def _query_rings(p, keys, columns, dims, i, cx, cy, cz, kk, d, work, r_all):
     """Upper bound of point ``i``'s k-th squared distance from blocks of 5^3, 7^3, ... cells, for a point whose
-    3^3 block holds fewer than k others (-1 when ``d`` is too small)."""
-    ny = dims[1]
-    nz = dims[2]
-    x0 = p[i, 0]
-    x1 = p[i, 1]
-    x2 = p[i, 2]
+    3^3 block holds fewer than k others."""
+    bx = np.empty(d.shape[0])
+    by = np.empty(d.shape[0])
+    bz = np.empty(d.shape[0])
     r = 2
     while True:
-        m = 0
-        for x in range(max(cx - r, 0), min(cx + r, dims[0] - 1) + 1):
-            for y in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
-                base = (x * ny + y) * nz
-                top = base + min(cz + r, nz - 1)
-                j = seek(keys, columns, dims, x, y, max(cz - r, 0))
-                while j < keys.shape[0] and keys[j] <= top:
-                    if m == d.shape[0]:
-                        return -1.0
-                    e0 = p[j, 0] - x0
-                    e1 = p[j, 1] - x1
-                    e2 = p[j, 2] - x2
-                    d[m] = e0 * e0 + e1 * e1 + e2 * e2
-                    m += 1
-                    j += 1
+        m, bx, by, bz = gather_block_grown(p, keys, columns, dims, cx, cy, cz, r, bx, by, bz)
         if m >= kk or r >= r_all:
+            if d.shape[0] < m:
+                d = np.empty(m)
+                work = np.empty(m)
+            for j in range(m):
+                e0 = bx[j] - p[i, 0]
+                e1 = by[j] - p[i, 1]
+                e2 = bz[j] - p[i, 2]
+                d[j] = e0 * e0 + e1 * e1 + e2 * e2
             kth, _ = _smallest(d, m, kk, np.inf, work)
             return kth
         r += 1
@@ -235,14 +227,13 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, n_chunks):
     r_all = max(dims[0], max(dims[1], dims[2]))
     per_chunk = (n_cells + n_chunks - 1) // n_chunks
     for chunk in prange(n_chunks):
-        cap = 1024
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
-        d = np.empty(cap)
-        work = np.empty(cap)
-        big = np.empty(8 * cap)
-        big_work = np.empty(8 * cap)
+        bx = np.empty(1024)
+        by = np.empty(1024)
+        bz = np.empty(1024)
+        d = np.empty(1024)
+        work = np.empty(1024)
+        big = np.empty(8192)
+        big_work = np.empty(8192)
         prev = -1.0
         px = 0.0
         py = 0.0
@@ -251,15 +242,10 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, n_chunks):
             cx = cells[c, 0]
             cy = cells[c, 1]
             cz = cells[c, 2]
-            m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
-            if m > cap:
-                cap = 2 * m
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                d = np.empty(cap)
-                work = np.empty(cap)
-                m = gather_block(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
+            m, bx, by, bz = gather_block_grown(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
+            if d.shape[0] < bx.shape[0]:
+                d = np.empty(bx.shape[0])
+                work = np.empty(bx.shape[0])
             for i in range(starts[c], starts[c + 1]):
                 x0 = p[i, 0]
                 x1 = p[i, 1]
@@ -280,12 +266,7 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, n_chunks):
                         if m >= kk:
                             kth, acc = _smallest(d, m, kk, np.inf, work)
                         else:
-                            while True:
-                                kth = _query_rings(p, keys, columns, dims, i, cx, cy, cz, h, kk, big, big_work, r_all)
-                                if kth >= 0:
-                                    break
-                                big = np.empty(4 * big.shape[0])
-                                big_work = np.empty(big.shape[0])
+                            kth = _query_rings(p, keys, columns, dims, i, cx, cy, cz, kk, big, big_work, r_all)
                     bound = min(bound, kth)
                     while True:
                         kth, acc = _query_ball(p, keys, columns, dims, i, h, kk, bound, big, big_work)

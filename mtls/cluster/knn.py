@@ -14,8 +14,13 @@ queries are answered cell by cell:
 4. the answer is exact when the k-th distance is no larger than the distance from the
    query to the boundary of the searched block; otherwise the k-th distance found (or
    the bound, if smaller) bounds the true one, and every cell meeting the ball of that
-   radius is searched: the answer is then exact. A point with fewer than k others in its
-   block first gets its bound from blocks of 5 x 5 x 5, 7 x 7 x 7, ... cells.
+   radius is searched: the answer is then exact;
+5. a point whose block holds fewer than k points takes its bound from the blocks of
+   5 x 5 x 5 and 7 x 7 x 7 cells; where one cell size cannot fit the density (no k
+   points within 3 cells, or more than 48 k in the block: sensor range falloff, dense
+   blobs), the points are answered by an exact kd-tree (pykdtree) instead, so no cloud
+   costs much more than a kd-tree would (when such points are few, the grid takes them
+   too, with no limits: a kd-tree is not worth building for them).
 
 The cell size only changes the speed, never the answer. Distances are the same
 float64 numbers a brute-force search computes; the mean differs from
@@ -26,6 +31,8 @@ chunks.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
@@ -34,8 +41,12 @@ from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs,
 
 __all__ = ["mean_knn_distance"]
 
+log = logging.getLogger(__name__)
+
 _N_CHUNKS = 64  #: fixed work split (not the thread count), so results never depend on the machine
 _CELL_FILL = 0.5  #: points per occupied cell per neighbour sought (best of 0.25-1 on twin clouds, k = 20)
+_MAX_BLOCK_PER_K = 48  #: a 3^3 block holding more than this many points per neighbour goes to the kd-tree
+_RINGS = 3  #: a point with fewer than k neighbours in this many cells around it goes to the kd-tree
 
 
 @njit(cache=True, inline="always")
@@ -196,34 +207,32 @@ def _query_ball(p, keys, columns, dims, i, h, kk, bound, d, work):
 
 
 @njit(cache=True)
-def _query_rings(p, keys, columns, dims, i, cx, cy, cz, kk, d, work, r_all):
-    """Upper bound of point ``i``'s k-th squared distance from blocks of 5^3, 7^3, ... cells, for a point whose
-    3^3 block holds fewer than k others."""
-    bx = np.empty(d.shape[0])
-    by = np.empty(d.shape[0])
-    bz = np.empty(d.shape[0])
-    r = 2
-    while True:
+def _ring_bound(p, keys, columns, dims, i, cx, cy, cz, kk, r_max):
+    """Upper bound of point ``i``'s k-th squared distance from the blocks of 5^3, ..., (2 r_max + 1)^3 cells
+    around its cell, for a point whose 3^3 block holds fewer than k points; -1 when none holds k."""
+    bx = np.empty(256)
+    by = np.empty(256)
+    bz = np.empty(256)
+    for r in range(2, r_max + 1):
         m, bx, by, bz = gather_block_grown(p, keys, columns, dims, cx, cy, cz, r, bx, by, bz)
-        if m >= kk or r >= r_all:
-            if d.shape[0] < m:
-                d = np.empty(m)
-                work = np.empty(m)
+        if m >= kk:
+            d = np.empty(m)
             for j in range(m):
                 e0 = bx[j] - p[i, 0]
                 e1 = by[j] - p[i, 1]
                 e2 = bz[j] - p[i, 2]
                 d[j] = e0 * e0 + e1 * e1 + e2 * e2
-            kth, _ = _smallest(d, m, kk, np.inf, work)
+            kth, _ = _smallest(d, m, kk, np.inf, np.empty(m))
             return kth
-        r += 1
+    return -1.0
 
 
 @njit(cache=True, parallel=True)
-def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, n_chunks):
-    """Mean distance to the ``kk - 1`` nearest other points, for points sorted by cell key."""
-    out = np.empty(p.shape[0])
-    n_cells = starts.shape[0] - 1
+def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, max_block, max_ring, out, n_chunks):
+    """Mean distance to the ``kk - 1`` nearest other points, for the points (sorted by cell key) of the cells
+    in ``cell_list``, written into ``out``; -1 for the points left to a kd-tree: those of cells whose block
+    holds more than ``max_block`` points, and those with fewer than ``kk`` points within ``max_ring`` cells."""
+    n_cells = cell_list.shape[0]
     r_all = max(dims[0], max(dims[1], dims[2]))
     per_chunk = (n_cells + n_chunks - 1) // n_chunks
     for chunk in prange(n_chunks):
@@ -238,11 +247,29 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, n_chunks):
         px = 0.0
         py = 0.0
         pz = 0.0
-        for c in range(chunk * per_chunk, min(n_cells, (chunk + 1) * per_chunk)):
+        for t in range(chunk * per_chunk, min(n_cells, (chunk + 1) * per_chunk)):
+            c = cell_list[t]
             cx = cells[c, 0]
             cy = cells[c, 1]
             cz = cells[c, 2]
             m, bx, by, bz = gather_block_grown(p, keys, columns, dims, cx, cy, cz, 1, bx, by, bz)
+            if m > max_block:  # too dense here for this cell size
+                for i in range(starts[c], starts[c + 1]):
+                    out[i] = -1.0
+                continue
+            if m < kk:  # too sparse: a bound from a few rings of cells, then the ball; or the kd-tree
+                for i in range(starts[c], starts[c + 1]):
+                    out[i] = -1.0
+                    bound = _ring_bound(p, keys, columns, dims, i, cx, cy, cz, kk, max_ring)
+                    if bound >= 0:
+                        while True:
+                            kth, acc = _query_ball(p, keys, columns, dims, i, h, kk, bound, big, big_work)
+                            if kth >= 0:
+                                break
+                            big = np.empty(4 * big.shape[0])
+                            big_work = np.empty(big.shape[0])
+                        out[i] = acc / (kk - 1)
+                continue
             if d.shape[0] < bx.shape[0]:
                 d = np.empty(bx.shape[0])
                 work = np.empty(bx.shape[0])
@@ -262,11 +289,8 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, n_chunks):
                 kth, acc = _smallest(d, m, kk, bound, work)
                 if r_all > 1 and not (kth >= 0 and kth <= _clearance2(x0, x1, x2, cx, cy, cz, 1, h)):
                     # the ball that must hold the k nearest pokes out of the block: search exactly that ball
-                    if kth < 0:  # fewer than k within the carried bound: the k-th of a block bounds it tighter
-                        if m >= kk:
-                            kth, acc = _smallest(d, m, kk, np.inf, work)
-                        else:
-                            kth = _query_rings(p, keys, columns, dims, i, cx, cy, cz, kk, big, big_work, r_all)
+                    if kth < 0:  # fewer than k within the carried bound: the block's own k-th bounds it tighter
+                        kth, acc = _smallest(d, m, kk, np.inf, work)
                     bound = min(bound, kth)
                     while True:
                         kth, acc = _query_ball(p, keys, columns, dims, i, h, kk, bound, big, big_work)
@@ -308,7 +332,32 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
             break
         h = max(h * float(np.sqrt(target / per_cell)), floor_h)  # counts scale with area on a surface
     g = sorted_grid(p, h, keys=keys)
-    mean_sorted = _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, _N_CHUNKS)
+    mean_sorted = np.empty(n)
+    all_cells = np.arange(g.n_cells)
+    r_all = int(g.dims.max())
+    _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, all_cells, _MAX_BLOCK_PER_K * kk,
+                     _RINGS, mean_sorted, _N_CHUNKS)
+    left = np.flatnonzero(mean_sorted < 0)
+    if 0 < left.size <= max(64, n // 256):  # a few: the grid again, with no limit on the block or the rings
+        cells_left = np.unique(np.searchsorted(g.starts, left, side="right") - 1)
+        _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, cells_left, n, r_all,
+                         mean_sorted, _N_CHUNKS)
+    elif left.size:  # density far from the cell size's (sensor range falloff, dense blobs): an exact kd-tree
+        log.debug("mean kNN distance: %d of %d points by kd-tree", left.size, n)
+        mean_sorted[left] = _kd_tree_mean(g.points, g.points[left], kk)
     out = np.empty(n)
     out[g.order] = mean_sorted
     return out
+
+
+def _kd_tree_mean(points: np.ndarray, queries: np.ndarray, kk: int) -> np.ndarray:
+    try:
+        from pykdtree.kdtree import KDTree
+
+        dist, _ = KDTree(points).query(queries, k=kk)
+    except ImportError:  # pragma: no cover - pykdtree is in the full install
+        from scipy.spatial import cKDTree
+
+        dist, _ = cKDTree(points).query(queries, k=kk, workers=-1)
+    dist = np.asarray(dist, dtype=np.float64).reshape(queries.shape[0], kk)
+    return dist[:, 1:].mean(axis=1)  # column 0 is the point itself (or a duplicate of it): distance 0

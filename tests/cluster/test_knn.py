@@ -50,3 +50,18 @@ def test_same_bytes_on_one_thread_and_many():
     finally:
         numba.set_num_threads(n)
     assert one.tobytes() == many.tobytes()
+
+
+@pytest.mark.parametrize("case", ["dense_blob_in_sparse_box", "range_falloff"])
+def test_uneven_density_goes_to_the_kd_tree_exactly(case, caplog):
+    rng = np.random.default_rng(5)
+    if case == "dense_blob_in_sparse_box":
+        pts = np.concatenate([rng.normal(0, 0.02, (2500, 3)), rng.uniform(-4, 4, (1500, 3))])
+    else:  # points per metre of range constant: density falls as 1/r^2 (a scanner's view)
+        r = np.exp(rng.uniform(0, np.log(60), 4000))
+        t = rng.uniform(0, 2 * np.pi, r.size)
+        pts = np.c_[r * np.cos(t), r * np.sin(t), rng.normal(0, 0.2, r.size)]
+    with caplog.at_level("DEBUG", logger="mtls.cluster.knn"):
+        got = mean_knn_distance(pts, 20)
+    assert "by kd-tree" in caplog.text
+    np.testing.assert_allclose(got, brute(pts, 20), rtol=0, atol=1e-12)

@@ -125,8 +125,8 @@ def _smallest(d, m, kk, bound, work):
         src = d
         n = m
     else:
-        lo = 0.0
-        c_lo = _count_le(d, m, lo)
+        lo = -1e-300  # below every squared distance: its count is 0 without counting
+        c_lo = 0
         lo, c_lo, hi, c_hi = _narrow(d, m, kk, lo, c_lo, hi, c_hi, 2 * kk + 16)
         n = 0
         for j in range(m):  # keep the values <= hi, in order (branch-free)

@@ -5,7 +5,7 @@ its k nearest other points. A kd-tree answers that one query at a time; here the
 queries are answered cell by cell:
 
 1. points are sorted by a grid cell of side ``h`` (chosen from the data so that an
-   occupied cell holds about k/3 points);
+   occupied cell holds about k/2 points);
 2. the points of the 3 x 3 x 3 cells around a cell are copied once, and every query
    of the cell computes its squared distances to them;
 3. the k-th smallest is found by counting (``#{d <= t}``, a loop the compiler

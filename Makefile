@@ -43,6 +43,7 @@ bench: setup
 	MTLS_REALDATA="$(REALDATA)" $(PY) benchmarks/bench_georef.py
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_detect.py
+	$(PY) benchmarks/bench_knn.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) bench_out .pytest_cache .hypothesis

@@ -1,8 +1,8 @@
 """The outlier removal's exact mean k-NN distance (mtls.cluster.knn) against SciPy's cKDTree, 2 cores.
 
-Clouds: the twin's points above R_th (the detector's real input), and four synthetic ones
-that a single grid cell size fits badly or well: a dense blob in a sparse box, a scanner's
-1/r² range falloff, a uniform volume and a plane. Both sides are timed warm, in turns, best
+Clouds: the twin's points above R_th (the detector's real input), the same with one point
+3 km away, and four synthetic ones that a single grid cell size fits badly or well: a dense
+blob in a sparse box, a scanner's 1/r² range falloff, a uniform volume and a plane. Both sides are timed warm, in turns, best
 of 5; the answers are compared (largest difference printed). Target: no cloud slower than
 the kd-tree.
 
@@ -28,8 +28,10 @@ def clouds() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)
     rad = np.exp(rng.uniform(0, np.log(100), 200_000))
     ang = rng.uniform(0, 2 * np.pi, rad.size)
+    twin = trees.xyz[r >= DetectionParams().reflectance_min_pct]
     return {
-        "twin, R >= R_th": trees.xyz[r >= DetectionParams().reflectance_min_pct],
+        "twin, R >= R_th": twin,
+        "twin + one point 3 km off": np.concatenate([twin, twin[:1] + [3000.0, 0.0, 0.0]]),
         "dense blob + sparse box": np.concatenate([rng.normal(0, 0.05, (50_000, 3)), rng.uniform(-5, 5, (50_000, 3))]),
         "1/r^2 range falloff": np.c_[rad * np.cos(ang), rad * np.sin(ang), rng.normal(0, 0.3, rad.size)],
         "uniform volume": rng.uniform(0, 10, (200_000, 3)),

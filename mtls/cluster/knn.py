@@ -20,7 +20,8 @@ queries are answered cell by cell:
    points within 3 cells, or more than 48 k in the block: sensor range falloff, dense
    blobs), the points are answered by an exact kd-tree (pykdtree) instead, so no cloud
    costs much more than a kd-tree would (when such points are few, the grid takes them
-   too, with no limits: a kd-tree is not worth building for them).
+   too, looking up to 12 cells away, as a kd-tree is not worth building for them; only
+   what is still left, such as a far outlier, goes to the tree).
 
 The cell size only changes the speed, never the answer. Distances are the same
 float64 numbers a brute-force search computes; the mean differs from
@@ -47,6 +48,7 @@ _N_CHUNKS = 64  #: fixed work split (not the thread count), so results never dep
 _CELL_FILL = 0.5  #: points per occupied cell per neighbour sought (best of 0.25-1 on twin clouds, k = 20)
 _MAX_BLOCK_PER_K = 48  #: a 3^3 block holding more than this many points per neighbour goes to the kd-tree
 _RINGS = 3  #: a point with fewer than k neighbours in this many cells around it goes to the kd-tree
+_RINGS_FEW = 12  #: the same when such points are few (searching 25^3 cells costs less than building the tree)
 
 
 @njit(cache=True, inline="always")
@@ -338,11 +340,12 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
     _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, all_cells, _MAX_BLOCK_PER_K * kk,
                      _RINGS, mean_sorted, _N_CHUNKS)
     left = np.flatnonzero(mean_sorted < 0)
-    if 0 < left.size <= max(64, n // 256):  # a few: the grid again, with no limit on the block or the rings
+    if 0 < left.size <= max(64, n // 256):  # a few: the grid again, with no limit on the block and more rings
         cells_left = np.unique(np.searchsorted(g.starts, left, side="right") - 1)
-        _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, cells_left, n, r_all,
-                         mean_sorted, _N_CHUNKS)
-    elif left.size:  # density far from the cell size's (sensor range falloff, dense blobs): an exact kd-tree
+        _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, cells_left, n,
+                         min(r_all, _RINGS_FEW), mean_sorted, _N_CHUNKS)
+        left = np.flatnonzero(mean_sorted < 0)
+    if left.size:  # density far from the cell size's (sensor range falloff, dense blobs, far outliers): a kd-tree
         log.debug("mean kNN distance: %d of %d points by kd-tree", left.size, n)
         mean_sorted[left] = _kd_tree_mean(g.points, g.points[left], kk)
     out = np.empty(n)

@@ -65,3 +65,10 @@ def test_uneven_density_goes_to_the_kd_tree_exactly(case, caplog):
         got = mean_knn_distance(pts, 20)
     assert "by kd-tree" in caplog.text
     np.testing.assert_allclose(got, brute(pts, 20), rtol=0, atol=1e-12)
+
+
+def test_a_far_outlier_is_exact():
+    """One point kilometres away (its cost is in benchmarks/bench_knn.py: no rings across the whole extent)."""
+    pts = scanned_rows(7)
+    far = np.concatenate([pts, pts[:1] + [3000.0, 0.0, 0.0]])
+    np.testing.assert_allclose(mean_knn_distance(far, 20), brute(far, 20), rtol=0, atol=1e-9)

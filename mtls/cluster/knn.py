@@ -322,7 +322,7 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
     kk = min(int(k), n - 1) + 1  # the point itself is its own nearest neighbour, at distance 0
     lo, hi = bounds(p)
     extent = hi - lo
-    floor_h = max(float(extent.max()) / (MAX_CELLS_PER_AXIS - 1), 1e-9)
+    floor_h = max(float(extent.max()) / (MAX_CELLS_PER_AXIS - 2), 1e-9)  # keys stay in range
     # first guess: points spread over the largest face of the bounding box; then scaled to about kk/3 per cell
     face = float(np.prod(np.sort(np.maximum(extent, floor_h))[1:]))
     target = max(kk * _CELL_FILL, 2.0)

@@ -72,3 +72,10 @@ def test_a_far_outlier_is_exact():
     pts = scanned_rows(7)
     far = np.concatenate([pts, pts[:1] + [3000.0, 0.0, 0.0]])
     np.testing.assert_allclose(mean_knn_distance(far, 20), brute(far, 20), rtol=0, atol=1e-9)
+
+
+def test_extent_at_the_grid_limit():
+    """A millimetre clump and a point 100 km away: the cell size is held at the grid's limit, not past it."""
+    rng = np.random.default_rng(2)
+    pts = np.concatenate([rng.normal(0, 0.001, (600, 3)), [[1e5, 0.0, 0.0]]])
+    np.testing.assert_allclose(mean_knn_distance(pts, 10), brute(pts, 10), rtol=0, atol=1e-9)

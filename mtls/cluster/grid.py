@@ -230,17 +230,19 @@ def stable_key_order(keys: np.ndarray, n_keys: int) -> np.ndarray:
     return np.argsort(keys, kind="stable")
 
 
-def sorted_grid(xyz: np.ndarray, side_m: float, *, keys=None) -> SortedGrid:
+def sorted_grid(xyz: np.ndarray, side_m: float, *, keys=None, order=None) -> SortedGrid:
     """Sort points (float64, (N, 3), N >= 1) by the cells of side ``side_m``.
 
-    ``keys`` may pass ``cell_keys(xyz, side_m)`` when already computed.
+    ``keys`` may pass ``cell_keys(xyz, side_m)`` and ``order`` its :func:`stable_key_order`
+    when already computed.
     """
     p = np.ascontiguousarray(xyz, dtype=np.float64)
     lo, hi = bounds(p)
     if float((hi - lo).max()) / side_m >= MAX_CELLS_PER_AXIS - 1:
         raise ValueError(f"cloud extent too large for cells of {side_m:g} m; tile the cloud first")
     k, lo, dims = keys if keys is not None else cell_keys(p, side_m)
-    order = stable_key_order(k, int(np.prod(dims.astype(object))))
+    if order is None:
+        order = stable_key_order(k, int(np.prod(dims.astype(object))))
     sp, sk, starts, cells = gather_sorted(p, lo, k, order, dims)
     n_col = int(dims[0]) * int(dims[1])
     columns = column_table(sk, dims) if n_col <= 8 * p.shape[0] + 2**20 else np.zeros(0, np.int64)

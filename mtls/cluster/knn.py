@@ -38,7 +38,8 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block_grown, seek, sorted_grid
+from mtls.cluster.grid import (MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block_grown, seek,
+                               sorted_grid, stable_key_order)
 
 __all__ = ["mean_knn_distance"]
 
@@ -209,6 +210,19 @@ def _query_ball(p, keys, columns, dims, i, h, kk, bound, d, work):
 
 
 @njit(cache=True)
+def _query_ball_grown(p, keys, columns, dims, i, h, kk, bound, d, work):
+    """:func:`_query_ball` with its buffers replaced by larger ones until the candidates fit.
+
+    Returns (kth, sum of square roots, d, work)."""
+    while True:
+        kth, acc = _query_ball(p, keys, columns, dims, i, h, kk, bound, d, work)
+        if kth >= 0:
+            return kth, acc, d, work
+        d = np.empty(4 * d.shape[0])
+        work = np.empty(d.shape[0])
+
+
+@njit(cache=True)
 def _ring_bound(p, keys, columns, dims, i, cx, cy, cz, kk, r_max):
     """Upper bound of point ``i``'s k-th squared distance from the blocks of 5^3, ..., (2 r_max + 1)^3 cells
     around its cell, for a point whose 3^3 block holds fewer than k points; -1 when none holds k."""
@@ -264,12 +278,8 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, ma
                     out[i] = -1.0
                     bound = _ring_bound(p, keys, columns, dims, i, cx, cy, cz, kk, max_ring)
                     if bound >= 0:
-                        while True:
-                            kth, acc = _query_ball(p, keys, columns, dims, i, h, kk, bound, big, big_work)
-                            if kth >= 0:
-                                break
-                            big = np.empty(4 * big.shape[0])
-                            big_work = np.empty(big.shape[0])
+                        kth, acc, big, big_work = _query_ball_grown(p, keys, columns, dims, i, h, kk, bound, big,
+                                                                    big_work)
                         out[i] = acc / (kk - 1)
                 continue
             if d.shape[0] < bx.shape[0]:
@@ -294,12 +304,7 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, ma
                     if kth < 0:  # fewer than k within the carried bound: the block's own k-th bounds it tighter
                         kth, acc = _smallest(d, m, kk, np.inf, work)
                     bound = min(bound, kth)
-                    while True:
-                        kth, acc = _query_ball(p, keys, columns, dims, i, h, kk, bound, big, big_work)
-                        if kth >= 0:
-                            break
-                        big = np.empty(4 * big.shape[0])
-                        big_work = np.empty(big.shape[0])
+                    kth, acc, big, big_work = _query_ball_grown(p, keys, columns, dims, i, h, kk, bound, big, big_work)
                 out[i] = acc / (kk - 1)
                 prev = np.sqrt(kth)
                 px = x0
@@ -329,11 +334,12 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
     h = max(float(np.sqrt(target * face / n)), floor_h)
     for attempt in range(3):
         keys = cell_keys(p, h)
-        per_cell = n / count_runs(np.sort(keys[0]))
+        order = stable_key_order(keys[0], int(np.prod(keys[2].astype(object))))
+        per_cell = n / count_runs(keys[0][order])
         if attempt == 2 or 0.85 * target <= per_cell <= 1.25 * target or (per_cell > target and h <= floor_h):
             break
         h = max(h * float(np.sqrt(target / per_cell)), floor_h)  # counts scale with area on a surface
-    g = sorted_grid(p, h, keys=keys)
+    g = sorted_grid(p, h, keys=keys, order=order)
     mean_sorted = np.empty(n)
     all_cells = np.arange(g.n_cells)
     r_all = int(g.dims.max())

@@ -4,12 +4,15 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 STAMP  := $(VENV)/.mtls-installed
+# exact versions of every package the tests exercise (pip constraints); `make lock` refreshes it,
+# `make setup LOCK=` installs the newest versions pyproject.toml allows instead
+LOCK   ?= requirements-lock.txt
 REALDATA ?= $(if $(MTLS_REALDATA),$(MTLS_REALDATA),../shared/realdata)
 DEMO_OUT ?= demo_out
 # Debian libraries the Open3D wheel links against
 DEB_LIBS := libusb-1.0-0 libgomp1 libgl1
 
-.PHONY: setup demo test bench clean system-libs
+.PHONY: setup demo test bench clean system-libs lock
 
 setup: system-libs $(STAMP)
 
@@ -24,18 +27,30 @@ system-libs:
 	  fi; \
 	fi
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -e ".[test]"
+	$(PIP) install -q $(if $(LOCK),-c $(LOCK) pip,--upgrade pip)
+	$(PIP) install -q $(if $(LOCK),-c $(LOCK)) -e ".[test]"
 	@touch $(STAMP)
+
+# resolve pyproject.toml's ranges afresh in a scratch environment and write every version to $(LOCK)
+lock:
+	rm -rf .lock-venv
+	$(PYTHON) -m venv .lock-venv
+	.lock-venv/bin/python -m pip install -q --upgrade pip
+	.lock-venv/bin/python -m pip install -q -e ".[test]"
+	{ echo "# pip constraints: every package of mtls[test], exactly. Written by 'make lock' with"; \
+	  echo "# $$(.lock-venv/bin/python -c 'import platform; print(platform.python_implementation(), platform.python_version(), platform.system(), platform.machine())')."; \
+	  .lock-venv/bin/python -m pip freeze --all --exclude-editable; } > $(LOCK).tmp
+	mv $(LOCK).tmp $(LOCK)
+	rm -rf .lock-venv
 
 demo: setup
 	$(PY) examples/demo.py --realdata "$(REALDATA)" --out "$(DEMO_OUT)"
 
 # pytest exit code 5 (no tests collected) is a failure, never a silent pass
 test: setup
-	@MTLS_REALDATA="$(REALDATA)" $(PY) -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 bench: setup
@@ -46,4 +61,4 @@ bench: setup
 	$(PY) benchmarks/bench_knn.py
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) bench_out .pytest_cache .hypothesis
+	rm -rf $(VENV) .lock-venv $(DEMO_OUT) bench_out .pytest_cache .hypothesis

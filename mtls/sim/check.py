@@ -22,11 +22,12 @@ from typing import Any
 import numpy as np
 
 from mtls.cloud import PointCloud
+from mtls.errors import InputError
 from mtls.io import read
 from mtls.sim.config import TwinConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD
 
-__all__ = ["TABLE1", "local_frame", "tree_region_mask", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
+__all__ = ["TABLE1", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
            "format_checks"]
 
 #: class -> (mean %, std %): Table 1, averaged over trees 1 and 2
@@ -44,6 +45,30 @@ def tree_region_mask(local: np.ndarray, tree_x: list[float], spacing: float) -> 
     """Points over the trees' slots (half a spacing beyond the end trunks, within 1.2 m of the row, off the ground)."""
     x0, x1 = min(tree_x) - spacing / 2, max(tree_x) + spacing / 2
     return (local[:, 0] >= x0) & (local[:, 0] <= x1) & (np.abs(local[:, 1]) < 1.2) & (local[:, 2] > 0.05)
+
+
+def twin_trees(twin_dir: str | Path, spacing_m: float) -> list[tuple[PointCloud, Any]]:
+    """Per tree of a georeferenced twin folder: (its points, both sides merged; the labeller's boxes of its apples).
+
+    A tree's points are those within half a spacing of its trunk along the row, 1.2 m across and above the
+    ground; its boxes are those of :func:`~mtls.sim.compare.label_boxes` that hold any of its points.
+    """
+    from mtls.sim.compare import label_boxes
+
+    d = Path(twin_dir)
+    meta = json.loads((d / "twin.json").read_text())
+    sides = sorted(d.glob("georef_side_*.las"))
+    if not sides:
+        raise InputError(f"{d}: no georef_side_*.las (run georeference_twin first)")
+    c = PointCloud.concatenate([read(p) for p in sides])
+    boxes = label_boxes(c, read(d / "truth.las"))
+    loc = local_frame(c.xyz, meta)
+    out = []
+    for x in meta["tree_x_local_m"]:
+        t = c[(np.abs(loc[:, 0] - x) <= spacing_m / 2) & (np.abs(loc[:, 1]) < 1.2) & (loc[:, 2] > 0.05)]
+        hit = boxes.contains(t.xyz)
+        out.append((t, boxes.select(np.isin(boxes.ids, np.unique(boxes.ids[hit[hit >= 0]])))))
+    return out
 
 
 def reflectance_table(truth: PointCloud, meta: dict, spacing: float) -> dict[str, dict[str, float]]:

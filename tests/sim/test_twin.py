@@ -11,6 +11,7 @@ from mtls.cli.main import main
 from mtls.georef.run import georeference_files
 from mtls.io.boxes import read_boxes_csv
 from mtls.io.velodyne import read_velodyne
+from mtls.sim.check import twin_trees
 from mtls.sim.compare import georef_errors
 from mtls.sim.config import load_twin_config, preset
 from mtls.sim.twin import simulate
@@ -99,26 +100,6 @@ def test_default_twin_fidelity_gates(paper_twin):
     assert d["ok"], {k: (v["success_l"], v["success_id"], v["f1"]) for k, v in d.items() if k != "ok"}
 
 
-def _trees(folder, name="paper"):
-    import json
-
-    from mtls.cloud import PointCloud
-    from mtls.sim.check import local_frame
-    from mtls.sim.compare import label_boxes
-
-    meta = json.loads((folder / "twin.json").read_text())
-    c = PointCloud.concatenate([mio.read(folder / "georef_side_1.las"), mio.read(folder / "georef_side_2.las")])
-    boxes = label_boxes(c, mio.read(folder / "truth.las"))
-    spacing = preset(name).scene.tree_spacing_m
-    loc = local_frame(c.xyz, meta)
-    out = []
-    for x in meta["tree_x_local_m"]:
-        t = c[(np.abs(loc[:, 0] - x) <= spacing / 2) & (np.abs(loc[:, 1]) < 1.2) & (loc[:, 2] > 0.05)]
-        hit = boxes.contains(t.xyz)
-        out.append((t, boxes.select(np.isin(boxes.ids, np.unique(boxes.ids[hit[hit >= 0]])))))
-    return out
-
-
 _MODELS = {}
 
 
@@ -129,11 +110,11 @@ def _calibration_scores(paper_twin, name, test_seed=2):
     from mtls.evaluate.metrics import evaluate_points
 
     if name not in _MODELS:
-        train_trees = _trees(paper_twin(1, name), name)[:2]
+        train_trees = twin_trees(paper_twin(1, name), preset(name).scene.tree_spacing_m)[:2]
         _MODELS[name] = train([t for t, _ in train_trees], [b for _, b in train_trees])
     model = _MODELS[name]
     base, cal, labels = [], [], []
-    test_trees = _trees(paper_twin(test_seed, name), name)
+    test_trees = twin_trees(paper_twin(test_seed, name), preset(name).scene.tree_spacing_m)
     for t, b in test_trees:
         lab = detect_with_model(t, model)
         base.append(evaluate_points(t.xyz, detect(t).labels, b).f1)

@@ -37,7 +37,7 @@ OUT = ROOT / "bench_out" / "twin"
 
 
 def twin_trees() -> tuple[PointCloud, list[PointCloud]]:
-    from mtls.sim.check import local_frame, tree_region_mask, georeference_twin
+    from mtls.sim.check import georeference_twin, local_frame, tree_region_mask
     from mtls.sim.config import preset
     from mtls.sim.twin import simulate
 

@@ -27,7 +27,7 @@ from mtls.cloud import PointCloud
 from mtls.evaluate.steps import format_step_table, step_table
 from mtls.io import read, write
 from mtls.io.boxes import write_boxes_csv
-from mtls.sim.check import local_frame, tree_region_mask, points_per_tree, reflectance_table
+from mtls.sim.check import local_frame, points_per_tree, reflectance_table, tree_region_mask
 from mtls.sim.compare import label_boxes
 from mtls.sim.config import preset
 from mtls.sim.twin import simulate, tree_of_points

@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mtls.enums import Frame, ParsableEnum, TimeReference
-from mtls.errors import DataFormatError
+from mtls.errors import DataFormatError, InputError, MissingColumnError
 
 __all__ = ["Frame", "TimeReference", "PointCloud", "Boxes", "ParsableEnum"]
 
@@ -33,7 +33,7 @@ def _as_crs(crs: Any) -> Any:
     try:
         return pyproj.CRS.from_user_input(crs)
     except pyproj.exceptions.CRSError as exc:
-        raise ValueError(f"crs {crs!r} is not a coordinate reference system pyproj understands: {exc}") from None
+        raise InputError(f"crs {crs!r} is not a coordinate reference system pyproj understands: {exc}") from None
 
 
 def _crs_equal(a: Any, b: Any) -> bool:
@@ -158,7 +158,7 @@ class PointCloud:
             try:
                 return self._columns[key]
             except KeyError:
-                raise KeyError(f"no column '{key}'; the cloud has {self.column_names}") from None
+                raise MissingColumnError(f"no column '{key}'; the cloud has {self.column_names}") from None
         return self.select(key)
 
     def get(self, name: str, default: Any = None) -> Any:
@@ -246,16 +246,16 @@ class PointCloud:
         """
         clouds = list(clouds)
         if not clouds:
-            raise ValueError("concatenate needs at least one cloud")
+            raise InputError("concatenate needs at least one cloud")
         first = clouds[0]
         names = first.column_names
         for i, pc in enumerate(clouds[1:], start=1):
             if set(pc.column_names) != set(names):
-                raise ValueError(f"cloud {i} has columns {pc.column_names}; cloud 0 has {names}")
+                raise InputError(f"cloud {i} has columns {pc.column_names}; cloud 0 has {names}")
             if not _crs_equal(pc.crs, first.crs):
-                raise ValueError(f"cloud {i} has a different CRS from cloud 0")
+                raise InputError(f"cloud {i} has a different CRS from cloud 0")
             if pc.frame != first.frame:
-                raise ValueError(f"cloud {i} is in frame {pc.frame.value!r}; cloud 0 in {first.frame.value!r}")
+                raise InputError(f"cloud {i} is in frame {pc.frame.value!r}; cloud 0 in {first.frame.value!r}")
         xyz = np.concatenate([pc.xyz for pc in clouds], axis=0)
         cols = {k: np.concatenate([pc[k] for pc in clouds]) for k in names}
         refs = {pc.time_reference for pc in clouds}

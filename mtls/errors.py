@@ -9,14 +9,30 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["MtlsError", "DataFormatError", "ConfigError", "UnsupportedFormatError"]
+__all__ = ["MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError", "UsageError",
+           "MissingColumnError"]
 
 
 class MtlsError(Exception):
     """Root of every exception raised on purpose by mtls."""
 
 
-class DataFormatError(MtlsError, ValueError):
+class InputError(MtlsError, ValueError):
+    """Input that mtls cannot use as given: clouds that cannot be combined, a cloud too large to grid untiled."""
+
+
+class UsageError(MtlsError, ValueError):
+    """Command-line arguments that contradict each other or miss a required combination."""
+
+
+class MissingColumnError(MtlsError, KeyError):
+    """A per-point column that the operation needs is absent (the message lists the columns present)."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class DataFormatError(InputError):
     """Input data that does not match its format.
 
     Parameters

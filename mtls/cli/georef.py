@@ -10,20 +10,29 @@ HELP = "georeference a VLP-16 recording with a GNSS track and the rig geometry"
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("georef", help=HELP, description=__doc__)
-    p.add_argument("--lidar", required=True, help="VLP-16 pcap/pcapng or raw payload file")
-    p.add_argument("--gnss", required=True, help="NMEA log, GRAP track text or CSV")
-    p.add_argument("--rig", required=True, help="rig TOML (examples/rig_grap.toml, examples/rig_paper.toml)")
-    p.add_argument("-o", "--out", required=True, help="output LAS/LAZ; the QC report goes beside it (.qc.json)")
+    p.add_argument("--lidar", required=True, metavar="REC", help="VLP-16 recording: pcap, pcapng, ROS bag or raw payloads")
+    p.add_argument("--gnss", required=True, metavar="TRACK", help="NMEA log, GRAP track text or CSV")
+    p.add_argument("--rig", required=True, metavar="TOML",
+                   help="rig TOML (examples/rig_grap.toml, examples/rig_paper.toml)")
+    p.add_argument("-o", "--out", required=True, metavar="FILE",
+                   help="output cloud file (.las/.laz or any writable format); the QC report goes beside it "
+                        "(<FILE>.qc.json)")
     p.add_argument("--crs", default=None, help="output CRS (default: the track's, e.g. EPSG:25831)")
-    p.add_argument("--gnss-format", choices=("auto", "nmea", "grap", "csv"), default="auto")
-    p.add_argument("--gnss-crs", default=None, help="CRS of the track (GRAP text: EPSG:25831; NMEA: its UTM zone)")
+    p.add_argument("--gnss-format", choices=("auto", "nmea", "grap", "csv"), default="auto",
+                   help="format of TRACK (default: from its content)")
+    p.add_argument("--gnss-crs", default=None, metavar="CRS",
+                   help="CRS of the track (GRAP text: EPSG:25831; NMEA: its UTM zone)")
     p.add_argument("--date", type=dt.date.fromisoformat, default=None,
                    help="UTC date of the track (default: from the VLP-16's $GPRMC)")
-    p.add_argument("--time-offset-s", default="0", help="LiDAR-to-GNSS clock offset in s, or 'auto' (measured)")
-    p.add_argument("--max-gap-s", type=float, default=1.0, help="longest GNSS gap to interpolate across")
-    p.add_argument("--smooth-window", type=int, default=1, help="moving average over N fixes (GRAP: 15)")
-    p.add_argument("--heading-deg", type=float, default=None, help="fixed heading, degrees CCW from east")
-    p.add_argument("--imu", default=None, help="attitude CSV (time, roll_deg, pitch_deg, yaw_deg)")
+    p.add_argument("--time-offset-s", default="0", metavar="S",
+                   help="LiDAR-to-GNSS clock offset, s, or 'auto' (measured through the PC clocks; default 0)")
+    p.add_argument("--max-gap-s", type=float, default=1.0, metavar="S",
+                   help="longest GNSS gap to interpolate across, s (default 1)")
+    p.add_argument("--smooth-window", type=int, default=1, metavar="N",
+                   help="moving average over N fixes (default 1: none; GRAP: 15)")
+    p.add_argument("--heading-deg", type=float, default=None, metavar="DEG",
+                   help="fixed heading, degrees counter-clockwise from east (default: from the track)")
+    p.add_argument("--imu", default=None, metavar="CSV", help="attitude CSV (time, roll_deg, pitch_deg, yaw_deg)")
     p.add_argument("--rtk-only", action="store_true", help="keep only RTK fixed/float fixes")
     p.add_argument("--vertical-offsets", action="store_true", help="apply the VLP-16 per-laser vertical offsets")
     return p

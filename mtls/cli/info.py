@@ -6,15 +6,17 @@ import argparse
 import json
 import sys
 
-from mtls.cli.options import fail, progress
+from mtls.cli.options import run_inputs
 
 HELP = "describe point-cloud files"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("info", help=HELP, description=__doc__)
-    p.add_argument("files", nargs="+", metavar="FILE", help="point-cloud files (.las .laz .pcd .ply .txt .xyz .csv .npz)")
-    p.add_argument("--format", default=None, help="override the format chosen by extension")
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="point-cloud files (.las .laz .pcd .ply .txt .xyz .csv .npz, VLP-16 .pcap .pcapng .bag)")
+    p.add_argument("--format", default=None, metavar="FORMAT",
+                   help="read every file as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
     p.add_argument("--json", action="store_true", help="print JSON (one object per file in a list)")
     return p
 
@@ -47,23 +49,17 @@ def run(args: argparse.Namespace) -> int:
     from mtls.describe import describe
     from mtls.io import read
 
-    failures: list[tuple[str, str]] = []
     results = []
-    for path in progress(args.files, total=len(args.files), desc="info", quiet=args.quiet > 0):
-        try:
-            d = describe(read(path, format=args.format))
-        except (OSError, ValueError) as exc:  # MtlsError subclasses are ValueErrors
-            failures.append((path, str(exc)))
-            fail(str(exc))
-            continue
+
+    def one(path: str) -> None:
+        d = describe(read(path, format=args.format))
         d["path"] = path
         results.append(d)
         if not args.json:
-            print(_text(path, d))
+            print(_text(path, d), flush=True)
+
+    code = run_inputs(args.files, one, desc="info", quiet=args.quiet > 0)
     if args.json:
         json.dump(results, sys.stdout, indent=2)
         sys.stdout.write("\n")
-    if failures:
-        fail(f"{len(failures)} of {len(args.files)} file(s) failed: " + ", ".join(p for p, _ in failures))
-        return 1
-    return 0
+    return code

@@ -13,11 +13,13 @@ log = logging.getLogger(__name__)
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help=HELP, description=__doc__)
-    p.add_argument("--config", default=None, help="twin TOML ([scene], [scanner], [motion], [gnss], [camera], [site])")
+    p.add_argument("--config", default=None, metavar="TOML",
+                   help="twin TOML ([scene], [scanner], [motion], [gnss], [camera], [site])")
     p.add_argument("--preset", default=None, choices=("paper", "tiny", "green", "dense"),
                    help="start from a preset (default: paper, the three trees of Gené-Mola et al. 2019)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=1, help="seed of every random choice of the twin (default 1)")
+    p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
+                   help="output folder (created): side_k.pcap, side_k.nmea, rig.toml, truth files, twin.json")
     p.add_argument("--check", action="store_true",
                    help="then georeference, detect and print the fidelity gates (Table 1, Table 4, detector band)")
     return p
@@ -37,7 +39,10 @@ def run(args: argparse.Namespace) -> int:
         from mtls.sim.check import format_checks, run_checks
 
         checks = run_checks(res.out_dir, cfg)
-        (res.out_dir / "checks.json").write_text(json.dumps(checks, indent=2) + "\n")
+        from mtls.io._files import atomic_path
+
+        with atomic_path(res.out_dir / "checks.json") as tmp:
+            tmp.write_text(json.dumps(checks, indent=2) + "\n")
         print(format_checks(checks))
         ok = all(v["ok"] for v in checks["table1"].values()) and checks["points_per_tree_ok"] and \
             checks["detection"]["ok"]

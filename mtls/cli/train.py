@@ -1,19 +1,31 @@
-"""``mtls train CLOUD... --truth BOXES... -o MODEL``: calibrate the detector from labelled trees."""
+"""``mtls train CLOUD... --truth BOXES... -o MODEL``: calibrate the detector from labelled trees.
+
+The model file is a skops archive that loads without running code (``model.skops``).
+``mtls train --convert OLD.pkl -o NEW.skops`` converts a model file of mtls 0.1's pickle format;
+it unpickles OLD, which runs any code in it: convert only files you made yourself.
+"""
 
 from __future__ import annotations
 
 import argparse
+
+from mtls.cli.options import add_reflectance_options, read_cloud
+from mtls.errors import UsageError
 
 HELP = "learn a fruit-point classifier, a false-positive model, a splitter and a merge model from labelled clouds"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("train", help=HELP, description=__doc__)
-    p.add_argument("clouds", nargs="+", metavar="CLOUD", help="one labelled cloud per tree (two or more)")
-    p.add_argument("--truth", nargs="+", required=True, metavar="BOXES", help="boxes CSV per cloud, same order")
-    p.add_argument("-o", "--out", required=True, metavar="MODEL", help="model file to write")
-    p.add_argument("--config", default=None, help="TOML with a [detect] table: the base parameters")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("clouds", nargs="*", metavar="CLOUD", help="one labelled cloud per tree (two or more)")
+    p.add_argument("--truth", nargs="+", metavar="BOXES", help="boxes CSV (or LFuji-air folder) per cloud, same order")
+    p.add_argument("-o", "--out", required=True, metavar="MODEL", help="model file to write (a file, e.g. model.skops)")
+    p.add_argument("--convert", metavar="OLD", default=None,
+                   help="convert OLD, a pickle model of mtls 0.1, to the current format instead of training "
+                        "(unpickling runs its code: only for files you made yourself)")
+    p.add_argument("--config", default=None, metavar="TOML", help="TOML with a [detect] table: the base parameters")
+    p.add_argument("--seed", type=int, default=0, help="seed of every model (default 0)")
+    add_reflectance_options(p)
     return p
 
 
@@ -21,14 +33,23 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mtls.cluster.learn import save_model, train
-    from mtls.io import read
     from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
     from mtls.params import DetectionParams, detection_params_from_toml
 
+    if args.convert:
+        from mtls.cluster.learn import convert_legacy_model
+
+        if args.clouds or args.truth:
+            raise UsageError("--convert takes no clouds and no --truth")
+        convert_legacy_model(args.convert, args.out)
+        print(f"wrote {args.out} from {args.convert}")
+        return 0
+    if not args.clouds or not args.truth:
+        raise UsageError("give the labelled clouds and --truth (one boxes file per cloud), or --convert OLD")
     if len(args.truth) != len(args.clouds):
-        raise ValueError(f"{len(args.clouds)} cloud(s) but {len(args.truth)} truth file(s): give one per cloud")
+        raise UsageError(f"{len(args.clouds)} cloud(s) but {len(args.truth)} truth file(s): give one per cloud")
     base = detection_params_from_toml(args.config) if args.config else DetectionParams()
-    clouds = [read(c) for c in args.clouds]
+    clouds = [read_cloud(c, args) for c in args.clouds]
     truths = [read_lfuji_boxes(t) if Path(t).is_dir() else read_boxes_csv(t) for t in args.truth]
     model = train(clouds, truths, base=base, seed=args.seed, names=[Path(c).name for c in args.clouds])
     save_model(model, args.out)

@@ -32,6 +32,7 @@ import numpy.typing as npt
 from numba import njit, prange
 
 from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block_grown, seek, sorted_grid
+from mtls.errors import InputError
 
 __all__ = ["dbscan"]
 
@@ -259,7 +260,7 @@ def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int) -> tuple[np.nda
         return np.zeros(0, np.int64), np.zeros(0, bool)
     lo, hi = bounds(p)
     if float((hi - lo).max()) / (eps_m / np.sqrt(3.0)) >= MAX_CELLS_PER_AXIS - 1:
-        raise ValueError("point extent too large for the grid at this eps; tile the cloud first")
+        raise InputError("point extent too large for the grid at this eps; tile the cloud first")
     g = sorted_grid(p, float(eps_m))
     eps2 = float(eps_m) ** 2
     core_s = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, int(min_points), _N_CHUNKS)

@@ -29,8 +29,7 @@ from mtls.cluster.dbscan import dbscan
 from mtls.cluster.falsepos import false_positive_mask
 from mtls.cluster.features import ClusterFeatures, cluster_features
 from mtls.cluster.outliers import sparse_outlier_mask
-from mtls.cluster.split import (SplitMethod, predict_k_combined, predict_k_projections, predict_k_tree,
-                                split_clusters)
+from mtls.cluster.split import SplitMethod, predict_k_combined, predict_k_projections, predict_k_tree, split_clusters
 from mtls.describe import guess_reflectance_scale
 from mtls.errors import DataFormatError
 from mtls.params import DetectionParams
@@ -116,8 +115,9 @@ def _checked_reflectance(cloud: PointCloud) -> np.ndarray:
         if "intensity" in cloud:
             scale = guess_reflectance_scale(cloud["intensity"])
             hint = (f"; the cloud has 'intensity' ({scale} scale): map it explicitly, e.g. "
-                    "cloud.with_columns(reflectance=cloud['intensity'] * 100 / 255) or `--reflectance-from intensity "
-                    "--reflectance-scale 0.392` (VLP-16 reflectivity 0-100 is already %: scale 1)")
+                    "cloud.with_columns(reflectance=cloud['intensity'] * 100 / 255) or, on the command line, "
+                    "`--reflectance-from intensity --reflectance-scale 0.392` (VLP-16 reflectivity 0-100 is already "
+                    "%: scale 1)")
         raise DataFormatError(f"the detector needs a 'reflectance' column in %; the cloud has {cloud.column_names}{hint}")
     r = np.asarray(cloud["reflectance"])
     scale = guess_reflectance_scale(r)
@@ -129,7 +129,9 @@ def _checked_reflectance(cloud: PointCloud) -> np.ndarray:
         raise DataFormatError(f"reflectance looks like 0-1 fractions (max {r.max():.3g}); expected %: multiply by 100")
     if scale in ("byte", "uint16"):
         raise DataFormatError(f"reflectance looks like raw {scale} counts (max {r.max():.0f}, "
-                              f"{100 * np.mean(r > 100):.0f} % above 100); expected %: rescale it")
+                              f"{100 * np.mean(r > 100):.0f} % above 100); expected %: rescale it (--reflectance-scale),"
+                              f" or, for VLP-16 reflectivity whose retro-reflectors read 101-255, accept them with "
+                              f"--reflectance-max 255")
     return r
 
 

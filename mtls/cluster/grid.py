@@ -12,6 +12,8 @@ import numba
 import numpy as np
 from numba import njit
 
+from mtls.errors import InputError
+
 # OpenMP before TBB: the TBB that some machines carry is older than numba accepts and would
 # print a warning at the first parallel call; the result is the same with any layer.
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
@@ -239,7 +241,7 @@ def sorted_grid(xyz: np.ndarray, side_m: float, *, keys=None, order=None) -> Sor
     p = np.ascontiguousarray(xyz, dtype=np.float64)
     lo, hi = bounds(p)
     if float((hi - lo).max()) / side_m >= MAX_CELLS_PER_AXIS - 1:
-        raise ValueError(f"cloud extent too large for cells of {side_m:g} m; tile the cloud first")
+        raise InputError(f"cloud extent too large for cells of {side_m:g} m; tile the cloud first")
     k, lo, dims = keys if keys is not None else cell_keys(p, side_m)
     if order is None:
         order = stable_key_order(k, int(np.prod(dims.astype(object))))

@@ -38,8 +38,16 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from mtls.cluster.grid import (MAX_CELLS_PER_AXIS, bounds, cell_keys, count_runs, gather_block_grown, seek,
-                               sorted_grid, stable_key_order)
+from mtls.cluster.grid import (
+    MAX_CELLS_PER_AXIS,
+    bounds,
+    cell_keys,
+    count_runs,
+    gather_block_grown,
+    seek,
+    sorted_grid,
+    stable_key_order,
+)
 
 __all__ = ["mean_knn_distance"]
 

@@ -19,9 +19,10 @@ held-out tree is scored with models that never saw it, its point probabilities i
 come from a classifier trained on the other trees). The models are then refitted on every tree
 at the best grid point.
 
-The model file (pickle, written atomically) records a format version, the three feature lists,
-the resolved parameters, the chosen grid point, the cross-validated F1, the training-data hashes
-and the scikit-learn version; :func:`load_model` checks them.
+The model file (a skops archive that loads without running code, :mod:`mtls.cluster.modelfile`,
+written atomically) records a format version, the three feature lists, the resolved parameters,
+the chosen grid point, the cross-validated F1, the training-data hashes and the scikit-learn
+version; :func:`load_model` checks them.
 """
 
 from __future__ import annotations
@@ -30,7 +31,6 @@ import dataclasses
 import hashlib
 import logging
 import os
-import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,22 +41,22 @@ from mtls.cloud import Boxes, PointCloud
 from mtls.cluster.dbscan import dbscan
 from mtls.cluster.detect import check_reflectance
 from mtls.cluster.features import cluster_features, group_slices
+from mtls.cluster.modelfile import MODEL_FORMAT, read_legacy_pickle, read_model_file, training_json, write_model_file
 from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.pairs import PAIR_FEATURES, merge_close, merge_pairs, pair_table
 from mtls.cluster.pointfeatures import POINT_FEATURES, point_features
 from mtls.cluster.split import split_clusters
-from mtls.errors import DataFormatError
+from mtls.errors import DataFormatError, InputError
 from mtls.evaluate.iod import overlap
 from mtls.evaluate.metrics import evaluate_points
 from mtls.io._files import atomic_path
 from mtls.params import DetectionParams
 
 __all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment", "cluster_table", "cluster_targets", "train",
-           "detect_with_model", "save_model", "load_model", "merge_close", "MODEL_FORMAT"]
+           "detect_with_model", "save_model", "load_model", "convert_legacy_model", "merge_close", "MODEL_FORMAT"]
 
 log = logging.getLogger(__name__)
 
-MODEL_FORMAT = 2
 #: most fruit the splitter gives one cluster (the paper's tree stops at 4; dense orchards hold clusters of 5-9)
 K_MAX = 10
 #: a cluster gets a k-th fruit when the splitter gives P(K >= k) above this (see :func:`_k_from_probabilities`)
@@ -285,7 +285,7 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
     import sklearn
 
     if len(clouds) != len(truths) or not clouds:
-        raise ValueError("train needs one truth per cloud, and at least one cloud")
+        raise InputError("train needs one truth per cloud, and at least one cloud")
     base = dataclasses.replace(base or DetectionParams(), reflectance_min_pct=float(candidate_min_pct))
     n = len(clouds)
     uses_time = all("time" in c for c in clouds)
@@ -358,28 +358,59 @@ def detect_with_model(cloud: PointCloud, model: DetectorModel) -> np.ndarray:
 
 
 def save_model(model: DetectorModel, path: str | os.PathLike[str]) -> Path:
-    """Write a model file (atomic)."""
-    out = Path(path)
-    with atomic_path(out) as tmp:
-        with tmp.open("wb") as fh:
-            pickle.dump({"mtls_model": MODEL_FORMAT, "model": model}, fh, protocol=pickle.HIGHEST_PROTOCOL)
-    return out
+    """Write a model file (a skops archive, atomic; see :mod:`mtls.cluster.modelfile`)."""
+    from mtls.params import params_to_dict
+
+    doc = {"params": params_to_dict(model.params), "point_model": model.point_model,
+           "point_threshold": float(model.point_threshold), "fp_model": model.fp_model, "k_model": model.k_model,
+           "merge_model": model.merge_model, "uses_time": bool(model.uses_time),
+           "k_threshold": float(model.k_threshold), "features": list(model.features),
+           "point_features": list(model.point_features), "pair_features": list(model.pair_features),
+           "training": training_json(model.training), "sklearn_version": model.sklearn_version}
+    return write_model_file(doc, path)
+
+
+def _model_from_doc(doc: dict[str, Any], p: Path) -> DetectorModel:
+    import json
+
+    from mtls.params import params_from_mapping
+
+    try:
+        model = DetectorModel(
+            params=params_from_mapping(DetectionParams, dict(doc["params"])), point_model=doc["point_model"],
+            point_threshold=float(doc["point_threshold"]), fp_model=doc["fp_model"], k_model=doc["k_model"],
+            merge_model=doc["merge_model"], uses_time=bool(doc["uses_time"]), k_threshold=float(doc["k_threshold"]),
+            features=tuple(doc["features"]), point_features=tuple(doc["point_features"]),
+            pair_features=tuple(doc["pair_features"]), format_version=MODEL_FORMAT,
+            training=json.loads(doc["training"]), sklearn_version=str(doc["sklearn_version"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataFormatError(f"model file lacks or garbles a field ({type(exc).__name__}: {exc})", path=p) from None
+    expected = (FEATURES, POINT_FEATURES, PAIR_FEATURES)
+    if (model.features, model.point_features, model.pair_features) != expected:
+        raise DataFormatError("the model's feature lists differ from this mtls version's: re-train it", path=p)
+    return model
 
 
 def load_model(path: str | os.PathLike[str]) -> DetectorModel:
-    """Read a model file written by :func:`save_model` (only load files you trust: it is a pickle)."""
+    """Read a model file written by :func:`save_model`; refuses pickles and untrusted types (it runs no code)."""
     import sklearn
 
     p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            doc = pickle.load(fh)
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
-        raise DataFormatError(f"not an mtls model file ({type(exc).__name__}: {exc})", path=p) from None
-    if not isinstance(doc, dict) or doc.get("mtls_model") != MODEL_FORMAT:
-        raise DataFormatError(f"model format {doc.get('mtls_model') if isinstance(doc, dict) else None!r}, "
-                              f"expected {MODEL_FORMAT}", path=p)
-    model = doc["model"]
+    model = _model_from_doc(read_model_file(p), p)
     if model.sklearn_version != sklearn.__version__:
         log.warning("%s was trained with scikit-learn %s; this is %s", p, model.sklearn_version, sklearn.__version__)
     return model
+
+
+def convert_legacy_model(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Path:
+    """Convert a format-2 pickle model file **that the user made themselves** to the current format.
+
+    Unpickling runs the file's code: this is the one place mtls does it, behind an explicit command
+    (``mtls train --convert``).
+    """
+    old = read_legacy_pickle(src)
+    try:
+        model = dataclasses.replace(old, format_version=MODEL_FORMAT)
+    except TypeError:
+        raise DataFormatError("the pickle does not hold an mtls DetectorModel", path=src) from None
+    return save_model(model, dst)

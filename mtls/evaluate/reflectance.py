@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mtls.cloud import PointCloud
+from mtls.errors import InputError
 from mtls.evaluate.plots import new_figure, save_png
 from mtls.io._files import atomic_path
 
@@ -27,9 +28,9 @@ def reflectance_by_class(cloud: PointCloud, *, class_column: str = "classificati
     """One row per class: ``class``, ``code``, ``n``, ``mean_pct``, ``std_pct`` (Gaussian fit: mean, population std)."""
     names = names or DEFAULT_CLASS_NAMES
     if class_column not in cloud:
-        raise ValueError(f"no class column {class_column!r}; the cloud has {cloud.column_names}")
+        raise InputError(f"no class column {class_column!r}; the cloud has {cloud.column_names}")
     if "reflectance" not in cloud:
-        raise ValueError("the cloud has no 'reflectance' column")
+        raise InputError("the cloud has no 'reflectance' column")
     cls = cloud[class_column]
     r = cloud["reflectance"].astype(np.float64)
     rows = []

@@ -7,7 +7,6 @@ result, and every row carries the localisation/identification scores and its tim
 from __future__ import annotations
 
 import time
-
 from typing import Any
 
 from mtls.cloud import Boxes, PointCloud

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import glob
+import logging
 import os
 import tempfile
 from collections.abc import Iterator
@@ -12,19 +14,45 @@ from mtls.errors import DataFormatError
 
 __all__ = ["atomic_path", "check_readable", "ensure_finite_xyz", "keep_rows"]
 
+log = logging.getLogger(__name__)
+
+
+def _remove_stale_parts(final: Path) -> None:
+    """Remove temporary files of ``final`` left by a writer that was killed (SIGKILL, power loss).
+
+    A temporary name holds its writer's PID (``.NAME.PID.XXXX.part``); one whose process no longer
+    runs on this machine is stale. Another live writer's file is left alone.
+    """
+    for part in final.parent.glob(f".{glob.escape(final.name)}.*.part"):
+        pid_text = part.name[len(final.name) + 2:].split(".", 1)[0]
+        if not pid_text.isdigit() or int(pid_text) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid_text), 0)
+        except ProcessLookupError:
+            with contextlib.suppress(FileNotFoundError):
+                part.unlink()
+                log.info("removed %s, left by a writer that was killed", part)
+        except PermissionError:  # a live process of another user
+            continue
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it to ``path`` when the block succeeds.
 
     The temporary file lives in the same folder (so the rename is atomic on one
-    file system) and is removed if the block raises: a reader never sees a
+    file system) and is removed if the block raises, SIGINT and SIGTERM included
+    (the command line turns them into exceptions): a reader never sees a
     half-written output, and an existing file at ``path`` survives a failure.
+    A temporary file left by a killed writer (SIGKILL) is removed by the next
+    write of the same output.
     """
     final = Path(path)
     folder = final.parent if str(final.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=folder)
+    _remove_stale_parts(folder / final.name)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.{os.getpid()}.", suffix=".part", dir=folder)
     os.close(fd)
     tmp = Path(tmp_name)
     try:

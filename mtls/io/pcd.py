@@ -22,8 +22,8 @@ import numpy as np
 from mtls.cloud import PointCloud
 from mtls.errors import DataFormatError
 from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_rows
-from mtls.io._meta import MARKER, apply_meta, meta_json
 from mtls.io._lzf import lzf_compress, lzf_decompress
+from mtls.io._meta import MARKER, apply_meta, meta_json
 from mtls.io.text import parse_numeric_table
 
 __all__ = ["read_pcd", "write_pcd"]

@@ -29,7 +29,7 @@ VELODYNE_MSGS = {
 
 def velodyne_typestore():
     """A ROS 1 (Noetic) typestore that knows velodyne_msgs."""
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC)
     types = {}

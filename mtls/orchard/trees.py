@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from mtls.errors import InputError
+
 __all__ = ["Row", "assign_trees", "count_per_tree", "row_from_points"]
 
 
@@ -48,7 +50,7 @@ def assign_trees(row: Row, xyz: npt.ArrayLike) -> np.ndarray:
     """Tree index (0-based, in the order of ``row.tree_positions_m``) of each point, -1 for none."""
     pos = np.asarray(row.tree_positions_m, np.float64)
     if pos.size == 0:
-        raise ValueError("the row has no tree positions")
+        raise InputError("the row has no tree positions")
     s = row.along(xyz)
     order = np.argsort(pos)
     sp = pos[order]

@@ -17,7 +17,6 @@ Same configuration and seed: byte-identical outputs.
 
 from __future__ import annotations
 
-
 import datetime as dt
 import json
 import logging

@@ -43,7 +43,7 @@ def test_info_continues_after_a_bad_file(tmp_path):
     bad.write_bytes(b"LASF" + b"\x00" * 10)
     r = run("info", bad, good)
     assert r.returncode == 1
-    assert "good.pcd" in r.stdout and "bad.las" in r.stderr and "1 of 2 file(s) failed" in r.stderr
+    assert "good.pcd" in r.stdout and "bad.las" in r.stderr and "1 of 2 input(s) failed" in r.stderr
 
 
 @pytest.mark.parametrize("src_ext, dst_ext", [(".las", ".pcd"), (".pcd", ".laz"), (".ply", ".txt"), (".npz", ".ply")])
@@ -72,7 +72,7 @@ def test_errors_are_one_line_and_nonzero(tmp_path):
     p = tmp_path / "x.e57"
     p.write_bytes(b"1")
     r = run("info", p)
-    assert r.returncode == 1 and "unknown extension" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "unknown extension" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_verbosity_flags(tmp_path):

@@ -42,10 +42,10 @@ def test_train_model_file_and_detect(trees, tmp_path):
     model = train([c for c, _ in trees[:2]], [b for _, b in trees[:2]], point_threshold_grid=(0.5,),
                   eps_grid=(0.03,), min_points_grid=(10, 15), sor_alpha_grid=(1.0,), names=["t1", "t2"])
     assert model.training["clouds"][0]["name"] == "t1" and len(model.training["clouds"][0]["sha256"]) == 64
-    assert model.features[0] == "n_points" and model.format_version == 2
+    assert model.features[0] == "n_points" and model.format_version == 3
     assert model.point_features[0] == "reflectance_pct" and model.pair_features[0] == "distance_m"
     assert model.params.dbscan_min_points in (10, 15) and model.training["grid"]["sor_alpha"] == [1.0]
-    path = save_model(model, tmp_path / "m.pkl")
+    path = save_model(model, tmp_path / "m.skops")
     back = load_model(path)
     cloud, truth = trees[2]
     labels = detect_with_model(cloud, back)
@@ -53,9 +53,10 @@ def test_train_model_file_and_detect(trees, tmp_path):
     cal = evaluate_points(cloud.xyz, labels, truth)
     base = evaluate_points(cloud.xyz, detect(cloud).labels, truth)
     assert cal.f1 >= base.f1 - 0.02 and cal.f1 > 0.7
-    bad = tmp_path / "bad.pkl"
+    assert back.training == model.training and back.params == model.params
+    bad = tmp_path / "bad.skops"
     bad.write_bytes(b"not a model")
-    with pytest.raises(DataFormatError):
+    with pytest.raises(DataFormatError, match="not an mtls model file"):
         load_model(bad)
 
 
@@ -64,16 +65,16 @@ def test_cli_train_detect_model_and_sphere(trees, tmp_path):
     for k, (c, b) in enumerate(trees[:2]):
         paths.append((mio.write(c, tmp_path / f"t{k}.npz"), mtls.write_boxes(b, tmp_path / f"t{k}.csv")))
     assert main(["-q", "train", *[str(p) for p, _ in paths], "--truth", *[str(b) for _, b in paths],
-                 "-o", str(tmp_path / "model.pkl")]) == 0
+                 "-o", str(tmp_path / "model.skops")]) == 0
     test = mio.write(trees[2][0], tmp_path / "test.npz")
-    assert main(["-q", "detect", str(test), "-o", str(tmp_path / "out"), "--model", str(tmp_path / "model.pkl"),
+    assert main(["-q", "detect", str(test), "-o", str(tmp_path / "out"), "--model", str(tmp_path / "model.skops"),
                  "--sphere-fit"]) == 0
     header = (tmp_path / "out" / "test.detections.csv").read_text().splitlines()[0]
     assert "sphere_diameter_m" in header
     run = json.loads((tmp_path / "out" / "test.run.json").read_text())
     assert run["split"] == "model"
     assert main(["-q", "train", str(paths[0][0]), "--truth", str(paths[0][1]), str(paths[1][1]),
-                 "-o", str(tmp_path / "x.pkl")]) == 2
+                 "-o", str(tmp_path / "x.skops")]) == 2
 
 
 def test_reflectance_and_sweep_cli(trees, tmp_path):

@@ -55,7 +55,13 @@ def test_pair_table_and_merge():
 
 
 def test_an_old_model_file_is_refused(tmp_path):
-    old = tmp_path / "old.pkl"
-    old.write_bytes(pickle.dumps({"mtls_model": MODEL_FORMAT - 1, "model": None}))
+    import skops.io as sio
+
+    old = tmp_path / "old.skops"
+    sio.dump({"mtls_model": MODEL_FORMAT - 1}, old)
     with pytest.raises(DataFormatError, match=f"expected {MODEL_FORMAT}"):
         load_model(old)
+    legacy = tmp_path / "old.pkl"
+    legacy.write_bytes(pickle.dumps({"mtls_model": 2, "model": None}))
+    with pytest.raises(DataFormatError, match="pickle"):
+        load_model(legacy)

@@ -14,27 +14,12 @@ Takes about a minute per seed and orchard on 2 cores.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-
-class KeepAll:
-    """A false-positive model that keeps every cluster (the FP step disabled)."""
-
-    def predict(self, x):
-        return np.ones(len(x), bool)
-
-
-def broken(model, what: str):
-    """The calibrated detector with its splitter (``split``) or false-positive model (``fp``) disabled."""
-    if what == "split":
-        return dataclasses.replace(model, k_threshold=1.01)  # no P(K >= k) exceeds 1.01: K = 1 everywhere
-    return dataclasses.replace(model, fp_model=KeepAll())
 
 
 def twin(name: str, seed: int, root: Path) -> Path:
@@ -51,15 +36,15 @@ def twin(name: str, seed: int, root: Path) -> Path:
 def score_trees(trees, model) -> dict[str, list[float]]:
     """F1 per tree of S+M2+FPr, the calibrated model and its two broken variants."""
     from mtls.cluster.detect import detect
-    from mtls.cluster.learn import detect_with_model
+    from mtls.cluster.learn import ablate, detect_with_model
     from mtls.evaluate.metrics import evaluate_points
 
     out: dict[str, list[float]] = {"paper": [], "calibrated": [], "no_split": [], "no_fp": []}
     for t, b in trees:
         out["paper"].append(evaluate_points(t.xyz, detect(t).labels, b).f1)
         out["calibrated"].append(evaluate_points(t.xyz, detect_with_model(t, model), b).f1)
-        out["no_split"].append(evaluate_points(t.xyz, detect_with_model(t, broken(model, "split")), b).f1)
-        out["no_fp"].append(evaluate_points(t.xyz, detect_with_model(t, broken(model, "fp")), b).f1)
+        out["no_split"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "split")), b).f1)
+        out["no_fp"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "fp")), b).f1)
     return out
 
 
@@ -73,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from mtls.cluster.learn import train
     from mtls.provenance import software_versions
-    from mtls.sim.check import twin_trees
+    from mtls.sim.check import calibration_gate, twin_trees
     from mtls.sim.config import preset
 
     report: dict = {"software": software_versions(), "train_seed": args.train_seed, "orchards": {}}
@@ -93,7 +78,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  seed {seed}: S+M2+FPr {' '.join(f'{v:.3f}' for v in s['paper'])} (mean "
                       f"{np.mean(s['paper']):.3f})  calibrated {' '.join(f'{v:.3f}' for v in s['calibrated'])} "
                       f"(mean {np.mean(s['calibrated']):.3f})  splitter off {np.mean(s['no_split']):.3f}  "
-                      f"FP model off {np.mean(s['no_fp']):.3f}", flush=True)
+                      f"FP model off {np.mean(s['no_fp']):.3f}; gate: "
+                      + ", ".join(f"{k} {'pass' if calibration_gate(s['paper'], s[k]) else 'fail'}"
+                                  for k in ("calibrated", "no_split", "no_fp")), flush=True)
             summary = {}
             for key in ("paper", "calibrated", "no_split", "no_fp"):
                 per_tree = np.array([seeds[s][key] for s in args.seeds])

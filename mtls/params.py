@@ -76,11 +76,18 @@ class DetectionParams:
     """
 
     # -- segmentation (Section 2.3.1) --
-    reflectance_min_pct: float = 60.0  # R_th, Table A1: keep points with R >= R_th
+    reflectance_min_pct: float = 60.0  # R_th, Table A1
+    reflectance_rule: str = "greater"  # keep R > R_th, as the public code (`ptCloud_all_xyz(:,4) > thresh`); or "greater_equal"
     sor_k: int = 20  # k, Table A1: neighbours of the sparse outlier removal
     sor_alpha: float = 0.0  # α, Table A1: drop mean kNN distance > μ + α·σ
     dbscan_min_points: int = 15  # minPts, Table A1 (the point itself counts)
     dbscan_eps_m: float = 0.03  # ε, Table A1 (inclusive: distance <= ε)
+    # core: "more_than" minPts points within ε, as the paper's text and the public dbscan.m (length(ind) >= k+1);
+    # or "at_least" minPts (Ester, scikit-learn)
+    dbscan_core_rule: str = "more_than"
+    # "connected": a cluster grows from every reached point with a neighbour (the public dbscan.m, Daszykowski);
+    # or "core": only core points grow it, border points join their nearest core point (Ester, scikit-learn)
+    dbscan_growth: str = "connected"
     # -- method 2 decision tree (Section 2.3.2.2, Fig. 5) --
     v_k1_m3: float = 1.5e-4  # V_k1, Table A1
     p_k1: int = 85  # P_k1, Table A1
@@ -128,6 +135,11 @@ class DetectionParams:
                 f"The 'psi_basis' parameter of DetectionParams must be 'singular_values' or 'eigenvalues'. "
                 f"Got {self.psi_basis!r} instead.", key="psi_basis",
             )
+        for name, allowed in (("reflectance_rule", ("greater", "greater_equal")),
+                              ("dbscan_core_rule", ("more_than", "at_least")), ("dbscan_growth", ("connected", "core"))):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"The '{name}' parameter of DetectionParams must be one of {list(allowed)}. "
+                                  f"Got {getattr(self, name)!r} instead.", key=name)
         if self.volume_method not in ("convex_hull", "alpha_shape"):
             raise ConfigError(
                 f"The 'volume_method' parameter of DetectionParams must be 'convex_hull' or 'alpha_shape'. "

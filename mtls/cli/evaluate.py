@@ -13,9 +13,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("labels", metavar="LABELS", help="cloud with a detection_id column (mtls detect's .labels.las)")
     p.add_argument("--truth", required=True, metavar="BOXES", help="boxes CSV, or an LFuji-air ground-truth folder")
     p.add_argument("-o", "--out", metavar="FILE", help="also write the scores to this JSON file")
-    p.add_argument("--assignment", choices=("paper", "one_to_one"), default="paper",
+    p.add_argument("--assignment", choices=("paper", "one_to_one", "public_code"), default="paper",
                    help="paper: Section 2.4 (multi-detections as the surplus over a maximum matching); "
-                        "one_to_one: each box and detection used once (default paper)")
+                        "one_to_one: Hungarian matching, each box and detection used once; public_code: the "
+                        "authors' MATLAB scoring (greedy row and column maxima) (default paper)")
     p.add_argument("--min-points-in-box", type=int, default=10, metavar="N",
                    help="points of a detection that must lie in a box for it to hit the box (default 10)")
     return p

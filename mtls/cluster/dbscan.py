@@ -15,6 +15,12 @@ going to the lower core-point index: a rule that does not depend on the order of
 the points (scikit-learn gives a border point to whichever cluster reaches it first).
 Everything else is noise, label -1.
 
+The authors' public code clusters with Daszykowski's ``dbscan.m`` instead, which differs twice
+(``core_rule="more_than"``, ``growth="connected"``; the detector's Table A1 default): a point is
+core with at least minPts + 1 points within ε ("more than minPts", as the paper says), and a
+cluster grows from every point it reaches that has a neighbour, core or not, so a cluster is
+the whole ε-connected component around a core point (tested against a line-by-line port).
+
 The grid has cells of side ε, so each point's neighbours lie in the 27 cells around
 it; the points of those cells are copied once per cell and every point of the cell counts
 its neighbours among them in one vectorised loop. Nothing stores neighbour lists
@@ -226,8 +232,9 @@ def _borders(p, keys, columns, starts, cells, dims, eps2, core, order, n_chunks)
     return nearest
 
 
-def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cluster points with DBSCAN.
+def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int, core_rule: str = "at_least",
+           growth: str = "core") -> tuple[np.ndarray, np.ndarray]:
+    """Cluster points with DBSCAN (Ester et al.), or as the authors' public dbscan.m (Daszykowski) does.
 
     Parameters
     ----------
@@ -237,6 +244,16 @@ def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int) -> tuple[np.nda
         Neighbourhood radius ε (inclusive), > 0.
     min_points
         Neighbours (the point included) that make a point core, >= 1.
+    core_rule
+        ``"at_least"`` (Ester, scikit-learn): core with at least ``min_points`` points within ε, itself
+        included; ``"more_than"`` (the paper's text, "more than minPts points", and the public
+        ``dbscan.m``: ``length(ind) >= k+1``): at least ``min_points + 1``.
+    growth
+        ``"core"`` (Ester): clusters are the ε-connected components of the core points, border points
+        join their nearest core point; ``"connected"`` (the public ``dbscan.m``): a cluster grows from
+        every point it reaches that has a neighbour, core or not, so it is the whole ε-connected
+        component (of the points with at least one neighbour) around a core point. Every point of
+        such a component gets the cluster; components without a core point are noise.
 
     Returns
     -------
@@ -261,12 +278,26 @@ def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int) -> tuple[np.nda
     lo, hi = bounds(p)
     if float((hi - lo).max()) / (eps_m / np.sqrt(3.0)) >= MAX_CELLS_PER_AXIS - 1:
         raise InputError("point extent too large for the grid at this eps; tile the cloud first")
+    if core_rule not in ("at_least", "more_than"):
+        raise ValueError(f"core_rule must be 'at_least' or 'more_than'; got {core_rule!r}")
+    if growth not in ("core", "connected"):
+        raise ValueError(f"growth must be 'core' or 'connected'; got {growth!r}")
+    need = int(min_points) + (1 if core_rule == "more_than" else 0)
     g = sorted_grid(p, float(eps_m))
     eps2 = float(eps_m) ** 2
-    core_s = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, int(min_points), _N_CHUNKS)
+    core_s = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, need, _N_CHUNKS)
     core_idx = np.flatnonzero(core_s)
     labels_s = np.full(n, -1, np.int64)
-    if core_idx.size:
+    if core_idx.size and growth == "connected":
+        # dbscan.m: every reached point with a neighbour (2 points within eps, itself included) grows the cluster
+        member = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, 2, _N_CHUNKS) | core_s
+        member_idx = np.flatnonzero(member)
+        roots = member_idx[_core_components(g.points[member_idx], float(eps_m))]
+        with_core = np.zeros(n, bool)
+        with_core[roots[core_s[member_idx]]] = True
+        kept = with_core[roots]
+        labels_s[member_idx[kept]] = _number_components(roots[kept], g.order[member_idx[kept]], n)
+    elif core_idx.size:
         # component roots -> labels numbered by the lowest input index of each cluster's core points
         roots = core_idx[_core_components(g.points[core_idx], float(eps_m))]
         labels_s[core_idx] = _number_components(roots, g.order[core_idx], n)

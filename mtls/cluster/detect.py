@@ -28,6 +28,7 @@ from mtls.cloud import PointCloud
 from mtls.cluster.dbscan import dbscan
 from mtls.cluster.falsepos import false_positive_mask
 from mtls.cluster.features import ClusterFeatures, cluster_features
+from mtls.cluster.order import canonical_order
 from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.split import SplitMethod, predict_k_combined, predict_k_projections, predict_k_tree, split_clusters
 from mtls.describe import guess_reflectance_scale
@@ -177,12 +178,13 @@ def _gather_kept(xyz, r, keep_words, n):
     return idx, sub, sub_r
 
 
-def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float):
-    """R >= R_th mask, and the kept points' indices, coordinates and reflectance (float64 %) as contiguous
+def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float, rule: str = "greater"):
+    """R > R_th mask (``rule="greater"``, the public code's ``ptCloud_all_xyz(:,4) > thresh``; R >= R_th with
+    ``"greater_equal"``), and the kept points' indices, coordinates and reflectance (float64 %) as contiguous
     copies. The column is compared as stored (float32 against a float64 threshold, as NumPy always does)."""
     n = r.shape[0]
     padded = np.zeros(-(-n // 8) * 8, bool)
-    np.greater_equal(r, r_min, out=padded[:n])
+    (np.greater if rule == "greater" else np.greater_equal)(r, r_min, out=padded[:n])
     if sys.byteorder != "little":  # the word scan reads point 8w + b from byte b
         idx = np.flatnonzero(padded[:n])
         return padded[:n], idx, np.ascontiguousarray(xyz[idx], dtype=np.float64), r[idx].astype(np.float64)
@@ -242,7 +244,10 @@ def detect(
 
     r = _checked_reflectance(cloud) if n else np.zeros(0)
     t = step("threshold")
-    keep, idx_t, xyz_t, r_t = _threshold(cloud.xyz, r, float(params.reflectance_min_pct))
+    keep, idx_t, xyz_t, r_t = _threshold(cloud.xyz, r, float(params.reflectance_min_pct), params.reflectance_rule)
+    if idx_t.size:  # every later step sees the same sequence, whatever the input's order (mtls.cluster.order)
+        o = canonical_order(xyz_t, r_t)
+        idx_t, xyz_t, r_t = idx_t[o], xyz_t[o], r_t[o]
     timings["threshold"] = time.perf_counter() - t
 
     t = step("outliers")
@@ -251,7 +256,8 @@ def detect(
     timings["outliers"] = time.perf_counter() - t
 
     t = step("dbscan")
-    lab_seg = (dbscan(sub_xyz, eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points)[0] if idx.size
+    lab_seg = (dbscan(sub_xyz, eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points,
+                      core_rule=params.dbscan_core_rule, growth=params.dbscan_growth)[0] if idx.size
                else np.zeros(0, np.int64))
     timings["dbscan"] = time.perf_counter() - t
 

@@ -42,6 +42,7 @@ from mtls.cluster.dbscan import dbscan
 from mtls.cluster.detect import check_reflectance
 from mtls.cluster.features import cluster_features, group_slices
 from mtls.cluster.modelfile import MODEL_FORMAT, read_legacy_pickle, read_model_file, training_json, write_model_file
+from mtls.cluster.order import canonical_order
 from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.pairs import PAIR_FEATURES, merge_close, merge_pairs, pair_table
 from mtls.cluster.pointfeatures import POINT_FEATURES, point_features
@@ -49,11 +50,10 @@ from mtls.cluster.split import split_clusters
 from mtls.errors import DataFormatError, InputError
 from mtls.evaluate.iod import overlap
 from mtls.evaluate.metrics import evaluate_points
-from mtls.io._files import atomic_path
 from mtls.params import DetectionParams
 
 __all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment", "cluster_table", "cluster_targets", "train",
-           "detect_with_model", "save_model", "load_model", "convert_legacy_model", "merge_close", "MODEL_FORMAT"]
+           "detect_with_model", "ablate", "save_model", "load_model", "convert_legacy_model", "merge_close", "MODEL_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -89,11 +89,14 @@ def segment(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None =
     """(indices of the points kept, their DBSCAN labels): threshold (or the given ``idx``), outlier removal, DBSCAN."""
     if idx is None:
         r = check_reflectance(cloud)
-        idx = np.flatnonzero(r >= params.reflectance_min_pct)
+        keep = r > params.reflectance_min_pct if params.reflectance_rule == "greater" else r >= params.reflectance_min_pct
+        idx = np.flatnonzero(keep)
+        idx = idx[canonical_order(cloud.xyz[idx], r[idx])]
     if idx.size == 0:
         return idx, np.zeros(0, np.int64)
     idx = idx[sparse_outlier_mask(cloud.xyz[idx], k=params.sor_k, alpha=params.sor_alpha)]
-    lab, _ = dbscan(cloud.xyz[idx], eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points)
+    lab, _ = dbscan(cloud.xyz[idx], eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points,
+                    core_rule=params.dbscan_core_rule, growth=params.dbscan_growth)
     return idx, lab
 
 
@@ -135,8 +138,10 @@ def _dominant_apple(xyz: np.ndarray, labels: np.ndarray, truth: Boxes, min_point
 
 def _point_data(cloud: PointCloud, floor_pct: float) -> tuple[np.ndarray, np.ndarray]:
     """(indices of the candidate points, R >= ``floor_pct``; their point features)."""
-    cand = np.flatnonzero(check_reflectance(cloud) >= floor_pct)
-    return cand, point_features(cloud.xyz[cand], np.asarray(cloud["reflectance"], np.float64)[cand])
+    r = check_reflectance(cloud)
+    cand = np.flatnonzero(r >= floor_pct)
+    cand = cand[canonical_order(cloud.xyz[cand], r[cand])]  # the input's order must not matter (mtls.cluster.order)
+    return cand, point_features(cloud.xyz[cand], r[cand])
 
 
 def _fit_points(x: np.ndarray, y: np.ndarray, seed: int):
@@ -355,6 +360,30 @@ def detect_with_model(cloud: PointCloud, model: DetectorModel) -> np.ndarray:
     lab = _split(cloud, idx, seg, xc, ids, model.params, model.fp_model, model.k_model, model.k_threshold)
     labels[idx] = _merge(cloud, idx, lab, model.merge_model, model.uses_time)
     return labels
+
+
+class _KeepAll:
+    """A false-positive model that keeps every cluster."""
+
+    classes_ = np.array([0, 1])
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        return np.ones(len(x), np.int64)
+
+
+def ablate(model: DetectorModel, stage: str) -> DetectorModel:
+    """The calibrated detector with one learned stage switched off, for ablation studies.
+
+    ``stage="split"``: every cluster is one fruit (no P(K >= k) can exceed a threshold above 1);
+    ``stage="fp"``: every cluster is kept; ``stage="merge"``: no two detections are merged.
+    """
+    if stage == "split":
+        return dataclasses.replace(model, k_threshold=1.01)
+    if stage == "fp":
+        return dataclasses.replace(model, fp_model=_KeepAll())
+    if stage == "merge":
+        return dataclasses.replace(model, merge_model=None)
+    raise ValueError(f"stage must be 'split', 'fp' or 'merge'; got {stage!r}")
 
 
 def save_model(model: DetectorModel, path: str | os.PathLike[str]) -> Path:

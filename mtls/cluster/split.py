@@ -54,7 +54,15 @@ def is_multiple(f: ClusterFeatures, params: DetectionParams) -> np.ndarray:
 
 
 def predict_k_tree(f: ClusterFeatures, params: DetectionParams) -> np.ndarray:
-    """K per cluster from the decision tree (M2), int64 (C,)."""
+    """K per cluster from the decision tree (M2), int64 (C,).
+
+    The paper's text (Section 2.3.2.2): step 1 gives K = 2; step 2 gives K = 3 when
+    (P > P_k2 and Ψ < Ψ_k2) or V > V_k2; step 3 gives K = 4 when both earlier conditions hold
+    and V > V_k3. The public ``Split_predict.m`` threshold branch (``Split_technique == 3``)
+    cannot run as written: it adds to ``CCwmtoa_K`` only where ``CCwmtoa_K > 0``, and K starts
+    at zeros with no step 1 to set it, so every K stays 0. Its comments describe the same
+    cumulative rule as the text (+1 for three apples, +1 more for V > 0.0016), which this follows.
+    """
     multi = is_multiple(f, params)
     more_than_two = ((f.n_points > params.p_k2) & (f.psi < params.psi_k2)) | (f.volume_m3 > params.v_k2_m3)
     k = np.ones(len(f), np.int64)

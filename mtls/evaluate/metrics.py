@@ -26,10 +26,17 @@ Rules for the cases the paper leaves open (documented choices):
   inside points are spread thinly over several boxes) detects nothing: it counts
   in FP_L and FP_ID.
 
-``assignment="one_to_one"`` scores like the public MATLAB code
-(``ClusterLabelAssignment.m``, ``detection_assesment.m``): detections and apples
-are matched one to one maximising shared points (Hungarian), TP = matches,
-precision = TP / detections, recall = TP / GT, F1 = 2·TP / (detections + GT).
+``assignment="one_to_one"``: detections and apples are matched one to one maximising
+shared points (Hungarian, scipy's ``linear_sum_assignment``), TP = matches, precision =
+TP / detections, recall = TP / GT, F1 = 2·TP / (detections + GT).
+
+``assignment="public_code"`` is the authors' public MATLAB code line by line
+(``LabelClusterMatrix.m``, ``ClusterLabelAssignment.m``, ``detection_assesment.m``): the
+label-cluster matrix keeps counts of at least ``min_points_in_box`` and clusters with
+IoD >= 0.5; each label takes its largest single-label cluster, or else its largest
+multi-label cluster; each cluster then keeps its largest label (greedy row and column
+maxima, ties kept); TP = the pairs left, TP_L = labels hit, FP_L = clusters hitting
+no label, FDR_L = FP_L / (TP_L + FP_L), FDR_ID = (P - TP) / P, F1 = 2·TP / (P + T).
 """
 
 from __future__ import annotations
@@ -104,8 +111,8 @@ def score_counts(*, gt: int, tp_l: int, fp_l: int, tp_id: int, fp_id: int, multi
 def score_overlap(ov: Overlap, n_gt: int, *, min_points_in_box: int = 10, iod_threshold: float = IOD_THRESHOLD,
                   assignment: str = "paper") -> Scores:
     """Scores from an :class:`Overlap` and the number of ground-truth apples."""
-    if assignment not in ("paper", "one_to_one"):
-        raise ValueError(f"assignment must be 'paper' or 'one_to_one'; got {assignment!r}")
+    if assignment not in ("paper", "one_to_one", "public_code"):
+        raise ValueError(f"assignment must be 'paper', 'one_to_one' or 'public_code'; got {assignment!r}")
     n_det = ov.detection_ids.size
     counts = ov.counts.tocsr()
     hits = counts.multiply(counts >= min_points_in_box).tocsr() if n_det else counts
@@ -124,6 +131,8 @@ def score_overlap(ov: Overlap, n_gt: int, *, min_points_in_box: int = 10, iod_th
                       multi_detections=0, success_l=recall, fdr_l=_ratio(n_det - tp, n_det), success_id=recall,
                       fdr_id=_ratio(n_det - tp, n_det), precision=precision, recall=recall,
                       f1=_ratio(2 * tp, n_det + n_gt), assignment="one_to_one")
+    if assignment == "public_code":
+        return _score_public_code(hits, positive, n_det, n_gt)
     pos_hits = hits[np.flatnonzero(positive)] if n_det else hits
     hits_any = np.asarray(pos_hits.sum(axis=1)).ravel() > 0 if pos_hits.shape[0] else np.zeros(0, bool)
     n_pos = int(hits_any.sum())  # positive detections that hit an apple
@@ -145,6 +154,38 @@ def score_overlap(ov: Overlap, n_gt: int, *, min_points_in_box: int = 10, iod_th
                         n_detections=n_det)
 
 
+def _greedy_public_code(lcm: np.ndarray) -> np.ndarray:
+    """``ClusterLabelAssignment.m``: the final label x cluster assignment (bool) from the thresholded LCM."""
+    lab = lcm > 0
+    one_label = lab.sum(axis=0) == 1  # clusters over one label
+    col = lab & one_label[None, :]
+    crowded = col & (col.sum(axis=1) > 1)[:, None]  # labels with several single-label clusters
+    w = np.where(crowded, lcm, 0)
+    col_loc = col & (w == w.max(axis=1, initial=0)[:, None])
+    assigned = col_loc.sum(axis=1) > 0
+    multi = lab & ~col
+    w = np.where(multi, lcm, 0)
+    multi_loc = ~assigned[:, None] & multi & (w == w.max(axis=1, initial=0)[:, None])
+    loc = col_loc | multi_loc
+    w = np.where(loc, lcm, 0)
+    return loc & (w == w.max(axis=0, initial=0)[None, :])
+
+
+def _score_public_code(hits, positive: np.ndarray, n_det: int, n_gt: int) -> Scores:
+    """``detection_assesment.m`` on the label-cluster matrix of ``LabelClusterMatrix.m``."""
+    lcm = (hits.multiply(positive[:, None]).T.toarray() if n_det and n_gt else np.zeros((n_gt, n_det)))
+    final = _greedy_public_code(lcm)
+    clusters_in_label = int((lcm.sum(axis=0) > 1).sum())
+    labels_detected = int((lcm.sum(axis=1) > 1).sum())
+    tp = int(final.sum())
+    fp_l = n_det - clusters_in_label
+    return Scores(gt=n_gt, n_detections=n_det, tp_l=labels_detected, fp_l=fp_l, tp_id=tp, fp_id=n_det - tp,
+                  multi_detections=(n_det - tp) - fp_l, success_l=_ratio(labels_detected, n_gt),
+                  fdr_l=_ratio(fp_l, labels_detected + fp_l), success_id=_ratio(tp, n_gt),
+                  fdr_id=_ratio(n_det - tp, n_det), precision=_ratio(tp, n_det), recall=_ratio(tp, n_gt),
+                  f1=_ratio(2 * tp, n_det + n_gt), assignment="public_code")
+
+
 def evaluate_points(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, truth: Boxes, *, min_points_in_box: int = 10,
                     iod_threshold: float = IOD_THRESHOLD, assignment: str = "paper") -> Scores:
     """Score per-point detection ids (-1 none) against ground-truth boxes.
@@ -162,7 +203,8 @@ def evaluate_points(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, truth: Boxe
     iod_threshold
         IoD for a positive detection (0.5 in the paper).
     assignment
-        ``"paper"`` (default) or ``"one_to_one"`` (the public MATLAB code).
+        ``"paper"`` (default, Section 2.4), ``"one_to_one"`` (Hungarian) or ``"public_code"`` (the
+        authors' MATLAB scoring).
     """
     return score_overlap(overlap(xyz, detection_id, truth), len(truth), min_points_in_box=min_points_in_box,
                          iod_threshold=iod_threshold, assignment=assignment)

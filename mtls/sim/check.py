@@ -27,11 +27,26 @@ from mtls.io import read
 from mtls.sim.config import TwinConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD
 
-__all__ = ["TABLE1", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
+__all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
            "format_checks"]
 
 #: class -> (mean %, std %): Table 1, averaged over trees 1 and 2
 TABLE1 = {"leaf": (28.96, 13.73), "wood": (29.10, 15.12), "apple": (44.35, 16.80)}
+
+
+#: what the calibrated detector must reach on every row (three trees) of an unseen twin, trained on two
+#: trees of seed 1: measured by benchmarks/quality_spread.py over seeds 2-6 of the paper and dense twins
+#: (row mean 0.796-0.888, trees >= 0.768, gain over S+M2+FPr +0.049 to +0.101), with a margin. The
+#: splitter switched off fails it on every row (gain <= +0.016); the FP model switched off on 9 of 10.
+CALIBRATION_GATE = {"row_mean_f1": 0.78, "tree_f1": 0.74, "gain_f1": 0.03}
+
+
+def calibration_gate(paper_f1: np.ndarray, calibrated_f1: np.ndarray) -> bool:
+    """Whether a row's per-tree F1 (calibrated, and S+M2+FPr on the same trees) meets :data:`CALIBRATION_GATE`."""
+    cal = np.asarray(calibrated_f1, np.float64)
+    gain = cal.mean() - np.mean(paper_f1)
+    g = CALIBRATION_GATE
+    return bool(cal.mean() >= g["row_mean_f1"] and cal.min() >= g["tree_f1"] and gain >= g["gain_f1"])
 
 
 def local_frame(xyz: np.ndarray, meta: dict) -> np.ndarray:

@@ -16,9 +16,17 @@ def run(*args):
     return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
 
 
-def test_help_lists_commands():
+def test_help_lists_every_command_the_readme_documents():
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = readme.split("## Command line", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+    documented = set(re.findall(r"^mtls (\w[\w-]*)", block, flags=re.M))
     r = run("--help")
-    assert r.returncode == 0 and "info" in r.stdout and "convert" in r.stdout
+    listed = set(re.findall(r"^    (\w[\w-]*)\s", r.stdout, flags=re.M))
+    assert r.returncode == 0 and len(documented) >= 10
+    assert documented <= listed, documented - listed
 
 
 def test_info_real_files(realdata, capsys):

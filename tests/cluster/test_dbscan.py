@@ -72,3 +72,73 @@ def test_empty_and_errors():
     assert labels.size == 0
     with pytest.raises(ValueError, match="eps_m"):
         dbscan(np.zeros((3, 3)), eps_m=0, min_points=5)
+
+
+def dbscan_m(x, k, eps):
+    """A line-by-line port of the authors' public dbscan.m (Daszykowski 2004), brute-force distances, 0-based."""
+    m = len(x)
+    cls = np.zeros(m, np.int64)
+    touched = np.zeros(m, bool)
+    no = 1
+    for i in range(m):
+        if touched[i]:
+            continue
+        ind = list(np.flatnonzero(np.linalg.norm(x - x[i], axis=1) <= eps))
+        if 1 < len(ind) < k + 1:
+            cls[i] = 0
+        if len(ind) == 1:
+            cls[i] = -1
+            touched[i] = True
+        if len(ind) >= k + 1:
+            cls[ind] = no
+            while ind:
+                ob = ind.pop(0)
+                touched[ob] = True
+                i1 = np.flatnonzero(np.linalg.norm(x - x[ob], axis=1) <= eps)
+                if len(i1) > 1:
+                    cls[i1] = no
+                    for j in i1:
+                        if not touched[j]:
+                            touched[j] = True
+                            ind.append(j)
+                            cls[j] = no
+            no += 1
+    cls[cls == 0] = -1
+    return cls
+
+
+def same_partition(a, b):
+    """Equal up to renumbering, noise (-1) included."""
+    if not np.array_equal(a < 0, b < 0):
+        return False
+    pairs = set(zip(a[a >= 0].tolist(), b[b >= 0].tolist()))
+    return len(pairs) == len(set(a[a >= 0].tolist())) == len(set(b[b >= 0].tolist()))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_daszykowski_variant_equals_the_public_dbscan_m(seed):
+    rng = np.random.default_rng(seed)
+    blobs = [rng.normal(c, 0.012, (n, 3)) for c, n in zip(rng.uniform(0, 0.4, (6, 3)), rng.integers(5, 60, 6))]
+    x = np.concatenate(blobs + [rng.uniform(0, 0.4, (80, 3))])
+    for k in (3, 8, 15):
+        ours, _ = dbscan(x, eps_m=0.03, min_points=k, core_rule="more_than", growth="connected")
+        assert same_partition(ours, dbscan_m(x, k, 0.03)), (seed, k)
+
+
+def test_where_the_variants_differ_by_hand():
+    # a chain: a dense knot of 4 points, then points 2.5 cm apart; eps 3 cm, minPts 3
+    knot = np.array([[0, 0, 0], [0.001, 0, 0], [0, 0.001, 0], [0, 0, 0.001]])
+    chain = np.array([[0.025 * i, 0, 0] for i in range(1, 5)])
+    x = np.concatenate([knot, chain])
+    ester, core = dbscan(x, eps_m=0.03, min_points=3)
+    # Ester: the knot points are core (4 within eps), the first chain point (0.025) has 5 within eps, core too;
+    # 0.05 has 3 (0.025, 0.05, 0.075): core; 0.075 has 3: core; 0.1 has 2: border of 0.075
+    assert core.tolist() == [True] * 4 + [True, True, True, False] and (ester >= 0).all()
+    # core needs "more than 3" (4 with itself): only the knot and 0.025 (5 points); 0.05, 0.075 are not core
+    more, core2 = dbscan(x, eps_m=0.03, min_points=3, core_rule="more_than")
+    assert core2.tolist() == [True] * 5 + [False] * 3
+    assert (more[:5] == more[0]).all() and more[5] == more[0] and (more[6:] == -1).all()  # 0.05 is a border
+    # dbscan.m grows through the non-core chain: all eight points in one cluster
+    conn, _ = dbscan(x, eps_m=0.03, min_points=3, core_rule="more_than", growth="connected")
+    assert (conn == conn[0]).all() and conn[0] >= 0
+    assert same_partition(conn, dbscan_m(x, 3, 0.03))

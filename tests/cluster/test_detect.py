@@ -23,8 +23,9 @@ def test_segmentation_finds_the_apples_and_keeps_stages(scene):
     cloud, truth = scene
     res = detect(cloud, split="none")
     s = evaluate_points(cloud.xyz, res.labels, truth)
-    assert s.success_l > 0.95
-    assert s.success_id < 0.95  # touching pairs merge without a splitter
+    # the scene: 40 apples, 5 of them touching another (apple_scene(pairs=5)): every apple is found, and
+    # without a splitter each touching pair is one cluster, so 35 detections identify 35 apples
+    assert s.gt == 40 and s.tp_l == 40 and res.n_detections == 35 and s.tp_id == 35
     assert res.labels_segmentation.shape == (cloud.n_points,)
     assert res.threshold_mask.sum() >= res.inlier_mask.sum() > 0
     assert set(res.timings_s) == {"threshold", "outliers", "dbscan", "features", "split", "fp_filter"}
@@ -34,20 +35,27 @@ def test_m1_splits_the_touching_pairs(scene):
     cloud, truth = scene
     seg = evaluate_points(cloud.xyz, detect(cloud, split="none", fp_filter=False).labels, truth)
     m1 = evaluate_points(cloud.xyz, detect(cloud, split="m1", fp_filter=False).labels, truth)
-    assert m1.tp_id >= seg.tp_id
+    assert seg.tp_id == 35 and m1.tp_id == 40  # the five pairs are split (and M1 over-splits: Table 2)
+    assert m1.n_detections > 40 and m1.fdr_id > seg.fdr_id
 
 
 def test_api_aliases(scene):
     cloud, truth = scene
     res = mtls.detect(cloud, DetectionParams(), split=mtls.SplitMethod.DECISION_TREE)
-    assert mtls.score(res, truth, cloud).gt == len(truth)
+    s = mtls.score(res, truth, cloud)
+    assert s == evaluate_points(cloud.xyz, detect(cloud, split="m2").labels, truth)
+    assert (s.gt, s.tp_id, s.n_detections) == (40, 40, 40)  # M2 finds each apple of the scene once
 
 
-def test_deterministic(scene):
-    cloud, _ = scene
-    a = detect(cloud, split="m3")
-    b = detect(cloud, split="m3")
-    assert np.array_equal(a.labels, b.labels)
+def test_m2_gives_two_apples_to_the_touching_pairs_only(scene):
+    cloud, truth = scene
+    res = detect(cloud, split="m2")
+    assert sorted(res.k_predicted.tolist()) == [1] * 30 + [2] * 5  # 30 lone apples, 5 pairs
+    pair_boxes = set(range(35, 40)) | set(range(5))  # apple_scene: apples 35-39 touch apples 0-4
+    cov = truth.contains(cloud.xyz[res.labels_segmentation >= 0])
+    seg = res.labels_segmentation[res.labels_segmentation >= 0]
+    split_ids = res.features_segmentation.ids[res.k_predicted == 2]
+    assert set(np.unique(cov[np.isin(seg, split_ids) & (cov >= 0)]).tolist()) == pair_boxes
 
 
 def test_empty_and_degenerate_inputs():
@@ -135,3 +143,29 @@ def test_cli_detect_batch_reports_failures(tmp_path, scene):
     bad = mio.write(cloud.without_columns("reflectance"), tmp_path / "bad.npz")
     assert main(["detect", str(bad), str(good), "-o", str(tmp_path / "o")]) == 1
     assert (tmp_path / "o" / "good.detections.csv").is_file()
+
+
+def test_threshold_rule_public_code_keeps_r_above_r_th_only():
+    """The public code keeps R > R_th (`ptCloud_all_xyz(:,4) > thresh`): points at exactly 60 % are dropped."""
+    from mtls.cluster.detect import _threshold
+
+    r = np.array([59.0, 60.0, 60.0, 61.0, 100.0], np.float32)
+    xyz = np.zeros((5, 3))
+    assert _threshold(xyz, r, 60.0, "greater")[0].tolist() == [False, False, False, True, True]
+    assert _threshold(xyz, r, 60.0, "greater_equal")[0].tolist() == [False, True, True, True, True]
+    assert DetectionParams().reflectance_rule == "greater"  # the Table A1 preset follows the public code
+    with pytest.raises(ConfigError, match="reflectance_rule"):
+        DetectionParams(reflectance_rule="above")
+
+
+def test_table_a1_preset_uses_the_public_code_segmentation_and_ester_stays_available(scene):
+    import dataclasses
+
+    cloud, truth = scene
+    p = DetectionParams()
+    assert (p.dbscan_core_rule, p.dbscan_growth) == ("more_than", "connected")
+    ester = dataclasses.replace(p, reflectance_rule="greater_equal", dbscan_core_rule="at_least",
+                                dbscan_growth="core")
+    for params in (p, ester):  # both find the 40 apples of the scene with M2
+        s = evaluate_points(cloud.xyz, detect(cloud, params).labels, truth)
+        assert s.tp_id == 40

@@ -11,6 +11,7 @@ from mtls.cluster.learn import detect_with_model, load_model, merge_close, save_
 from mtls.cluster.sphere import fit_sphere
 from mtls.errors import DataFormatError
 from mtls.evaluate.metrics import evaluate_points
+from mtls.params import DetectionParams
 from tests.cluster.scene import apple_scene
 
 
@@ -52,7 +53,9 @@ def test_train_model_file_and_detect(trees, tmp_path):
     assert np.array_equal(labels, detect_with_model(cloud, model))
     cal = evaluate_points(cloud.xyz, labels, truth)
     base = evaluate_points(cloud.xyz, detect(cloud).labels, truth)
-    assert cal.f1 >= base.f1 - 0.02 and cal.f1 > 0.7
+    # 35 well-separated apples, 8 of them touching another: Table A1 finds them all, and so must the model
+    # trained on two other such trees (one error at most)
+    assert base.f1 == 1.0 and cal.f1 >= 0.97 and cal.gt == 35
     assert back.training == model.training and back.params == model.params
     bad = tmp_path / "bad.skops"
     bad.write_bytes(b"not a model")
@@ -69,8 +72,13 @@ def test_cli_train_detect_model_and_sphere(trees, tmp_path):
     test = mio.write(trees[2][0], tmp_path / "test.npz")
     assert main(["-q", "detect", str(test), "-o", str(tmp_path / "out"), "--model", str(tmp_path / "model.skops"),
                  "--sphere-fit"]) == 0
-    header = (tmp_path / "out" / "test.detections.csv").read_text().splitlines()[0]
-    assert "sphere_diameter_m" in header
+    import csv
+
+    with (tmp_path / "out" / "test.detections.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    diam = np.array([float(r["sphere_diameter_m"]) for r in rows])
+    # apple_scene's radii are N(38, 3) mm: the median sphere diameter of the 35 apples is 76 mm, give or take
+    assert abs(len(rows) - 35) <= 1 and np.isfinite(diam).mean() > 0.9 and 0.070 < np.nanmedian(diam) < 0.082
     run = json.loads((tmp_path / "out" / "test.run.json").read_text())
     assert run["split"] == "model"
     assert main(["-q", "train", str(paths[0][0]), "--truth", str(paths[0][1]), str(paths[1][1]),
@@ -85,11 +93,22 @@ def test_reflectance_and_sweep_cli(trees, tmp_path):
     assert (tmp_path / "r" / "reflectance.png").stat().st_size > 1000
     rows = (tmp_path / "r" / "reflectance.csv").read_text().splitlines()
     assert rows[0] == "class,code,n,mean_pct,std_pct" and len(rows) == 4
+    r = np.asarray(cloud["reflectance"], np.float64)
+    apples = dict(zip(rows[0].split(","), rows[3].split(",")))  # the code-65 row, computed again with NumPy
+    assert apples["class"] == "apples" and int(apples["n"]) == int((r > 50).sum())
+    assert float(apples["mean_pct"]) == pytest.approx(r[r > 50].mean(), abs=0.01)
     boxes = mtls.write_boxes(truth, tmp_path / "b.csv")
     assert main(["-q", "sweep", str(labelled), "--truth", str(boxes), "-o", str(tmp_path / "s"), "--from", "50",
                  "--to", "70", "--step", "10"]) == 0
-    sweep = (tmp_path / "s" / "sweep.csv").read_text().splitlines()
-    assert len(sweep) == 4 and (tmp_path / "s" / "sweep.png").is_file()
+    import csv
+
+    with (tmp_path / "s" / "sweep.csv").open() as fh:
+        sweep = list(csv.DictReader(fh))
+    assert [float(r["reflectance_min_pct"]) for r in sweep] == [50.0, 60.0, 70.0]
+    for row in sweep:  # each row is the detector at that R_th before FP removal (Fig. 7a), scored directly
+        th = float(row["reflectance_min_pct"])
+        res = detect(mio.read(labelled), DetectionParams(reflectance_min_pct=th), fp_filter=False)
+        assert float(row["f1"]) == pytest.approx(evaluate_points(cloud.xyz, res.labels, truth).f1, abs=1e-6), th
 
 
 def test_steps_cli(trees, tmp_path):

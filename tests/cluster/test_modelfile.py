@@ -2,7 +2,6 @@
 
 import os
 import pickle
-import sys
 import zipfile
 
 import numpy as np

@@ -134,3 +134,39 @@ def test_invariant_to_point_order_and_shift():
     shift = np.array([336297.0, 4623494.0, 312.0])
     moved = Boxes(truth.ids, truth.min_xyz + shift, truth.max_xyz + shift)
     assert evaluate_points(xyz[perm] + shift, ids[perm], moved) == ref
+
+
+def _points_in_boxes(parts):
+    """Detections from (detection id, box centre, number of points) parts; boxes of side 1 m at x = 0, 2, 4..."""
+    xyz, ids = [], []
+    rng = np.random.default_rng(0)
+    for det, centre_x, n in parts:
+        xyz.append(rng.uniform([centre_x - 0.4, -0.4, -0.4], [centre_x + 0.4, 0.4, 0.4], (n, 3)))
+        ids.append(np.full(n, det))
+    return np.concatenate(xyz), np.concatenate(ids)
+
+
+def _unit_boxes(n):
+    c = np.array([[2.0 * i, 0, 0] for i in range(n)])
+    return Boxes(np.arange(n), c - 0.5, c + 0.5)
+
+
+def test_public_code_assignment_by_hand():
+    """ClusterLabelAssignment.m + detection_assesment.m worked by hand on three label-cluster matrices."""
+    # (a) cluster 0 over apples A (20 pts) and B (15); cluster 1 over B alone (30): A takes 0, B takes 1: TP 2
+    xyz, ids = _points_in_boxes([(0, 0.0, 20), (0, 2.0, 15), (1, 2.0, 30)])
+    s = evaluate_points(xyz, ids, _unit_boxes(2), assignment="public_code")
+    assert (s.tp_id, s.fp_id, s.tp_l, s.fp_l, s.f1) == (2, 0, 2, 0, 1.0)
+    # (b) two single-label clusters on A (30 and 12 points): the larger is kept; TP 1 of P 2, FP_L 0
+    xyz, ids = _points_in_boxes([(0, 0.0, 30), (1, 0.0, 12)])
+    s = evaluate_points(xyz, ids, _unit_boxes(1), assignment="public_code")
+    assert (s.tp_id, s.fp_id, s.tp_l, s.fp_l) == (1, 1, 1, 0) and s.f1 == pytest.approx(2 / 3)
+    assert s.fdr_id == 0.5 and s.fdr_l == 0.0
+    # (c) ties are kept (greedy maxima by equality): two 20-point clusters on A give TP 2; Hungarian gives 1
+    xyz, ids = _points_in_boxes([(0, 0.0, 20), (1, 0.0, 20)])
+    assert evaluate_points(xyz, ids, _unit_boxes(1), assignment="public_code").tp_id == 2
+    assert evaluate_points(xyz, ids, _unit_boxes(1), assignment="one_to_one").tp_id == 1
+    # (d) fewer than 10 points in a box do not count, and a cluster with IoD < 0.5 is dropped entirely
+    xyz, ids = _points_in_boxes([(0, 0.0, 9), (1, 0.0, 12), (1, 1.0, 20)])  # x = 1: between the boxes
+    s = evaluate_points(xyz, ids, _unit_boxes(2), assignment="public_code")
+    assert (s.tp_id, s.tp_l, s.fp_l, s.n_detections) == (0, 0, 2, 2)

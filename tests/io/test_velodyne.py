@@ -12,6 +12,45 @@ from mtls.io.pcap import read_udp_packets
 from mtls.io.velodyne import RETURN_BOTH, RETURN_LAST, RETURN_STRONGEST, decode_vlp16, read_velodyne
 
 
+def returns_in_payloads(payloads) -> int:
+    """Returns (distance != 0) in VLP-16 data payloads, counted straight from the packet layout (FACTS.md):
+    12 blocks of 100 bytes, flag 0xFFEE, azimuth, then 32 x (distance uint16 LE, reflectivity)."""
+    n = 0
+    for p in payloads:
+        if len(p) != 1206:
+            continue
+        a = np.frombuffer(p[:1200], np.uint8).reshape(12, 100)
+        ok = (a[:, 0] == 0xFF) & (a[:, 1] == 0xEE)
+        d = a[:, 4:].reshape(12, 32, 3)
+        n += int(((d[:, :, 0].astype(int) | (d[:, :, 1].astype(int) << 8))[ok] != 0).sum())
+    return n
+
+
+def pcap_payloads(path, port=2368):
+    """UDP payloads to ``port`` read with dpkt (an independent pcap parser), up to where the file is cut."""
+    dpkt = pytest.importorskip("dpkt")
+    out = []
+    with open(path, "rb") as fh:
+        try:
+            for _, buf in dpkt.pcap.Reader(fh):
+                ip = dpkt.ethernet.Ethernet(buf).data
+                if isinstance(ip, dpkt.ip.IP) and isinstance(ip.data, dpkt.udp.UDP) and ip.data.dport == port:
+                    out.append(bytes(ip.data.data))
+        except (dpkt.dpkt.NeedData, ValueError):
+            pass
+    return out
+
+
+def first_incomplete_record(raw: bytes) -> int | None:
+    """Byte offset of the first pcap record the file cuts (None when every record is whole)."""
+    off = 24
+    while off < len(raw):
+        if off + 16 > len(raw) or off + 16 + struct.unpack_from("<I", raw, off + 8)[0] > len(raw):
+            return off
+        off += 16 + struct.unpack_from("<I", raw, off + 8)[0]
+    return None
+
+
 @pytest.fixture(scope="module")
 def grap(realdata):
     return read_velodyne(realdata / "grap_mtls" / "velodyne_data_20frames_sample.pcap")
@@ -76,14 +115,17 @@ def test_scanparser_edge_cases(realdata):
     assert rec.counts["capture_cut_at_byte"] > 0
     assert rec.counts["dropped_packets"] > 0 and rec.gaps  # the capture lost packets
     assert rec.positions[0].nmea.startswith("$GPRMC,081721.00")
-    assert rec.cloud.n_points > 0
+    assert rec.cloud.n_points == returns_in_payloads(pcap_payloads(realdata / "scanparser" / "my.pcap")) == 15744
 
 
 def test_raw_payload_files(realdata):
+    raw = (realdata / "einride" / "recording.bin").read_bytes()
     rec = read_velodyne(realdata / "einride" / "recording.bin", keep_partial_first_frame=True)
     assert rec.counts["data_packets"] == 1000 and np.isnan(rec.packet_host_time_s).all()
+    assert rec.cloud.n_points == returns_in_payloads([raw[i:i + 1206] for i in range(0, len(raw), 1206)])
     one = read_velodyne(realdata / "einride" / "packet.bin", keep_partial_first_frame=True)
-    assert one.counts["data_packets"] == 1 and one.cloud.n_points > 0
+    assert one.counts["data_packets"] == 1
+    assert one.cloud.n_points == returns_in_payloads([(realdata / "einride" / "packet.bin").read_bytes()]) == 262
 
 
 def _with_model(raw: bytes, model: int) -> bytes:
@@ -156,11 +198,13 @@ def test_truncated_pcap_never_crashes(realdata, tmp_path):
         p = tmp_path / "cut.pcap"
         p.write_bytes(raw[:cut])
         try:
-            rec = read_velodyne(p)
+            rec = read_velodyne(p, keep_partial_first_frame=True)
         except DataFormatError as exc:
-            assert str(p) in str(exc)
+            assert str(p) in str(exc) and cut < 24 + 16 + 1248  # refused only when no whole data packet is left
             continue
-        assert rec.counts["capture_cut_at_byte"] >= 0 or rec.counts["data_packets_truncated"] >= 0
+        assert rec.cloud.n_points == returns_in_payloads(pcap_payloads(p))  # every whole packet, nothing more
+        cut_at = first_incomplete_record(raw[:cut])
+        assert rec.counts["capture_cut_at_byte"] == (-1 if cut_at is None else cut_at)
 
 
 def test_convert_pcap_writes_every_column(realdata, tmp_path):

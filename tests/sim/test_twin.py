@@ -11,7 +11,7 @@ from mtls.cli.main import main
 from mtls.georef.run import georeference_files
 from mtls.io.boxes import read_boxes_csv
 from mtls.io.velodyne import read_velodyne
-from mtls.sim.check import twin_trees
+from mtls.sim.check import CALIBRATION_GATE, calibration_gate, twin_trees
 from mtls.sim.compare import georef_errors
 from mtls.sim.config import load_twin_config, preset
 from mtls.sim.twin import simulate
@@ -104,41 +104,58 @@ _MODELS = {}
 
 
 def _calibration_scores(paper_twin, name, test_seed=2):
-    """Train on two trees of the seed-1 twin (once per orchard), score the three trees of a twin from another seed."""
+    """Train on two trees of the seed-1 twin (once per orchard), score the three trees of a twin from another seed.
+
+    Returns per-tree F1 of S+M2+FPr, of the calibrated detector and of it with the splitter and with the FP
+    model switched off, the trees, and the calibrated labels.
+    """
     from mtls.cluster.detect import detect
-    from mtls.cluster.learn import detect_with_model, train
+    from mtls.cluster.learn import ablate, detect_with_model, train
     from mtls.evaluate.metrics import evaluate_points
 
+    spacing = preset(name).scene.tree_spacing_m
     if name not in _MODELS:
-        train_trees = twin_trees(paper_twin(1, name), preset(name).scene.tree_spacing_m)[:2]
+        train_trees = twin_trees(paper_twin(1, name), spacing)[:2]
         _MODELS[name] = train([t for t, _ in train_trees], [b for _, b in train_trees])
     model = _MODELS[name]
-    base, cal, labels = [], [], []
-    test_trees = twin_trees(paper_twin(test_seed, name), preset(name).scene.tree_spacing_m)
+    f1 = {"paper": [], "calibrated": [], "no_split": [], "no_fp": []}
+    labels = []
+    test_trees = twin_trees(paper_twin(test_seed, name), spacing)
     for t, b in test_trees:
         lab = detect_with_model(t, model)
-        base.append(evaluate_points(t.xyz, detect(t).labels, b).f1)
-        cal.append(evaluate_points(t.xyz, lab, b).f1)
+        f1["paper"].append(evaluate_points(t.xyz, detect(t).labels, b).f1)
+        f1["calibrated"].append(evaluate_points(t.xyz, lab, b).f1)
+        f1["no_split"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "split")), b).f1)
+        f1["no_fp"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "fp")), b).f1)
         labels.append(lab)
-    return np.array(base), np.array(cal), test_trees, labels
+    return {k: np.array(v) for k, v in f1.items()}, test_trees, labels
+
+
+def _check_gate(f1, what):
+    """The calibrated detector meets the gate on this row; with its splitter or FP model switched off, it does not."""
+    print(f"{what}: S+M2+FPr F1", f1["paper"].round(3), "calibrated", f1["calibrated"].round(3),
+          "splitter off", f1["no_split"].round(3), "FP model off", f1["no_fp"].round(3))
+    assert calibration_gate(f1["paper"], f1["calibrated"]), (CALIBRATION_GATE, f1)
+    assert not calibration_gate(f1["paper"], f1["no_split"]), f1
+    assert not calibration_gate(f1["paper"], f1["no_fp"]), f1
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("test_seed", [2, 3])
 def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
-    """Issue 5, item 6, on the paper's orchard: rows from unseen seeds, F1 >= 0.85 and >= S+M2+FPr + 0.05.
+    """Issue 5, item 6, on the paper's orchard: rows from unseen seeds meet :data:`CALIBRATION_GATE`.
 
-    Measured, S+M2+FPr -> calibrated per tree: seed 2 0.804/0.806/0.809 -> 0.852/0.916/0.844 (mean 0.806 ->
-    0.871); seed 3 0.862/0.853/0.773 -> 0.910/0.892/0.863 (0.829 -> 0.888). The sphere fits of the calibrated
-    detections give the LiDAR diameter; its error against the twin's truth is reported and bounded.
+    Measured by benchmarks/quality_spread.py (S+M2+FPr -> calibrated per tree): seed 2 0.804/0.806/0.809 ->
+    0.852/0.916/0.844; seed 3 0.862/0.853/0.773 -> 0.910/0.892/0.863; over seeds 2-6 the calibrated row mean
+    is 0.818-0.888. The sphere fits of the calibrated detections give the LiDAR diameter; its error against
+    the twin's truth is bounded.
     """
     import csv
 
     from mtls.sim.compare import sphere_size_errors
 
-    base, cal, trees, labels = _calibration_scores(paper_twin, "paper", test_seed)
-    print(f"paper twin seed {test_seed}: S+M2+FPr F1", base.round(3), "calibrated", cal.round(3))
-    assert cal.mean() >= 0.85 and cal.mean() >= base.mean() + 0.05, (base, cal)
+    f1, trees, labels = _calibration_scores(paper_twin, "paper", test_seed)
+    _check_gate(f1, f"paper twin seed {test_seed}")
     with (paper_twin(test_seed) / "truth_apples.csv").open() as fh:
         diameter = {int(r["id"]): float(r["diameter_m"]) for r in csv.DictReader(fh)}
     err = [sphere_size_errors(t.xyz, lab, b, diameter) for (t, b), lab in zip(trees, labels)]
@@ -153,11 +170,11 @@ def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
 def test_calibrated_detector_on_another_orchard(paper_twin):
     """Issue 5, item 6, on the "dense" orchard (denser foliage, smaller fruit, more fruit per cluster).
 
-    Measured: S+M2+FPr 0.785/0.746/0.788 (mean 0.773), calibrated 0.866/0.871/0.861 (mean 0.866).
+    Measured (seed 2): S+M2+FPr 0.785/0.746/0.788, calibrated 0.866/0.871/0.861; over seeds 2-6 the
+    calibrated row mean is 0.796-0.876 (benchmarks/quality_spread.py).
     """
-    base, cal, _, _ = _calibration_scores(paper_twin, "dense")
-    print("dense twin seed 2: S+M2+FPr F1", base.round(3), "calibrated", cal.round(3))
-    assert cal.mean() >= 0.85 and cal.mean() >= base.mean() + 0.05 and cal.min() >= 0.85, (base, cal)
+    f1, _, _ = _calibration_scores(paper_twin, "dense")
+    _check_gate(f1, "dense twin seed 2")
 
 
 def test_imu_attitude_output_and_use(tmp_path):

@@ -1,0 +1,60 @@
+"""The detector's answer does not depend on the order of its input points (tiles and workers rely on it)."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mtls.cluster.detect import detect
+from mtls.cluster.learn import detect_with_model, train
+from mtls.cluster.order import canonical_order
+from tests.cluster.scene import apple_scene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return apple_scene(seed=5, n_apples=40, pairs=10, leaves=20_000)
+
+
+def test_canonical_order_is_lexicographic_and_ignores_the_input_order():
+    rng = np.random.default_rng(1)
+    xyz = np.round(rng.uniform(0, 1, (5000, 3)), 2)  # many ties in x, in (x, y), and exact duplicates
+    r = rng.integers(0, 3, 5000).astype(float)
+    o = canonical_order(xyz, r)
+    ref = np.lexsort((r, xyz[:, 2], xyz[:, 1], xyz[:, 0]))
+    np.testing.assert_array_equal(xyz[o], xyz[ref])
+    np.testing.assert_array_equal(r[o], r[ref])
+    perm = rng.permutation(5000)
+    o2 = canonical_order(xyz[perm], r[perm])
+    np.testing.assert_array_equal(xyz[perm][o2], xyz[o])
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1), split=st.sampled_from(["m2", "m3", "none"]))
+def test_permuted_input_gives_the_same_detections(scene, seed, split):
+    cloud, _ = scene
+    perm = np.random.default_rng(seed).permutation(cloud.n_points)
+    a = detect(cloud, split=split)
+    b = detect(cloud[perm], split=split)
+    assert a.n_detections >= 25  # 40 apples, 10 of them in touching pairs: 30 clusters before splitting
+    np.testing.assert_array_equal(b.labels, a.labels[perm])  # the same id on the same point
+    for name in ("ids", "centroid", "n_points", "volume_m3", "mean_reflectance_pct", "psi"):
+        np.testing.assert_array_equal(getattr(b.detections, name), getattr(a.detections, name))
+
+
+@pytest.fixture(scope="module")
+def model():
+    trees = [apple_scene(seed=s, n_apples=20, pairs=5, leaves=10_000) for s in (31, 32)]
+    return train([c for c, _ in trees], [b for _, b in trees], point_threshold_grid=(0.5,), eps_grid=(0.03,),
+                 min_points_grid=(10,), sor_alpha_grid=(1.0,))
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_permuted_input_gives_the_same_calibrated_detections(scene, model, seed):
+    cloud, _ = scene
+    perm = np.random.default_rng(seed).permutation(cloud.n_points)
+    a = detect_with_model(cloud, model)
+    b = detect_with_model(cloud[perm], model)
+    assert len(np.unique(a[a >= 0])) > 30
+    np.testing.assert_array_equal(b, a[perm])

@@ -12,7 +12,7 @@ DEMO_OUT ?= demo_out
 # Debian libraries the Open3D wheel links against
 DEB_LIBS := libusb-1.0-0 libgomp1 libgl1
 
-.PHONY: setup demo test bench clean system-libs lock
+.PHONY: setup demo test bench clean system-libs lock fuzz
 
 setup: system-libs $(STAMP)
 
@@ -52,6 +52,11 @@ demo: setup
 test: setup
 	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
+# a long fuzz campaign over every reader (CI runs 60 derandomized mutants per format inside make test)
+FUZZ_EXAMPLES ?= 2000
+fuzz: setup
+	MTLS_REALDATA="$(REALDATA)" MTLS_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) MTLS_FUZZ_RANDOM=1 $(PY) -m pytest -q tests/fuzz
 
 bench: setup
 	$(PY) benchmarks/bench_io.py

@@ -34,17 +34,21 @@ def twin(name: str, seed: int, root: Path) -> Path:
 
 
 def score_trees(trees, model) -> dict[str, list[float]]:
-    """F1 per tree of S+M2+FPr, the calibrated model and its two broken variants."""
+    """F1 (and precision, recall) per tree of S+M2+FPr, the calibrated model and its two broken variants."""
     from mtls.cluster.detect import detect
     from mtls.cluster.learn import ablate, detect_with_model
     from mtls.evaluate.metrics import evaluate_points
 
-    out: dict[str, list[float]] = {"paper": [], "calibrated": [], "no_split": [], "no_fp": []}
+    out: dict[str, list[float]] = {}
     for t, b in trees:
-        out["paper"].append(evaluate_points(t.xyz, detect(t).labels, b).f1)
-        out["calibrated"].append(evaluate_points(t.xyz, detect_with_model(t, model), b).f1)
-        out["no_split"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "split")), b).f1)
-        out["no_fp"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "fp")), b).f1)
+        runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
+                "no_split": detect_with_model(t, ablate(model, "split")),
+                "no_fp": detect_with_model(t, ablate(model, "fp"))}
+        for key, labels in runs.items():
+            s = evaluate_points(t.xyz, labels, b)
+            out.setdefault(key, []).append(s.f1)
+            out.setdefault(f"{key}_precision", []).append(s.precision)
+            out.setdefault(f"{key}_recall", []).append(s.recall)
     return out
 
 
@@ -78,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  seed {seed}: S+M2+FPr {' '.join(f'{v:.3f}' for v in s['paper'])} (mean "
                       f"{np.mean(s['paper']):.3f})  calibrated {' '.join(f'{v:.3f}' for v in s['calibrated'])} "
                       f"(mean {np.mean(s['calibrated']):.3f})  splitter off {np.mean(s['no_split']):.3f}  "
-                      f"FP model off {np.mean(s['no_fp']):.3f}; gate: "
+                      f"FP model off {np.mean(s['no_fp']):.3f}; precision paper {np.mean(s['paper_precision']):.3f} "
+                      f"calibrated {np.mean(s['calibrated_precision']):.3f} FP off {np.mean(s['no_fp_precision']):.3f}"
+                      f"; gate: "
                       + ", ".join(f"{k} {'pass' if calibration_gate(s['paper'], s[k]) else 'fail'}"
                                   for k in ("calibrated", "no_split", "no_fp")), flush=True)
             summary = {}

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from mtls.errors import ConfigError
+from mtls.errors import ConfigError, DataFormatError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -173,10 +173,19 @@ def load_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Parse a TOML file, naming the file and the position on a syntax error."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError("no such configuration file", path=p) from None
+    except IsADirectoryError:
+        raise ConfigError("is a folder, expected a TOML file", path=p) from None
+    from mtls.io._files import decode_text
+
+    try:
+        return tomllib.loads(decode_text(data, p))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"invalid TOML: {exc}", path=p) from None
+    except DataFormatError as exc:
+        raise ConfigError(str(exc).split(": ", 1)[-1], path=p) from None
     except FileNotFoundError:
         raise ConfigError("no such configuration file", path=p) from None
 

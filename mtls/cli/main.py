@@ -94,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
                "130 interrupted; 143 terminated. Run 'mtls COMMAND --help' for a command's options.",
     )
     parser.add_argument("--version", action="version", version=f"mtls {__version__}")
+    parser.add_argument("--strict", action="store_true",
+                        help="a text input (cloud, NMEA, track, boxes) that ends in the middle of a line is an error, "
+                             "not a warning")
     add_verbosity(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
@@ -121,6 +124,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return EXIT_USAGE
             verbose = args.verbose
             configure_logging(args.verbose, args.quiet)
+            from mtls.io._files import set_strict
+
+            set_strict(args.strict)
             code = int(args._run(args) or 0)
             sys.stdout.flush()
             return code

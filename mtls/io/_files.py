@@ -12,7 +12,8 @@ from pathlib import Path
 
 from mtls.errors import DataFormatError
 
-__all__ = ["atomic_path", "check_readable", "ensure_finite_xyz", "keep_rows"]
+__all__ = ["atomic_path", "check_readable", "decode_text", "ensure_finite_xyz", "keep_rows", "set_strict",
+           "report_if_cut"]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,41 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+_strict = [False]
+
+
+def set_strict(on: bool) -> None:
+    """Make a text file that ends in the middle of a line an error (``mtls --strict``) instead of a warning."""
+    _strict[0] = bool(on)
+
+
+def report_if_cut(path: str | os.PathLike[str], data: bytes | str) -> None:
+    """Warn (or, in strict mode, raise) when a text file's last line has no line end: it may have been cut.
+
+    A logger that was killed, a copy that stopped, a disk that filled: the last row is then a
+    part of a row, which may still parse (``1.23`` cut from ``1.2345``), so the reader says so.
+    """
+    end = b"\n" if isinstance(data, bytes) else "\n"
+    if not data or data.endswith(end) or not data.strip():
+        return
+    lines = data.count(end) + 1
+    msg = (f"the file ends in the middle of line {lines} (no line end): that line may be cut; the last complete "
+           f"line is {lines - 1}")
+    if _strict[0]:
+        raise DataFormatError(msg + " (--strict)", path=path, line=lines)
+    log.warning("%s: %s", path, msg)
+
+
+def decode_text(data: bytes, path: str | os.PathLike[str], *, encoding: str = "utf-8") -> str:
+    """``data`` as text; bytes that are not ``encoding`` raise DataFormatError naming the file, line and byte."""
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise DataFormatError(f"not {encoding.upper()} text (byte 0x{data[exc.start]:02x}): {exc.reason}",
+                              path=path, line=line, offset=exc.start) from None
 
 
 def check_readable(path: str | os.PathLike[str]) -> Path:

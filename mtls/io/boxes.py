@@ -16,12 +16,13 @@ import io
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mtls.cloud import Boxes
 from mtls.errors import DataFormatError
-from mtls.io._files import atomic_path, check_readable
+from mtls.io._files import atomic_path, check_readable, decode_text, report_if_cut
 from mtls.io.text import parse_numeric_table
 
 __all__ = ["read_boxes_csv", "write_boxes_csv", "read_lfuji_boxes", "BOX_COLUMNS"]
@@ -39,8 +40,15 @@ def read_boxes_csv(path: str | os.PathLike[str], *, crs=None) -> Boxes:
         a min corner above its max corner.
     """
     p = check_readable(path)
-    text = p.read_text(encoding="utf-8", errors="replace")
-    reader = csv.reader(io.StringIO(text))
+    text = decode_text(p.read_bytes(), p)
+    report_if_cut(p, text)
+    try:
+        return _parse_boxes(p, csv.reader(io.StringIO(text)), crs)
+    except csv.Error as exc:
+        raise DataFormatError(f"not a boxes CSV ({exc})", path=p) from None
+
+
+def _parse_boxes(p: Path, reader: Any, crs: Any) -> Boxes:
     try:
         header = [h.strip().lower() for h in next(reader)]
     except StopIteration:
@@ -52,13 +60,16 @@ def read_boxes_csv(path: str | os.PathLike[str], *, crs=None) -> Boxes:
     yaw_idx = header.index("yaw_rad") if "yaw_rad" in header else None
     ids, lo, hi, yaw = [], [], [], []
     seen: dict[int, int] = {}
-    for line_no, row in enumerate(reader, start=2):
+    for row in reader:
+        line_no = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(header):
             raise DataFormatError(f"{len(row)} field(s), expected {len(header)}", path=p, line=line_no)
         try:
             box_id = int(row[idx[0]])
+            if not -(2**63) <= box_id < 2**63:
+                raise ValueError(f"id {box_id} does not fit 64 bits")
             vals = [float(row[k]) for k in idx[1:]]
             if yaw_idx is not None:
                 yaw.append(float(row[yaw_idx]))

@@ -29,7 +29,7 @@ import numpy as np
 
 from mtls.errors import DataFormatError
 from mtls.georef.time import unix_from_datetime, utc_to_gps
-from mtls.io._files import check_readable
+from mtls.io._files import check_readable, decode_text, report_if_cut
 from mtls.io.text import _is_number
 
 __all__ = ["GnssTrack", "NmeaStats", "parse_nmea_sentence", "read_nmea", "read_gnss_csv", "read_grap_track",
@@ -203,6 +203,7 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
     rmc_dates: list[tuple[float, dt.date]] = []
     sigma_by_sod: dict[float, tuple] = {}
     course_by_sod: dict[float, float] = {}
+    report_if_cut(p, p.read_bytes())
     with p.open("r", encoding="ascii", errors="replace") as fh:
         for line_no, line in enumerate(fh, start=1):
             stats.lines += 1
@@ -312,29 +313,35 @@ def read_gnss_csv(
         CRS of x/y (projected input), or the target CRS (geographic input).
     """
     import csv
+    import io
 
     p = check_readable(path)
-    with p.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh, delimiter=delimiter)
-        cols = reader.fieldnames or []
-        for c in (time_column, x_column, y_column, z_column):
-            if c not in cols:
-                raise DataFormatError(f"no column {c!r}; the columns are {cols}", path=p, line=1)
-        t, x, y, z, q, hst = [], [], [], [], [], []
-        for line_no, row in enumerate(reader, start=2):
-            try:
-                tv = row[time_column]
-                if time_format == "iso":
-                    t.append(unix_from_datetime(dt.datetime.fromisoformat(tv)))
-                else:
-                    t.append(float(tv))
-                x.append(float(row[x_column]))
-                y.append(float(row[y_column]))
-                z.append(float(row[z_column]))
-                q.append(int(row[quality_column]) if quality_column else -1)
-                hst.append(float(row[host_time_column]) if host_time_column else np.nan)
-            except (ValueError, TypeError) as exc:
-                raise DataFormatError(f"bad value ({exc})", path=p, line=line_no) from None
+    text = decode_text(p.read_bytes(), p)
+    report_if_cut(p, text)
+    try:
+        with io.StringIO(text, newline="") as fh:
+            reader = csv.DictReader(fh, delimiter=delimiter)
+            cols = reader.fieldnames or []
+            for c in (time_column, x_column, y_column, z_column):
+                if c not in cols:
+                    raise DataFormatError(f"no column {c!r}; the columns are {cols}", path=p, line=1)
+            t, x, y, z, q, hst = [], [], [], [], [], []
+            for line_no, row in enumerate(reader, start=2):
+                try:
+                    tv = row[time_column]
+                    if time_format == "iso":
+                        t.append(unix_from_datetime(dt.datetime.fromisoformat(tv)))
+                    else:
+                        t.append(float(tv))
+                    x.append(float(row[x_column]))
+                    y.append(float(row[y_column]))
+                    z.append(float(row[z_column]))
+                    q.append(int(row[quality_column]) if quality_column else -1)
+                    hst.append(float(row[host_time_column]) if host_time_column else np.nan)
+                except (ValueError, TypeError) as exc:
+                    raise DataFormatError(f"bad value ({exc})", path=p, line=line_no) from None
+    except csv.Error as exc:
+        raise DataFormatError(f"not a CSV track ({exc})", path=p) from None
     tt = np.array(t)
     if time_format in ("unix_s", "iso"):
         tt = utc_to_gps(tt)
@@ -374,6 +381,7 @@ def read_grap_track(path: str | os.PathLike[str], *, date: dt.date, crs="EPSG:25
     import pyproj
 
     p = check_readable(path)
+    report_if_cut(p, p.read_bytes())
     rows = []
     with p.open(encoding="ascii", errors="replace") as fh:
         for line_no, line in enumerate(fh, start=1):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +76,13 @@ _FOREIGN_DIMS = (
 )
 
 
+def _reserved_dims() -> frozenset[str]:
+    """Names of the standard dimensions of formats 6-8 (bit fields included): an extra dimension may not take one."""
+    import laspy
+
+    return frozenset(laspy.PointFormat(8).dimension_names) | frozenset(_STANDARD_DIMS) | {"gps_time"}
+
+
 def _lossless(values: np.ndarray, dtype: str, lo: int, hi: int) -> bool:
     if values.dtype.kind == "b":
         return False
@@ -119,9 +127,17 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
         magic = fh.read(4)
     if magic != b"LASF":
         raise DataFormatError(f"not a LAS/LAZ file: starts with {magic!r}, expected b'LASF'", path=p, offset=0)
+    _check_las_header(p, size)
     try:
         with laspy.open(p) as reader:
             header = reader.header
+            if header.are_points_compressed:
+                need = header.point_count * header.point_format.size
+                room = size - header.offset_to_point_data
+                if need > LAZ_MAX_EXPANSION * max(room, 0) + (1 << 20):
+                    raise DataFormatError(
+                        f"the header announces {header.point_count} points ({need} bytes), more than "
+                        f"{LAZ_MAX_EXPANSION} times the {room} compressed bytes can hold", path=p, offset=107)
             if not header.are_points_compressed:
                 need = header.offset_to_point_data + header.point_count * header.point_format.size
                 if size < need:
@@ -164,7 +180,6 @@ def _check_laz_chunk_table(path: Path, header: Any, size: int) -> None:
     lazrs aborts the whole process (a failed allocation) on a cut or shifted chunk
     table instead of raising, so its location, version and count are checked here.
     """
-    import struct
 
     start = int(header.offset_to_point_data)
     evlr_start = int(getattr(header, "start_of_first_evlr", 0) or 0)
@@ -190,6 +205,46 @@ def _check_laz_chunk_table(path: Path, header: Any, size: int) -> None:
             f"corrupt LAZ chunk table (version {version}, {n_chunks} chunks for {header.point_count} points)",
             path=path, offset=table,
         )
+    _check_laz_layers(path, header, start + 8, table, n_chunks)
+
+
+#: layers of each LASzip 1.4 item type (10 point14: 9 streams; 11 RGB14: 1; 12 RGBNIR14: 2; 13 wave packet14: 1;
+#: 14 byte14: one per byte)
+_LAYERS = {10: 9, 11: 1, 12: 2, 13: 1}
+
+
+def _check_laz_layers(path: Path, header: Any, first: int, table: int, n_chunks: int) -> None:
+    """Walk the layered chunks of a LAZ 1.4 file (point formats 6-10): their layer sizes must fit the data.
+
+    lazrs allocates each layer at the size its chunk announces, before reading it: a damaged
+    size of 4 GB costs seconds and gigabytes before the read fails.
+    """
+    vlr = next((v for v in header.vlrs if getattr(v, "user_id", "") == "laszip encoded"), None)
+    if vlr is None:
+        return
+    data = bytes(vlr.record_data)
+    if len(data) < 34 or struct.unpack_from("<H", data, 0)[0] != 3:  # not the layered chunked compressor
+        return
+    (n_items,) = struct.unpack_from("<H", data, 32)
+    items = [struct.unpack_from("<HHH", data, 34 + 6 * k) for k in range(n_items) if 34 + 6 * k + 6 <= len(data)]
+    n_layers = sum(_LAYERS.get(kind, size if kind == 14 else 1) for kind, size, _ in items)
+    record = sum(size for _, size, _ in items)
+    pos = first
+    with path.open("rb") as fh:
+        for _ in range(n_chunks):
+            if pos >= table:
+                break
+            fh.seek(pos + record)
+            raw = fh.read(4 + 4 * n_layers)
+            if len(raw) < 4 + 4 * n_layers:
+                raise DataFormatError("corrupt LAZ: a chunk's layer table is cut", path=path, offset=pos)
+            sizes = struct.unpack(f"<I{n_layers}I", raw)[1:]
+            end = pos + record + len(raw) + sum(sizes)
+            if end > table:
+                raise DataFormatError(f"corrupt LAZ: a chunk's layers announce {sum(sizes)} bytes, beyond the "
+                                      f"point data (it would end at byte {end}, the chunk table is at {table})",
+                                      path=path, offset=pos + record + 4)
+            pos = end
 
 
 def _check_evlrs(path: Path, header: Any, size: int) -> None:
@@ -198,7 +253,6 @@ def _check_evlrs(path: Path, header: Any, size: int) -> None:
     pos = int(getattr(header, "start_of_first_evlr", 0) or 0)
     if n == 0 or pos == 0:
         return
-    import struct
 
     with path.open("rb") as fh:
         for k in range(n):
@@ -213,6 +267,29 @@ def _check_evlrs(path: Path, header: Any, size: int) -> None:
                 raise DataFormatError(
                     f"truncated: extended VLR {k} ends at byte {pos}, the file at byte {size}", path=path, offset=size
                 )
+
+
+#: a LAZ file's points take at most this many times their compressed bytes (LASzip reaches 5-15)
+LAZ_MAX_EXPANSION = 100
+
+
+def _check_las_header(path: Path, size: int) -> None:
+    """The header's sizes against the file size, before laspy loops over or allocates anything."""
+    with path.open("rb") as fh:
+        head = fh.read(227)
+    if len(head) < 227:
+        raise DataFormatError(f"truncated: the LAS header needs 227 bytes, the file has {len(head)}", path=path,
+                              offset=len(head))
+    header_size, offset_points, n_vlrs = struct.unpack_from("<HII", head, 94)
+    if header_size < 227 or header_size > size:
+        raise DataFormatError(f"header size {header_size} is outside 227..{size} (the file size)", path=path,
+                              offset=94)
+    if not header_size <= offset_points <= size:
+        raise DataFormatError(f"offset to point data {offset_points} is outside {header_size}..{size}", path=path,
+                              offset=96)
+    if n_vlrs * 54 > offset_points - header_size:  # every VLR header is 54 bytes, between header and points
+        raise DataFormatError(f"{n_vlrs} VLRs announced, but only {offset_points - header_size} bytes lie between "
+                              f"the header and the points ({n_vlrs * 54} needed)", path=path, offset=100)
 
 
 def _mtls_meta(header: Any) -> dict[str, Any] | None:
@@ -243,10 +320,15 @@ def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
     frame: Frame | str = Frame.UNKNOWN
     time_ref = TimeReference.UNKNOWN
     if meta is not None:
-        frame = meta.get("frame", "unknown")
-        time_ref = TimeReference.parse(meta.get("time_reference", "unknown"))
-        for spec in meta.get("columns", []):
-            name, dim, dtype = spec["name"], spec["dim"], np.dtype(spec["dtype"])
+        try:
+            frame = Frame.parse(meta.get("frame", "unknown"))
+            time_ref = TimeReference.parse(meta.get("time_reference", "unknown"))
+            specs = [(str(sp["name"]), str(sp["dim"]), np.dtype(str(sp["dtype"]))) for sp in meta.get("columns", [])]
+        except (TypeError, ValueError, KeyError, AttributeError) as exc:
+            raise DataFormatError(f"the mtls metadata VLR is damaged ({type(exc).__name__}: {exc})", path=path) from None
+        if any(dt.kind not in "biuf" or dt.shape for _, _, dt in specs):
+            raise DataFormatError(f"the mtls metadata VLR names non-numeric column types {specs}", path=path)
+        for name, dim, dtype in specs:
             if dim not in dims:
                 raise DataFormatError(f"the mtls VLR names dimension '{dim}' that the file lacks", path=path)
             raw = np.asarray(las[dim])
@@ -356,7 +438,7 @@ def write_las(
             standard[name] = values.astype(spec[0])  # type: ignore[index]
             specs.append({"name": name, "dim": name, "dtype": values.dtype.str})
         else:
-            dim = name if len(name) <= 32 and name not in _STANDARD_DIMS and name != "gps_time" else None
+            dim = name if len(name) <= 32 and name not in _reserved_dims() else None
             if dim is None:
                 dim = f"mtls_{len(extra)}_{name}"[:32]
             extra[dim] = values

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import json
 import os
+import tokenize
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +25,46 @@ __all__ = ["read_npz", "write_npz"]
 _PREFIX = "column/"
 
 
+#: a member's bytes may expand at most this much (deflate cannot exceed 1032:1; real clouds reach 2-5)
+NPZ_MAX_EXPANSION = 1100
+
+
+def _check_members(p: Path) -> None:
+    """Every member's declared sizes against the file, and its .npy header against its size, before loading.
+
+    np.load allocates the whole array an .npy header announces before it reads a byte of data,
+    so a damaged header could ask for terabytes: the announced bytes must be what the member holds.
+    """
+    try:
+        with zipfile.ZipFile(p) as zf:
+            infos = zf.infolist()
+            if sum(i.compress_size for i in infos) > p.stat().st_size:
+                raise DataFormatError("the zip directory announces more bytes than the file holds", path=p)
+            for info in infos:
+                if info.file_size > NPZ_MAX_EXPANSION * max(info.compress_size, 1) + 4096:
+                    raise DataFormatError(f"member {info.filename!r} would expand {info.compress_size} bytes to "
+                                          f"{info.file_size}", path=p)
+                if not info.filename.endswith(".npy"):
+                    continue
+                with zf.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                   else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read_header(fh)
+                    start = fh.tell()
+                if dtype.hasobject:
+                    raise DataFormatError(f"member {info.filename!r} holds Python objects", path=p)
+                need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if need != info.file_size - start:
+                    raise DataFormatError(f"member {info.filename!r} announces {need} bytes of data, it holds "
+                                          f"{info.file_size - start}", path=p)
+    except DataFormatError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError,
+            AttributeError, TypeError, SyntaxError, tokenize.TokenError, RuntimeError) as exc:
+        raise DataFormatError(f"corrupt or truncated npz ({type(exc).__name__}: {exc})", path=p) from None
+
+
 def read_npz(path: str | os.PathLike[str], *, nonfinite: str = "error") -> PointCloud:
     """Read a cloud written by :func:`write_npz` (or any npz with an ``xyz`` array).
 
@@ -32,6 +74,7 @@ def read_npz(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
         If the file is not a valid npz, lacks ``xyz`` or holds inconsistent arrays.
     """
     p = check_readable(path)
+    _check_members(p)
     try:
         with np.load(p, allow_pickle=False) as z:
             if "xyz" not in z.files:
@@ -42,7 +85,8 @@ def read_npz(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
             cols = {name: z[_PREFIX + name] for name in order}
     except DataFormatError:
         raise
-    except (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError) as exc:
+    except (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError,
+            AttributeError, TypeError, SyntaxError, tokenize.TokenError) as exc:
         raise DataFormatError(f"corrupt or truncated npz ({type(exc).__name__}: {exc})", path=p) from None
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise DataFormatError(f"'xyz' has shape {xyz.shape}, expected (N, 3)", path=p)

@@ -102,6 +102,10 @@ def _layout(header: dict[str, list[str]], path: Path) -> tuple[list[str], list[n
         raise DataFormatError("WIDTH, HEIGHT and POINTS must be integers", path=path) from None
     if points < 0:
         raise DataFormatError(f"POINTS is negative ({points})", path=path)
+    size = path.stat().st_size
+    if sum(cnts) > size:  # every value of a record takes at least a byte, whatever the encoding
+        raise DataFormatError(f"the header announces {sum(cnts)} values per point (COUNT), more than the file's "
+                              f"{size} bytes", path=path)
     return names, dtypes, cnts, points
 
 

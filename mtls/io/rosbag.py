@@ -11,6 +11,8 @@ warning, from the ROS stamps.
 from __future__ import annotations
 
 import os
+import struct
+from pathlib import Path
 
 import numpy as np
 
@@ -39,6 +41,60 @@ def velodyne_typestore():
     return ts
 
 
+#: a chunk may expand at most this much when decompressed (real bags: 2-10)
+BAG_MAX_EXPANSION = 1100
+
+
+def _header_fields(raw: bytes, path: Path, at: int) -> dict[str, bytes]:
+    fields, pos = {}, 0
+    while pos < len(raw):
+        if pos + 4 > len(raw):
+            raise DataFormatError("a record header field is cut", path=path, offset=at + pos)
+        (n,) = struct.unpack_from("<I", raw, pos)
+        if n > len(raw) - pos - 4:
+            raise DataFormatError(f"a record header field of {n} bytes overruns its header", path=path, offset=at + pos)
+        name, _, value = raw[pos + 4:pos + 4 + n].partition(b"=")
+        fields[name.decode("latin-1")] = value
+        pos += 4 + n
+    return fields
+
+
+def check_bag_records(path: Path) -> None:
+    """Walk a ROS 1 bag's records (header and data lengths, chunk sizes) against the file size.
+
+    rosbags trusts the lengths it reads, and a damaged length makes it allocate that many bytes
+    before it finds the file too short: the walk refuses such a bag first, naming the byte.
+    """
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        if fh.read(13) != b"#ROSBAG V2.0\n":
+            raise DataFormatError("not a ROS 1 bag (expected '#ROSBAG V2.0')", path=path, offset=0)
+        pos = 13
+        while pos < size:
+            head = fh.read(4)
+            if len(head) < 4:
+                raise DataFormatError("a record is cut", path=path, offset=pos)
+            (hlen,) = struct.unpack("<I", head)
+            if hlen > size - pos - 8:
+                raise DataFormatError(f"a record header of {hlen} bytes overruns the file", path=path, offset=pos)
+            fields = _header_fields(fh.read(hlen), path, pos + 4)
+            (dlen,) = struct.unpack("<I", fh.read(4))
+            if dlen > size - pos - 8 - hlen:
+                raise DataFormatError(f"a record's {dlen} data bytes overrun the file", path=path, offset=pos + 4 + hlen)
+            op = fields.get("op", b"")
+            if op == b"\x05" and len(fields.get("size", b"")) == 4:  # chunk: its uncompressed size
+                (usize,) = struct.unpack("<I", fields["size"])
+                plain = fields.get("compression", b"none") == b"none"
+                if (plain and usize != dlen) or usize > BAG_MAX_EXPANSION * dlen + 4096:
+                    raise DataFormatError(f"a chunk announces {usize} bytes from {dlen} stored", path=path, offset=pos)
+            if op == b"\x03" and len(fields.get("index_pos", b"")) == 8:
+                (index_pos,) = struct.unpack("<Q", fields["index_pos"])
+                if index_pos > size:
+                    raise DataFormatError(f"the index position {index_pos} lies beyond the file", path=path, offset=pos)
+            pos += 8 + hlen + dlen
+            fh.seek(pos)
+
+
 def read_bag_packets(path: str | os.PathLike[str], *, topics: list[str] | None = None) -> UdpPackets:
     """The VLP-16 data packets of every ``velodyne_msgs/VelodyneScan`` message of a ROS 1 bag.
 
@@ -52,6 +108,7 @@ def read_bag_packets(path: str | os.PathLike[str], *, topics: list[str] | None =
     except ImportError as exc:  # pragma: no cover - rosbags is in the full install
         raise DataFormatError(f"reading ROS bags needs the 'rosbags' package ({exc})", path=path) from None
     p = check_readable(path)
+    check_bag_records(p)
     ts = velodyne_typestore()
     times, payloads = [], []
     try:

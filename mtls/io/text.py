@@ -28,7 +28,7 @@ import numpy as np
 
 from mtls.cloud import PointCloud
 from mtls.errors import DataFormatError
-from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_rows
+from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_rows, report_if_cut
 
 __all__ = ["read_text", "write_text", "parse_numeric_table", "HEADERLESS_COLUMNS"]
 
@@ -167,6 +167,7 @@ def read_text(
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise DataFormatError(f"not UTF-8 text ({exc.reason})", path=p, offset=exc.start) from None
+    report_if_cut(p, text)
     all_lines = text.splitlines()
     body: list[tuple[int, str]] = []
     for i, ln in enumerate(all_lines):

@@ -176,7 +176,10 @@ def load_twin_config(path: str | os.PathLike[str] | None = None, *, preset_name:
     if path is None:
         return preset(preset_name or "paper")
     doc = load_toml(path)
-    base = preset(str(doc.pop("preset", preset_name or "paper")))
+    try:
+        base = preset(str(doc.pop("preset", preset_name or "paper")))
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, key=exc.key, path=path) from None
     known = {"scene": SceneConfig, "scanner": ScannerConfig, "motion": MotionConfig, "gnss": GnssConfig,
              "camera": CameraConfig, "site": SiteConfig}
     name = str(doc.pop("name", base.name))

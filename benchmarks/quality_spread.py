@@ -52,6 +52,10 @@ def score_trees(trees, model) -> dict[str, list[float]]:
     return out
 
 
+def _row(s: dict, key: str) -> dict:
+    return {"f1": s[key], "precision": s[f"{key}_precision"], "recall": s[f"{key}_recall"]}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--orchard", nargs="+", default=["paper", "dense"], help="twin presets")
@@ -85,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"FP model off {np.mean(s['no_fp']):.3f}; precision paper {np.mean(s['paper_precision']):.3f} "
                       f"calibrated {np.mean(s['calibrated_precision']):.3f} FP off {np.mean(s['no_fp_precision']):.3f}"
                       f"; gate: "
-                      + ", ".join(f"{k} {'pass' if calibration_gate(s['paper'], s[k]) else 'fail'}"
+                      + ", ".join(f"{k} {'pass' if calibration_gate(_row(s, 'paper'), _row(s, k)) else 'fail'}"
                                   for k in ("calibrated", "no_split", "no_fp")), flush=True)
             summary = {}
             for key in ("paper", "calibrated", "no_split", "no_fp"):

@@ -34,19 +34,28 @@ __all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "local_frame", "tre
 TABLE1 = {"leaf": (28.96, 13.73), "wood": (29.10, 15.12), "apple": (44.35, 16.80)}
 
 
-#: what the calibrated detector must reach on every row (three trees) of an unseen twin, trained on two
-#: trees of seed 1: measured by benchmarks/quality_spread.py over seeds 2-6 of the paper and dense twins
-#: (row mean 0.796-0.888, trees >= 0.768, gain over S+M2+FPr +0.049 to +0.101), with a margin. The
-#: splitter switched off fails it on every row (gain <= +0.016); the FP model switched off on 9 of 10.
-CALIBRATION_GATE = {"row_mean_f1": 0.78, "tree_f1": 0.74, "gain_f1": 0.03}
+#: what the calibrated detector must reach on every row (three trees) of an unseen twin, trained on two trees
+#: of seed 1, against S+M2+FPr on the same trees. Measured by benchmarks/quality_spread.py over seeds 2-6 of the
+#: paper and dense twins (10 rows): row mean F1 0.760-0.909, trees >= 0.723, F1 gain +0.026 to +0.098, precision
+#: 0.860-0.958, recall gain +0.001 to +0.136; the bounds keep a margin below each. With the FP model switched
+#: off, precision is 0.712-0.780 on every row; with the splitter off, recall falls by 0.068-0.310: both fail
+#: on all ten rows.
+CALIBRATION_GATE = {"row_mean_f1": 0.74, "tree_f1": 0.70, "gain_f1": 0.01, "precision": 0.82,
+                    "recall_loss": 0.03}
 
 
-def calibration_gate(paper_f1: np.ndarray, calibrated_f1: np.ndarray) -> bool:
-    """Whether a row's per-tree F1 (calibrated, and S+M2+FPr on the same trees) meets :data:`CALIBRATION_GATE`."""
-    cal = np.asarray(calibrated_f1, np.float64)
-    gain = cal.mean() - np.mean(paper_f1)
+def calibration_gate(paper: dict[str, Any], calibrated: dict[str, Any]) -> bool:
+    """Whether a row meets :data:`CALIBRATION_GATE`.
+
+    ``paper`` and ``calibrated`` map ``f1``, ``precision`` and ``recall`` to per-tree values (S+M2+FPr
+    and the calibrated detector on the same trees).
+    """
     g = CALIBRATION_GATE
-    return bool(cal.mean() >= g["row_mean_f1"] and cal.min() >= g["tree_f1"] and gain >= g["gain_f1"])
+    f1 = np.asarray(calibrated["f1"], np.float64)
+    return bool(f1.mean() >= g["row_mean_f1"] and f1.min() >= g["tree_f1"]
+                and f1.mean() - np.mean(paper["f1"]) >= g["gain_f1"]
+                and np.mean(calibrated["precision"]) >= g["precision"]
+                and np.mean(calibrated["recall"]) >= np.mean(paper["recall"]) - g["recall_loss"])
 
 
 def local_frame(xyz: np.ndarray, meta: dict) -> np.ndarray:

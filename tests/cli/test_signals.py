@@ -45,7 +45,7 @@ def test_sigint_and_sigterm_mid_write_leave_nothing(big_cloud, tmp_path, sig, co
     out = tmp_path / "out.laz"
     proc = start("convert", big_cloud, out)
     wait_for_part(tmp_path, out.name, proc)
-    time.sleep(0.2)
+    time.sleep(0.05)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
@@ -57,7 +57,7 @@ def test_sigkill_leaves_no_output_and_the_next_run_cleans_up(big_cloud, tmp_path
     out = tmp_path / "out.laz"
     proc = start("convert", big_cloud, out)
     wait_for_part(tmp_path, out.name, proc)
-    time.sleep(0.2)
+    time.sleep(0.05)
     proc.kill()
     proc.communicate(timeout=60)
     assert not out.exists()

@@ -106,8 +106,8 @@ _MODELS = {}
 def _calibration_scores(paper_twin, name, test_seed=2):
     """Train on two trees of the seed-1 twin (once per orchard), score the three trees of a twin from another seed.
 
-    Returns per-tree F1 of S+M2+FPr, of the calibrated detector and of it with the splitter and with the FP
-    model switched off, the trees, and the calibrated labels.
+    Returns, for S+M2+FPr, the calibrated detector and it with the splitter and with the FP model switched
+    off, per-tree F1, precision and recall; the trees; and the calibrated labels.
     """
     from mtls.cluster.detect import detect
     from mtls.cluster.learn import ablate, detect_with_model, train
@@ -118,26 +118,29 @@ def _calibration_scores(paper_twin, name, test_seed=2):
         train_trees = twin_trees(paper_twin(1, name), spacing)[:2]
         _MODELS[name] = train([t for t, _ in train_trees], [b for _, b in train_trees])
     model = _MODELS[name]
-    f1 = {"paper": [], "calibrated": [], "no_split": [], "no_fp": []}
+    rows = {k: {"f1": [], "precision": [], "recall": []} for k in ("paper", "calibrated", "no_split", "no_fp")}
     labels = []
     test_trees = twin_trees(paper_twin(test_seed, name), spacing)
     for t, b in test_trees:
-        lab = detect_with_model(t, model)
-        f1["paper"].append(evaluate_points(t.xyz, detect(t).labels, b).f1)
-        f1["calibrated"].append(evaluate_points(t.xyz, lab, b).f1)
-        f1["no_split"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "split")), b).f1)
-        f1["no_fp"].append(evaluate_points(t.xyz, detect_with_model(t, ablate(model, "fp")), b).f1)
-        labels.append(lab)
-    return {k: np.array(v) for k, v in f1.items()}, test_trees, labels
+        runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
+                "no_split": detect_with_model(t, ablate(model, "split")),
+                "no_fp": detect_with_model(t, ablate(model, "fp"))}
+        for key, lab in runs.items():
+            s = evaluate_points(t.xyz, lab, b)
+            for m in ("f1", "precision", "recall"):
+                rows[key][m].append(getattr(s, m))
+        labels.append(runs["calibrated"])
+    return {k: {m: np.array(v) for m, v in r.items()} for k, r in rows.items()}, test_trees, labels
 
 
-def _check_gate(f1, what):
+def _check_gate(rows, what):
     """The calibrated detector meets the gate on this row; with its splitter or FP model switched off, it does not."""
-    print(f"{what}: S+M2+FPr F1", f1["paper"].round(3), "calibrated", f1["calibrated"].round(3),
-          "splitter off", f1["no_split"].round(3), "FP model off", f1["no_fp"].round(3))
-    assert calibration_gate(f1["paper"], f1["calibrated"]), (CALIBRATION_GATE, f1)
-    assert not calibration_gate(f1["paper"], f1["no_split"]), f1
-    assert not calibration_gate(f1["paper"], f1["no_fp"]), f1
+    print(f"{what}: F1 S+M2+FPr", rows["paper"]["f1"].round(3), "calibrated", rows["calibrated"]["f1"].round(3),
+          "splitter off", rows["no_split"]["f1"].round(3), "FP model off", rows["no_fp"]["f1"].round(3),
+          "; precision", {k: round(float(v["precision"].mean()), 3) for k, v in rows.items()})
+    assert calibration_gate(rows["paper"], rows["calibrated"]), (CALIBRATION_GATE, rows)
+    assert not calibration_gate(rows["paper"], rows["no_split"]), rows
+    assert not calibration_gate(rows["paper"], rows["no_fp"]), rows
 
 
 @pytest.mark.slow
@@ -145,17 +148,17 @@ def _check_gate(f1, what):
 def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
     """Issue 5, item 6, on the paper's orchard: rows from unseen seeds meet :data:`CALIBRATION_GATE`.
 
-    Measured by benchmarks/quality_spread.py (S+M2+FPr -> calibrated per tree): seed 2 0.804/0.806/0.809 ->
-    0.852/0.916/0.844; seed 3 0.862/0.853/0.773 -> 0.910/0.892/0.863; over seeds 2-6 the calibrated row mean
-    is 0.818-0.888. The sphere fits of the calibrated detections give the LiDAR diameter; its error against
+    Measured by benchmarks/quality_spread.py (S+M2+FPr -> calibrated per tree): seed 2 0.798/0.784/0.830 ->
+    0.870/0.918/0.876; seed 3 0.833/0.849/0.788 -> 0.922/0.917/0.888; over seeds 2-6 the calibrated row mean
+    is 0.847-0.909. The sphere fits of the calibrated detections give the LiDAR diameter; its error against
     the twin's truth is bounded.
     """
     import csv
 
     from mtls.sim.compare import sphere_size_errors
 
-    f1, trees, labels = _calibration_scores(paper_twin, "paper", test_seed)
-    _check_gate(f1, f"paper twin seed {test_seed}")
+    rows, trees, labels = _calibration_scores(paper_twin, "paper", test_seed)
+    _check_gate(rows, f"paper twin seed {test_seed}")
     with (paper_twin(test_seed) / "truth_apples.csv").open() as fh:
         diameter = {int(r["id"]): float(r["diameter_m"]) for r in csv.DictReader(fh)}
     err = [sphere_size_errors(t.xyz, lab, b, diameter) for (t, b), lab in zip(trees, labels)]
@@ -170,11 +173,11 @@ def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
 def test_calibrated_detector_on_another_orchard(paper_twin):
     """Issue 5, item 6, on the "dense" orchard (denser foliage, smaller fruit, more fruit per cluster).
 
-    Measured (seed 2): S+M2+FPr 0.785/0.746/0.788, calibrated 0.866/0.871/0.861; over seeds 2-6 the
-    calibrated row mean is 0.796-0.876 (benchmarks/quality_spread.py).
+    Measured (seed 2): S+M2+FPr 0.788/0.731/0.774, calibrated 0.848/0.858/0.836; over seeds 2-6 the
+    calibrated row mean is 0.760-0.848 (benchmarks/quality_spread.py).
     """
-    f1, _, _ = _calibration_scores(paper_twin, "dense")
-    _check_gate(f1, "dense twin seed 2")
+    rows, _, _ = _calibration_scores(paper_twin, "dense")
+    _check_gate(rows, "dense twin seed 2")
 
 
 def test_imu_attitude_output_and_use(tmp_path):

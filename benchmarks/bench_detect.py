@@ -4,7 +4,9 @@ Prints, for the three georeferenced twin trees (about 1.3 M points):
 
 - end-to-end time from a loaded cloud, per million input points (target <= 1.0 s, goal 0.5 s);
 - the ratio to a straightforward baseline with the same parameters, written here:
-  scikit-learn NearestNeighbors for the outlier removal, scikit-learn DBSCAN, and
+  scikit-learn NearestNeighbors for the outlier removal, scikit-learn DBSCAN (or, for the
+  Table A1 preset's dbscan.m rules, scikit-learn's radius-neighbours graph and SciPy's
+  connected components), and
   per-cluster Python loops for the features (target: mtls >= 10x faster);
 - peak memory per input point (tracemalloc; target <= 1 KB);
 - the three trees together against the sum of each tree alone (target <= 1.15x;
@@ -61,14 +63,27 @@ def baseline(cloud: PointCloud, p: DetectionParams) -> int:
     from sklearn.neighbors import NearestNeighbors
 
     r = cloud["reflectance"].astype(float)
-    pts = cloud.xyz[r >= p.reflectance_min_pct]
-    rr = r[r >= p.reflectance_min_pct]
+    above = r > p.reflectance_min_pct if p.reflectance_rule == "greater" else r >= p.reflectance_min_pct
+    pts = cloud.xyz[above]
+    rr = r[above]
     nn = NearestNeighbors(n_neighbors=p.sor_k + 1).fit(pts)
     d, _ = nn.kneighbors(pts)
     md = d[:, 1:].mean(axis=1)
     keep = md <= md.mean() + p.sor_alpha * md.std(ddof=1)
     pts, rr = pts[keep], rr[keep]
-    labels = DBSCAN(eps=p.dbscan_eps_m, min_samples=p.dbscan_min_points).fit(pts).labels_
+    need = p.dbscan_min_points + (1 if p.dbscan_core_rule == "more_than" else 0)
+    if p.dbscan_growth == "core":
+        labels = DBSCAN(eps=p.dbscan_eps_m, min_samples=need).fit(pts).labels_
+    else:  # the public dbscan.m: the eps-connected component (of points with a neighbour) around a core point
+        from scipy.sparse.csgraph import connected_components
+
+        graph = NearestNeighbors(radius=p.dbscan_eps_m).fit(pts).radius_neighbors_graph(pts, mode="connectivity")
+        degree = np.asarray(graph.sum(axis=1)).ravel()  # the point itself included
+        _, comp = connected_components(graph, directed=False)
+        with_core = np.unique(comp[degree >= need])
+        kept = np.isin(comp, with_core) & (degree >= 2)
+        labels = np.full(len(pts), -1)
+        labels[kept] = np.unique(comp[kept], return_inverse=True)[1]
     n_det = 0
     for k in range(labels.max() + 1):
         m = labels == k

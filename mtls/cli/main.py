@@ -81,7 +81,7 @@ def _quiet_pipe() -> int:
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
-    """Descriptions as written (paragraphs and lists kept), default values shown where a help mentions none."""
+    """Descriptions as written: their paragraphs and lists are kept, not re-wrapped into one block."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,11 +1,25 @@
-"""``mtls detect INPUT... -o OUTDIR``: the apple detector on each input, four outputs per input."""
+"""``mtls detect INPUT... -o OUTDIR``: the apple detector on each input, four outputs per input.
+
+Inputs are files, folders (``--recursive`` for subfolders) and glob patterns. An input whose four
+outputs exist and whose run.json records the same input SHA-256, parameters (or model file) and
+mtls version is skipped (``--force`` redoes it). At the end a table gives each input's status,
+seconds, detections and error, also written as OUTDIR/batch.json; each failure's traceback is in
+OUTDIR/failed/<stem>.log.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
 
-from mtls.cli.options import add_reflectance_options, read_cloud, run_inputs
+from mtls.cli.options import (
+    add_batch_options,
+    add_input_options,
+    add_reflectance_options,
+    progress,
+    reflectance_options,
+    report_batch,
+)
 
 HELP = "detect fruit in point clouds (Gené-Mola et al. 2019)"
 log = logging.getLogger(__name__)
@@ -13,7 +27,8 @@ log = logging.getLogger(__name__)
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("detect", help=HELP, description=__doc__)
-    p.add_argument("inputs", nargs="+", metavar="INPUT", help="clouds with a reflectance column in %% (UTM metres)")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="clouds with a reflectance column in %% (UTM metres): files, folders or glob patterns")
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
                    help="output folder (created): <stem>.detections.csv/.geojson, .labels.las, .run.json per input")
     p.add_argument("--config", metavar="TOML", help="TOML file whose [detect] table overrides Table A1")
@@ -25,23 +40,27 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--sphere-fit", action="store_true",
                    help="add a RANSAC sphere fit per fruit (centre and diameter, m)")
     add_reflectance_options(p)
+    add_input_options(p)
+    add_batch_options(p)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from mtls.cluster.files import detect_file
+    from functools import partial
+
     from mtls.params import DetectionParams, detection_params_from_toml
+    from mtls.pipeline.batch import run_batch
+    from mtls.pipeline.detect import DetectJob
+    from mtls.pipeline.inputs import expand_inputs
 
     params = detection_params_from_toml(args.config) if args.config else DetectionParams()
-    model = None
     if args.model:
         from mtls.cluster.learn import load_model
 
-        model = load_model(args.model)
-
-    def one(path: str) -> None:
-        out = detect_file(path, args.out, params, split=args.split, fp_filter=not args.no_fp_filter, model=model,
-                          sphere_fit=args.sphere_fit, cloud=read_cloud(path, args))
-        log.info("%s -> %s", path, out["csv"])
-
-    return run_inputs(args.inputs, one, desc="detect", quiet=args.quiet > 0)
+        load_model(args.model)  # a bad model file is a usage error before any input runs
+    inputs = expand_inputs(args.inputs, recursive=args.recursive)
+    job = DetectJob(out_dir=str(args.out), params=params, split=args.split, fp_filter=not args.no_fp_filter,
+                    model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args))
+    report = run_batch(inputs, job, out_dir=args.out, workers=args.workers, scheduler=args.scheduler,
+                       force=args.force, progress=partial(progress, desc="detect", quiet=args.quiet > 0))
+    return report_batch(report, args.out, quiet=args.quiet > 0)

@@ -9,9 +9,10 @@ import sys
 from collections.abc import Iterable, Iterator
 from typing import Any, Callable, TypeVar
 
-from mtls.errors import MtlsError, UsageError
+from mtls.errors import MtlsError
 
 __all__ = ["add_verbosity", "configure_logging", "progress", "fail", "plain", "add_reflectance_options",
+           "add_batch_options", "add_input_options", "report_batch",
            "apply_reflectance_options", "read_cloud", "run_inputs", "INPUT_ERRORS"]
 
 T = TypeVar("T")
@@ -77,32 +78,17 @@ def add_reflectance_options(p: argparse.ArgumentParser) -> None:
 
 def apply_reflectance_options(cloud: Any, args: argparse.Namespace, path: Any = None) -> Any:
     """The cloud with its ``reflectance`` column mapped as the options say (unchanged without them)."""
-    import numpy as np
+    from mtls.pipeline.inputs import map_reflectance
 
-    from mtls.errors import DataFormatError
+    return map_reflectance(cloud, column=getattr(args, "reflectance_from", None),
+                           scale=getattr(args, "reflectance_scale", None), max_pct=getattr(args, "reflectance_max", None),
+                           path=path)
 
-    src = getattr(args, "reflectance_from", None)
-    scale = getattr(args, "reflectance_scale", None)
-    top = getattr(args, "reflectance_max", None)
-    if src is None and scale is None and top is None:
-        return cloud
-    column = src or "reflectance"
-    if column not in cloud:
-        raise DataFormatError(f"--reflectance-from {column}: no such column (columns: {cloud.column_names})", path=path)
-    r = np.asarray(cloud[column], np.float64) * (1.0 if scale is None else scale)
-    if top is not None:
-        if top < 100:
-            raise UsageError(f"--reflectance-max must be at least 100 %; got {top:g}")
-        over = r > 100
-        beyond = r > top
-        if beyond.any():
-            raise DataFormatError(f"{int(beyond.sum())} reflectance value(s) above --reflectance-max {top:g} % "
-                                  f"(largest {r.max():g})", path=path)
-        if over.any():
-            log.warning("%s: %d reflectance value(s) in (100, %g] %% (retro-reflectors) clipped to 100 %%",
-                        path or "cloud", int(over.sum()), top)
-            r = np.minimum(r, 100.0)
-    return cloud.with_columns(reflectance=r.astype(np.float32))
+
+def reflectance_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The reflectance options as a dict (for a batch job and its provenance)."""
+    return {"from": getattr(args, "reflectance_from", None), "scale": getattr(args, "reflectance_scale", None),
+            "max": getattr(args, "reflectance_max", None)}
 
 
 def read_cloud(path: Any, args: argparse.Namespace, **kwargs: Any) -> Any:
@@ -141,3 +127,33 @@ def describe_error(exc: BaseException) -> str:
         name = f"{exc.filename}: " if exc.filename else ""
         return f"{name}{exc.strerror}"
     return str(exc)
+
+
+def add_input_options(p: argparse.ArgumentParser) -> None:
+    """``--recursive``: folders given as inputs are searched with their subfolders."""
+    p.add_argument("--recursive", "-r", action="store_true",
+                   help="search the folders given as inputs (and ** in patterns) through their subfolders")
+
+
+def add_batch_options(p: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--scheduler`` and ``--force``: how a batch runs, and whether finished inputs are redone."""
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="run the inputs in N local processes (default: one input in this process, several in a "
+                        "pool sized to the machine; 1: all in this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the inputs on an existing dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (its "
+                        "workers must see the same files)")
+    p.add_argument("--force", action="store_true",
+                   help="redo inputs whose outputs are already complete and current (default: skip them)")
+
+
+def report_batch(report: Any, out_dir: Any, *, quiet: bool) -> int:
+    """Print the summary table (and each failure on stderr); return the batch's exit code."""
+    for item in report.failed:
+        fail(f"{item.error} (traceback in {out_dir}/failed/)")
+    if not quiet or report.failed:
+        print(report.table(), flush=True)
+    if report.failed and len(report.items) > 1:
+        fail(f"{len(report.failed)} of {len(report.items)} input(s) failed: "
+             + ", ".join(i.input for i in report.failed))
+    return report.exit_code()

@@ -49,6 +49,7 @@ def detect_file(
     cloud: PointCloud | None = None,
     model=None,
     sphere_fit: bool = False,
+    extra_provenance: dict[str, Any] | None = None,
 ) -> dict[str, Path]:
     """Detect fruit in one file and write the outputs; returns their paths by kind.
 
@@ -79,7 +80,8 @@ def detect_file(
         extra_prov = {}
     inputs = {"cloud": src}
     record = provenance(inputs=inputs, params=params_to_dict(params), split=method.value if model is None else "model",
-                        fp_filter=fp_filter, command="detect", **extra_prov)
+                        fp_filter=fp_filter, sphere_fit=sphere_fit, command="detect", **extra_prov,
+                        **(extra_provenance or {}))
     extra = None
     if sphere_fit:
         from mtls.cluster.sphere import fit_spheres

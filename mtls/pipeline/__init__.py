@@ -1,0 +1,1 @@
+"""Where files meet algorithms: input catalogues, batch jobs, local or Dask execution, resume."""

@@ -1,0 +1,215 @@
+"""The batch runner: one job over many inputs, in this process, in local worker processes or on Dask.
+
+``run_batch(inputs, job, out_dir=...)`` runs ``job(path)`` for every input and returns a
+:class:`BatchReport`: per input its status (``ok``, ``skipped`` or ``failed``), the seconds
+it took, the detections it found and the error. A failure never stops the batch; its
+traceback goes to ``<out_dir>/failed/<stem>.log`` and the report to ``<out_dir>/batch.json``.
+
+Where the work runs:
+
+- ``workers=None, scheduler=None``: one input runs in this process; several run in a pool of
+  local processes sized to the machine (at most one per input);
+- ``workers=N``: a pool of N local processes (``N = 1``: in this process);
+- ``scheduler="tcp://HOST:PORT"``: on an existing ``dask.distributed`` cluster. Only paths and
+  the job's parameters cross the wire: the workers read and write the files themselves, so they
+  must see the same file system.
+
+A worker process gives its numba kernels ``cores / workers`` threads, so the pool does not
+oversubscribe the machine; results do not depend on the thread count (tested byte for byte).
+A job skips an input whose outputs are complete and current (:meth:`Job.is_done`); ``force``
+redoes it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mtls.errors import MtlsError
+from mtls.io._files import atomic_path
+from mtls.pipeline.inputs import output_stem
+
+__all__ = ["Job", "ItemReport", "BatchReport", "run_batch"]
+
+log = logging.getLogger(__name__)
+
+
+class Job:
+    """What a batch does to one input. Subclasses are plain picklable objects (they cross to workers)."""
+
+    name = "job"
+
+    def __call__(self, path: Path) -> dict[str, Any]:
+        """Process one input and write its outputs; return a summary (``detections`` when it counts them)."""
+        raise NotImplementedError
+
+    def is_done(self, path: Path) -> bool:
+        """True when the outputs of ``path`` exist and were made from the same input and parameters."""
+        return False
+
+
+@dataclass
+class ItemReport:
+    """One input of a batch."""
+
+    input: str
+    status: str  #: "ok", "skipped" or "failed"
+    seconds: float = 0.0
+    detections: int | None = None
+    error: str | None = None
+    internal: bool = False  #: the failure was a bug in mtls, not a bad input
+
+
+@dataclass
+class BatchReport:
+    """Every input's outcome, in the order of the inputs."""
+
+    job: str
+    items: list[ItemReport] = field(default_factory=list)
+    where: str = "in-process"
+
+    @property
+    def failed(self) -> list[ItemReport]:
+        return [i for i in self.items if i.status == "failed"]
+
+    def exit_code(self) -> int:
+        """0 all done (or skipped); 2 the only input failed; 1 some of several failed; 70 a failure was a bug."""
+        if not self.failed:
+            return 0
+        if any(i.internal for i in self.failed):
+            return 70
+        return 2 if len(self.items) == 1 else 1
+
+    def table(self) -> str:
+        """The summary table as text."""
+        width = max([len("input")] + [len(i.input) for i in self.items])
+        lines = [f"{'input':<{width}}  status   seconds  detections  error"]
+        for i in self.items:
+            det = "" if i.detections is None else str(i.detections)
+            lines.append(f"{i.input:<{width}}  {i.status:<7}  {i.seconds:7.2f}  {det:>10}  {i.error or ''}")
+        n_ok = sum(i.status == "ok" for i in self.items)
+        n_skip = sum(i.status == "skipped" for i in self.items)
+        lines.append(f"{len(self.items)} input(s): {n_ok} done, {n_skip} skipped (already done), "
+                     f"{len(self.failed)} failed ({self.where})")
+        return "\n".join(lines)
+
+    def write_json(self, path: str | os.PathLike[str]) -> Path:
+        """``batch.json``: the job, where it ran and every item (written atomically)."""
+        out = Path(path)
+        doc = {"job": self.job, "where": self.where, "items": [asdict(i) for i in self.items]}
+        with atomic_path(out) as tmp:
+            tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        return out
+
+
+def _guarded(job: Job, path: str) -> dict[str, Any]:
+    """Run the job on one input; never raises (a failure comes back with its traceback)."""
+    t0 = time.perf_counter()
+    try:
+        result = job(Path(path)) or {}
+        return {"status": "ok", "seconds": time.perf_counter() - t0, "detections": result.get("detections")}
+    except (MtlsError, OSError) as exc:
+        internal, err, tb = False, exc, traceback.format_exc()
+    except Exception as exc:  # noqa: BLE001 - reported as a bug of mtls, the batch goes on
+        internal, err, tb = True, exc, traceback.format_exc()
+    text = str(err) if not isinstance(err, OSError) or isinstance(err, MtlsError) or not err.strerror else \
+        f"{err.filename}: {err.strerror}" if err.filename else err.strerror
+    if internal:
+        text = f"internal error (please report): {type(err).__name__}: {err}"
+    return {"status": "failed", "seconds": time.perf_counter() - t0, "error": text, "internal": internal,
+            "traceback": tb}
+
+
+def _init_worker(threads: int) -> None:
+    """A pool worker: its share of the cores for numba, and quiet logs (the parent reports)."""
+    try:
+        import numba
+
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    except (ImportError, ValueError):  # pragma: no cover
+        pass
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: str | os.PathLike[str],
+              workers: int | None = None, scheduler: str | None = None, force: bool = False,
+              progress: Callable[[Any], Any] | None = None) -> BatchReport:
+    """Run ``job`` on every input (see the module docstring); returns the report, already in ``batch.json``.
+
+    Parameters
+    ----------
+    inputs
+        The input files, in the order the report keeps.
+    job
+        A picklable :class:`Job`.
+    out_dir
+        Where ``batch.json`` and ``failed/<stem>.log`` go (the job's own outputs too, usually).
+    workers, scheduler
+        Local processes, or the address of a ``dask.distributed`` scheduler.
+    force
+        Redo inputs whose outputs are complete and current.
+    progress
+        Wraps an iterable of finished items (a progress bar); called with ``total=``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [str(p) for p in inputs]
+    report = BatchReport(job.name, [ItemReport(p, "pending") for p in paths])
+    todo = []
+    for k, p in enumerate(paths):
+        if not force and job.is_done(Path(p)):
+            report.items[k] = ItemReport(p, "skipped")
+            log.info("%s: outputs complete and current, skipped (--force redoes it)", p)
+        else:
+            todo.append(k)
+
+    def finished(k: int, res: dict[str, Any]) -> None:
+        item = ItemReport(paths[k], res["status"], res["seconds"], res.get("detections"), res.get("error"),
+                          bool(res.get("internal")))
+        report.items[k] = item
+        if item.status == "failed":
+            log_path = out / "failed" / f"{output_stem(paths[k])}.log"
+            with atomic_path(log_path) as tmp:
+                tmp.write_text(f"{paths[k]}\n{item.error}\n\n{res.get('traceback', '')}", encoding="utf-8")
+
+    wrap = progress or (lambda it, total=None: it)
+    n_local = workers if workers is not None else min(len(todo), _cores())
+    if scheduler:
+        from distributed import Client, as_completed
+
+        report.where = f"dask scheduler {scheduler}"
+        with Client(scheduler) as client:
+            futures = {client.submit(_guarded, job, paths[k], pure=False, key=f"mtls-{job.name}-{k}-{time.time_ns()}"): k
+                       for k in todo}
+            for fut in wrap(as_completed(futures), total=len(futures)):
+                finished(futures[fut], fut.result())
+    elif n_local <= 1 or len(todo) <= 1:
+        for k in wrap(todo, total=len(todo)):
+            finished(k, _guarded(job, paths[k]))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import as_completed as done
+
+        report.where = f"{n_local} local worker processes"
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(n_local, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(max(1, _cores() // n_local),)) as pool:
+            futures = {pool.submit(_guarded, job, paths[k]): k for k in todo}
+            for fut in wrap(done(futures), total=len(futures)):
+                finished(futures[fut], fut.result())
+    report.write_json(out / "batch.json")
+    return report

@@ -1,0 +1,96 @@
+"""``mtls detect`` as a batch job: the detector on one input file, skipped when its outputs are current."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mtls.params import DetectionParams, params_to_dict
+from mtls.pipeline.batch import Job
+from mtls.pipeline.inputs import output_stem
+
+__all__ = ["DetectJob", "OUTPUT_KINDS"]
+
+#: the outputs of one input, by kind: <stem><suffix>
+OUTPUT_KINDS = {"csv": ".detections.csv", "geojson": ".detections.geojson", "labels": ".labels.las",
+                "run": ".run.json"}
+
+_MODELS: dict[str, Any] = {}  # per process: a model file is loaded once per worker
+
+
+@dataclass
+class DetectJob(Job):
+    """Detect fruit in one cloud file and write its four outputs into ``out_dir`` (see mtls.cluster.files)."""
+
+    out_dir: str
+    params: DetectionParams = field(default_factory=DetectionParams)
+    split: str = "m2"
+    fp_filter: bool = True
+    model_path: str | None = None
+    sphere_fit: bool = False
+    reflectance: dict[str, Any] = field(default_factory=dict)  #: --reflectance-from/-scale/-max
+    name: str = "detect"
+
+    def _model(self):
+        if self.model_path is None:
+            return None
+        if self.model_path not in _MODELS:
+            from mtls.cluster.learn import load_model
+
+            _MODELS[self.model_path] = load_model(self.model_path)
+        return _MODELS[self.model_path]
+
+    def _identity(self) -> dict[str, Any]:
+        """What an output's run.json must record for the output to be current."""
+        from mtls import __version__
+        from mtls.provenance import file_sha256
+
+        model = self._model()
+        ident = {"params": params_to_dict(model.params if model is not None else self.params),
+                 "split": "model" if model is not None else self.split, "fp_filter": self.fp_filter,
+                 "sphere_fit": self.sphere_fit, "reflectance_options": self.reflectance, "mtls": __version__}
+        if self.model_path is not None:
+            ident["model_sha256"] = file_sha256(self.model_path)
+        return ident
+
+    def outputs(self, path: Path) -> dict[str, Path]:
+        stem = output_stem(path)
+        return {k: Path(self.out_dir) / f"{stem}{suffix}" for k, suffix in OUTPUT_KINDS.items()}
+
+    def is_done(self, path: Path) -> bool:
+        from mtls.provenance import file_sha256
+
+        outs = self.outputs(path)
+        if not all(p.is_file() for p in outs.values()):
+            return False
+        try:
+            run = json.loads(outs["run"].read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return False
+        ident = self._identity()
+        recorded = {"params": run.get("params"), "split": run.get("split"), "fp_filter": run.get("fp_filter"),
+                    "sphere_fit": run.get("sphere_fit"), "reflectance_options": run.get("reflectance_options"),
+                    "mtls": run.get("software", {}).get("mtls")}
+        if "model_sha256" in ident:
+            recorded["model_sha256"] = run.get("model_sha256")
+        same_input = run.get("inputs", {}).get("cloud", {}).get("sha256") == file_sha256(path)
+        return same_input and recorded == ident
+
+    def __call__(self, path: Path) -> dict[str, Any]:
+        from mtls.cluster.files import detect_file
+        from mtls.io import read
+        from mtls.pipeline.inputs import map_reflectance
+
+        cloud = map_reflectance(read(path), column=self.reflectance.get("from"), scale=self.reflectance.get("scale"),
+                                max_pct=self.reflectance.get("max"), path=path)
+        extra = {"reflectance_options": self.reflectance}
+        if self.model_path is not None:
+            from mtls.provenance import file_sha256
+
+            extra["model_sha256"] = file_sha256(self.model_path)
+        out = detect_file(path, self.out_dir, self.params, split=self.split, fp_filter=self.fp_filter,
+                          model=self._model(), sphere_fit=self.sphere_fit, cloud=cloud, extra_provenance=extra)
+        run = json.loads(out["run"].read_text(encoding="utf-8"))
+        return {"detections": run["counts"]["detections"]}

@@ -1,0 +1,170 @@
+"""The inputs of a batch: files, folders and glob patterns, in a stable sorted order; truth matched by stem.
+
+``expand_inputs(["rows/", "extra/*.laz", "tree9.pcd"])`` gives every cloud file of ``rows/``
+(``recursive=True``: of its subfolders too), the files the pattern matches, and ``tree9.pcd``:
+each item's files sorted by path, the items in the order given, duplicates dropped. A file
+named directly is kept whatever its extension (the reader then says what it is); a folder
+contributes the files with a cloud extension that are not mtls outputs (``*.detections.csv``,
+``*.run.json``, ...) and not hidden. A folder or pattern that yields nothing is a usage error.
+"""
+
+from __future__ import annotations
+
+import glob
+import logging
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from mtls.errors import DataFormatError, UsageError
+
+__all__ = ["CLOUD_EXTENSIONS", "OUTPUT_SUFFIXES", "expand_inputs", "output_stem", "match_truth", "map_reflectance"]
+
+log = logging.getLogger(__name__)
+
+#: extensions a folder is searched for (the readable point-cloud formats)
+CLOUD_EXTENSIONS = (".las", ".laz", ".pcd", ".ply", ".txt", ".xyz", ".csv", ".npz")
+#: names mtls writes next to its outputs, never taken as inputs from a folder
+OUTPUT_SUFFIXES = (".detections.csv", ".detections.geojson", ".run.json", ".qc.json", ".scores.json")
+
+
+def output_stem(path: str | os.PathLike[str]) -> str:
+    """``tree3.laz`` -> ``tree3``; ``a.b.pcd`` -> ``a.b``; ``tree3.labels.las`` -> ``tree3``."""
+    name = Path(path).name
+    for suffix in (".labels.las", ".labels.laz"):
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name.rsplit(".", 1)[0] if "." in name else name
+
+
+def _is_pattern(item: str) -> bool:
+    return any(ch in item for ch in "*?[")
+
+
+def _from_folder(folder: Path, recursive: bool, extensions: Sequence[str], suffix: str | None) -> list[Path]:
+    walk = folder.rglob("*") if recursive else folder.glob("*")
+    out = []
+    for p in walk:
+        name = p.name
+        if not p.is_file() or name.startswith(".") or any(part.startswith(".") for part in p.relative_to(folder).parts):
+            continue
+        if suffix is not None:
+            if name.endswith(suffix):
+                out.append(p)
+            continue
+        if p.suffix.lower() in extensions and not name.endswith(OUTPUT_SUFFIXES):
+            out.append(p)
+    return sorted(out)
+
+
+def expand_inputs(items: Iterable[str | os.PathLike[str]], *, recursive: bool = False,
+                  extensions: Sequence[str] = CLOUD_EXTENSIONS, suffix: str | None = None) -> list[Path]:
+    """Files from files, folders and glob patterns (see the module docstring).
+
+    Parameters
+    ----------
+    items
+        Paths of files or folders, or glob patterns (``*``, ``?``, ``[...]``; ``**`` with ``recursive``).
+    recursive
+        Search folders' subfolders too, and let ``**`` in a pattern cross folders.
+    extensions
+        What a folder contributes (lower-case extensions with the dot).
+    suffix
+        Instead of ``extensions``: the name ending a folder's files must have (``".labels.las"``).
+
+    Raises
+    ------
+    UsageError
+        For a folder without a matching file, or a pattern that matches nothing.
+    """
+    seen: set[Path] = set()
+    out: list[Path] = []
+    for item in items:
+        text = os.fspath(item)
+        p = Path(text)
+        if p.is_dir():
+            found = _from_folder(p, recursive, extensions, suffix)
+            if not found:
+                what = f"*{suffix}" if suffix else "cloud file (" + " ".join(extensions) + ")"
+                raise UsageError(f"{p}: no {what} in this folder{'' if recursive else ' (--recursive for subfolders)'}")
+        elif _is_pattern(text) and not p.exists():
+            found = sorted(Path(m) for m in glob.glob(text, recursive=recursive) if Path(m).is_file())
+            if not found:
+                raise UsageError(f"{text}: the pattern matches no file")
+        else:
+            found = [p]
+        for f in found:
+            key = f.resolve()
+            if key not in seen:
+                seen.add(key)
+                out.append(f)
+    return out
+
+
+def match_truth(inputs: Sequence[Path], truth: Sequence[str | os.PathLike[str]]) -> list[Path]:
+    """The truth for each input: one file per input (same order), one file for all, or a folder matched by stem.
+
+    In a folder, the truth of ``tree3.laz`` (or ``tree3.labels.las``) is the first of ``tree3.csv``,
+    ``tree3_truth.csv``, ``tree3.boxes.csv``, ``tree3_boxes.csv`` or an LFuji-air folder ``tree3/``.
+
+    Raises
+    ------
+    UsageError
+        Naming every input without a match, or when the counts of inputs and truth files differ.
+    """
+    paths = [Path(t) for t in truth]
+    if len(paths) == 1 and paths[0].is_dir():
+        folder = paths[0]
+        out, missing = [], []
+        for inp in inputs:
+            stem = output_stem(inp)
+            candidates = [folder / f"{stem}{s}" for s in (".csv", "_truth.csv", ".boxes.csv", "_boxes.csv")]
+            candidates.append(folder / stem)
+            hit = next((c for c in candidates if c.exists()), None)
+            if hit is None:
+                missing.append(str(inp))
+            out.append(hit)
+        if missing and len(inputs) == 1 and any(folder.glob("*.txt")):
+            return [folder]  # one input and an LFuji-air ground-truth folder (one box file per apple)
+        if missing:
+            raise UsageError(f"no truth in {folder} for {', '.join(missing)} (looked for <stem>.csv, "
+                             f"<stem>_truth.csv, <stem>.boxes.csv, <stem>_boxes.csv or a folder <stem>/)")
+        return out
+    if len(paths) == 1:
+        return paths * len(inputs)
+    if len(paths) != len(inputs):
+        raise UsageError(f"{len(inputs)} input(s) but {len(paths)} truth file(s): give one per input, one for all, "
+                         f"or a folder matched by stem")
+    return paths
+
+
+def map_reflectance(cloud: Any, *, column: str | None = None, scale: float | None = None, max_pct: float | None = None,
+                    path: Any = None) -> Any:
+    """The cloud with ``reflectance`` (%) taken from ``column`` times ``scale``, retro-reflectors clipped.
+
+    ``max_pct`` accepts values in (100, max_pct] (the VLP-16 reports retro-reflectors as 101-255):
+    they are clipped to 100 % with a warning; a value above ``max_pct`` is an error. Without any
+    option the cloud is returned as it is.
+    """
+    import numpy as np
+
+    if column is None and scale is None and max_pct is None:
+        return cloud
+    name = column or "reflectance"
+    if name not in cloud:
+        raise DataFormatError(f"--reflectance-from {name}: no such column (columns: {cloud.column_names})", path=path)
+    r = np.asarray(cloud[name], np.float64) * (1.0 if scale is None else scale)
+    if max_pct is not None:
+        if max_pct < 100:
+            raise UsageError(f"--reflectance-max must be at least 100 %; got {max_pct:g}")
+        beyond = r > max_pct
+        if beyond.any():
+            raise DataFormatError(f"{int(beyond.sum())} reflectance value(s) above --reflectance-max {max_pct:g} % "
+                                  f"(largest {r.max():g})", path=path)
+        over = r > 100
+        if over.any():
+            log.warning("%s: %d reflectance value(s) in (100, %g] %% (retro-reflectors) clipped to 100 %%",
+                        path or "cloud", int(over.sum()), max_pct)
+            r = np.minimum(r, 100.0)
+    return cloud.with_columns(reflectance=r.astype(np.float32))

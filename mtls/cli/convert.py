@@ -1,4 +1,8 @@
-"""``mtls convert IN OUT``: any readable cloud format to any writable one, every column kept."""
+"""``mtls convert IN OUT``: any readable cloud format to any writable one, every column kept.
+
+``mtls convert IN... -o OUTDIR --to EXT`` converts many inputs (files, folders, glob patterns)
+into OUTDIR/<stem>.<EXT>.
+"""
 
 from __future__ import annotations
 
@@ -14,8 +18,13 @@ log = logging.getLogger(__name__)
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("convert", help=HELP, description=__doc__)
-    p.add_argument("input", metavar="IN", help="the cloud to read (any format mtls reads)")
-    p.add_argument("output", metavar="OUT", help="the file to write; its extension chooses the format")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="IN OUT: the cloud to read and the file to write (its extension chooses the format); or, "
+                        "with -o, the inputs: files, folders or glob patterns")
+    p.add_argument("-o", "--out", default=None, metavar="OUTDIR",
+                   help="output folder (created) for several inputs, each written as <stem>.<EXT> (see --to)")
+    p.add_argument("--to", default=None, metavar="EXT", help="with -o: the extension of the outputs, e.g. laz, pcd")
+    p.add_argument("--recursive", "-r", action="store_true", help="with -o: search input folders through subfolders")
     p.add_argument("--in-format", default=None, metavar="FORMAT",
                    help="read IN as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
     p.add_argument("--out-format", default=None, metavar="FORMAT",
@@ -28,16 +37,33 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mtls.cli.options import run_inputs
     from mtls.io import format_for, read, write
+    from mtls.pipeline.inputs import expand_inputs, output_stem
 
+    if args.out is None:
+        if len(args.paths) != 2:
+            raise UsageError("give IN OUT, or several inputs with -o OUTDIR --to EXT")
+        pairs = [(Path(args.paths[0]), Path(args.paths[1]))]
+    else:
+        if not args.to:
+            raise UsageError("-o OUTDIR needs --to EXT (the format of the outputs, e.g. --to laz)")
+        ext = "." + args.to.lstrip(".")
+        pairs = [(p, Path(args.out) / f"{output_stem(p)}{ext}") for p in expand_inputs(args.paths,
+                                                                                   recursive=args.recursive)]
     options = {}
     if args.pcd_data is not None:
-        if format_for(args.output, args.out_format) != "pcd":
+        if any(format_for(dst, args.out_format) != "pcd" for _, dst in pairs):
             raise UsageError("--pcd-data applies only to PCD output")
         options["data"] = args.pcd_data
-    cloud = read(args.input, format=args.in_format, nonfinite=args.nonfinite)
-    if args.output == args.input or (Path(args.output).exists() and Path(args.output).samefile(args.input)):
-        raise UsageError(f"OUT is IN ({args.input}): write to another file")
-    out = write(cloud, args.output, format=args.out_format, **options)
-    log.info("wrote %d points with columns %s to %s", cloud.n_points, cloud.column_names, out)
-    return 0
+    targets = dict(pairs)
+
+    def one(src: Path) -> None:
+        dst = targets[src]
+        if dst.exists() and dst.resolve() == src.resolve():
+            raise UsageError(f"OUT is IN ({src}): write to another file")
+        cloud = read(src, format=args.in_format, nonfinite=args.nonfinite)
+        out = write(cloud, dst, format=args.out_format, **options)
+        log.info("wrote %d points with columns %s to %s", cloud.n_points, cloud.column_names, out)
+
+    return run_inputs([src for src, _ in pairs], one, desc="convert", quiet=args.quiet > 0)

@@ -14,10 +14,12 @@ HELP = "describe point-cloud files"
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("info", help=HELP, description=__doc__)
     p.add_argument("files", nargs="+", metavar="FILE",
-                   help="point-cloud files (.las .laz .pcd .ply .txt .xyz .csv .npz, VLP-16 .pcap .pcapng .bag)")
+                   help="point-cloud files (.las .laz .pcd .ply .txt .xyz .csv .npz, VLP-16 .pcap .pcapng .bag), "
+                        "folders or glob patterns")
     p.add_argument("--format", default=None, metavar="FORMAT",
                    help="read every file as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
     p.add_argument("--json", action="store_true", help="print JSON (one object per file in a list)")
+    p.add_argument("--recursive", "-r", action="store_true", help="search folders given as FILE through their subfolders")
     return p
 
 
@@ -58,7 +60,11 @@ def run(args: argparse.Namespace) -> int:
         if not args.json:
             print(_text(path, d), flush=True)
 
-    code = run_inputs(args.files, one, desc="info", quiet=args.quiet > 0)
+    from mtls.pipeline.inputs import CLOUD_EXTENSIONS, expand_inputs
+
+    files = [str(p) for p in expand_inputs(args.files, recursive=args.recursive,
+                                           extensions=CLOUD_EXTENSIONS + (".pcap", ".pcapng", ".bag"))]
+    code = run_inputs(files, one, desc="info", quiet=args.quiet > 0)
     if args.json:
         json.dump(results, sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -12,8 +12,12 @@ HELP = "per-step detection table (Table 2 of the paper)"
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("steps", help=HELP, description=__doc__)
-    p.add_argument("cloud", help="cloud with reflectance (%%)")
-    p.add_argument("--truth", required=True, metavar="BOXES", help="boxes CSV or LFuji-air ground-truth folder")
+    p.add_argument("clouds", nargs="+", metavar="CLOUD",
+                   help="clouds with reflectance (%%): files, folders or glob patterns")
+    p.add_argument("--truth", required=True, nargs="+", metavar="BOXES",
+                   help="boxes CSV or LFuji-air ground-truth folder: one for all inputs, one per input, or a folder "
+                        "of <stem>.csv files matched to the inputs by stem")
+    p.add_argument("--recursive", "-r", action="store_true", help="search input folders through their subfolders")
     p.add_argument("--config", default=None, metavar="TOML", help="TOML with a [detect] table (default Table A1)")
     p.add_argument("-o", "--out", default=None, metavar="FILE", help="also write the rows to this JSON file")
     p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -24,16 +28,30 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from mtls.cli.options import run_inputs
     from mtls.evaluate.steps import format_step_table, step_table
     from mtls.io._files import atomic_path
     from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
     from mtls.params import DetectionParams, detection_params_from_toml
+    from mtls.pipeline.inputs import expand_inputs, match_truth
 
     params = detection_params_from_toml(args.config) if args.config else DetectionParams()
-    truth = read_lfuji_boxes(args.truth) if Path(args.truth).is_dir() else read_boxes_csv(args.truth)
-    rows = step_table(read_cloud(args.cloud, args), truth, params)
-    print(format_step_table(rows, markdown=args.markdown))
-    if args.out:
+    inputs = expand_inputs(args.clouds, recursive=args.recursive)
+    truths = dict(zip(map(str, inputs), match_truth(inputs, args.truth)))
+    results = {}
+
+    def one(path) -> None:
+        t = Path(truths[str(path)])
+        truth = read_lfuji_boxes(t) if t.is_dir() else read_boxes_csv(t)
+        rows = step_table(read_cloud(path, args), truth, params)
+        if len(inputs) > 1:
+            print(path)
+        print(format_step_table(rows, markdown=args.markdown), flush=True)
+        results[str(path)] = rows
+
+    code = run_inputs(inputs, one, desc="steps", quiet=args.quiet > 0)
+    if args.out and results:
+        doc = next(iter(results.values())) if len(inputs) == 1 else results
         with atomic_path(args.out) as tmp:
-            tmp.write_text(json.dumps(rows, indent=2) + "\n")
-    return 0
+            tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    return code

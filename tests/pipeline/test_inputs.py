@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -71,3 +72,39 @@ def test_detect_takes_a_folder(tmp_path):
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (tmp_path / "out").glob("*.detections.csv")) == ["t0.detections.csv",
                                                                                  "t1.detections.csv"]
+
+
+def test_info_convert_evaluate_and_steps_take_folders(tmp_path):
+    import json
+
+    import mtls
+    from tests.cluster.scene import apple_scene
+
+    src = tmp_path / "in"
+    truth = tmp_path / "truth"
+    src.mkdir()
+    truth.mkdir()
+    for k in range(2):
+        cloud, boxes = apple_scene(seed=k, n_apples=10, pairs=2, leaves=3000)
+        mio.write(cloud, src / f"t{k}.npz")
+        mtls.write_boxes(boxes, truth / f"t{k}.csv")
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+
+    r = cli("info", "--json", src)
+    assert r.returncode == 0 and [d["n_points"] for d in json.loads(r.stdout)] == [
+        mio.read(src / "t0.npz").n_points, mio.read(src / "t1.npz").n_points]
+    assert cli("convert", src, "-o", tmp_path / "laz", "--to", "laz").returncode == 0
+    assert sorted(p.name for p in (tmp_path / "laz").iterdir()) == ["t0.laz", "t1.laz"]
+    assert cli("convert", src, "-o", tmp_path / "x").returncode == 2  # -o without --to
+    assert cli("detect", tmp_path / "laz", "-o", tmp_path / "det", "--workers", "1").returncode == 0
+    r = cli("evaluate", tmp_path / "det", "--truth", truth, "-o", tmp_path / "scores.json")
+    assert r.returncode == 0, r.stderr
+    scores = json.loads((tmp_path / "scores.json").read_text())
+    assert [Path(k).name for k in scores] == ["t0.labels.las", "t1.labels.las"]
+    assert all(v["gt"] == 10 and v["tp_id"] == 10 for v in scores.values())  # 10 apples each, M2 finds them
+    r = cli("steps", tmp_path / "laz", "--truth", truth, "-o", tmp_path / "steps.json")
+    assert r.returncode == 0 and len(json.loads((tmp_path / "steps.json").read_text())) == 2
+    r = cli("evaluate", tmp_path / "det", "--truth", tmp_path)  # no <stem>.csv there
+    assert r.returncode == 2 and "no truth in" in r.stderr

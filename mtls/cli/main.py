@@ -29,6 +29,14 @@ COMMANDS = ("info", "convert", "georef", "simulate", "detect", "evaluate", "step
             "train")
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141
+#: commands whose first run compiles the detector's kernels
+_KERNEL_COMMANDS = ("detect", "steps", "sweep", "train")
+
+
+def _kernels_cached() -> bool:
+    from mtls.cluster.warm import kernels_cached
+
+    return kernels_cached()
 
 
 class Interrupted(KeyboardInterrupt):
@@ -127,7 +135,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             from mtls.io._files import set_strict
 
             set_strict(args.strict)
+            compiling = args.command in _KERNEL_COMMANDS and not _kernels_cached()
+            if compiling:
+                print("mtls: compiling the numba kernels, once (about a minute; later runs load them from the cache)",
+                      file=sys.stderr, flush=True)
             code = int(args._run(args) or 0)
+            if compiling and code == 0:
+                from mtls.cluster.warm import mark_cached
+
+                mark_cached()
             sys.stdout.flush()
             return code
         except KeyboardInterrupt:

@@ -64,13 +64,13 @@ def apply_meta(cloud: PointCloud, text: str | None) -> PointCloud:
         return cloud
     try:
         meta: dict[str, Any] = json.loads(text)
-        cols = {
-            k: (v.astype(np.dtype(meta["dtypes"][k])) if k in meta.get("dtypes", {}) else v)
-            for k, v in cloud.columns.items()
-        }
+        dtypes = {k: np.dtype(str(v)) for k, v in dict(meta.get("dtypes", {})).items()}
+        if any(dt.kind not in "biuf" or dt.shape for dt in dtypes.values()):
+            return cloud  # a damaged comment: the file's own types stand
+        cols = {k: (v.astype(dtypes[k]) if k in dtypes else v) for k, v in cloud.columns.items()}
         return PointCloud(
             cloud.xyz, cols, crs=meta.get("crs"), frame=meta.get("frame", "unknown"),
             time_reference=meta.get("time_reference", "unknown"), validate=False,
         )
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, AttributeError, SyntaxError):
         return cloud

@@ -134,8 +134,11 @@ def parse_nmea_sentence(sentence: str) -> dict[str, Any]:
             raise ValueError("GGA with fewer than 12 fields")
         alt = float(parts[9]) if parts[9] else float("nan")
         sep = float(parts[11]) if parts[11] else 0.0
+        quality = int(parts[6] or 0)
+        if not 0 <= quality <= 9:
+            raise ValueError(f"fix quality {quality} is not a GGA code 0-9")
         return {"type": "GGA", "sod": _hms(parts[1]), "lat": _latlon(parts[2], parts[3], 2),
-                "lon": _latlon(parts[4], parts[5], 3), "quality": int(parts[6] or 0),
+                "lon": _latlon(parts[4], parts[5], 3), "quality": quality,
                 "n_sat": int(parts[7] or 0), "h": alt + sep}
     if kind == "RMC":
         if len(parts) < 10:
@@ -337,6 +340,8 @@ def read_gnss_csv(
                     y.append(float(row[y_column]))
                     z.append(float(row[z_column]))
                     q.append(int(row[quality_column]) if quality_column else -1)
+                    if not -128 <= q[-1] <= 127:
+                        raise ValueError(f"fix quality {q[-1]} out of range")
                     hst.append(float(row[host_time_column]) if host_time_column else np.nan)
                 except (ValueError, TypeError) as exc:
                     raise DataFormatError(f"bad value ({exc})", path=p, line=line_no) from None
@@ -392,9 +397,13 @@ def read_grap_track(path: str | os.PathLike[str], *, date: dt.date, crs="EPSG:25
                 raise DataFormatError(f"{len(parts)} field(s), expected 6 (UTC, PC clock, E, N, h, PC clock)",
                                       path=p, line=line_no)
             try:
-                rows.append([float(v) for v in parts[:6]] + ([np.nan] if len(parts) < 6 else []))
+                row = [float(v) for v in parts[:6]]
             except ValueError as exc:
                 raise DataFormatError(f"not a number ({exc})", path=p, line=line_no) from None
+            if not np.isfinite(row[:5]).all() or not 0 <= row[0] < 240000:
+                raise DataFormatError(f"expected finite values and a UTC time hhmmss.ss, got {parts[:5]}", path=p,
+                                      line=line_no)
+            rows.append(row + ([np.nan] if len(row) < 6 else []))
     if not rows:
         raise DataFormatError("no rows", path=p, line=1)
     a = np.array(rows)

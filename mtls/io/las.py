@@ -153,7 +153,9 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
             las = reader.read()
     except DataFormatError:
         raise
-    except Exception as exc:  # laspy / lazrs raise many types on corrupt input
+    except (KeyboardInterrupt, SystemExit, MemoryError):
+        raise
+    except BaseException as exc:  # laspy / lazrs raise many types on corrupt input (Rust panics are BaseExceptions)
         raise DataFormatError(f"corrupt or truncated LAS/LAZ ({type(exc).__name__}: {exc})", path=p) from None
     if len(las.points) != header.point_count:
         raise DataFormatError(
@@ -205,6 +207,12 @@ def _check_laz_chunk_table(path: Path, header: Any, size: int) -> None:
             f"corrupt LAZ chunk table (version {version}, {n_chunks} chunks for {header.point_count} points)",
             path=path, offset=table,
         )
+    vlr = next((v for v in header.vlrs if getattr(v, "user_id", "") == "laszip encoded"), None)
+    if vlr is not None and len(bytes(vlr.record_data)) >= 16:
+        (chunk_size,) = struct.unpack_from("<I", bytes(vlr.record_data), 12)
+        if chunk_size != 0xFFFFFFFF and chunk_size > max(header.point_count, 1 << 20):
+            raise DataFormatError(f"corrupt LAZ: chunks of {chunk_size} points for {header.point_count} points",
+                                  path=path)
     _check_laz_layers(path, header, start + 8, table, n_chunks)
 
 
@@ -290,6 +298,13 @@ def _check_las_header(path: Path, size: int) -> None:
     if n_vlrs * 54 > offset_points - header_size:  # every VLR header is 54 bytes, between header and points
         raise DataFormatError(f"{n_vlrs} VLRs announced, but only {offset_points - header_size} bytes lie between "
                               f"the header and the points ({n_vlrs * 54} needed)", path=path, offset=100)
+    if head[25] >= 4 and header_size >= 375:  # LAS 1.4: extended VLRs after the points, 60-byte headers each
+        with path.open("rb") as fh:
+            fh.seek(235)
+            start_evlr, n_evlrs = struct.unpack("<QI", fh.read(12))
+        if n_evlrs and (start_evlr < offset_points or start_evlr + 60 * n_evlrs > size):
+            raise DataFormatError(f"{n_evlrs} extended VLRs announced from byte {start_evlr}: they do not fit the "
+                                  f"{size}-byte file", path=path, offset=243)
 
 
 def _mtls_meta(header: Any) -> dict[str, Any] | None:
@@ -306,7 +321,8 @@ def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
     import laspy
 
     header = las.header
-    xyz = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+    with np.errstate(over="ignore", invalid="ignore"):  # a damaged scale gives inf: ensure_finite_xyz says so
+        xyz = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
     dims = set(header.point_format.dimension_names)
     standard_time = header.global_encoding.gps_time_type == laspy.header.GpsTimeType.STANDARD
     try:

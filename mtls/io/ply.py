@@ -123,6 +123,17 @@ def read_ply(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
         int64 = {k: dt for k, dt in enumerate(dtypes) if dt.kind in "iu" and dt.itemsize == 8}
         cols = parse_numeric_table(vlines, path=p, first_line=first_line + skip, n_columns=len(props),
                                    delimiter=None, integer_columns=int64)
+        for (name, _, _), c, dt in zip(props, cols, dtypes):  # a value the declared type cannot hold is an error
+            bad = None
+            if dt.kind in "iu" and c.dtype.kind == "f" and c.size:
+                info = np.iinfo(dt)
+                bad = ~np.isfinite(c) | (c != np.round(c)) | (c < info.min) | (c > info.max)
+            elif dt.kind == "f" and dt.itemsize < c.dtype.itemsize and c.size:
+                bad = np.isfinite(c) & (np.abs(c) > np.finfo(dt).max)
+            if bad is not None and bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                raise DataFormatError(f"property {name!r} ({dt}) cannot hold {c[k]!r}", path=p,
+                                      line=first_line + skip + k)
         arrays = [c.astype(dt.newbyteorder("=")) for c, dt in zip(cols, dtypes)]
     else:
         offset = start

@@ -8,6 +8,7 @@ import signal
 import time
 import traceback
 import tracemalloc
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,6 +89,9 @@ def check_file(path: Path, reader, *, time_limit_s: float = TIME_LIMIT_S) -> Out
     tracemalloc.start()
     t0 = time.perf_counter()
     kind, detail = "read", ""
+    caught = warnings.catch_warnings()
+    caught.__enter__()
+    warnings.simplefilter("error", RuntimeWarning)  # NumPy's overflow/invalid-cast warnings: values read wrong
     try:
         reader(path)
     except _Timeout:
@@ -103,6 +107,7 @@ def check_file(path: Path, reader, *, time_limit_s: float = TIME_LIMIT_S) -> Out
     except BaseException as exc:  # noqa: BLE001 - what the fuzz test looks for (Rust panics are BaseExceptions)
         kind, detail = "traceback", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=-4)}"
     finally:
+        caught.__exit__(None, None, None)
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
         _, peak = tracemalloc.get_traced_memory()

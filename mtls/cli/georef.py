@@ -1,4 +1,10 @@
-"""``mtls georef --lidar REC.pcap --gnss TRACK --rig rig.toml -o cloud.las``: a UTM cloud and its QC report."""
+"""``mtls georef --lidar REC.pcap --gnss TRACK --rig rig.toml -o cloud.las``: a UTM cloud and its QC report.
+
+Several recordings (both sides of a row, a row in parts) go into one cloud:
+``--lidar side_1.pcap side_2.pcap --gnss side_1.nmea side_2.nmea`` (one GNSS log per recording, or one
+for all). Each point's recording is its LAS ``point_source_id`` (1, 2, ... in the order given); the QC
+report has one entry per recording.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +16,10 @@ HELP = "georeference a VLP-16 recording with a GNSS track and the rig geometry"
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("georef", help=HELP, description=__doc__)
-    p.add_argument("--lidar", required=True, metavar="REC", help="VLP-16 recording: pcap, pcapng, ROS bag or raw payloads")
-    p.add_argument("--gnss", required=True, metavar="TRACK", help="NMEA log, GRAP track text or CSV")
+    p.add_argument("--lidar", required=True, nargs="+", metavar="REC",
+                   help="VLP-16 recordings: pcap, pcapng, ROS bag or raw payloads (several: one cloud)")
+    p.add_argument("--gnss", required=True, nargs="+", metavar="TRACK",
+                   help="NMEA log, GRAP track text or CSV: one per recording, or one for all")
     p.add_argument("--rig", required=True, metavar="TOML",
                    help="rig TOML (examples/rig_grap.toml, examples/rig_paper.toml)")
     p.add_argument("-o", "--out", required=True, metavar="FILE",
@@ -39,15 +47,25 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mtls.georef.run import georeference_files, qc_summary
+    from mtls.errors import UsageError
+    from mtls.georef.run import georeference_files, georeference_recordings, qc_summary
 
     offset = args.time_offset_s if args.time_offset_s == "auto" else float(args.time_offset_s)
-    out, qc_path, qc = georeference_files(
-        args.lidar, args.gnss, args.rig, args.out, crs=args.crs, gnss_format=args.gnss_format,
-        gnss_crs=args.gnss_crs, date=args.date, time_offset_s=offset, max_gap_s=args.max_gap_s,
-        smooth_window=args.smooth_window, heading_deg=args.heading_deg, imu=args.imu,
-        fix_filter=("rtk_fixed", "rtk_float") if args.rtk_only else None, vertical_offsets=args.vertical_offsets,
-    )
+    options = dict(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
+                   time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
+                   heading_deg=args.heading_deg, imu=args.imu,
+                   fix_filter=("rtk_fixed", "rtk_float") if args.rtk_only else None,
+                   vertical_offsets=args.vertical_offsets)
+    if len(args.gnss) not in (1, len(args.lidar)):
+        raise UsageError(f"{len(args.lidar)} recording(s) but {len(args.gnss)} GNSS log(s): give one per recording "
+                         f"or one for all")
+    gnss = args.gnss * len(args.lidar) if len(args.gnss) == 1 else args.gnss
+    if len(args.lidar) == 1:
+        out, qc_path, qc = georeference_files(args.lidar[0], gnss[0], args.rig, args.out, **options)
+    else:
+        if args.imu:
+            raise UsageError("--imu takes one attitude log: georeference several recordings with an IMU one by one")
+        out, qc_path, qc = georeference_recordings(list(zip(args.lidar, gnss)), args.rig, args.out, **options)
     if args.quiet == 0:
         print(f"wrote {out} and {qc_path}")
         print(qc_summary(qc))

@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from mtls.cli.options import INPUT_ERRORS, add_verbosity, configure_logging, describe_error, fail, plain
 
 #: command name -> module in mtls.cli
-COMMANDS = ("info", "convert", "georef", "simulate", "detect", "evaluate", "steps", "reflectance", "sweep",
+COMMANDS = ("info", "convert", "merge", "georef", "simulate", "detect", "evaluate", "steps", "reflectance", "sweep",
             "train")
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141

@@ -19,7 +19,7 @@ from mtls.io.las import write_las
 from mtls.io.velodyne import read_velodyne
 from mtls.provenance import provenance
 
-__all__ = ["georeference_files", "qc_summary"]
+__all__ = ["georeference_files", "georeference_recordings", "qc_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -77,8 +77,71 @@ def georeference_files(
     return out_path, qc_path, qc
 
 
+def georeference_recordings(
+    recordings: list[tuple[str | os.PathLike[str], str | os.PathLike[str]]],
+    rig: str | os.PathLike[str] | Rig,
+    out: str | os.PathLike[str],
+    **options: Any,
+) -> tuple[Path, Path, dict[str, Any]]:
+    """Several recordings (both sides of a row, a row in parts), each with its GNSS log, into one cloud.
+
+    Every point gets ``point_source_id``, the 1-based number of its recording in ``recordings``
+    (LAS's own per-point recording field). The QC report holds one entry per recording and the
+    summed counts. The options are those of :func:`georeference_files`, the same for every recording.
+
+    Returns
+    -------
+    (cloud path, qc path, qc dict with ``recordings``: one QC per recording)
+    """
+    import tempfile
+
+    import numpy as np
+
+    from mtls.cloud import PointCloud
+    from mtls.errors import InputError
+    from mtls.io import read
+
+    if not recordings:
+        raise InputError("no recording given")
+    if len(recordings) > 65535:
+        raise InputError(f"{len(recordings)} recordings: point_source_id holds at most 65,535")
+    clouds, qcs, records = [], [], []
+    out_path = Path(out)
+    with tempfile.TemporaryDirectory(dir=out_path.parent if str(out_path.parent) else ".") as tmp:
+        for k, (lidar, gnss) in enumerate(recordings, start=1):
+            part, qc_part, qc = georeference_files(lidar, gnss, rig, Path(tmp) / f"part_{k}.las", **options)
+            cloud = read(part)
+            clouds.append(cloud.with_columns(point_source_id=np.full(cloud.n_points, k, np.uint16)))
+            qcs.append(qc)
+            records.append(json.loads(qc_part.read_text()))
+    try:
+        merged = PointCloud.concatenate(clouds)
+    except InputError as exc:
+        raise InputError(f"the recordings cannot share one cloud: {exc}") from None
+    inputs = {}
+    for k, (lidar, gnss) in enumerate(recordings, start=1):
+        inputs[f"lidar_{k}"] = lidar
+        inputs[f"gnss_{k}"] = gnss
+    record = provenance(inputs=inputs, params=records[0]["params"], command="georef",
+                        recordings=[{"point_source_id": k, "lidar": str(a), "gnss": str(b)}
+                                    for k, (a, b) in enumerate(recordings, start=1)])
+    write_las(merged, out_path, provenance=record)
+    counts = {key: sum(q["counts"][key] for q in qcs) for key in qcs[0]["counts"]}
+    qc_all = {"recordings": qcs, "counts": counts}
+    qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
+    with atomic_path(qc_path) as tmp_qc:
+        tmp_qc.write_text(json.dumps(dict(record, qc=qc_all), indent=2, default=str) + "\n")
+    return out_path, qc_path, qc_all
+
+
 def qc_summary(qc: dict[str, Any]) -> str:
-    """The QC report as a few lines of text."""
+    """The QC report as a few lines of text (one block per recording for several)."""
+    if "recordings" in qc:
+        c = qc["counts"]
+        head = (f"{len(qc['recordings'])} recordings, one cloud (point_source_id 1..{len(qc['recordings'])}): "
+                f"{c['decoded_points']:,} points decoded, {c['output_points']:,} written")
+        return "\n".join([head] + [f"recording {k}:\n  " + qc_summary(q).replace("\n", "\n  ")
+                                   for k, q in enumerate(qc["recordings"], start=1)])
     t = qc["time"]
     c = qc["counts"]
     lines = [

@@ -57,6 +57,7 @@ def single_bad_input_args(command, tmp_path):
     return {
         "info": [bad],
         "convert": [bad, tmp_path / "o.pcd"],
+        "merge": [bad, "-o", tmp_path / "m.las"],
         "georef": ["--lidar", bad, "--gnss", tmp_path / "none.nmea", "--rig", tmp_path / "none.toml",
                    "-o", tmp_path / "g.las"],
         "simulate": ["--config", bad, "-o", tmp_path / "twin"],

@@ -1,0 +1,38 @@
+"""``mtls merge CLOUD... -o OUT``: clouds that share a CRS into one file (both sides of a row, a row in parts).
+
+Each point's source is kept in ``point_source_id`` (1, 2, ... in the order of the inputs) unless the
+clouds have that column already. Clouds in different CRSs are refused (reproject first); clouds with
+different columns are refused unless ``--columns common`` keeps the columns they share.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from mtls.cli.options import add_input_options
+
+HELP = "merge clouds that share a CRS into one file"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("merge", help=HELP, description=__doc__)
+    p.add_argument("clouds", nargs="+", metavar="CLOUD", help="the clouds: files, folders or glob patterns")
+    p.add_argument("-o", "--out", required=True, metavar="FILE", help="the merged cloud file to write")
+    p.add_argument("--columns", choices=("same", "common"), default="same",
+                   help="same: every cloud must have the same columns (default); common: keep the shared ones")
+    p.add_argument("--no-source-column", action="store_true",
+                   help="do not add point_source_id (the number of each point's input)")
+    add_input_options(p)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from mtls.pipeline.inputs import expand_inputs
+    from mtls.pipeline.merge import merge_files
+
+    inputs = expand_inputs(args.clouds, recursive=args.recursive)
+    out = merge_files(inputs, args.out, columns=args.columns,
+                      source_column=None if args.no_source_column else "point_source_id")
+    if args.quiet == 0:
+        print(f"wrote {out} from {len(inputs)} cloud(s)")
+    return 0

@@ -1,0 +1,70 @@
+"""Several recordings into one cloud: mtls georef with several pcaps, and mtls merge."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mtls.io as mio
+from tests.conftest import make_cloud
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+
+
+def test_merge_keeps_every_point_and_its_source(tmp_path):
+    a, b = make_cloud(30, seed=1), make_cloud(20, seed=2)
+    pa, pb = mio.write(a, tmp_path / "a.las"), mio.write(b, tmp_path / "b.pcd")
+    r = cli("merge", pa, pb, "-o", tmp_path / "ab.laz")
+    assert r.returncode == 0, r.stderr
+    m = mio.read(tmp_path / "ab.laz")
+    assert m.n_points == 50
+    np.testing.assert_array_equal(m["point_source_id"], [1] * 30 + [2] * 20)
+    np.testing.assert_allclose(m.xyz, np.concatenate([a.xyz, b.xyz]), atol=1e-4)
+    np.testing.assert_array_equal(m["reflectance"], np.concatenate([a["reflectance"], b["reflectance"]]))
+
+
+def test_merge_refuses_other_crs_and_other_columns_unless_told(tmp_path):
+    a = make_cloud(10, seed=1)
+    other_crs = mio.write(make_cloud(10, seed=2).with_crs("EPSG:32631") if hasattr(a, "with_crs") else
+                          type(a)(a.xyz, a.columns, crs="EPSG:32631", frame="utm"), tmp_path / "utm31_wgs84.las")
+    pa = mio.write(a, tmp_path / "a.las")
+    r = cli("merge", pa, other_crs, "-o", tmp_path / "x.las")
+    assert r.returncode == 2 and "reproject" in r.stderr and "utm31_wgs84.las" in r.stderr
+    fewer = mio.write(make_cloud(10, seed=3).without_columns("ring"), tmp_path / "fewer.las")
+    r = cli("merge", pa, fewer, "-o", tmp_path / "x.las")
+    assert r.returncode == 2 and "different columns" in r.stderr and "ring" in r.stderr
+    r = cli("merge", pa, fewer, "-o", tmp_path / "x.las", "--columns", "common")
+    assert r.returncode == 0 and "ring" not in mio.read(tmp_path / "x.las").column_names
+
+
+@pytest.mark.slow
+def test_georef_of_both_sides_gives_one_cloud(tmp_path):
+    import dataclasses
+
+    from mtls.sim.config import preset
+    from mtls.sim.twin import simulate
+
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, motion=dataclasses.replace(cfg.motion, sides=2))
+    twin = simulate(cfg, 4, tmp_path / "twin").out_dir
+    for k in (1, 2):
+        assert cli("georef", "--lidar", twin / f"side_{k}.pcap", "--gnss", twin / f"side_{k}.nmea", "--rig",
+                   twin / "rig.toml", "-o", tmp_path / f"s{k}.las", "--gnss-crs", "EPSG:25831").returncode == 0
+    r = cli("georef", "--lidar", twin / "side_1.pcap", twin / "side_2.pcap", "--gnss", twin / "side_1.nmea",
+            twin / "side_2.nmea", "--rig", twin / "rig.toml", "-o", tmp_path / "row.las", "--gnss-crs", "EPSG:25831")
+    assert r.returncode == 0, r.stderr
+    row = mio.read(tmp_path / "row.las")
+    s1, s2 = mio.read(tmp_path / "s1.las"), mio.read(tmp_path / "s2.las")
+    assert row.n_points == s1.n_points + s2.n_points
+    np.testing.assert_array_equal(row["point_source_id"], [1] * s1.n_points + [2] * s2.n_points)
+    np.testing.assert_array_equal(row.xyz, np.concatenate([s1.xyz, s2.xyz]))  # each side as georeferenced alone
+    qc = json.loads((tmp_path / "row.qc.json").read_text())["qc"]
+    assert len(qc["recordings"]) == 2
+    assert qc["counts"]["output_points"] == row.n_points
+    assert cli("georef", "--lidar", twin / "side_1.pcap", twin / "side_2.pcap", "--gnss", twin / "side_1.nmea",
+               twin / "side_2.nmea", twin / "side_1.nmea", "--rig", twin / "rig.toml",
+               "-o", tmp_path / "bad.las").returncode == 2

@@ -70,6 +70,8 @@ def check_bag_records(path: Path) -> None:
         if fh.read(13) != b"#ROSBAG V2.0\n":
             raise DataFormatError("not a ROS 1 bag (expected '#ROSBAG V2.0')", path=path, offset=0)
         pos = 13
+        starts: set[int] = set()
+        pointers: list[tuple[str, int, int]] = []
         while pos < size:
             head = fh.read(4)
             if len(head) < 4:
@@ -89,10 +91,16 @@ def check_bag_records(path: Path) -> None:
                     raise DataFormatError(f"a chunk announces {usize} bytes from {dlen} stored", path=path, offset=pos)
             if op == b"\x03" and len(fields.get("index_pos", b"")) == 8:
                 (index_pos,) = struct.unpack("<Q", fields["index_pos"])
-                if index_pos > size:
-                    raise DataFormatError(f"the index position {index_pos} lies beyond the file", path=path, offset=pos)
+                pointers.append(("the index position", index_pos, pos))
+            if op == b"\x06" and len(fields.get("chunk_pos", b"")) == 8:  # chunk info: where its chunk starts
+                (chunk_pos,) = struct.unpack("<Q", fields["chunk_pos"])
+                pointers.append(("a chunk position", chunk_pos, pos))
+            starts.add(pos)
             pos += 8 + hlen + dlen
             fh.seek(pos)
+    for what, target, at in pointers:  # rosbags seeks to these and trusts what it finds there
+        if target not in starts:
+            raise DataFormatError(f"{what} {target} is not the start of a record", path=path, offset=at)
 
 
 def read_bag_packets(path: str | os.PathLike[str], *, topics: list[str] | None = None) -> UdpPackets:

@@ -33,29 +33,6 @@ def twin(name: str, seed: int, root: Path) -> Path:
     return out
 
 
-def score_trees(trees, model) -> dict[str, list[float]]:
-    """F1 (and precision, recall) per tree of S+M2+FPr, the calibrated model and its two broken variants."""
-    from mtls.cluster.detect import detect
-    from mtls.cluster.learn import ablate, detect_with_model
-    from mtls.evaluate.metrics import evaluate_points
-
-    out: dict[str, list[float]] = {}
-    for t, b in trees:
-        runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
-                "no_split": detect_with_model(t, ablate(model, "split")),
-                "no_fp": detect_with_model(t, ablate(model, "fp"))}
-        for key, labels in runs.items():
-            s = evaluate_points(t.xyz, labels, b)
-            out.setdefault(key, []).append(s.f1)
-            out.setdefault(f"{key}_precision", []).append(s.precision)
-            out.setdefault(f"{key}_recall", []).append(s.recall)
-    return out
-
-
-def _row(s: dict, key: str) -> dict:
-    return {"f1": s[key], "precision": s[f"{key}_precision"], "recall": s[f"{key}_recall"]}
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--orchard", nargs="+", default=["paper", "dense"], help="twin presets")
@@ -66,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from mtls.cluster.learn import train
     from mtls.provenance import software_versions
-    from mtls.sim.check import calibration_gate, twin_trees
+    from mtls.sim.check import ABLATIONS, ablation_scores, calibration_gate, twin_trees
     from mtls.sim.config import preset
 
     report: dict = {"software": software_versions(), "train_seed": args.train_seed, "orchards": {}}
@@ -81,28 +58,30 @@ def main(argv: list[str] | None = None) -> int:
             seeds = {}
             for seed in args.seeds:
                 folder = twin(name, seed, root)
-                s = score_trees(twin_trees(folder, spacing), model)
-                seeds[seed] = s
-                print(f"  seed {seed}: S+M2+FPr {' '.join(f'{v:.3f}' for v in s['paper'])} (mean "
-                      f"{np.mean(s['paper']):.3f})  calibrated {' '.join(f'{v:.3f}' for v in s['calibrated'])} "
-                      f"(mean {np.mean(s['calibrated']):.3f})  splitter off {np.mean(s['no_split']):.3f}  "
-                      f"FP model off {np.mean(s['no_fp']):.3f}; precision paper {np.mean(s['paper_precision']):.3f} "
-                      f"calibrated {np.mean(s['calibrated_precision']):.3f} FP off {np.mean(s['no_fp_precision']):.3f}"
-                      f"; gate: "
-                      + ", ".join(f"{k} {'pass' if calibration_gate(_row(s, 'paper'), _row(s, k)) else 'fail'}"
-                                  for k in ("calibrated", "no_split", "no_fp")), flush=True)
+                s, _ = ablation_scores(twin_trees(folder, spacing), model)
+                seeds[seed] = {k: {m: v.tolist() for m, v in r.items()} for k, r in s.items()}
+                f1 = {k: s[k]["f1"] for k in ABLATIONS}
+                print(f"  seed {seed}: S+M2+FPr {' '.join(f'{v:.3f}' for v in f1['paper'])} (mean "
+                      f"{f1['paper'].mean():.3f})  calibrated {' '.join(f'{v:.3f}' for v in f1['calibrated'])} "
+                      f"(mean {f1['calibrated'].mean():.3f})  splitter off {f1['no_split'].mean():.3f}  "
+                      f"FP model off {f1['no_fp'].mean():.3f}; precision paper {s['paper']['precision'].mean():.3f} "
+                      f"calibrated {s['calibrated']['precision'].mean():.3f} FP off "
+                      f"{s['no_fp']['precision'].mean():.3f}; gate: "
+                      + ", ".join(f"{k} {'pass' if calibration_gate(s['paper'], s[k]) else 'fail'}"
+                                  for k in ABLATIONS[1:]), flush=True)
             summary = {}
-            for key in ("paper", "calibrated", "no_split", "no_fp"):
-                per_tree = np.array([seeds[s][key] for s in args.seeds])
+            for key in ABLATIONS:
+                per_tree = np.array([seeds[s][key]["f1"] for s in args.seeds])
                 means = per_tree.mean(axis=1)
                 summary[key] = {"tree_min": float(per_tree.min()), "tree_max": float(per_tree.max()),
                                 "row_mean_min": float(means.min()), "row_mean_max": float(means.max()),
                                 "row_mean_mean": float(means.mean()), "row_mean_std": float(means.std(ddof=1))}
-            gain = np.array([np.mean(seeds[s]["calibrated"]) - np.mean(seeds[s]["paper"]) for s in args.seeds])
+            gain = np.array([np.mean(seeds[s]["calibrated"]["f1"]) - np.mean(seeds[s]["paper"]["f1"])
+                             for s in args.seeds])
             summary["gain"] = {"min": float(gain.min()), "max": float(gain.max()), "mean": float(gain.mean())}
             report["orchards"][name] = {"seeds": seeds, "summary": summary}
             print(f"  {name} over seeds {args.seeds}:")
-            for key in ("paper", "calibrated", "no_split", "no_fp"):
+            for key in ABLATIONS:
                 v = summary[key]
                 print(f"    {key:<10} row mean {v['row_mean_min']:.3f}-{v['row_mean_max']:.3f} "
                       f"({v['row_mean_mean']:.3f} ± {v['row_mean_std']:.3f}), trees {v['tree_min']:.3f}-{v['tree_max']:.3f}")

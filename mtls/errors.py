@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError", "UsageError",
+__all__ = ["describe_error", "MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError", "UsageError",
            "MissingColumnError"]
 
 
@@ -97,3 +97,10 @@ class ConfigError(MtlsError, ValueError):
         if key is not None:
             prefix += f"'{key}': "
         super().__init__(prefix + message)
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line for an input or file-system error (an OSError gets its file name and reason)."""
+    if isinstance(exc, OSError) and not isinstance(exc, MtlsError) and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
+    return str(exc)

@@ -22,7 +22,8 @@ import traceback
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
-from mtls.cli.options import INPUT_ERRORS, add_verbosity, configure_logging, describe_error, fail, plain
+from mtls.cli.options import INPUT_ERRORS, add_verbosity, configure_logging, fail, plain
+from mtls.errors import describe_error
 
 #: command name -> module in mtls.cli
 COMMANDS = ("info", "convert", "merge", "georef", "simulate", "detect", "evaluate", "steps", "reflectance", "sweep",

@@ -9,7 +9,7 @@ import sys
 from collections.abc import Iterable, Iterator
 from typing import Any, Callable, TypeVar
 
-from mtls.errors import MtlsError
+from mtls.errors import MtlsError, describe_error
 
 __all__ = ["add_verbosity", "configure_logging", "progress", "fail", "plain", "add_reflectance_options",
            "add_batch_options", "add_input_options", "report_batch",
@@ -121,12 +121,6 @@ def run_inputs(inputs: list[Any], work: Callable[[Any], Any], *, desc: str, quie
     return 1
 
 
-def describe_error(exc: BaseException) -> str:
-    """One line for an input or file-system error (OSError gets its file name and reason)."""
-    if isinstance(exc, OSError) and not isinstance(exc, MtlsError) and exc.strerror:
-        name = f"{exc.filename}: " if exc.filename else ""
-        return f"{name}{exc.strerror}"
-    return str(exc)
 
 
 def add_input_options(p: argparse.ArgumentParser) -> None:

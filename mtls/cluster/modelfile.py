@@ -32,11 +32,8 @@ TRUSTED_TYPES = (
     "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
     "sklearn.tree._tree.Tree",
 )
-_PICKLE_OPCODES = (b"\x80",)  # PROTO, the first byte of every pickle of protocol 2 and newer
-
-
-def _is_pickle(head: bytes) -> bool:
-    return head[:1] in _PICKLE_OPCODES or head[:1] in (b"(", b"]", b"}")
+#: first bytes of pickles: PROTO (protocol 2 and newer), and MARK, EMPTY_LIST, EMPTY_DICT (protocols 0 and 1)
+_PICKLE_STARTS = (b"\x80", b"(", b"]", b"}")
 
 
 def write_model_file(doc: dict[str, Any], path: str | os.PathLike[str]) -> Path:
@@ -66,7 +63,7 @@ def read_model_file(path: str | os.PathLike[str]) -> dict[str, Any]:
             head = fh.read(4)
     except OSError as exc:
         raise DataFormatError(f"cannot read the model file ({exc.strerror})", path=p) from None
-    if _is_pickle(head):
+    if head[:1] in _PICKLE_STARTS:
         raise DataFormatError(
             "this model file is a pickle (mtls 0.1 model format 2 or older): loading a pickle runs any code "
             "its author put in it, so mtls refuses it; re-train with `mtls train`, or convert a file you made "

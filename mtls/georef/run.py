@@ -48,6 +48,25 @@ def georeference_files(
     -------
     (las path, qc path, qc dict)
     """
+    cloud, qc, record = _georeference_one(lidar, gnss, rig, crs=crs, gnss_format=gnss_format, gnss_crs=gnss_crs,
+                                          date=date, time_offset_s=time_offset_s, max_gap_s=max_gap_s,
+                                          smooth_window=smooth_window, heading_deg=heading_deg, imu=imu,
+                                          fix_filter=fix_filter, vertical_offsets=vertical_offsets)
+    return _write(cloud, qc, record, Path(out))
+
+
+def _write(cloud: Any, qc: dict[str, Any], record: dict[str, Any], out_path: Path) -> tuple[Path, Path, dict[str, Any]]:
+    """The cloud (LAS/LAZ, provenance in a VLR) and ``<stem>.qc.json`` beside it."""
+    write_las(cloud, out_path, provenance=record)
+    qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
+    with atomic_path(qc_path) as tmp:
+        tmp.write_text(json.dumps(dict(record, qc=qc), indent=2, default=str) + "\n")
+    return out_path, qc_path, qc
+
+
+def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, time_offset_s, max_gap_s, smooth_window,
+                      heading_deg, imu, fix_filter, vertical_offsets) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """One recording and its track: (UTM cloud, QC report, provenance record)."""
     rec = read_velodyne(lidar, vertical_offsets=vertical_offsets)
     day = date or recording_date(rec)
     track = read_gnss(gnss, format=gnss_format, date=day, crs=gnss_crs)
@@ -67,14 +86,7 @@ def georeference_files(
               "time_offset_s": time_offset_s, "max_gap_s": max_gap_s, "smooth_window": smooth_window,
               "heading_deg": heading_deg, "fix_filter": fix_filter, "vertical_offsets": vertical_offsets,
               "rig": rig_obj.as_dict()}
-    record = provenance(inputs=inputs, params=params, command="georef")
-    out_path = Path(out)
-    write_las(cloud, out_path, provenance=record)
-    qc_full = dict(record, qc=qc)
-    qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
-    with atomic_path(qc_path) as tmp:
-        tmp.write_text(json.dumps(qc_full, indent=2, default=str) + "\n")
-    return out_path, qc_path, qc
+    return cloud, qc, provenance(inputs=inputs, params=params, command="georef")
 
 
 def georeference_recordings(
@@ -93,27 +105,21 @@ def georeference_recordings(
     -------
     (cloud path, qc path, qc dict with ``recordings``: one QC per recording)
     """
-    import tempfile
-
     import numpy as np
 
     from mtls.cloud import PointCloud
     from mtls.errors import InputError
-    from mtls.io import read
 
     if not recordings:
         raise InputError("no recording given")
     if len(recordings) > 65535:
         raise InputError(f"{len(recordings)} recordings: point_source_id holds at most 65,535")
-    clouds, qcs, records = [], [], []
-    out_path = Path(out)
-    with tempfile.TemporaryDirectory(dir=out_path.parent if str(out_path.parent) else ".") as tmp:
-        for k, (lidar, gnss) in enumerate(recordings, start=1):
-            part, qc_part, qc = georeference_files(lidar, gnss, rig, Path(tmp) / f"part_{k}.las", **options)
-            cloud = read(part)
-            clouds.append(cloud.with_columns(point_source_id=np.full(cloud.n_points, k, np.uint16)))
-            qcs.append(qc)
-            records.append(json.loads(qc_part.read_text()))
+    clouds, qcs, params = [], [], None
+    for k, (lidar, gnss) in enumerate(recordings, start=1):
+        cloud, qc, record = _georeference_one(lidar, gnss, rig, **_defaults(options))
+        clouds.append(cloud.with_columns(point_source_id=np.full(cloud.n_points, k, np.uint16)))
+        qcs.append(qc)
+        params = record["params"]
     try:
         merged = PointCloud.concatenate(clouds)
     except InputError as exc:
@@ -122,16 +128,24 @@ def georeference_recordings(
     for k, (lidar, gnss) in enumerate(recordings, start=1):
         inputs[f"lidar_{k}"] = lidar
         inputs[f"gnss_{k}"] = gnss
-    record = provenance(inputs=inputs, params=records[0]["params"], command="georef",
+    record = provenance(inputs=inputs, params=params, command="georef",
                         recordings=[{"point_source_id": k, "lidar": str(a), "gnss": str(b)}
                                     for k, (a, b) in enumerate(recordings, start=1)])
-    write_las(merged, out_path, provenance=record)
     counts = {key: sum(q["counts"][key] for q in qcs) for key in qcs[0]["counts"]}
-    qc_all = {"recordings": qcs, "counts": counts}
-    qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
-    with atomic_path(qc_path) as tmp_qc:
-        tmp_qc.write_text(json.dumps(dict(record, qc=qc_all), indent=2, default=str) + "\n")
-    return out_path, qc_path, qc_all
+    return _write(merged, {"recordings": qcs, "counts": counts}, record, Path(out))
+
+
+def _defaults(options: dict[str, Any]) -> dict[str, Any]:
+    """:func:`georeference_files`'s keyword defaults, updated with ``options`` (unknown keys are errors)."""
+    import inspect
+
+    sig = inspect.signature(georeference_files)
+    kw = {n: p.default for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
+    unknown = sorted(set(options) - set(kw))
+    if unknown:
+        raise TypeError(f"unknown option(s) {unknown}")
+    kw.update(options)
+    return kw
 
 
 def qc_summary(qc: dict[str, Any]) -> str:

@@ -19,6 +19,7 @@ UTM, EPSG 326zz/327zz) unless a ``crs`` is given (e.g. ``EPSG:25831``).
 from __future__ import annotations
 
 import datetime as dt
+import io
 import logging
 import os
 import re
@@ -206,8 +207,9 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
     rmc_dates: list[tuple[float, dt.date]] = []
     sigma_by_sod: dict[float, tuple] = {}
     course_by_sod: dict[float, float] = {}
-    report_if_cut(p, p.read_bytes())
-    with p.open("r", encoding="ascii", errors="replace") as fh:
+    text = p.read_bytes().decode("ascii", errors="replace")
+    report_if_cut(p, text)
+    with io.StringIO(text, newline=None) as fh:
         for line_no, line in enumerate(fh, start=1):
             stats.lines += 1
             if "$" not in line:
@@ -386,9 +388,10 @@ def read_grap_track(path: str | os.PathLike[str], *, date: dt.date, crs="EPSG:25
     import pyproj
 
     p = check_readable(path)
-    report_if_cut(p, p.read_bytes())
+    text = p.read_bytes().decode("ascii", errors="replace")
+    report_if_cut(p, text)
     rows = []
-    with p.open(encoding="ascii", errors="replace") as fh:
+    with io.StringIO(text, newline=None) as fh:
         for line_no, line in enumerate(fh, start=1):
             if not line.strip():
                 continue

@@ -25,6 +25,9 @@ __all__ = ["read_npz", "write_npz"]
 _PREFIX = "column/"
 
 
+#: what zipfile, zlib and NumPy's .npy parser raise on damaged bytes
+_CORRUPT = (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError, AttributeError,
+            TypeError, SyntaxError, tokenize.TokenError, RuntimeError)
 #: a member's bytes may expand at most this much (deflate cannot exceed 1032:1; real clouds reach 2-5)
 NPZ_MAX_EXPANSION = 1100
 
@@ -60,8 +63,7 @@ def _check_members(p: Path) -> None:
                                           f"{info.file_size - start}", path=p)
     except DataFormatError:
         raise
-    except (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError,
-            AttributeError, TypeError, SyntaxError, tokenize.TokenError, RuntimeError) as exc:
+    except _CORRUPT as exc:
         raise DataFormatError(f"corrupt or truncated npz ({type(exc).__name__}: {exc})", path=p) from None
 
 
@@ -85,8 +87,7 @@ def read_npz(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
             cols = {name: z[_PREFIX + name] for name in order}
     except DataFormatError:
         raise
-    except (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError,
-            AttributeError, TypeError, SyntaxError, tokenize.TokenError) as exc:
+    except _CORRUPT as exc:
         raise DataFormatError(f"corrupt or truncated npz ({type(exc).__name__}: {exc})", path=p) from None
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise DataFormatError(f"'xyz' has shape {xyz.shape}, expected (N, 3)", path=p)

@@ -27,12 +27,13 @@ import logging
 import os
 import time
 import traceback
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mtls.errors import MtlsError
+from mtls.errors import MtlsError, describe_error
 from mtls.io._files import atomic_path
 from mtls.pipeline.inputs import output_stem
 
@@ -41,14 +42,14 @@ __all__ = ["Job", "ItemReport", "BatchReport", "run_batch"]
 log = logging.getLogger(__name__)
 
 
-class Job:
+class Job(ABC):
     """What a batch does to one input. Subclasses are plain picklable objects (they cross to workers)."""
 
     name = "job"
 
+    @abstractmethod
     def __call__(self, path: Path) -> dict[str, Any]:
         """Process one input and write its outputs; return a summary (``detections`` when it counts them)."""
-        raise NotImplementedError
 
     def is_done(self, path: Path) -> bool:
         """True when the outputs of ``path`` exist and were made from the same input and parameters."""
@@ -119,22 +120,16 @@ def _guarded(job: Job, path: str) -> dict[str, Any]:
         internal, err, tb = False, exc, traceback.format_exc()
     except Exception as exc:  # noqa: BLE001 - reported as a bug of mtls, the batch goes on
         internal, err, tb = True, exc, traceback.format_exc()
-    text = str(err) if not isinstance(err, OSError) or isinstance(err, MtlsError) or not err.strerror else \
-        f"{err.filename}: {err.strerror}" if err.filename else err.strerror
-    if internal:
-        text = f"internal error (please report): {type(err).__name__}: {err}"
+    text = f"internal error (please report): {type(err).__name__}: {err}" if internal else describe_error(err)
     return {"status": "failed", "seconds": time.perf_counter() - t0, "error": text, "internal": internal,
             "traceback": tb}
 
 
 def _init_worker(threads: int) -> None:
-    """A pool worker: its share of the cores for numba, and quiet logs (the parent reports)."""
-    try:
-        import numba
+    """A pool worker: its share of the cores for numba's kernels."""
+    import numba
 
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    except (ImportError, ValueError):  # pragma: no cover
-        pass
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
 
 
 def _cores() -> int:

@@ -33,26 +33,27 @@ class DetectJob(Job):
     reflectance: dict[str, Any] = field(default_factory=dict)  #: --reflectance-from/-scale/-max
     name: str = "detect"
 
-    def _model(self):
+    def _loaded(self) -> tuple[Any, str | None]:
+        """(the model, its file's SHA-256), read once per process; (None, None) without a model."""
         if self.model_path is None:
-            return None
+            return None, None
         if self.model_path not in _MODELS:
             from mtls.cluster.learn import load_model
+            from mtls.provenance import file_sha256
 
-            _MODELS[self.model_path] = load_model(self.model_path)
+            _MODELS[self.model_path] = (load_model(self.model_path), file_sha256(self.model_path))
         return _MODELS[self.model_path]
 
     def _identity(self) -> dict[str, Any]:
         """What an output's run.json must record for the output to be current."""
         from mtls import __version__
-        from mtls.provenance import file_sha256
 
-        model = self._model()
+        model, model_sha = self._loaded()
         ident = {"params": params_to_dict(model.params if model is not None else self.params),
                  "split": "model" if model is not None else self.split, "fp_filter": self.fp_filter,
                  "sphere_fit": self.sphere_fit, "reflectance_options": self.reflectance, "mtls": __version__}
-        if self.model_path is not None:
-            ident["model_sha256"] = file_sha256(self.model_path)
+        if model_sha is not None:
+            ident["model_sha256"] = model_sha
         return ident
 
     def outputs(self, path: Path) -> dict[str, Path]:
@@ -85,12 +86,11 @@ class DetectJob(Job):
 
         cloud = map_reflectance(read(path), column=self.reflectance.get("from"), scale=self.reflectance.get("scale"),
                                 max_pct=self.reflectance.get("max"), path=path)
+        model, model_sha = self._loaded()
         extra = {"reflectance_options": self.reflectance}
-        if self.model_path is not None:
-            from mtls.provenance import file_sha256
-
-            extra["model_sha256"] = file_sha256(self.model_path)
+        if model_sha is not None:
+            extra["model_sha256"] = model_sha
         out = detect_file(path, self.out_dir, self.params, split=self.split, fp_filter=self.fp_filter,
-                          model=self._model(), sphere_fit=self.sphere_fit, cloud=cloud, extra_provenance=extra)
+                          model=model, sphere_fit=self.sphere_fit, cloud=cloud, extra_provenance=extra)
         run = json.loads(out["run"].read_text(encoding="utf-8"))
         return {"detections": run["counts"]["detections"]}

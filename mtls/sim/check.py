@@ -27,7 +27,7 @@ from mtls.io import read
 from mtls.sim.config import TwinConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD
 
-__all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
+__all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "ABLATIONS", "ablation_scores", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
            "format_checks"]
 
 #: class -> (mean %, std %): Table 1, averaged over trees 1 and 2
@@ -56,6 +56,36 @@ def calibration_gate(paper: dict[str, Any], calibrated: dict[str, Any]) -> bool:
                 and f1.mean() - np.mean(paper["f1"]) >= g["gain_f1"]
                 and np.mean(calibrated["precision"]) >= g["precision"]
                 and np.mean(calibrated["recall"]) >= np.mean(paper["recall"]) - g["recall_loss"])
+
+
+#: the detectors :func:`ablation_scores` compares: S+M2+FPr, the calibrated one, and it with a stage switched off
+ABLATIONS = ("paper", "calibrated", "no_split", "no_fp")
+
+
+def ablation_scores(trees: list[tuple[PointCloud, Any]], model: Any) -> tuple[dict[str, dict[str, np.ndarray]],
+                                                                           list[np.ndarray]]:
+    """Per-tree F1, precision and recall of each detector of :data:`ABLATIONS`, and the calibrated labels.
+
+    ``trees`` as :func:`twin_trees` gives them; ``model`` a calibrated detector. The first result maps
+    each detector to ``{"f1", "precision", "recall"}`` arrays, one value per tree (what
+    :func:`calibration_gate` reads).
+    """
+    from mtls.cluster.detect import detect
+    from mtls.cluster.learn import ablate, detect_with_model
+    from mtls.evaluate.metrics import evaluate_points
+
+    rows = {k: {"f1": [], "precision": [], "recall": []} for k in ABLATIONS}
+    labels = []
+    for t, b in trees:
+        runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
+                "no_split": detect_with_model(t, ablate(model, "split")),
+                "no_fp": detect_with_model(t, ablate(model, "fp"))}
+        for key, lab in runs.items():
+            s = evaluate_points(t.xyz, lab, b)
+            for m in ("f1", "precision", "recall"):
+                rows[key][m].append(getattr(s, m))
+        labels.append(runs["calibrated"])
+    return {k: {m: np.array(v) for m, v in r.items()} for k, r in rows.items()}, labels
 
 
 def local_frame(xyz: np.ndarray, meta: dict) -> np.ndarray:

@@ -11,7 +11,7 @@ from mtls.cli.main import main
 from mtls.georef.run import georeference_files
 from mtls.io.boxes import read_boxes_csv
 from mtls.io.velodyne import read_velodyne
-from mtls.sim.check import CALIBRATION_GATE, calibration_gate, twin_trees
+from mtls.sim.check import CALIBRATION_GATE, ablation_scores, calibration_gate, twin_trees
 from mtls.sim.compare import georef_errors
 from mtls.sim.config import load_twin_config, preset
 from mtls.sim.twin import simulate
@@ -109,28 +109,15 @@ def _calibration_scores(paper_twin, name, test_seed=2):
     Returns, for S+M2+FPr, the calibrated detector and it with the splitter and with the FP model switched
     off, per-tree F1, precision and recall; the trees; and the calibrated labels.
     """
-    from mtls.cluster.detect import detect
-    from mtls.cluster.learn import ablate, detect_with_model, train
-    from mtls.evaluate.metrics import evaluate_points
+    from mtls.cluster.learn import train
 
     spacing = preset(name).scene.tree_spacing_m
     if name not in _MODELS:
         train_trees = twin_trees(paper_twin(1, name), spacing)[:2]
         _MODELS[name] = train([t for t, _ in train_trees], [b for _, b in train_trees])
-    model = _MODELS[name]
-    rows = {k: {"f1": [], "precision": [], "recall": []} for k in ("paper", "calibrated", "no_split", "no_fp")}
-    labels = []
     test_trees = twin_trees(paper_twin(test_seed, name), spacing)
-    for t, b in test_trees:
-        runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
-                "no_split": detect_with_model(t, ablate(model, "split")),
-                "no_fp": detect_with_model(t, ablate(model, "fp"))}
-        for key, lab in runs.items():
-            s = evaluate_points(t.xyz, lab, b)
-            for m in ("f1", "precision", "recall"):
-                rows[key][m].append(getattr(s, m))
-        labels.append(runs["calibrated"])
-    return {k: {m: np.array(v) for m, v in r.items()} for k, r in rows.items()}, test_trees, labels
+    rows, labels = ablation_scores(test_trees, _MODELS[name])
+    return rows, test_trees, labels
 
 
 def _check_gate(rows, what):

@@ -27,14 +27,22 @@ def guess_reflectance_scale(values: np.ndarray) -> str:
     if v.size == 0:
         return "empty"
     lo, hi = v.min(), v.max()  # NaN and infinities reach the min or the max (NumPy propagates NaN)
+    finite = bool(np.isfinite(lo) and np.isfinite(hi))
+    return reflectance_scale_from(float(lo), float(hi), int(np.count_nonzero(v > 100.0)) if finite else 0, v.size)
+
+
+def reflectance_scale_from(lo: float, hi: float, n_above_100: int, n: int) -> str:
+    """:func:`guess_reflectance_scale` from the values' minimum, maximum, count above 100 and count
+    (statistics a chunked reader gathers without holding the values)."""
+    if n == 0:
+        return "empty"
     if not (np.isfinite(lo) and np.isfinite(hi)) or lo < 0:
         return "invalid"
-    hi = float(hi)
     if hi <= 1.0:
         return "fraction"
     if hi > 255.0:
         return "uint16"
-    if hi <= 100.0 or np.count_nonzero(v > 100.0) / v.size < 0.01:
+    if hi <= 100.0 or n_above_100 / n < 0.01:
         return "percent"
     return "byte"
 

@@ -39,6 +39,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="a calibrated detector from mtls train (a .skops file; replaces --split and --config)")
     p.add_argument("--sphere-fit", action="store_true",
                    help="add a RANSAC sphere fit per fruit (centre and diameter, m)")
+    p.add_argument("--tile-m", type=float, default=None, metavar="L",
+                   help="cut each cloud along the row into tiles of L m (LAS/LAZ read in chunks, never whole): "
+                        "the same outputs as an untiled run, in bounded memory")
+    p.add_argument("--memory-gb", type=float, default=None, metavar="GB",
+                   help="tile by itself (10 m tiles) when an untiled run's estimated memory exceeds this "
+                        "(default 60 %% of RAM; the estimate is logged)")
+    p.add_argument("--chunk-points", type=int, default=None, metavar="N",
+                   help="points per chunk when a tiled run reads LAS/LAZ (default: from the memory budget)")
     add_reflectance_options(p)
     add_input_options(p)
     add_batch_options(p)
@@ -54,13 +62,26 @@ def run(args: argparse.Namespace) -> int:
     from mtls.pipeline.inputs import expand_inputs
 
     params = detection_params_from_toml(args.config) if args.config else DetectionParams()
+    if args.tile_m is not None and not args.tile_m > 0:
+        from mtls.errors import UsageError
+
+        raise UsageError(f"--tile-m must be > 0 m; got {args.tile_m:g}")
+    if args.memory_gb is not None and not args.memory_gb > 0:
+        from mtls.errors import UsageError
+
+        raise UsageError(f"--memory-gb must be > 0; got {args.memory_gb:g}")
+    if args.chunk_points is not None and args.chunk_points < 1:
+        from mtls.errors import UsageError
+
+        raise UsageError(f"--chunk-points must be >= 1; got {args.chunk_points}")
     if args.model:
         from mtls.cluster.learn import load_model
 
         load_model(args.model)  # a bad model file is a usage error before any input runs
     inputs = expand_inputs(args.inputs, recursive=args.recursive)
     job = DetectJob(out_dir=str(args.out), params=params, split=args.split, fp_filter=not args.no_fp_filter,
-                    model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args))
+                    model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args),
+                    tile_m=args.tile_m, memory_gb=args.memory_gb, chunk_points=args.chunk_points)
     report = run_batch(inputs, job, out_dir=args.out, workers=args.workers, scheduler=args.scheduler,
                        force=args.force, progress=partial(progress, desc="detect", quiet=args.quiet > 0))
     return report_batch(report, args.out, quiet=args.quiet > 0)

@@ -33,6 +33,8 @@ offset along the sorted cell keys, not by a search per cell.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
@@ -40,7 +42,7 @@ from numba import njit, prange
 from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block_grown, seek, sorted_grid
 from mtls.errors import InputError
 
-__all__ = ["dbscan"]
+__all__ = ["DbscanGraph", "dbscan", "dbscan_graph", "labels_from_graph"]
 
 _N_CHUNKS = 64  #: fixed work split, so nothing depends on the thread count
 
@@ -184,7 +186,7 @@ def _number_components(roots, input_index, n):
 def _core_components(q: np.ndarray, eps: float) -> np.ndarray:
     """Component of every core point (given in any order): the position of its component's first point."""
     side = eps / np.sqrt(3.0) * (1.0 - 1e-9)
-    g = sorted_grid(q, side)
+    g = sorted_grid(q, side, origin=np.zeros(3))  # q is relative to the grid origin already: no second rounding
     parent = _link_fine(g.points, g.keys, g.starts, g.cells, g.dims, float(eps) ** 2, _FORWARD)
     root_cell = _roots(parent)
     # every point -> the first (fine-sorted) point of its root cell -> that point's input position
@@ -232,6 +234,108 @@ def _borders(p, keys, columns, starts, cells, dims, eps2, core, order, n_chunks)
     return nearest
 
 
+@dataclass(frozen=True)
+class DbscanGraph:
+    """DBSCAN's graph, in input order, before clusters are numbered (what tiles merge, :mod:`mtls.cluster.tiles`).
+
+    Attributes
+    ----------
+    core : numpy.ndarray
+        bool (N,): core points.
+    member : numpy.ndarray
+        bool (N,): points of the ε-connected components that make clusters: the core points
+        (``growth="core"``), or every point with a neighbour (``"connected"``).
+    root : numpy.ndarray
+        int64 (N,): for a member, the input index of a member of its component (-1 otherwise).
+    nearest : numpy.ndarray
+        int64 (N,): for a non-core point, the input index of its nearest core point within ε,
+        ties to the lower index (-1 when none, and always with ``growth="connected"``).
+    """
+
+    core: np.ndarray
+    member: np.ndarray
+    root: np.ndarray
+    nearest: np.ndarray
+
+
+def _check(eps_m: float, min_points: int, core_rule: str, growth: str) -> int:
+    if not eps_m > 0:
+        raise ValueError(f"The 'eps_m' parameter of dbscan must be a float in the range (0.0, inf). Got {eps_m!r} instead.")
+    if int(min_points) < 1:
+        raise ValueError(f"The 'min_points' parameter of dbscan must be an int >= 1. Got {min_points!r} instead.")
+    if core_rule not in ("at_least", "more_than"):
+        raise ValueError(f"core_rule must be 'at_least' or 'more_than'; got {core_rule!r}")
+    if growth not in ("core", "connected"):
+        raise ValueError(f"growth must be 'core' or 'connected'; got {growth!r}")
+    return int(min_points) + (1 if core_rule == "more_than" else 0)
+
+
+def dbscan_graph(xyz: npt.ArrayLike, *, eps_m: float, min_points: int, core_rule: str = "at_least",
+                 growth: str = "core", origin: npt.ArrayLike | None = None) -> DbscanGraph:
+    """Core flags, components and border links of DBSCAN (see :func:`dbscan` for the parameters).
+
+    ``origin`` (at or below every point; default the points' minimum) is the grid's corner:
+    coordinates are taken relative to it, so a tile given the whole cloud's origin computes
+    every distance to the same bits as the whole cloud does.
+    """
+    p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
+    need = _check(eps_m, min_points, core_rule, growth)
+    n = p.shape[0]
+    empty = np.zeros(0, np.int64)
+    if n == 0:
+        return DbscanGraph(np.zeros(0, bool), np.zeros(0, bool), empty, empty)
+    lo, hi = bounds(p)
+    if origin is not None:
+        lo = np.asarray(origin, dtype=np.float64).reshape(3)
+    if float((hi - lo).max()) / (eps_m / np.sqrt(3.0)) >= MAX_CELLS_PER_AXIS - 1:
+        raise InputError("point extent too large for the grid at this eps; tile the cloud first")
+    g = sorted_grid(p, float(eps_m), origin=lo)
+    eps2 = float(eps_m) ** 2
+    core_s = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, need, _N_CHUNKS)
+    if growth == "connected":  # dbscan.m: every reached point with a neighbour (2 points within eps) grows a cluster
+        member_s = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, 2, _N_CHUNKS) | core_s
+    else:
+        member_s = core_s
+    member_idx = np.flatnonzero(member_s)
+    root_s = np.full(n, -1, np.int64)
+    if member_idx.size:
+        root_s[member_idx] = member_idx[_core_components(g.points[member_idx], float(eps_m))]
+    nearest_s = np.full(n, -1, np.int64)
+    if growth == "core" and member_idx.size:
+        nearest_s = _borders(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, core_s, g.order, _N_CHUNKS)
+
+    def to_input(values_s: np.ndarray, index: bool) -> np.ndarray:
+        out = np.empty(n, values_s.dtype)
+        out[g.order] = np.where(values_s >= 0, g.order[np.maximum(values_s, 0)], -1) if index else values_s
+        return out
+
+    return DbscanGraph(to_input(core_s, False), to_input(member_s, False), to_input(root_s, True),
+                       to_input(nearest_s, True))
+
+
+def labels_from_graph(graph: DbscanGraph, growth: str) -> np.ndarray:
+    """Cluster labels 0, 1, ... in the order of each cluster's lowest index (see :func:`dbscan`), -1 noise.
+
+    Only the partition of ``graph.member`` by ``graph.root`` matters, not which member is a root.
+    """
+    n = graph.core.size
+    labels = np.full(n, -1, np.int64)
+    if growth == "connected":
+        idx = np.flatnonzero(graph.member)
+        with_core = np.zeros(n, bool)
+        with_core[graph.root[graph.core]] = True
+        idx = idx[with_core[graph.root[idx]]]
+        if idx.size:
+            labels[idx] = _number_components(graph.root[idx], idx, n)
+        return labels
+    idx = np.flatnonzero(graph.core)
+    if idx.size:
+        labels[idx] = _number_components(graph.root[idx], idx, n)
+        border = graph.nearest >= 0
+        labels[border] = labels[graph.nearest[border]]
+    return labels
+
+
 def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int, core_rule: str = "at_least",
            growth: str = "core") -> tuple[np.ndarray, np.ndarray]:
     """Cluster points with DBSCAN (Ester et al.), or as the authors' public dbscan.m (Daszykowski) does.
@@ -267,45 +371,5 @@ def dbscan(xyz: npt.ArrayLike, *, eps_m: float, min_points: int, core_rule: str 
     Ester, M., Kriegel, H.-P., Sander, J., Xu, X. (1996). A density-based algorithm for
     discovering clusters in large spatial databases with noise. KDD-96.
     """
-    p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
-    if not eps_m > 0:
-        raise ValueError(f"The 'eps_m' parameter of dbscan must be a float in the range (0.0, inf). Got {eps_m!r} instead.")
-    if int(min_points) < 1:
-        raise ValueError(f"The 'min_points' parameter of dbscan must be an int >= 1. Got {min_points!r} instead.")
-    n = p.shape[0]
-    if n == 0:
-        return np.zeros(0, np.int64), np.zeros(0, bool)
-    lo, hi = bounds(p)
-    if float((hi - lo).max()) / (eps_m / np.sqrt(3.0)) >= MAX_CELLS_PER_AXIS - 1:
-        raise InputError("point extent too large for the grid at this eps; tile the cloud first")
-    if core_rule not in ("at_least", "more_than"):
-        raise ValueError(f"core_rule must be 'at_least' or 'more_than'; got {core_rule!r}")
-    if growth not in ("core", "connected"):
-        raise ValueError(f"growth must be 'core' or 'connected'; got {growth!r}")
-    need = int(min_points) + (1 if core_rule == "more_than" else 0)
-    g = sorted_grid(p, float(eps_m))
-    eps2 = float(eps_m) ** 2
-    core_s = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, need, _N_CHUNKS)
-    core_idx = np.flatnonzero(core_s)
-    labels_s = np.full(n, -1, np.int64)
-    if core_idx.size and growth == "connected":
-        # dbscan.m: every reached point with a neighbour (2 points within eps, itself included) grows the cluster
-        member = _core_flags(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, 2, _N_CHUNKS) | core_s
-        member_idx = np.flatnonzero(member)
-        roots = member_idx[_core_components(g.points[member_idx], float(eps_m))]
-        with_core = np.zeros(n, bool)
-        with_core[roots[core_s[member_idx]]] = True
-        kept = with_core[roots]
-        labels_s[member_idx[kept]] = _number_components(roots[kept], g.order[member_idx[kept]], n)
-    elif core_idx.size:
-        # component roots -> labels numbered by the lowest input index of each cluster's core points
-        roots = core_idx[_core_components(g.points[core_idx], float(eps_m))]
-        labels_s[core_idx] = _number_components(roots, g.order[core_idx], n)
-        nearest = _borders(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, eps2, core_s, g.order, _N_CHUNKS)
-        border = nearest >= 0
-        labels_s[border] = labels_s[nearest[border]]
-    labels = np.empty(n, np.int64)
-    labels[g.order] = labels_s
-    core = np.empty(n, bool)
-    core[g.order] = core_s
-    return labels, core
+    graph = dbscan_graph(xyz, eps_m=eps_m, min_points=min_points, core_rule=core_rule, growth=growth)
+    return labels_from_graph(graph, growth), graph.core

@@ -31,11 +31,12 @@ from mtls.cluster.features import ClusterFeatures, cluster_features
 from mtls.cluster.order import canonical_order
 from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.split import SplitMethod, predict_k_combined, predict_k_projections, predict_k_tree, split_clusters
+from mtls.cluster.tiles import TilePlan, plan_tiles, tiled_dbscan
 from mtls.describe import guess_reflectance_scale
 from mtls.errors import DataFormatError
 from mtls.params import DetectionParams
 
-__all__ = ["DetectionResult", "detect", "check_reflectance"]
+__all__ = ["DetectionResult", "detect", "check_reflectance", "check_reflectance_scale", "cluster_points"]
 
 log = logging.getLogger(__name__)
 
@@ -126,14 +127,23 @@ def _checked_reflectance(cloud: PointCloud) -> np.ndarray:
         n_nan = int((~np.isfinite(r)).sum())
         n_neg = int((r < 0).sum())
         raise DataFormatError(f"reflectance holds {n_nan} NaN/infinite and {n_neg} negative value(s); expected % >= 0")
-    if scale == "fraction" and r.max() > 0:
-        raise DataFormatError(f"reflectance looks like 0-1 fractions (max {r.max():.3g}); expected %: multiply by 100")
+    if r.size:
+        check_reflectance_scale(scale, float(r.max()), float(np.mean(r > 100)))
+    return r
+
+
+def check_reflectance_scale(scale: str, max_value: float, share_above_100: float) -> None:
+    """Raise :class:`~mtls.errors.DataFormatError` unless a reflectance column of this scale
+    (:func:`mtls.describe.reflectance_scale_from`) is usable as %."""
+    if scale == "invalid":
+        raise DataFormatError("reflectance holds NaN/infinite or negative values; expected % >= 0")
+    if scale == "fraction" and max_value > 0:
+        raise DataFormatError(f"reflectance looks like 0-1 fractions (max {max_value:.3g}); expected %: multiply by 100")
     if scale in ("byte", "uint16"):
-        raise DataFormatError(f"reflectance looks like raw {scale} counts (max {r.max():.0f}, "
-                              f"{100 * np.mean(r > 100):.0f} % above 100); expected %: rescale it (--reflectance-scale),"
+        raise DataFormatError(f"reflectance looks like raw {scale} counts (max {max_value:.0f}, "
+                              f"{100 * share_above_100:.0f} % above 100); expected %: rescale it (--reflectance-scale),"
                               f" or, for VLP-16 reflectivity whose retro-reflectors read 101-255, accept them with "
                               f"--reflectance-max 255")
-    return r
 
 
 def _update_features(f_seg: ClusterFeatures, k: np.ndarray, xyz: np.ndarray, r: np.ndarray, labels: np.ndarray,
@@ -192,6 +202,13 @@ def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float, rule: str = "greate
     return padded[:n], idx, sub, sub_r
 
 
+def cluster_points(xyz: np.ndarray, params: DetectionParams, tiles: TilePlan | None = None) -> np.ndarray:
+    """DBSCAN labels with the detector's parameters, tile by tile when ``tiles`` is given (the same labels)."""
+    opts = dict(eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points, core_rule=params.dbscan_core_rule,
+                growth=params.dbscan_growth)
+    return (dbscan(xyz, **opts) if tiles is None else tiled_dbscan(xyz, tiles, **opts))[0]
+
+
 def _empty_features() -> ClusterFeatures:
     return cluster_features(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))
 
@@ -203,6 +220,7 @@ def detect(
     split: SplitMethod | str = SplitMethod.M2,
     fp_filter: bool = True,
     progress: Callable[[str], None] | None = None,
+    tile_m: float | None = None,
 ) -> DetectionResult:
     """Detect apples in a cloud with reflectance in %.
 
@@ -218,6 +236,9 @@ def detect(
         Apply the false-positive filter (FPr).
     progress
         Called with the name of each step as it starts.
+    tile_m
+        Run the outlier removal and DBSCAN tile by tile along the row, tiles of this length
+        (:mod:`mtls.cluster.tiles`): the same result, in bounded working memory.
 
     Returns
     -------
@@ -250,15 +271,15 @@ def detect(
         idx_t, xyz_t, r_t = idx_t[o], xyz_t[o], r_t[o]
     timings["threshold"] = time.perf_counter() - t
 
+    plan = plan_tiles(xyz_t, tile_m) if tile_m is not None and idx_t.size else None
     t = step("outliers")
-    inl = sparse_outlier_mask(xyz_t, k=params.sor_k, alpha=params.sor_alpha) if idx_t.size else np.zeros(0, bool)
+    inl = (sparse_outlier_mask(xyz_t, k=params.sor_k, alpha=params.sor_alpha, tiles=plan) if idx_t.size
+           else np.zeros(0, bool))
     idx, sub_xyz, sub_r = idx_t[inl], xyz_t[inl], r_t[inl]
     timings["outliers"] = time.perf_counter() - t
 
     t = step("dbscan")
-    lab_seg = (dbscan(sub_xyz, eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points,
-                      core_rule=params.dbscan_core_rule, growth=params.dbscan_growth)[0] if idx.size
-               else np.zeros(0, np.int64))
+    lab_seg = (cluster_points(sub_xyz, params, plan) if idx.size else np.zeros(0, np.int64))
     timings["dbscan"] = time.perf_counter() - t
 
     t = step("features")

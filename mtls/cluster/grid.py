@@ -18,7 +18,7 @@ from mtls.errors import InputError
 # print a warning at the first parallel call; the result is the same with any layer.
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
-__all__ = ["SortedGrid", "sorted_grid", "stable_key_order"]
+__all__ = ["SortedGrid", "cell_keys_from", "sorted_grid", "stable_key_order"]
 
 MAX_CELLS_PER_AXIS = 2**20  #: keys stay below 2**60
 
@@ -56,6 +56,14 @@ def bounds(p):
 def cell_keys(p, h):
     """Cell key of every point, the cloud's minimum corner and the grid's dimensions (cells per axis)."""
     lo, hi = bounds(p)
+    return cell_keys_from(p, h, lo, hi)
+
+
+@njit(cache=True)
+def cell_keys_from(p, h, lo, hi):
+    """:func:`cell_keys` for a grid whose origin ``lo`` is given (at or below every point) and ``hi`` the
+    points' maximum corner: the cells and the relative coordinates of a tile's points are then those of
+    the whole cloud's grid (:mod:`mtls.cluster.tiles`)."""
     dims = np.ones(3, np.int64)
     for a in range(3):
         dims[a] = np.int64((hi[a] - lo[a]) / h) + 1  # the cell of the largest coordinate is the last
@@ -232,17 +240,20 @@ def stable_key_order(keys: np.ndarray, n_keys: int) -> np.ndarray:
     return np.argsort(keys, kind="stable")
 
 
-def sorted_grid(xyz: np.ndarray, side_m: float, *, keys=None, order=None) -> SortedGrid:
+def sorted_grid(xyz: np.ndarray, side_m: float, *, keys=None, order=None, origin=None) -> SortedGrid:
     """Sort points (float64, (N, 3), N >= 1) by the cells of side ``side_m``.
 
     ``keys`` may pass ``cell_keys(xyz, side_m)`` and ``order`` its :func:`stable_key_order`
-    when already computed.
+    when already computed. ``origin`` fixes the grid's corner (default: the points' minimum);
+    it must be at or below every point.
     """
     p = np.ascontiguousarray(xyz, dtype=np.float64)
     lo, hi = bounds(p)
+    if origin is not None:
+        lo = np.asarray(origin, dtype=np.float64).reshape(3)
     if float((hi - lo).max()) / side_m >= MAX_CELLS_PER_AXIS - 1:
         raise InputError(f"cloud extent too large for cells of {side_m:g} m; tile the cloud first")
-    k, lo, dims = keys if keys is not None else cell_keys(p, side_m)
+    k, lo, dims = keys if keys is not None else cell_keys_from(p, side_m, lo, hi)
     if order is None:
         order = stable_key_order(k, int(np.prod(dims.astype(object))))
     sp, sk, starts, cells = gather_sorted(p, lo, k, order, dims)

@@ -24,8 +24,11 @@ queries are answered cell by cell:
    what is still left, such as a far outlier, goes to the tree).
 
 The cell size only changes the speed, never the answer. Distances are the same
-float64 numbers a brute-force search computes; the mean differs from
-``numpy.mean`` over the sorted distances only by summation order (last bits).
+float64 numbers a brute-force search computes, and their square roots are summed in
+ascending order: the answer's bits depend only on the point's k nearest neighbours and
+the coordinate origin, not on the cell size, on which other points are present (a tile)
+or on the path (grid or kd-tree). It differs from ``numpy.mean`` over the sorted
+distances only by summation order (last bits).
 Results do not depend on the number of threads: the work is cut into a fixed number of
 chunks.
 """
@@ -41,7 +44,7 @@ from numba import njit, prange
 from mtls.cluster.grid import (
     MAX_CELLS_PER_AXIS,
     bounds,
-    cell_keys,
+    cell_keys_from,
     count_runs,
     gather_block_grown,
     seek,
@@ -119,6 +122,23 @@ def _narrow(d, m, kk, lo, c_lo, hi, c_hi, stop):
     return lo, c_lo, hi, c_hi
 
 
+@njit(cache=True, inline="always")
+def _sum_sqrt_ascending(a, kk):
+    """Sort ``a[:kk]`` (insertion sort: kk is small) and sum the square roots in ascending order, so that the
+    mean does not depend on the order in which the candidates were found (cell size, tile, kd-tree)."""
+    for i in range(1, kk):
+        v = a[i]
+        j = i - 1
+        while j >= 0 and a[j] > v:
+            a[j + 1] = a[j]
+            j -= 1
+        a[j + 1] = v
+    acc = 0.0
+    for j in range(kk):
+        acc += np.sqrt(a[j])
+    return acc
+
+
 @njit(cache=True)
 def _smallest(d, m, kk, bound, work):
     """The ``kk``-th smallest of ``d[:m]`` and the sum of the square roots of the ``kk`` smallest.
@@ -126,7 +146,8 @@ def _smallest(d, m, kk, bound, work):
     ``bound`` is an upper bound of the answer known beforehand; when fewer than ``kk``
     values are <= bound, returns (-1, 0). ``work`` is scratch space of at least ``m``.
     The values <= the bound are copied to ``work`` once few enough remain, and the search
-    goes on there; the sum runs over the chosen values in their order in ``d``.
+    goes on there; the sum runs over the chosen values in ascending order (canonical: the
+    same bits whichever grid or tile found them).
     """
     hi = bound
     c_hi = _count_le(d, m, hi)
@@ -148,18 +169,16 @@ def _smallest(d, m, kk, bound, work):
         lo, c_lo, hi, c_hi = _narrow(work, n, kk, lo, c_lo, hi, c_hi, kk)
         if c_hi != kk:  # ties at the k-th distance: an exact selection
             kth = _select(work, n, kk)
-            acc = 0.0
-            for j in range(kk):
-                acc += np.sqrt(work[j])
-            return kth, acc
-    acc = 0.0
+            return kth, _sum_sqrt_ascending(work, kk)
+    t = 0
     kth = 0.0
-    for j in range(n):
+    for j in range(n):  # the kk values <= hi, to the front of work (in place when src is work: t <= j)
         v = src[j]
         if v <= hi:
-            acc += np.sqrt(v)
+            work[t] = v
+            t += 1
             kth = max(kth, v)
-    return kth, acc
+    return kth, _sum_sqrt_ascending(work, kk)
 
 
 @njit(cache=True, inline="always")
@@ -252,7 +271,8 @@ def _ring_bound(p, keys, columns, dims, i, cx, cy, cz, kk, r_max):
 
 
 @njit(cache=True, parallel=True)
-def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, max_block, max_ring, out, n_chunks):
+def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, max_block, max_ring, out, out_kth,
+                     n_chunks):
     """Mean distance to the ``kk - 1`` nearest other points, for the points (sorted by cell key) of the cells
     in ``cell_list``, written into ``out``; -1 for the points left to a kd-tree: those of cells whose block
     holds more than ``max_block`` points, and those with fewer than ``kk`` points within ``max_ring`` cells."""
@@ -289,6 +309,7 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, ma
                         kth, acc, big, big_work = _query_ball_grown(p, keys, columns, dims, i, h, kk, bound, big,
                                                                     big_work)
                         out[i] = acc / (kk - 1)
+                        out_kth[i] = kth
                 continue
             if d.shape[0] < bx.shape[0]:
                 d = np.empty(bx.shape[0])
@@ -314,6 +335,7 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, ma
                     bound = min(bound, kth)
                     kth, acc, big, big_work = _query_ball_grown(p, keys, columns, dims, i, h, kk, bound, big, big_work)
                 out[i] = acc / (kk - 1)
+                out_kth[i] = kth
                 prev = np.sqrt(kth)
                 px = x0
                 py = x1
@@ -321,19 +343,26 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, ma
     return out
 
 
-def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
+def mean_knn_distance(xyz: npt.ArrayLike, k: int, *, origin: npt.ArrayLike | None = None,
+                      return_kth: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Mean distance of each point to its ``k`` nearest other points, shape (N,), metres.
 
     Exact (see the module notes). With fewer than ``k + 1`` points, ``k`` becomes
     N - 1; a single point gets 0. Coordinates are taken relative to the cloud's
-    minimum, so UTM magnitudes cost no precision.
+    minimum (or to ``origin``, at or below every point), so UTM magnitudes cost no
+    precision; each mean is the sum of the k distances in ascending order, so a point's
+    answer is the same bits in any subset of the cloud that holds its k nearest
+    neighbours, given the same ``origin`` (what tiling needs, :mod:`mtls.cluster.tiles`).
+    With ``return_kth``, also the distance to the k-th nearest (m, (N,)).
     """
     p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
     n = p.shape[0]
     if n <= 1:
-        return np.zeros(n)
+        return (np.zeros(n), np.zeros(n)) if return_kth else np.zeros(n)
     kk = min(int(k), n - 1) + 1  # the point itself is its own nearest neighbour, at distance 0
     lo, hi = bounds(p)
+    if origin is not None:
+        lo = np.asarray(origin, dtype=np.float64).reshape(3)
     extent = hi - lo
     floor_h = max(float(extent.max()) / (MAX_CELLS_PER_AXIS - 2), 1e-9)  # keys stay in range
     # first guess: points spread over the largest face of the bounding box; then scaled to about kk/3 per cell
@@ -341,40 +370,65 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int) -> np.ndarray:
     target = max(kk * _CELL_FILL, 2.0)
     h = max(float(np.sqrt(target * face / n)), floor_h)
     for attempt in range(3):
-        keys = cell_keys(p, h)
+        keys = cell_keys_from(p, h, lo, hi)
         order = stable_key_order(keys[0], int(np.prod(keys[2].astype(object))))
         per_cell = n / count_runs(keys[0][order])
         if attempt == 2 or 0.85 * target <= per_cell <= 1.25 * target or (per_cell > target and h <= floor_h):
             break
         h = max(h * float(np.sqrt(target / per_cell)), floor_h)  # counts scale with area on a surface
-    g = sorted_grid(p, h, keys=keys, order=order)
+    g = sorted_grid(p, h, keys=keys, order=order, origin=lo)
     mean_sorted = np.empty(n)
+    kth_sorted = np.empty(n)  # squared distance of the k-th nearest
     all_cells = np.arange(g.n_cells)
     r_all = int(g.dims.max())
     _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, all_cells, _MAX_BLOCK_PER_K * kk,
-                     _RINGS, mean_sorted, _N_CHUNKS)
+                     _RINGS, mean_sorted, kth_sorted, _N_CHUNKS)
     left = np.flatnonzero(mean_sorted < 0)
     if 0 < left.size <= max(64, n // 256):  # a few: the grid again, with no limit on the block and more rings
         cells_left = np.unique(np.searchsorted(g.starts, left, side="right") - 1)
         _mean_knn_sorted(g.points, g.keys, g.columns, g.starts, g.cells, g.dims, h, kk, cells_left, n,
-                         min(r_all, _RINGS_FEW), mean_sorted, _N_CHUNKS)
+                         min(r_all, _RINGS_FEW), mean_sorted, kth_sorted, _N_CHUNKS)
         left = np.flatnonzero(mean_sorted < 0)
     if left.size:  # density far from the cell size's (sensor range falloff, dense blobs, far outliers): a kd-tree
         log.debug("mean kNN distance: %d of %d points by kd-tree", left.size, n)
-        mean_sorted[left] = _kd_tree_mean(g.points, g.points[left], kk)
+        mean_sorted[left], kth_sorted[left] = _kd_tree_mean(g.points, g.points[left], kk)
     out = np.empty(n)
     out[g.order] = mean_sorted
-    return out
+    if not return_kth:
+        return out
+    kth = np.empty(n)
+    kth[g.order] = np.sqrt(kth_sorted)
+    return out, kth
 
 
 def _kd_tree_mean(points: np.ndarray, queries: np.ndarray, kk: int) -> np.ndarray:
+    """(mean, squared k-th distance) from the kd-tree's ``kk`` nearest (the query itself first), their distances
+    recomputed and summed as the grid does (squared coordinate differences, square roots summed in ascending order)."""
     try:
         from pykdtree.kdtree import KDTree
 
-        dist, _ = KDTree(points).query(queries, k=kk)
+        _, idx = KDTree(points).query(queries, k=kk)
     except ImportError:  # pragma: no cover - pykdtree is in the full install
         from scipy.spatial import cKDTree
 
-        dist, _ = cKDTree(points).query(queries, k=kk, workers=-1)
-    dist = np.asarray(dist, dtype=np.float64).reshape(queries.shape[0], kk)
-    return dist[:, 1:].mean(axis=1)  # column 0 is the point itself (or a duplicate of it): distance 0
+        _, idx = cKDTree(points).query(queries, k=kk, workers=-1)
+    idx = np.ascontiguousarray(np.asarray(idx, dtype=np.int64).reshape(queries.shape[0], kk))
+    return _canonical_means(points, queries, idx)
+
+
+@njit(cache=True)
+def _canonical_means(points, queries, idx):
+    n, kk = idx.shape
+    out = np.empty(n)
+    kth = np.empty(n)
+    buf = np.empty(kk)
+    for i in range(n):
+        for t in range(kk):
+            j = idx[i, t]
+            e0 = points[j, 0] - queries[i, 0]
+            e1 = points[j, 1] - queries[i, 1]
+            e2 = points[j, 2] - queries[i, 2]
+            buf[t] = e0 * e0 + e1 * e1 + e2 * e2
+        out[i] = _sum_sqrt_ascending(buf, kk) / (kk - 1)
+        kth[i] = buf[kk - 1]  # sorted by the sum
+    return out, kth

@@ -38,8 +38,7 @@ from typing import Any
 import numpy as np
 
 from mtls.cloud import Boxes, PointCloud
-from mtls.cluster.dbscan import dbscan
-from mtls.cluster.detect import check_reflectance
+from mtls.cluster.detect import check_reflectance, cluster_points
 from mtls.cluster.features import cluster_features, group_slices
 from mtls.cluster.modelfile import MODEL_FORMAT, read_legacy_pickle, read_model_file, training_json, write_model_file
 from mtls.cluster.order import canonical_order
@@ -47,6 +46,7 @@ from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.pairs import PAIR_FEATURES, merge_close, merge_pairs, pair_table
 from mtls.cluster.pointfeatures import POINT_FEATURES, point_features
 from mtls.cluster.split import split_clusters
+from mtls.cluster.tiles import TilePlan, plan_tiles, tiled_point_features
 from mtls.errors import DataFormatError, InputError
 from mtls.evaluate.iod import overlap
 from mtls.evaluate.metrics import evaluate_points
@@ -85,8 +85,10 @@ class DetectorModel:
     sklearn_version: str = ""
 
 
-def segment(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(indices of the points kept, their DBSCAN labels): threshold (or the given ``idx``), outlier removal, DBSCAN."""
+def segment(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None = None,
+            tiles: TilePlan | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(indices of the points kept, their DBSCAN labels): threshold (or the given ``idx``), outlier removal, DBSCAN;
+    the last two tile by tile when ``tiles`` is given (the same answer, :mod:`mtls.cluster.tiles`)."""
     if idx is None:
         r = check_reflectance(cloud)
         keep = r > params.reflectance_min_pct if params.reflectance_rule == "greater" else r >= params.reflectance_min_pct
@@ -94,10 +96,8 @@ def segment(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None =
         idx = idx[canonical_order(cloud.xyz[idx], r[idx])]
     if idx.size == 0:
         return idx, np.zeros(0, np.int64)
-    idx = idx[sparse_outlier_mask(cloud.xyz[idx], k=params.sor_k, alpha=params.sor_alpha)]
-    lab, _ = dbscan(cloud.xyz[idx], eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points,
-                    core_rule=params.dbscan_core_rule, growth=params.dbscan_growth)
-    return idx, lab
+    idx = idx[sparse_outlier_mask(cloud.xyz[idx], k=params.sor_k, alpha=params.sor_alpha, tiles=tiles)]
+    return idx, cluster_points(cloud.xyz[idx], params, tiles)
 
 
 def cluster_table(xyz: np.ndarray, refl: np.ndarray, labels: np.ndarray, params: DetectionParams):
@@ -136,12 +136,16 @@ def _dominant_apple(xyz: np.ndarray, labels: np.ndarray, truth: Boxes, min_point
 # ---------------------------------------------------------------- the four stages
 
 
-def _point_data(cloud: PointCloud, floor_pct: float) -> tuple[np.ndarray, np.ndarray]:
-    """(indices of the candidate points, R >= ``floor_pct``; their point features)."""
+def _point_data(cloud: PointCloud, floor_pct: float, tile_m: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray, TilePlan | None]:
+    """(indices of the candidate points, R >= ``floor_pct``; their point features; the tiles, when ``tile_m``)."""
     r = check_reflectance(cloud)
     cand = np.flatnonzero(r >= floor_pct)
     cand = cand[canonical_order(cloud.xyz[cand], r[cand])]  # the input's order must not matter (mtls.cluster.order)
-    return cand, point_features(cloud.xyz[cand], r[cand])
+    if tile_m is None or cand.size == 0:
+        return cand, point_features(cloud.xyz[cand], r[cand]), None
+    plan = plan_tiles(cloud.xyz[cand], tile_m)
+    return cand, tiled_point_features(cloud.xyz[cand], r[cand], plan), plan
 
 
 def _fit_points(x: np.ndarray, y: np.ndarray, seed: int):
@@ -294,7 +298,7 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
     base = dataclasses.replace(base or DetectionParams(), reflectance_min_pct=float(candidate_min_pct))
     n = len(clouds)
     uses_time = all("time" in c for c in clouds)
-    pts = [_point_data(c, candidate_min_pct) for c in clouds]
+    pts = [_point_data(c, candidate_min_pct)[:2] for c in clouds]
     labels = [t.contains(c.xyz[cand]) >= 0 for c, t, (cand, _) in zip(clouds, truths, pts)]
     if n == 1:
         log.warning("one training cloud: the grid is scored on the tree the models saw (give two or more)")
@@ -346,14 +350,15 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
                          sklearn_version=sklearn.__version__)
 
 
-def detect_with_model(cloud: PointCloud, model: DetectorModel) -> np.ndarray:
-    """Per-point detection ids (-1 none) from a calibrated detector."""
+def detect_with_model(cloud: PointCloud, model: DetectorModel, *, tile_m: float | None = None) -> np.ndarray:
+    """Per-point detection ids (-1 none) from a calibrated detector; its neighbourhood stages tile by tile along
+    the row with ``tile_m`` (the same answer, :mod:`mtls.cluster.tiles`)."""
     labels = np.full(cloud.n_points, -1, np.int64)
-    cand, x = _point_data(cloud, model.params.reflectance_min_pct)
+    cand, x, plan = _point_data(cloud, model.params.reflectance_min_pct, tile_m)
     if cand.size == 0:
         return labels
     prob = model.point_model.predict_proba(x)[:, 1]
-    idx, seg = segment(cloud, model.params, cand[prob >= model.point_threshold])
+    idx, seg = segment(cloud, model.params, cand[prob >= model.point_threshold], plan)
     if idx.size == 0:
         return labels
     ids, xc, _ = cluster_table(cloud.xyz[idx], np.asarray(cloud["reflectance"], np.float64)[idx], seg, model.params)

@@ -18,11 +18,12 @@ import numpy as np
 import numpy.typing as npt
 
 from mtls.cluster.knn import mean_knn_distance
+from mtls.cluster.tiles import TilePlan, tiled_mean_knn_distance
 
 __all__ = ["mean_knn_distance", "sparse_outlier_mask"]
 
 
-def sparse_outlier_mask(xyz: npt.ArrayLike, *, k: int, alpha: float) -> np.ndarray:
+def sparse_outlier_mask(xyz: npt.ArrayLike, *, k: int, alpha: float, tiles: TilePlan | None = None) -> np.ndarray:
     """Inlier mask of the sparse outlier removal: True where d̄ <= μ + α·σ.
 
     Parameters
@@ -33,13 +34,16 @@ def sparse_outlier_mask(xyz: npt.ArrayLike, *, k: int, alpha: float) -> np.ndarr
         Neighbours per point (``sor_k``).
     alpha
         Tuning parameter α (``sor_alpha``); any real value, 0 allowed.
+    tiles
+        Compute d̄ tile by tile (:func:`mtls.cluster.tiles.tiled_mean_knn_distance`): the same bits;
+        μ and σ are then taken over every point, in the cloud's order.
 
     Returns
     -------
     numpy.ndarray
         bool (N,), True for inliers.
     """
-    d = mean_knn_distance(xyz, k)
+    d = mean_knn_distance(xyz, k) if tiles is None else tiled_mean_knn_distance(xyz, k, tiles)
     if d.size < 2:
         return np.ones(d.size, bool)
     mu = d.mean()

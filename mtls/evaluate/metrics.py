@@ -50,7 +50,7 @@ from scipy import sparse
 from mtls.cloud import Boxes
 from mtls.evaluate.iod import Overlap, overlap
 
-__all__ = ["Scores", "score_counts", "score_overlap", "evaluate_points", "IOD_THRESHOLD"]
+__all__ = ["Scores", "score_counts", "score_overlap", "evaluate_points", "visible_boxes", "IOD_THRESHOLD"]
 
 IOD_THRESHOLD = 0.5
 
@@ -184,6 +184,20 @@ def _score_public_code(hits, positive: np.ndarray, n_det: int, n_gt: int) -> Sco
                   fdr_l=_ratio(fp_l, labels_detected + fp_l), success_id=_ratio(tp, n_gt),
                   fdr_id=_ratio(n_det - tp, n_det), precision=_ratio(tp, n_det), recall=_ratio(tp, n_gt),
                   f1=_ratio(2 * tp, n_det + n_gt), assignment="public_code")
+
+
+def visible_boxes(truth: Boxes, xyz: npt.ArrayLike, min_points: int) -> Boxes:
+    """The truth boxes holding at least ``min_points`` of the cloud's points (all of them when 0).
+
+    A person labelling a cloud boxes the apples it shows; a simulation's or a field count's truth
+    also holds the apples the scanner never saw. With ``min_points`` such apples are left out, as
+    the paper's labelling leaves them out.
+    """
+    if min_points <= 0 or len(truth) == 0:
+        return truth
+    _, box = truth.point_pairs(xyz)  # every box a point lies in (boxes of touching apples overlap)
+    counts = np.bincount(box, minlength=len(truth))
+    return truth.select(np.flatnonzero(counts >= min_points))
 
 
 def evaluate_points(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, truth: Boxes, *, min_points_in_box: int = 10,

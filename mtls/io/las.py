@@ -20,9 +20,12 @@ when any is set, and every extra dimension under its own name.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +36,8 @@ from mtls.errors import DataFormatError
 from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_rows
 from mtls.io._las_checks import check_parsed_header, check_raw_header
 
-__all__ = ["read_las", "write_las", "read_las_provenance", "GPS_STANDARD_OFFSET_S"]
+__all__ = ["read_las", "read_las_chunks", "write_las", "write_las_chunks", "LasLayout", "read_las_provenance",
+           "GPS_STANDARD_OFFSET_S"]
 
 log = logging.getLogger(__name__)
 
@@ -143,6 +147,49 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
     return _las_to_cloud(las, p, nonfinite)
 
 
+def read_las_chunks(path: str | os.PathLike[str], chunk_points: int = 2_000_000, *,
+                    nonfinite: str = "error") -> Iterator[PointCloud]:
+    """Read a LAS or LAZ file as consecutive clouds of at most ``chunk_points`` points (laspy's chunk iterator).
+
+    Each chunk holds the same values, columns, CRS, frame and time reference as the same rows of
+    :func:`read_las`; the file is checked as :func:`read_las` checks it, and a file shorter than its
+    header announces raises :class:`~mtls.errors.DataFormatError` at the chunk where it ends.
+    """
+    import laspy
+
+    p = check_readable(path)
+    size = p.stat().st_size
+    check_raw_header(p, size)
+    try:
+        reader = laspy.open(p)
+    except (KeyboardInterrupt, SystemExit, MemoryError):
+        raise
+    except BaseException as exc:
+        raise DataFormatError(f"corrupt or truncated LAS/LAZ ({type(exc).__name__}: {exc})", path=p) from None
+    with reader:
+        header = reader.header
+        check_parsed_header(p, header, size)
+        total = 0
+        chunks = reader.chunk_iterator(int(chunk_points))
+        while True:
+            try:
+                points = next(chunks)
+            except StopIteration:
+                break
+            except (KeyboardInterrupt, SystemExit, MemoryError):
+                raise
+            except BaseException as exc:  # laspy / lazrs raise many types on corrupt input
+                raise DataFormatError(f"corrupt or truncated LAS/LAZ at point {total} "
+                                      f"({type(exc).__name__}: {exc})", path=p) from None
+            if len(points) == 0:
+                break
+            total += len(points)
+            yield _las_to_cloud(laspy.LasData(header, points=points), p, nonfinite)
+        if total != header.point_count:
+            raise DataFormatError(
+                f"truncated: the header announces {header.point_count} points, {total} could be read", path=p)
+
+
 def read_las_provenance(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The provenance record mtls stored in a LAS/LAZ file, or None."""
     import laspy
@@ -241,6 +288,46 @@ def _choose_scale(lo: np.ndarray, hi: np.ndarray, scale_m: float) -> tuple[np.nd
     return offsets, scales
 
 
+@dataclass(frozen=True)
+class LasLayout:
+    """What :func:`write_las` decides from a whole cloud before writing: gathered over chunks, the same file."""
+
+    names: tuple[str, ...]  #: the column order
+    dtypes: dict[str, str]
+    lossless: dict[str, bool]  #: per column with a standard dimension: its values fit it without loss
+    ranges: dict[str, tuple[float, float]]  #: per column, (min, max) of its finite values (NaN when none)
+    lo: np.ndarray
+    hi: np.ndarray
+    n_points: int
+    frame: str
+    time_reference: str
+    crs: Any
+
+    @classmethod
+    def of(cls, cloud: PointCloud) -> LasLayout:
+        """The layout of one cloud (or chunk)."""
+        cols = cloud.columns
+        lossless = {n: _lossless(v, *_STANDARD_DIMS[n]) for n, v in cols.items() if n in _STANDARD_DIMS}
+        lo, hi = cloud.bounds
+        return cls(tuple(cloud.column_names), {n: v.dtype.str for n, v in cols.items()}, lossless,
+                   {n: _finite_range(v) for n, v in cols.items()}, np.asarray(lo, np.float64), np.asarray(hi, np.float64), cloud.n_points, cloud.frame.value,
+                   cloud.time_reference.value, cloud.crs)
+
+    def merged(self, other: LasLayout) -> LasLayout:
+        """The layout of this cloud followed by ``other`` (same columns)."""
+        if other.names != self.names or other.dtypes != self.dtypes:
+            raise ValueError(f"chunks with other columns: {other.names} vs {self.names}")
+        if other.n_points == 0:
+            return self
+        if self.n_points == 0:
+            return other
+        ranges = {n: (float(np.fmin(lo, other.ranges[n][0])), float(np.fmax(hi, other.ranges[n][1])))
+                  for n, (lo, hi) in self.ranges.items()}
+        return dataclasses.replace(self, lossless={n: v and other.lossless[n] for n, v in self.lossless.items()},
+                                   ranges=ranges, lo=np.minimum(self.lo, other.lo), hi=np.maximum(self.hi, other.hi),
+                                   n_points=self.n_points + other.n_points)
+
+
 def write_las(
     cloud: PointCloud,
     path: str | os.PathLike[str],
@@ -271,59 +358,73 @@ def write_las(
     Path
         The written file.
     """
+    return write_las_chunks(lambda: iter([cloud]), LasLayout.of(cloud), path, compress=compress,
+                            xyz_scale_m=xyz_scale_m, provenance=provenance)
+
+
+def write_las_chunks(
+    chunks: Callable[[], Iterable[PointCloud]],
+    layout: LasLayout,
+    path: str | os.PathLike[str],
+    *,
+    compress: bool | None = None,
+    xyz_scale_m: float = 1e-4,
+    provenance: dict[str, Any] | None = None,
+) -> Path:
+    """:func:`write_las` for a cloud given as chunks (never whole in memory): the same bytes.
+
+    ``layout`` is the chunks' :class:`LasLayout` merged in order (a first pass), ``chunks`` a
+    function returning them again (the second pass).
+    """
     import laspy
 
     out = Path(path)
     if compress is None:
         compress = out.suffix.lower() == ".laz"
-    cols = cloud.columns
-    has_rgb = all(c in cols for c in ("red", "green", "blue")) and all(
-        _lossless(cols[c], *_STANDARD_DIMS[c]) for c in ("red", "green", "blue")
-    )
-    has_nir = has_rgb and "nir" in cols and _lossless(cols["nir"], *_STANDARD_DIMS["nir"])
+    lossless = layout.lossless
+    has_rgb = all(c in lossless and lossless[c] for c in ("red", "green", "blue"))
+    has_nir = has_rgb and lossless.get("nir", False)
     point_format = 8 if has_nir else 7 if has_rgb else 6
     header = laspy.LasHeader(point_format=point_format, version="1.4")
-    lo, hi = cloud.bounds
-    header.offsets, header.scales = _choose_scale(lo, hi, xyz_scale_m)
+    header.offsets, header.scales = _choose_scale(layout.lo, layout.hi, xyz_scale_m)
+    time_ref = TimeReference.parse(layout.time_reference)
 
     specs: list[dict[str, Any]] = []
-    standard: dict[str, np.ndarray] = {}
-    extra: dict[str, np.ndarray] = {}
+    standard: dict[str, str] = {}  # column -> the dimension's dtype
+    extra: dict[str, str] = {}  # extra dimension -> column
     rgb_names = {"red", "green", "blue"} if has_rgb else set()
     if has_nir:
         rgb_names.add("nir")
-    for name, values in cols.items():
+    for name in layout.names:
         if name == "time":
             continue
         spec = _STANDARD_DIMS.get(name)
         usable = spec is not None and (name not in {"red", "green", "blue", "nir"} or name in rgb_names)
-        if usable and _lossless(values, *spec):  # type: ignore[misc]
-            standard[name] = values.astype(spec[0])  # type: ignore[index]
-            specs.append({"name": name, "dim": name, "dtype": values.dtype.str})
+        if usable and lossless[name]:
+            standard[name] = spec[0]  # type: ignore[index]
+            specs.append({"name": name, "dim": name, "dtype": layout.dtypes[name]})
         else:
             dim = name if len(name) <= 32 and name not in _reserved_dims() else None
             if dim is None:
                 dim = f"mtls_{len(extra)}_{name}"[:32]
-            extra[dim] = values
-            specs.append({"name": name, "dim": dim, "dtype": values.dtype.str})
+            extra[dim] = name
+            specs.append({"name": name, "dim": dim, "dtype": layout.dtypes[name]})
 
-    if "time" in cols:
-        specs.append({"name": "time", "dim": "gps_time", "dtype": cols["time"].dtype.str})
-        if cloud.time_reference == TimeReference.GPS:
+    if "time" in layout.names:
+        specs.append({"name": "time", "dim": "gps_time", "dtype": layout.dtypes["time"]})
+        if time_ref == TimeReference.GPS:
             header.global_encoding.gps_time_type = laspy.header.GpsTimeType.STANDARD
 
-    order = {n: i for i, n in enumerate(cloud.column_names)}  # the VLR keeps the cloud's column order
+    order = {n: i for i, n in enumerate(layout.names)}  # the VLR keeps the cloud's column order
     specs.sort(key=lambda s: order[s["name"]])
 
     if extra:
-        header.add_extra_dims(
-            [
-                laspy.ExtraBytesParams(name=dim, type=(np.uint8 if v.dtype.kind == "b" else v.dtype))
-                for dim, v in extra.items()
-            ]
-        )
-    meta = {"mtls_las_vlr": 1, "frame": cloud.frame.value, "time_reference": cloud.time_reference.value,
-            "columns": specs}
+        header.add_extra_dims([
+            laspy.ExtraBytesParams(name=dim, type=(np.uint8 if np.dtype(layout.dtypes[c]).kind == "b"
+                                                   else np.dtype(layout.dtypes[c])))
+            for dim, c in extra.items()
+        ])
+    meta = {"mtls_las_vlr": 1, "frame": layout.frame, "time_reference": time_ref.value, "columns": specs}
     header.vlrs.append(
         laspy.VLR(
             user_id=_MTLS_USER_ID,
@@ -338,24 +439,87 @@ def write_las(
             raise ValueError(f"provenance record of {len(blob)} bytes exceeds a VLR's 65,535")
         header.vlrs.append(laspy.VLR(user_id=_MTLS_USER_ID, record_id=2, description="mtls provenance",
                                      record_data=blob))
-    if cloud.crs is not None:
-        header.add_crs(cloud.crs)
+    if layout.crs is not None:
+        header.add_crs(layout.crs)
 
-    las = laspy.LasData(header)
-    las.x = np.ascontiguousarray(cloud.xyz[:, 0])  # laspy scales contiguous input 2x faster
-    las.y = np.ascontiguousarray(cloud.xyz[:, 1])
-    las.z = np.ascontiguousarray(cloud.xyz[:, 2])
-    for name, values in standard.items():
-        las[name] = values
-    for dim, values in extra.items():
-        las[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
-    if "time" in cols:
-        t = cols["time"].astype(np.float64)
-        las.gps_time = t - GPS_STANDARD_OFFSET_S if cloud.time_reference == TimeReference.GPS else t
-    for dim in ("return_number", "number_of_returns"):  # LAS requires return numbers >= 1
-        if dim not in standard and cloud.n_points:
-            las[dim] = np.ones(cloud.n_points, np.uint8)
+    def packed(cloud: PointCloud) -> Any:
+        cols = cloud.columns
+        las = laspy.LasData(header)
+        las.x = np.ascontiguousarray(cloud.xyz[:, 0])  # laspy scales contiguous input 2x faster
+        las.y = np.ascontiguousarray(cloud.xyz[:, 1])
+        las.z = np.ascontiguousarray(cloud.xyz[:, 2])
+        for name, dtype in standard.items():
+            las[name] = cols[name].astype(dtype)
+        for dim, name in extra.items():
+            values = cols[name]
+            las[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
+        if "time" in cols:
+            t = cols["time"].astype(np.float64)
+            las.gps_time = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
+        for dim in ("return_number", "number_of_returns"):  # LAS requires return numbers >= 1
+            if dim not in standard and cloud.n_points:
+                las[dim] = np.ones(cloud.n_points, np.uint8)
+        return las
+
     with atomic_path(out) as tmp:
-        with tmp.open("wb") as fh:
-            las.write(fh, do_compress=bool(compress))
+        if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
+            with tmp.open("wb") as fh:
+                laspy.LasData(header).write(fh, do_compress=bool(compress))
+            return out
+        with tmp.open("wb") as fh, laspy.LasWriter(fh, header, do_compress=bool(compress), closefd=False) as writer:
+            for chunk in chunks():
+                if chunk.n_points:
+                    writer.write_points(packed(chunk).points)
+        _set_extra_bytes_ranges(tmp, {dim: layout.ranges[name] for dim, name in extra.items()})
     return out
+
+
+def _finite_range(values: np.ndarray) -> tuple[float, float]:
+    v = values if values.dtype.kind != "f" else values[np.isfinite(values)]
+    if v.size == 0:
+        return float("nan"), float("nan")
+    return float(v.min()), float(v.max())
+
+
+#: Extra Bytes data types (LAS 1.4 Table 24) -> the type of their min/max fields
+_EB_LONG = {1: "<u8", 2: "<i8", 3: "<u8", 4: "<i8", 5: "<u8", 6: "<i8", 7: "<u8", 8: "<i8", 9: "<f8", 10: "<f8"}
+
+
+def _set_extra_bytes_ranges(path: Path, ranges: dict[str, tuple[float, float]]) -> None:
+    """Write each extra dimension's true min and max into the Extra Bytes VLR of a written file.
+
+    laspy 2.5 tracks them from the first point of each write call only (it indexes ``pts[..., i]``
+    on a one-dimensional field), so the file would claim a range its points exceed, and one that
+    depends on how the points were cut into writes. The VLR lies before the point data, also in LAZ.
+    """
+    if not ranges:
+        return
+    with path.open("r+b") as fh:
+        head = fh.read(104)
+        header_size = int.from_bytes(head[94:96], "little")
+        n_vlrs = int.from_bytes(head[100:104], "little")
+        pos = header_size
+        for _ in range(n_vlrs):
+            fh.seek(pos)
+            vh = fh.read(54)
+            user = vh[2:18].split(b"\0", 1)[0]
+            record_id = int.from_bytes(vh[18:20], "little")
+            length = int.from_bytes(vh[20:22], "little")
+            if user == b"LASF_Spec" and record_id == 4:
+                for t in range(length // 192):
+                    at = pos + 54 + 192 * t
+                    fh.seek(at)
+                    rec = fh.read(192)
+                    name = rec[4:36].split(b"\0", 1)[0].decode("ascii", "replace")
+                    dtype = _EB_LONG.get(rec[2])
+                    if name not in ranges or dtype is None or not np.isfinite(ranges[name]).all():
+                        continue
+                    lo, hi = ranges[name]
+                    fh.seek(at + 3)
+                    fh.write(bytes([rec[3] | 0b110]))  # options: min and max are relevant
+                    fh.seek(at + 64)
+                    fh.write(np.array([lo, 0, 0], dtype).tobytes())
+                    fh.seek(at + 88)
+                    fh.write(np.array([hi, 0, 0], dtype).tobytes())
+                return
+            pos += 54 + length

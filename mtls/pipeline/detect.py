@@ -22,7 +22,7 @@ _MODELS: dict[str, Any] = {}  # per process: a model file is loaded once per wor
 
 @dataclass
 class DetectJob(Job):
-    """Detect fruit in one cloud file and write its four outputs into ``out_dir`` (see mtls.cluster.files)."""
+    """Detect fruit in one cloud file and write its four outputs into ``out_dir`` (see mtls.pipeline.files)."""
 
     out_dir: str
     params: DetectionParams = field(default_factory=DetectionParams)
@@ -31,6 +31,9 @@ class DetectJob(Job):
     model_path: str | None = None
     sphere_fit: bool = False
     reflectance: dict[str, Any] = field(default_factory=dict)  #: --reflectance-from/-scale/-max
+    tile_m: float | None = None  #: --tile-m: run tiled (the same outputs)
+    memory_gb: float | None = None  #: --memory-gb: tile by itself above this estimate (default 60 % of RAM)
+    chunk_points: int | None = None  #: --chunk-points: LAS/LAZ chunk size of a tiled run
     name: str = "detect"
 
     def _loaded(self) -> tuple[Any, str | None]:
@@ -80,17 +83,14 @@ class DetectJob(Job):
         return same_input and recorded == ident
 
     def __call__(self, path: Path) -> dict[str, Any]:
-        from mtls.cluster.files import detect_file
-        from mtls.io import read
-        from mtls.pipeline.inputs import map_reflectance
+        from mtls.pipeline.files import detect_file
 
-        cloud = map_reflectance(read(path), column=self.reflectance.get("from"), scale=self.reflectance.get("scale"),
-                                max_pct=self.reflectance.get("max"), path=path)
         model, model_sha = self._loaded()
         extra = {"reflectance_options": self.reflectance}
         if model_sha is not None:
             extra["model_sha256"] = model_sha
         out = detect_file(path, self.out_dir, self.params, split=self.split, fp_filter=self.fp_filter,
-                          model=model, sphere_fit=self.sphere_fit, cloud=cloud, extra_provenance=extra)
+                          model=model, sphere_fit=self.sphere_fit, extra_provenance=extra, tile_m=self.tile_m,
+                          memory_gb=self.memory_gb, reflectance=self.reflectance, chunk_points=self.chunk_points)
         run = json.loads(out["run"].read_text(encoding="utf-8"))
         return {"detections": run["counts"]["detections"]}

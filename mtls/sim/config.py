@@ -7,7 +7,7 @@ both sides, RTK-GNSS at 20 Hz with about 20 mm precision on a 3.5 m mast.
 
 A TOML file has the tables ``[scene]``, ``[scanner]``, ``[motion]``, ``[gnss]``,
 ``[camera]`` and ``[site]`` whose keys are the fields below; ``preset = "tiny"`` (or
-``"paper"``, ``"green"``, ``"dense"``) at the top level starts from a preset.
+``"paper"``, ``"green"``, ``"dense"``, ``"row"``) at the top level starts from a preset.
 """
 
 from __future__ import annotations
@@ -148,7 +148,8 @@ def _replace(cfg: TwinConfig, **tables: dict[str, Any]) -> TwinConfig:
 
 def preset(name: str) -> TwinConfig:
     """A named configuration: ``paper`` (default), ``tiny`` (a few seconds), ``green`` (green apples,
-    54 mm), ``dense`` (another orchard: denser foliage, smaller fruit, more fruit per cluster)."""
+    54 mm), ``dense`` (another orchard: denser foliage, smaller fruit, more fruit per cluster), ``row`` (the
+    paper's trees, 30 of them: a 33 m row, about 280 s of driving per side)."""
     base = TwinConfig()
     if name == "paper":
         return base
@@ -165,10 +166,12 @@ def preset(name: str) -> TwinConfig:
         return _replace(dataclasses.replace(base, name="dense"),
                         scene=dict(leaf_area_density_m2_m3=5.5, apple_diameter_m=0.066, apples_per_tree=170,
                                    cluster_share=0.25, leaf_radius_m=0.024))
+    if name == "row":
+        return _replace(dataclasses.replace(base, name="row"), scene=dict(n_trees=30))
     raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}", key="preset")
 
 
-PRESETS = ("paper", "tiny", "green", "dense")
+PRESETS = ("paper", "tiny", "green", "dense", "row")
 
 
 def load_twin_config(path: str | os.PathLike[str] | None = None, *, preset_name: str | None = None) -> TwinConfig:

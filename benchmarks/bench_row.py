@@ -1,0 +1,109 @@
+"""Orchard scale on a 30-tree twin row (``mtls simulate --preset row``), both sides in one cloud, 2 cores.
+
+Prints:
+
+- georeferencing of both recordings into one cloud: seconds and points;
+- ``mtls detect`` untiled against tiled, with ``--memory-gb`` set to a quarter of the untiled
+  run's measured peak RSS: the peak RSS of each run (target: tiled <= the budget + 10 %), the wall
+  time tiled / untiled (target <= 1.3) and whether the outputs are the same bytes (they must be);
+- end-to-end points per second of georef + untiled detect (target >= 3 M points/s);
+- a folder of 8 clouds (the row cut into 8 pieces along its axis) through ``mtls detect`` with
+  ``--workers 1`` and ``--workers 2``: the speed-up (target >= 1.7x) and the overhead per input
+  (wall time x workers - the inputs' own seconds, per input).
+
+Every run is a fresh ``mtls`` process (its peak RSS is the process's ``ru_maxrss``), so the numba
+cache is warm but nothing else is shared. Run: ``python benchmarks/bench_row.py`` (simulates the
+row into bench_out/row the first time: several minutes).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench_out" / "row"
+_WRAP = ("import resource, sys\nfrom mtls.cli.main import main\nrc = main(sys.argv[1:])\n"
+         "print('MAXRSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\nsys.exit(rc)\n")
+
+
+def mtls(*args: object) -> tuple[float, int, str]:
+    """(wall seconds, peak RSS bytes, stderr) of one ``mtls`` process."""
+    t = time.perf_counter()
+    r = subprocess.run([sys.executable, "-c", _WRAP, *map(str, args)], capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if r.returncode != 0:
+        raise SystemExit(f"mtls {' '.join(map(str, args))} failed:\n{r.stderr}")
+    rss = int(r.stderr.rsplit("MAXRSS_KB", 1)[1].split()[0]) * 1024
+    return wall, rss, r.stderr
+
+
+def digests(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())
+            if p.name.endswith((".detections.csv", ".detections.geojson", ".labels.las"))}
+
+
+def main() -> None:
+    twin = OUT / "twin"
+    if not (twin / "side_2.nmea").is_file():
+        print("simulating the 30-tree row (once) ...", flush=True)
+        mtls("-q", "simulate", "--preset", "row", "--seed", "1", "-o", twin)
+    row = OUT / "row.las"
+    t_geo, _, _ = mtls("-q", "georef", "--lidar", twin / "side_1.pcap", twin / "side_2.pcap", "--gnss",
+                       twin / "side_1.nmea", twin / "side_2.nmea", "--rig", twin / "rig.toml", "-o", row,
+                       "--time-offset-s", "auto")
+    import laspy
+
+    with laspy.open(row) as f:
+        n = int(f.header.point_count)
+    print(f"georef: {n / 1e6:.1f} M points in {t_geo:.1f} s ({n / t_geo / 1e6:.2f} M points/s)")
+
+    for d in ("whole", "tiled", "w1", "w2", "pieces"):
+        shutil.rmtree(OUT / d, ignore_errors=True)
+    t_whole, rss_whole, _ = mtls("-q", "detect", row, "-o", OUT / "whole")
+    budget = rss_whole / 4
+    t_tiled, rss_tiled, err = mtls("-v", "detect", row, "-o", OUT / "tiled", "--memory-gb", f"{budget / 2**30:.4f}")
+    same = digests(OUT / "whole") == digests(OUT / "tiled")
+    run = json.loads((OUT / "tiled" / "row.run.json").read_text())["execution"]
+    print(f"detect untiled: {t_whole:.1f} s, peak RSS {rss_whole / 2**30:.2f} GB "
+          f"(estimated {run['memory_estimate_bytes'] / 2**30:.2f} GB)")
+    print(f"detect tiled (--memory-gb {budget / 2**30:.2f}, {run['tile_m']:g} m tiles, {run['chunks']} chunks of "
+          f"{run['chunk_points']:,} points): {t_tiled:.1f} s, peak RSS {rss_tiled / 2**30:.2f} GB = "
+          f"{rss_tiled / budget:.2f} x the budget (target <= 1.10); wall tiled / untiled {t_tiled / t_whole:.2f} "
+          f"(target <= 1.3); outputs identical: {same}")
+    print(f"georef + detect: {n / (t_geo + t_whole) / 1e6:.2f} M points/s end to end (target >= 3)")
+
+    # 8 clouds: the row cut along its axis
+    import mtls.io as mio
+    from mtls.cluster.tiles import plan_tiles
+
+    cloud = mio.read(row)
+    plan = plan_tiles(cloud.xyz[::50], 1.0)
+    s = plan.along(cloud.xyz)
+    edges = np.quantile(s, np.linspace(0, 1, 9))
+    pieces = OUT / "pieces"
+    pieces.mkdir()
+    for k in range(8):
+        sel = (s >= edges[k]) & ((s < edges[k + 1]) if k < 7 else (s <= edges[k + 1]))
+        mio.write(cloud[np.flatnonzero(sel)], pieces / f"piece{k}.las")
+    del cloud
+    walls = {}
+    for w in (1, 2):
+        walls[w], _, _ = mtls("-q", "detect", pieces, "-o", OUT / f"w{w}", "--workers", w)
+    items = json.loads((OUT / "w2" / "batch.json").read_text())["items"]
+    own = sum(i["seconds"] for i in items)
+    overhead = (walls[2] * 2 - own) / len(items)
+    print(f"8 clouds of {n / 8e6:.1f} M points: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s: speed-up "
+          f"{walls[1] / walls[2]:.2f}x (target >= 1.7); overhead {overhead:.2f} s per input; outputs identical: "
+          f"{digests(OUT / 'w1') == digests(OUT / 'w2')}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,303 @@
+"""Detection on files: read a cloud, detect, write the four outputs of ``mtls detect``.
+
+For an input ``<stem>.<ext>`` the outputs in the output folder are:
+
+- ``<stem>.detections.csv``: one row per detected fruit;
+- ``<stem>.detections.geojson``: one point feature per fruit (properties = the row);
+- ``<stem>.labels.las``: every input point, every input column, plus ``detection_id``
+  (int32, -1 for none), with the provenance record in a VLR;
+- ``<stem>.run.json``: resolved parameters, software versions, input hash, counts,
+  per-stage timings and how the run was executed (whole or tiled).
+
+The first three are byte-for-byte reproducible, and the same whether the run was tiled or not;
+``run.json`` holds timings, which are not.
+
+**Tiled runs** (``tile_m``, or by themselves when :func:`estimate_whole_run_bytes` exceeds
+``memory_gb``): a LAS/LAZ input is read in chunks (laspy's chunk iterator) and only the points
+that can pass the reflectance threshold are kept; the detector's neighbourhood stages run tile
+by tile along the row on them (:mod:`mtls.cluster.tiles`), everything else on whole merged
+clusters; the labelled cloud is written chunk by chunk from a second pass over the file. The
+file is never loaded whole. Other formats are read whole (they have no chunked reader) and
+then detected tile by tile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mtls.cloud import PointCloud
+from mtls.cluster.detect import DetectionResult, check_reflectance, check_reflectance_scale, detect
+from mtls.cluster.split import SplitMethod
+from mtls.describe import guess_reflectance_scale, reflectance_scale_from
+from mtls.errors import DataFormatError
+from mtls.io import read
+from mtls.io._files import atomic_path
+from mtls.io.detections import detection_rows, write_detections_csv, write_detections_geojson
+from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
+from mtls.params import DetectionParams, params_to_dict
+from mtls.pipeline.inputs import map_reflectance, output_stem
+from mtls.provenance import provenance
+
+__all__ = ["detect_file", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes", "DEFAULT_TILE_M"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_TILE_M = 10.0  #: tile length when a run tiles itself because of its memory estimate
+_BASE_BYTES = 400 * 2**20  #: the interpreter with NumPy, SciPy, scikit-learn, numba and Open3D loaded (measured ~350 MB)
+
+
+def memory_budget_bytes(memory_gb: float | None = None) -> int:
+    """``memory_gb`` in bytes, or 60 % of the machine's physical memory."""
+    if memory_gb is not None:
+        return int(memory_gb * 2**30)
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        total = 8 * 2**30
+    return int(0.6 * total)
+
+
+def _las_shape(path: Path) -> tuple[int, int] | None:
+    """(points, record length) from a LAS/LAZ header, or None for another format."""
+    if path.suffix.lower() not in (".las", ".laz"):
+        return None
+    import laspy
+
+    try:
+        with laspy.open(path) as reader:
+            return int(reader.header.point_count), int(reader.header.point_format.size)
+    except Exception:  # the reader proper reports a damaged file
+        return None
+
+
+def estimate_whole_run_bytes(path: str | os.PathLike[str]) -> int:
+    """Peak memory of an untiled run on this file, estimated from its header (or size for other formats).
+
+    A whole-cloud run holds laspy's records and the cloud's columns while reading (about 2 records
+    and the float64 coordinates per point), then the records of the labelled cloud it writes: about
+    (3 x record + 48) bytes per point, plus the loaded libraries. Measured on twin clouds of 2.7-40 M
+    points (benchmarks/bench_row.py), within 15 %.
+    """
+    p = Path(path)
+    shape = _las_shape(p)
+    if shape is None:
+        return _BASE_BYTES + 6 * p.stat().st_size
+    n, record = shape
+    return _BASE_BYTES + n * (3 * record + 48)
+
+
+@dataclass
+class _Detected:
+    """What a detection run gives the writers: labels of ``label_index`` points, the detections, counts."""
+
+    label_index: np.ndarray | None  #: input index of each labelled point (None: ``labels`` covers every point)
+    labels: np.ndarray
+    feats: Any
+    params: DetectionParams
+    result: DetectionResult | None
+    timings_s: dict[str, float]
+
+
+def _run_detector(pc: PointCloud, params: DetectionParams, method: SplitMethod, fp_filter: bool, model,
+                  tile_m: float | None) -> _Detected:
+    if model is not None:
+        from mtls.cluster.features import cluster_features
+        from mtls.cluster.learn import detect_with_model
+
+        t = time.perf_counter()
+        labels = detect_with_model(pc, model, tile_m=tile_m)
+        sel = labels >= 0
+        feats = cluster_features(pc.xyz[sel], pc["reflectance"][sel].astype(np.float64), labels[sel])
+        return _Detected(None, labels, feats, model.params, None, {"model": time.perf_counter() - t})
+    result = detect(pc, params, split=method, fp_filter=fp_filter, tile_m=tile_m)
+    return _Detected(None, result.labels, result.detections, params, result, result.timings_s)
+
+
+def _candidate_floor(params: DetectionParams, model) -> float:
+    return float(model.params.reflectance_min_pct if model is not None else params.reflectance_min_pct)
+
+
+def _read_candidates(path: Path, floor_pct: float, chunk_points: int, reflectance: dict[str, Any]
+                     ) -> tuple[PointCloud, np.ndarray, LasLayout, int]:
+    """Pass 1: (the points that can pass the threshold, as a cloud in file order; their input indices; the
+    layout of the labelled output; the number of chunks). Keeps every point with R >= floor in the stored
+    dtype or in float64 (a superset of both comparisons the detectors make)."""
+    parts: list[PointCloud] = []
+    index: list[np.ndarray] = []
+    layout: LasLayout | None = None
+    offset = 0
+    lo, hi, over, n_chunks = np.inf, -np.inf, 0, 0
+    for chunk in read_las_chunks(path, chunk_points):
+        chunk = map_reflectance(chunk, column=reflectance.get("from"), scale=reflectance.get("scale"),
+                                max_pct=reflectance.get("max"), path=path)
+        n_chunks += 1
+        with_ids = chunk.with_columns(detection_id=np.zeros(chunk.n_points, np.int32))
+        lay = LasLayout.of(with_ids)
+        layout = lay if layout is None else layout.merged(lay)
+        if "reflectance" not in chunk or guess_reflectance_scale(chunk["reflectance"]) == "invalid":
+            check_reflectance(chunk)  # raises, saying how to map intensity, or counting NaN and negative values
+        r = np.asarray(chunk["reflectance"])
+        if r.size:
+            lo, hi = min(lo, float(r.min())), max(hi, float(r.max()))
+            over += int(np.count_nonzero(r > 100.0))
+        keep = np.flatnonzero((np.asarray(r, np.float64) >= floor_pct) | np.greater_equal(r, floor_pct))
+        parts.append(chunk.select(keep))
+        index.append(keep + offset)
+        offset += chunk.n_points
+    if layout is None:
+        raise DataFormatError("the file holds no point chunk", path=path)
+    if offset:  # the verdict of check_reflectance on the whole column
+        try:
+            check_reflectance_scale(reflectance_scale_from(lo, hi, over, offset), hi, over / offset)
+        except DataFormatError as exc:
+            raise DataFormatError(exc.reason, path=path) from None
+    cand = PointCloud.concatenate(parts) if len(parts) > 1 else parts[0]
+    return cand, np.concatenate(index), layout, n_chunks
+
+
+def detect_file(
+    path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    params: DetectionParams | None = None,
+    *,
+    split: SplitMethod | str = SplitMethod.M2,
+    fp_filter: bool = True,
+    cloud: PointCloud | None = None,
+    model=None,
+    sphere_fit: bool = False,
+    extra_provenance: dict[str, Any] | None = None,
+    tile_m: float | None = None,
+    memory_gb: float | None = None,
+    reflectance: dict[str, Any] | None = None,
+    chunk_points: int | None = None,
+) -> dict[str, Path]:
+    """Detect fruit in one file and write the outputs; returns their paths by kind.
+
+    With ``model`` (a :class:`~mtls.cluster.learn.DetectorModel`) the calibrated detector
+    runs instead of the paper's; with ``sphere_fit`` every row gets a RANSAC sphere
+    (``sphere_x_m``, ``sphere_y_m``, ``sphere_z_m``, ``sphere_diameter_m``, NaN when no fit).
+    ``tile_m`` runs tiled (see the module notes); without it the run tiles itself, with tiles of
+    :data:`DEFAULT_TILE_M`, when its estimated memory exceeds ``memory_gb`` (default 60 % of RAM).
+    ``reflectance`` holds the ``--reflectance-from/-scale/-max`` options (applied when the
+    file is read here, not to a given ``cloud``).
+    """
+    params = params or DetectionParams()
+    method = SplitMethod.parse(split)
+    src = Path(path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = output_stem(src)
+    refl = dict(reflectance or {})
+    budget = memory_budget_bytes(memory_gb)
+    estimate = estimate_whole_run_bytes(src) if cloud is None else _BASE_BYTES
+    if tile_m is None and cloud is None and estimate > budget:
+        tile_m = DEFAULT_TILE_M
+        log.info("%s: an untiled run needs about %.2f GB, above the %.2f GB budget: tiles of %g m",
+                 src.name, estimate / 2**30, budget / 2**30, tile_m)
+    else:
+        log.info("%s: an untiled run needs about %.2f GB (budget %.2f GB)", src.name, estimate / 2**30,
+                 budget / 2**30)
+    chunked = tile_m is not None and cloud is None and _las_shape(src) is not None
+    execution: dict[str, Any] = {"tile_m": tile_m, "memory_estimate_bytes": estimate, "memory_budget_bytes": budget,
+                                 "chunked_read": chunked}
+    if chunked:
+        shape = _las_shape(src)
+        per_point = 3 * shape[1] + 48
+        n_chunk = chunk_points or int(np.clip(budget / 8 / per_point, 50_000, 5_000_000))
+        t = time.perf_counter()
+        pc, label_index, layout, n_chunks = _read_candidates(src, _candidate_floor(params, model), n_chunk, refl)
+        execution.update(chunk_points=n_chunk, chunks=n_chunks, candidate_points=pc.n_points,
+                         read_s=time.perf_counter() - t)
+        n_input = layout.n_points
+        crs = layout.crs
+    else:
+        pc = cloud if cloud is not None else map_reflectance(read(src), column=refl.get("from"),
+                                                             scale=refl.get("scale"), max_pct=refl.get("max"),
+                                                             path=src)
+        n_input = pc.n_points
+        crs = pc.crs
+    det = _run_detector(pc, params, method, fp_filter, model, tile_m)
+    if chunked:
+        det.label_index = label_index
+    inputs = {"cloud": src}
+    extra_prov = ({"model": str(model.training.get("clouds", [])), "point_threshold": model.point_threshold}
+                  if model is not None else {})
+    record = provenance(inputs=inputs, params=params_to_dict(det.params),
+                        split=method.value if model is None else "model", fp_filter=fp_filter, sphere_fit=sphere_fit,
+                        command="detect", **extra_prov, **(extra_provenance or {}))
+    rows = detection_rows(det.feats, _sphere_columns(pc, det) if sphere_fit else None)
+    paths = {
+        "csv": write_detections_csv(rows, out / f"{stem}.detections.csv"),
+        "geojson": write_detections_geojson(rows, out / f"{stem}.detections.geojson", crs=crs),
+    }
+    if chunked:
+        paths["labels"] = _write_labels_chunked(src, out / f"{stem}.labels.las", layout, det, refl, n_chunk, record)
+    else:
+        paths["labels"] = write_las(pc.with_columns(detection_id=det.labels.astype(np.int32)),
+                                    out / f"{stem}.labels.las", provenance=record)
+    counts = (_counts(det.result, n_input) if det.result is not None
+              else {"input_points": n_input, "detections": len(det.feats)})
+    run = dict(record, counts=counts, timings_s=det.timings_s, execution=execution,
+               outputs={k: str(v) for k, v in paths.items()})
+    with atomic_path(out / f"{stem}.run.json") as tmp:
+        tmp.write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
+    paths["run"] = out / f"{stem}.run.json"
+    return paths
+
+
+def _sphere_columns(pc: PointCloud, det: _Detected) -> dict[str, np.ndarray]:
+    from mtls.cluster.sphere import fit_spheres
+
+    fits = fit_spheres(pc.xyz, det.labels)
+    nan = np.full(len(det.feats), np.nan)
+    cols = {k: nan.copy() for k in ("sphere_x_m", "sphere_y_m", "sphere_z_m", "sphere_diameter_m")}
+    for i, d in enumerate(det.feats.ids):
+        f = fits.get(int(d))
+        if f is not None:
+            cols["sphere_x_m"][i], cols["sphere_y_m"][i], cols["sphere_z_m"][i] = f.centre
+            cols["sphere_diameter_m"][i] = 2 * f.radius_m
+    return cols
+
+
+def _write_labels_chunked(src: Path, dst: Path, layout: LasLayout, det: _Detected, refl: dict[str, Any],
+                          chunk_points: int, record: dict[str, Any]) -> Path:
+    """Pass 2: every point of ``src`` with its ``detection_id``, chunk by chunk (the bytes of write_las)."""
+    index = det.label_index
+    labels = det.labels.astype(np.int32)
+    # pass 1 saw detection_id as zeros: its range is that of the ids written (-1 for the points no cluster holds)
+    values = np.concatenate([labels, [-1]]) if index.size < layout.n_points else labels
+    rng = (float(values.min()), float(values.max())) if values.size else (float("nan"), float("nan"))
+    layout = dataclasses.replace(layout, ranges={**layout.ranges, "detection_id": rng})
+
+    def chunks():
+        offset = 0
+        for chunk in read_las_chunks(src, chunk_points):
+            chunk = map_reflectance(chunk, column=refl.get("from"), scale=refl.get("scale"), max_pct=refl.get("max"),
+                                    path=src)
+            ids = np.full(chunk.n_points, -1, np.int32)
+            a, b = np.searchsorted(index, [offset, offset + chunk.n_points])
+            ids[index[a:b] - offset] = labels[a:b]
+            offset += chunk.n_points
+            yield chunk.with_columns(detection_id=ids)
+
+    return write_las_chunks(chunks, layout, dst, provenance=record)
+
+
+def _counts(r: DetectionResult, n_input: int) -> dict[str, Any]:
+    return {
+        "input_points": n_input,
+        "above_threshold": int(r.threshold_mask.sum()),
+        "inliers": int(r.inlier_index.size),
+        "segmentation_clusters": len(r.features_segmentation),
+        "split_clusters": len(r.features_split),
+        "detections": r.n_detections,
+    }

@@ -1,0 +1,326 @@
+"""One pipeline from raw files to results: georef -> detect -> evaluate -> per-step table -> report.
+
+``mtls run PIPELINE.toml`` and :class:`Pipeline` chain the stages for one or many recordings
+(several recordings become one cloud, their LAS ``point_source_id`` telling them apart), with the
+option names of the commands they replace (``mtls georef``, ``mtls detect``, ``mtls evaluate``),
+dashes as underscores::
+
+    out = "out"                                   # relative to this file
+    [input]
+    lidar = ["side_1.pcap", "side_2.pcap"]        # or cloud = ["row.las"]: start at detect
+    gnss = ["side_1.nmea", "side_2.nmea"]
+    rig = "rig.toml"
+    truth = "boxes.csv"                           # optional: evaluate and the per-step table
+    [georef]                                      # mtls georef's options
+    time_offset_s = "auto"
+    [detect]                                      # mtls detect's options and any Table A1 key
+    split = "m2"
+    fp_filter = true
+    reflectance_min_pct = 60
+    [evaluate]                                    # mtls evaluate's options
+    assignment = "paper"
+    min_truth_points = 5
+    [steps]
+    enabled = true
+
+Each stage is cached (:mod:`mtls.pipeline.cache`): run again, a stage whose inputs and parameters
+did not change is not redone, and says so. Outputs: ``<out>/georef/row.las`` (+ ``row.qc.json``),
+``<out>/detect/`` (the outputs of ``mtls detect``), ``<out>/evaluate/scores.json``,
+``<out>/steps/steps.json`` and ``<out>/report.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mtls.errors import ConfigError, InputError, UsageError
+from mtls.io._files import atomic_path
+from mtls.params import DetectionParams, load_toml, params_from_mapping, params_to_dict
+from mtls.pipeline.cache import is_current, record_stage, stage_key
+
+__all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS"]
+
+log = logging.getLogger(__name__)
+
+#: [georef] keys: mtls georef's options
+GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "max_gap_s", "smooth_window",
+                  "heading_deg", "imu")
+#: [detect] keys besides the Table A1 parameters: mtls detect's options
+DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points")
+#: [evaluate] keys: mtls evaluate's options
+EVALUATE_OPTIONS = ("assignment", "min_points_in_box", "min_truth_points")
+
+
+@dataclass
+class PipelineResult:
+    """What a run did: each stage's status (``"ran"`` or ``"cached"``), its outputs, the scores when evaluated."""
+
+    stages: dict[str, str] = field(default_factory=dict)
+    outputs: dict[str, dict[str, Path]] = field(default_factory=dict)
+    scores: dict[str, Any] | None = None
+    detections: int | None = None
+    report: Path | None = None
+
+
+@dataclass
+class Pipeline:
+    """The chain of stages; see the module docstring for the TOML form (:meth:`from_toml`).
+
+    Parameters
+    ----------
+    out
+        Output folder.
+    lidar, gnss, rig
+        Raw recordings (one GNSS log per recording, or one for all) and the rig TOML; or
+    cloud
+        Georeferenced clouds instead (the georef stage is skipped; several are detected as a batch).
+    truth
+        Ground-truth boxes (CSV or an LFuji folder) of the cloud: enables evaluate and the per-step table.
+    georef, detect, evaluate
+        The stages' options (see :data:`GEOREF_OPTIONS`, :data:`DETECT_OPTIONS` plus the
+        :class:`~mtls.params.DetectionParams` keys, :data:`EVALUATE_OPTIONS`).
+    steps
+        Also compute the per-step table (Table 2) when truth is given.
+    """
+
+    out: str | os.PathLike[str]
+    lidar: Sequence[str | os.PathLike[str]] = ()
+    gnss: Sequence[str | os.PathLike[str]] = ()
+    rig: str | os.PathLike[str] | None = None
+    cloud: Sequence[str | os.PathLike[str]] = ()
+    truth: str | os.PathLike[str] | None = None
+    georef: dict[str, Any] = field(default_factory=dict)
+    detect: dict[str, Any] = field(default_factory=dict)
+    evaluate: dict[str, Any] = field(default_factory=dict)
+    steps: bool = False
+
+    def __post_init__(self) -> None:
+        self.lidar = [Path(p) for p in self.lidar]
+        self.gnss = [Path(p) for p in self.gnss]
+        self.cloud = [Path(p) for p in self.cloud]
+        if bool(self.lidar) == bool(self.cloud):
+            raise UsageError("a pipeline takes raw recordings (lidar, gnss, rig) or georeferenced clouds (cloud), "
+                             "one of the two")
+        if self.lidar and (self.rig is None or not self.gnss):
+            raise UsageError("raw recordings need gnss logs and a rig")
+        if self.lidar and len(self.gnss) not in (1, len(self.lidar)):
+            raise UsageError(f"{len(self.lidar)} lidar recording(s) and {len(self.gnss)} gnss log(s): give one "
+                             "log per recording, or one for all")
+        for table, known in (("georef", GEOREF_OPTIONS), ("evaluate", EVALUATE_OPTIONS)):
+            bad = sorted(set(getattr(self, table)) - set(known))
+            if bad:
+                raise ConfigError(f"[{table}] unknown key(s) {bad}; known keys: {sorted(known)}", key=bad[0])
+        self._params = params_from_mapping(DetectionParams, {k: v for k, v in self.detect.items()
+                                                             if k not in DETECT_OPTIONS}, table="detect")
+
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike[str], *, out: str | os.PathLike[str] | None = None) -> Pipeline:
+        """A pipeline from its TOML file; relative paths are taken from the file's folder."""
+        return load_pipeline(path, out=out)
+
+    @property
+    def params(self) -> DetectionParams:
+        """The resolved detector parameters."""
+        return self._params
+
+    def run(self, *, force: bool = False, progress: Callable[[str], None] | None = None) -> PipelineResult:
+        """Run every stage whose outputs are not current (all of them with ``force``)."""
+        out = Path(self.out)
+        out.mkdir(parents=True, exist_ok=True)
+        res = PipelineResult()
+        say = progress or (lambda msg: None)
+        clouds = self._georef(out, res, force, say) if self.lidar else list(self.cloud)
+        labels = self._detect(out, clouds, res, force, say)
+        if self.truth is not None and len(labels) == 1:
+            self._evaluate(out, labels[0], res, force, say)
+            if self.steps:
+                self._steps(out, clouds[0], res, force, say)
+        elif self.truth is not None:
+            log.warning("truth given with %d clouds: evaluate and steps need one cloud; skipped", len(labels))
+        res.report = self._report(out, clouds, res)
+        res.stages["report"] = "ran"
+        return res
+
+    # -- stages --------------------------------------------------------------------------------------------
+    def _stage(self, name: str, folder: Path, inputs: dict[str, Path], params: dict[str, Any], force: bool,
+               res: PipelineResult, say: Callable[[str], None], work: Callable[[], dict[str, Path]]) -> dict[str, Path]:
+        key = stage_key(name, inputs, params)
+        if not force and is_current(folder, key):
+            doc = json.loads((folder / "stage.json").read_text(encoding="utf-8"))
+            outputs = {k: Path(v) for k, v in doc["outputs"].items()}
+            log.info("%s: inputs and parameters unchanged, not redone (%s)", name, folder)
+            say(f"{name}: unchanged, not redone")
+            res.stages[name] = "cached"
+        else:
+            say(f"{name} ...")
+            folder.mkdir(parents=True, exist_ok=True)
+            outputs = work()
+            record_stage(folder, key, outputs, stage=name, params=params,
+                         inputs={k: str(v) for k, v in inputs.items()})
+            res.stages[name] = "ran"
+        res.outputs[name] = outputs
+        return outputs
+
+    def _georef(self, out: Path, res: PipelineResult, force: bool, say) -> list[Path]:
+        from mtls.georef.run import georeference_files, georeference_recordings
+
+        opts = dict(self.georef)
+        if "date" in opts and isinstance(opts["date"], str):
+            import datetime as dt
+
+            opts["date"] = dt.date.fromisoformat(opts["date"])
+        gnss = list(self.gnss) * (len(self.lidar) if len(self.gnss) == 1 else 1)
+        inputs = {f"lidar_{k}": p for k, p in enumerate(self.lidar, 1)}
+        inputs.update({f"gnss_{k}": p for k, p in enumerate(gnss, 1)})
+        inputs["rig"] = Path(self.rig)  # type: ignore[arg-type]
+        folder = out / "georef"
+
+        def work() -> dict[str, Path]:
+            dst = folder / "row.las"
+            if len(self.lidar) == 1:
+                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], self.rig, dst, **opts)
+            else:
+                cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), self.rig, dst, **opts)
+            return {"cloud": Path(cloud), "qc": Path(qc)}
+
+        outputs = self._stage("georef", folder, inputs, {k: str(v) for k, v in opts.items()}, force, res, say, work)
+        return [outputs["cloud"]]
+
+    def _detect(self, out: Path, clouds: list[Path], res: PipelineResult, force: bool, say) -> list[Path]:
+        from mtls.pipeline.batch import run_batch
+        from mtls.pipeline.detect import DetectJob
+
+        d = self.detect
+        job = DetectJob(out_dir=str(out / "detect"), params=self._params, split=str(d.get("split", "m2")),
+                        fp_filter=bool(d.get("fp_filter", True)), model_path=d.get("model"),
+                        sphere_fit=bool(d.get("sphere_fit", False)), tile_m=d.get("tile_m"),
+                        memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"))
+        cached = not force and all(job.is_done(c) for c in clouds)
+        if cached:
+            log.info("detect: inputs and parameters unchanged, not redone (%s)", out / "detect")
+            say("detect: unchanged, not redone")
+        else:
+            say("detect ...")
+        report = run_batch(clouds, job, out_dir=out / "detect", force=force, workers=1)
+        if report.failed:
+            first = report.failed[0]
+            raise InputError(f"detect failed on {first.path}: {first.error} (traceback: "
+                             f"{out / 'detect' / 'failed'})")
+        res.stages["detect"] = "cached" if cached else "ran"
+        outs = {}
+        for c in clouds:
+            outs.update({f"{c.stem}.{k}": v for k, v in job.outputs(c).items()})
+        res.outputs["detect"] = outs
+        res.detections = sum(i.detections or 0 for i in report.items) if not cached else sum(
+            json.loads(job.outputs(c)["run"].read_text())["counts"]["detections"] for c in clouds)
+        return [job.outputs(c)["labels"] for c in clouds]
+
+    def _truth(self):
+        from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
+
+        t = Path(self.truth)  # type: ignore[arg-type]
+        return read_lfuji_boxes(t) if t.is_dir() else read_boxes_csv(t)
+
+    def _evaluate(self, out: Path, labels: Path, res: PipelineResult, force: bool, say) -> None:
+        from mtls.evaluate.metrics import evaluate_points, visible_boxes
+        from mtls.io import read
+
+        opts = {"assignment": "paper", "min_points_in_box": 10, "min_truth_points": 0, **self.evaluate}
+        folder = out / "evaluate"
+        truth_path = Path(self.truth)  # type: ignore[arg-type]
+        inputs = {"labels": labels} if truth_path.is_dir() else {"labels": labels, "truth": truth_path}
+
+        def work() -> dict[str, Path]:
+            cloud = read(labels)
+            truth = visible_boxes(self._truth(), cloud.xyz, int(opts["min_truth_points"]))
+            scores = evaluate_points(cloud.xyz, cloud["detection_id"], truth, assignment=str(opts["assignment"]),
+                                     min_points_in_box=int(opts["min_points_in_box"]))
+            dst = folder / "scores.json"
+            with atomic_path(dst) as tmp:
+                tmp.write_text(json.dumps(dict(scores.as_dict(), options=opts), indent=2) + "\n", encoding="utf-8")
+            return {"scores": dst}
+
+        outputs = self._stage("evaluate", folder, inputs, opts, force, res, say, work)
+        res.scores = json.loads(outputs["scores"].read_text(encoding="utf-8"))
+
+    def _steps(self, out: Path, cloud_path: Path, res: PipelineResult, force: bool, say) -> None:
+        from mtls.evaluate.metrics import visible_boxes
+        from mtls.evaluate.steps import step_table
+        from mtls.io import read
+
+        folder = out / "steps"
+        truth_path = Path(self.truth)  # type: ignore[arg-type]
+        inputs = {"cloud": cloud_path} if truth_path.is_dir() else {"cloud": cloud_path, "truth": truth_path}
+        min_truth = int(self.evaluate.get("min_truth_points", 0))
+
+        def work() -> dict[str, Path]:
+            cloud = read(cloud_path)
+            rows = step_table(cloud, visible_boxes(self._truth(), cloud.xyz, min_truth), self._params)
+            for r in rows:
+                r.pop("seconds", None)  # the table's bytes must not depend on the machine's speed
+                r.pop("timings_s", None)
+            dst = folder / "steps.json"
+            with atomic_path(dst) as tmp:
+                tmp.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+            return {"steps": dst}
+
+        self._stage("steps", folder, inputs, {"params": params_to_dict(self._params), "min_truth_points": min_truth},
+                    force, res, say, work)
+
+    def _report(self, out: Path, clouds: list[Path], res: PipelineResult) -> Path:
+        from mtls.pipeline.report import pipeline_report
+
+        text = pipeline_report(self, clouds, res)
+        dst = out / "report.md"
+        with atomic_path(dst) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+        return dst
+
+
+def load_pipeline(path: str | os.PathLike[str], *, out: str | os.PathLike[str] | None = None) -> Pipeline:
+    """Read a pipeline TOML (see the module docstring); relative paths are taken from its folder."""
+    p = Path(path)
+    doc = load_toml(p)
+    base = p.parent
+    known = {"out", "input", "georef", "detect", "evaluate", "steps"}
+    bad = sorted(set(doc) - known)
+    if bad:
+        raise ConfigError(f"unknown key(s) or table(s) {bad}; known: {sorted(known)}", key=bad[0], path=p)
+    inp = doc.get("input", {})
+    if not isinstance(inp, dict):
+        raise ConfigError("[input] must be a table", key="input", path=p)
+    bad = sorted(set(inp) - {"lidar", "gnss", "rig", "cloud", "truth"})
+    if bad:
+        raise ConfigError(f"[input] unknown key(s) {bad}", key=bad[0], path=p)
+
+    def paths(key: str) -> list[Path]:
+        v = inp.get(key, [])
+        items = [v] if isinstance(v, str) else v
+        if not isinstance(items, list) or not all(isinstance(i, str) for i in items):
+            raise ConfigError(f"[input] {key} must be a path or a list of paths", key=key, path=p)
+        return [base / i for i in items]
+
+    def one(key: str) -> Path | None:
+        v = inp.get(key)
+        if v is not None and not isinstance(v, str):
+            raise ConfigError(f"[input] {key} must be a path", key=key, path=p)
+        return None if v is None else base / v
+
+    out_dir = Path(out) if out is not None else base / str(doc.get("out", "out"))
+    steps = doc.get("steps", {})
+    try:
+        return Pipeline(out=out_dir, lidar=paths("lidar"), gnss=paths("gnss"), rig=one("rig"), cloud=paths("cloud"),
+                        truth=one("truth"), georef=dict(doc.get("georef", {})), detect=dict(doc.get("detect", {})),
+                        evaluate=dict(doc.get("evaluate", {})),
+                        steps=bool(steps.get("enabled", False)) if isinstance(steps, dict) else bool(steps))
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, key=exc.key, path=p) from None
+    except UsageError as exc:
+        raise ConfigError(str(exc), path=p) from None
+

@@ -1,12 +1,14 @@
-"""The `make demo` job: the whole pipeline on the built-in digital twin, with a Markdown report.
+"""The `make demo` job: the mtls pipeline (:class:`mtls.Pipeline`) on the built-in digital twin, with a report.
 
 1. simulate the paper's experiment (three Fuji trees, both row sides; reused when the
    output folder already holds the same configuration and seed);
-2. georeference each side's VLP-16 pcap with its RTK-GNSS log and the rig (``mtls georef``);
+2. the pipeline: georeference both sides' VLP-16 pcaps with their RTK-GNSS logs and the rig into
+   one cloud, detect the apples with the paper's detector (S+M2+FPr, Table A1);
 3. label the apples as a person would on that cloud (boxes around each apple's returns);
-4. detect the apples with the paper's pipeline (``mtls detect``, S+M2+FPr, Table A1);
-5. evaluate (``mtls evaluate``), the per-step table (``mtls steps``), per-tree counts;
-6. if the real GRAP recording is at hand, georeference it too;
+4. the pipeline again with those labels: georef and detect are not redone (cached), then
+   evaluate, the per-step table (Table 2) and the report;
+5. add the twin's own figures (reflectance per class against Table 1, points and apples per
+   tree) and, if the real GRAP recording is at hand, georeference it too;
 
 and write ``<out>/report.md``.
 """
@@ -23,11 +25,10 @@ import numpy as np
 
 from mtls import __version__
 from mtls.cli.main import main as mtls_cli
-from mtls.cloud import PointCloud
-from mtls.evaluate.steps import format_step_table, step_table
-from mtls.io import read, write
+from mtls.io import read
 from mtls.io.boxes import write_boxes_csv
-from mtls.sim.check import local_frame, points_per_tree, reflectance_table, tree_region_mask
+from mtls import Pipeline
+from mtls.sim.check import points_per_tree, reflectance_table
 from mtls.sim.compare import label_boxes
 from mtls.sim.config import preset
 from mtls.sim.twin import simulate, tree_of_points
@@ -61,44 +62,40 @@ def main() -> int:
     t_start = time.perf_counter()
     times = {}
 
+    def say(msg: str) -> None:
+        print(f"  {msg}", flush=True)
+
+    print("simulating the digital twin (reused when already there) ...", flush=True)
     t0 = time.perf_counter()
     cfg, meta, fresh = twin(out / "twin", args.seed)
     times["simulate" if fresh else "simulate (reused)"] = time.perf_counter() - t0
 
+    sides = range(1, cfg.motion.sides + 1)
+    pipe = Pipeline(out=out, lidar=[out / "twin" / f"side_{k}.pcap" for k in sides],
+                    gnss=[out / "twin" / f"side_{k}.nmea" for k in sides], rig=out / "twin" / "rig.toml",
+                    georef={"time_offset_s": "auto", "gnss_crs": f"EPSG:{cfg.site.epsg}"}, steps=True)
+    print("mtls pipeline: georef (both sides, one cloud) and detect (S+M2+FPr, Table A1) ...", flush=True)
     t0 = time.perf_counter()
-    clouds, qcs = [], []
-    for k in range(1, cfg.motion.sides + 1):
-        dst = out / f"georef_side_{k}.las"
-        cli("georef", "--lidar", str(out / "twin" / f"side_{k}.pcap"), "--gnss", str(out / "twin" / f"side_{k}.nmea"),
-            "--rig", str(out / "twin" / "rig.toml"), "-o", str(dst), "--gnss-crs", f"EPSG:{cfg.site.epsg}",
-            "--time-offset-s", "auto")
-        clouds.append(read(dst))
-        qcs.append(json.loads((out / f"georef_side_{k}.qc.json").read_text())["qc"])
-    orchard = PointCloud.concatenate(clouds)
-    times["georeference"] = time.perf_counter() - t0
+    first = pipe.run(progress=say)
+    times["georef + detect"] = time.perf_counter() - t0
+    cloud_path = first.outputs["georef"]["cloud"]
+    orchard = read(cloud_path)
 
+    # the twin's stand-in for hand labels: a box around each apple's returns in the georeferenced cloud
     truth = read(out / "twin" / "truth.las")
     labels = label_boxes(orchard, truth)
     write_boxes_csv(labels, out / "labelled_boxes.csv")
+    pipe.truth = out / "labelled_boxes.csv"
+    print("mtls pipeline with the labelled boxes: evaluate, per-step table (Table 2), report ...", flush=True)
+    t0 = time.perf_counter()
+    res = pipe.run(progress=say)
+    times["evaluate + per-step table + report"] = time.perf_counter() - t0
+    scores = res.scores
+
     spacing = cfg.scene.tree_spacing_m
-    trees_cloud = orchard[tree_region_mask(local_frame(orchard.xyz, meta), meta["tree_x_local_m"], spacing)]
-    write(trees_cloud, out / "trees.laz")
-
-    t0 = time.perf_counter()
-    cli("detect", str(out / "trees.laz"), "-o", str(out / "detect"))
-    times["detect (S+M2+FPr)"] = time.perf_counter() - t0
-    cli("evaluate", str(out / "detect" / "trees.labels.las"), "--truth", str(out / "labelled_boxes.csv"),
-        "-o", str(out / "scores.json"))
-    scores = json.loads((out / "scores.json").read_text())
-
-    t0 = time.perf_counter()
-    rows = step_table(trees_cloud, labels)
-    times["per-step table"] = time.perf_counter() - t0
-    (out / "steps.json").write_text(json.dumps(rows, indent=2) + "\n")
-
     table1 = reflectance_table(truth, meta, spacing)
     per_tree_pts = points_per_tree(orchard, meta, spacing)
-    dets = np.genfromtxt(out / "detect" / "trees.detections.csv", delimiter=",", names=True)
+    dets = np.genfromtxt(out / "detect" / "row.detections.csv", delimiter=",", names=True)
     det_tree = tree_of_points(np.column_stack([dets["x_m"], dets["y_m"], dets["z_m"]]).reshape(-1, 3), cfg,
                               np.array(meta["tree_x_local_m"]))
     truth_apples = np.genfromtxt(out / "twin" / "truth_apples.csv", delimiter=",", names=True)
@@ -118,41 +115,27 @@ def main() -> int:
         real_lines = ["## The real GRAP recording (`mtls georef`)", "", "```", qc_summary(qc), "```", ""]
 
     lines = [
-        "# mtls demo report", "",
-        f"mtls {__version__}, Python {sys.version.split()[0]}; digital twin `{cfg.name}`, seed {args.seed}; "
-        f"total {time.perf_counter() - t_start:.1f} s.", "",
+        res.report.read_text(encoding="utf-8").rstrip(), "",
         "## The twin", "",
+        f"mtls {__version__}, Python {sys.version.split()[0]}; digital twin `{cfg.name}`, seed {args.seed}: "
         f"{meta['counts']['apples']} apples on {cfg.scene.n_trees} trees "
         f"({meta['counts']['apples_in_groups']} in touching groups), both row sides scanned at "
         f"{cfg.motion.speed_mps} m/s from {cfg.motion.row_distance_m} m; "
-        f"{labels.ids.size} apples visible enough to label (>= 5 returns).", "",
+        f"{labels.ids.size} apples visible enough to label (>= 5 returns): `labelled_boxes.csv`.", "",
         "| class | returns | reflectance % (twin) | Table 1 (paper) |", "|---|---:|---|---|",
     ]
     for k, v in table1.items():
         lines.append(f"| {k} | {v['n']:,} | {v['mean']:.1f} ± {v['std']:.1f} | {v['paper_mean']:.1f} ± "
                      f"{v['paper_std']:.1f} |")
-    lines += ["", "## Georeferencing (`mtls georef`)", "",
-              "| side | points written | time source | LiDAR-GNSS offset (s) | heading |", "|---|---:|---|---:|---|"]
-    for k, q in enumerate(qcs, start=1):
-        lines.append(f"| {k} | {q['counts']['output_points']:,} | {q['time']['source']} | {q['time_offset_s']:+.6f} | "
-                     f"{q['heading_source']} |")
     lines += ["", f"Points per tree (<= 4 m): {', '.join(f'{n:,}' for n in per_tree_pts)} "
-              "(paper, Table 4: 438,260 / 460,847 / 526,136).", "",
-              "## Detection (`mtls detect`, S+M2+FPr, Table A1) and scores (`mtls evaluate`)", "",
-              "| GT | TP_L | FP_L | Success_L | FDR_L | TP_ID | FP_ID | Success_ID | FDR_ID | F1 |",
-              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-              f"| {scores['gt']} | {scores['tp_l']} | {scores['fp_l']} | {100 * scores['success_l']:.1f} % | "
-              f"{100 * scores['fdr_l']:.1f} % | {scores['tp_id']} | {scores['fp_id']} | "
-              f"{100 * scores['success_id']:.1f} % | {100 * scores['fdr_id']:.1f} % | {scores['f1']:.3f} |", "",
-              "Paper, tree 3 (Table 3): Success_L 87.5 %, Success_ID 82.4 %, F1 0.858.", "",
-              "## Per step (`mtls steps`, Table 2)", "", format_step_table(rows, markdown=True), "",
-              "## Per tree", "", "| tree | labelled apples | detections |", "|---:|---:|---:|"]
+              "(paper, Table 4: 438,260 / 460,847 / 526,136). Paper, tree 3 (Table 3): Success_L 87.5 %, "
+              "Success_ID 82.4 %, F1 0.858.", "",
+              "| tree | labelled apples | detections |", "|---:|---:|---:|"]
     for k in range(cfg.scene.n_trees):
         lines.append(f"| {k + 1} | {int((label_tree == k).sum())} | {int((det_tree == k).sum())} |")
     lines += [""] + real_lines + ["## Time", "", "| step | s |", "|---|---:|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in times.items()]
-    lines += ["", "Files: `twin/` (pcap, NMEA, rig, truth), `georef_side_*.las` + `.qc.json`, `labelled_boxes.csv`, "
-              "`trees.laz`, `detect/` (CSV, GeoJSON, labelled LAS, run.json), `scores.json`, `steps.json`.", ""]
+    lines += [f"| total | {time.perf_counter() - t_start:.1f} |", ""]
     report = out / "report.md"
     report.write_text("\n".join(lines))
     print(f"wrote {report}: F1 {scores['f1']:.3f}, Success_L {100 * scores['success_l']:.1f} %, "

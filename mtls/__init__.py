@@ -9,6 +9,7 @@ dependency):
 - :func:`describe`: the summary ``mtls info`` prints
 - :func:`detect`, :class:`DetectionParams`, :class:`SplitMethod`: the apple detector (:mod:`mtls.cluster`)
 - :func:`score`: localisation and identification metrics of a detection (:mod:`mtls.evaluate`)
+- :class:`Pipeline`: raw recordings to results, each stage cached (:mod:`mtls.pipeline.pipeline`)
 - :mod:`mtls.errors`: ``MtlsError`` and its subclasses
 """
 
@@ -34,6 +35,7 @@ __all__ = [
     "score",
     "DetectionParams",
     "SplitMethod",
+    "Pipeline",
     "MtlsError",
     "DataFormatError",
     "ConfigError",
@@ -53,6 +55,7 @@ _LAZY = {
     "score": ("mtls.evaluate.score", "score"),
     "DetectionParams": ("mtls.params", "DetectionParams"),
     "SplitMethod": ("mtls.cluster.split", "SplitMethod"),
+    "Pipeline": ("mtls.pipeline.pipeline", "Pipeline"),
     "MtlsError": ("mtls.errors", "MtlsError"),
     "DataFormatError": ("mtls.errors", "DataFormatError"),
     "ConfigError": ("mtls.errors", "ConfigError"),

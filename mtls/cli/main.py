@@ -26,12 +26,12 @@ from mtls.cli.options import INPUT_ERRORS, add_verbosity, configure_logging, fai
 from mtls.errors import describe_error
 
 #: command name -> module in mtls.cli
-COMMANDS = ("info", "convert", "merge", "georef", "simulate", "detect", "evaluate", "steps", "reflectance", "sweep",
-            "train")
+COMMANDS = ("run", "info", "convert", "merge", "georef", "simulate", "detect", "evaluate", "steps", "reflectance",
+            "sweep", "train")
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141
 #: commands whose first run compiles the detector's kernels
-_KERNEL_COMMANDS = ("detect", "steps", "sweep", "train")
+_KERNEL_COMMANDS = ("run", "detect", "steps", "sweep", "train")
 
 
 def _kernels_cached() -> bool:

@@ -35,11 +35,12 @@ def step_table(cloud: PointCloud, truth: Boxes, params: DetectionParams | None =
 
 
 def format_step_table(rows: list[dict[str, Any]], *, markdown: bool = False) -> str:
-    """The table as text (or Markdown)."""
-    head = ["step", "Success_L %", "FDR_L %", "Success_ID %", "FDR_ID %", "F1", "detections", "s"]
+    """The table as text (or Markdown); the seconds column only when every row has one."""
+    timed = all("seconds" in r for r in rows)
+    head = ["step", "Success_L %", "FDR_L %", "Success_ID %", "FDR_ID %", "F1", "detections"] + (["s"] if timed else [])
     body = [[r["step"], f"{100 * r['success_l']:.1f}", f"{100 * r['fdr_l']:.1f}", f"{100 * r['success_id']:.1f}",
-             f"{100 * r['fdr_id']:.1f}", f"{r['f1']:.3f}", str(r["n_detections"]), f"{r['seconds']:.2f}"]
-            for r in rows]
+             f"{100 * r['fdr_id']:.1f}", f"{r['f1']:.3f}", str(r["n_detections"])]
+            + ([f"{r['seconds']:.2f}"] if timed else []) for r in rows]
     if markdown:
         out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         out += ["| " + " | ".join(b) + " |" for b in body]

@@ -31,7 +31,7 @@ $(STAMP): pyproject.toml $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q $(if $(LOCK),-c $(LOCK) pip,--upgrade pip)
 	$(PIP) install -q $(if $(LOCK),-c $(LOCK)) -e ".[test]"
-	$(PY) -m mtls.cluster.warm
+	$(PY) -m mtls.pipeline.warm
 	@touch $(STAMP)
 
 # resolve pyproject.toml's ranges afresh in a scratch environment and write every version to $(LOCK)

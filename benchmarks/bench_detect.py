@@ -39,7 +39,7 @@ OUT = ROOT / "bench_out" / "twin"
 
 
 def twin_trees() -> tuple[PointCloud, list[PointCloud]]:
-    from mtls.sim.check import georeference_twin, local_frame, tree_region_mask
+    from mtls.pipeline.twincheck import georeference_twin, local_frame, tree_region_mask
     from mtls.sim.config import preset
     from mtls.sim.twin import simulate
 

@@ -23,7 +23,7 @@ import numpy as np
 
 
 def twin(name: str, seed: int, root: Path) -> Path:
-    from mtls.sim.check import georeference_twin
+    from mtls.pipeline.twincheck import georeference_twin
     from mtls.sim.config import preset
     from mtls.sim.twin import simulate
 
@@ -41,9 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write every number here")
     args = ap.parse_args(argv)
 
-    from mtls.cluster.learn import train
+    from mtls.calibrate.learn import train
+    from mtls.pipeline.twincheck import ABLATIONS, ablation_scores, calibration_gate, twin_trees
     from mtls.provenance import software_versions
-    from mtls.sim.check import ABLATIONS, ablation_scores, calibration_gate, twin_trees
     from mtls.sim.config import preset
 
     report: dict = {"software": software_versions(), "train_seed": args.train_seed, "orchards": {}}

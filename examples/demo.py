@@ -23,12 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mtls import __version__
+from mtls import Pipeline, __version__
 from mtls.cli.main import main as mtls_cli
 from mtls.io import read
 from mtls.io.boxes import write_boxes_csv
-from mtls import Pipeline
-from mtls.sim.check import points_per_tree, reflectance_table
+from mtls.pipeline.twincheck import points_per_tree, reflectance_table
 from mtls.sim.compare import label_boxes
 from mtls.sim.config import preset
 from mtls.sim.twin import simulate, tree_of_points
@@ -109,7 +108,7 @@ def main() -> int:
             str(grap / "GNSS_Track_data_sample.txt"), "--rig", str(Path(__file__).with_name("rig_grap.toml")),
             "-o", str(out / "grap_sample.las"))
         times["georeference the real GRAP recording"] = time.perf_counter() - t0
-        from mtls.georef.run import qc_summary
+        from mtls.pipeline.georef import qc_summary
 
         qc = json.loads((out / "grap_sample.qc.json").read_text())["qc"]
         real_lines = ["## The real GRAP recording (`mtls georef`)", "", "```", qc_summary(qc), "```", ""]

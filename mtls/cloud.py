@@ -11,6 +11,7 @@ trimesh objects happens only at the edges (``mtls.io`` and kernels that need it)
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -19,7 +20,7 @@ import numpy.typing as npt
 from mtls.enums import Frame, ParsableEnum, TimeReference
 from mtls.errors import DataFormatError, InputError, MissingColumnError
 
-__all__ = ["Frame", "TimeReference", "PointCloud", "Boxes", "ParsableEnum"]
+__all__ = ["Frame", "TimeReference", "PointCloud", "Boxes", "ParsableEnum", "DetectionTable", "DETECTION_COLUMNS"]
 
 
 def _as_crs(crs: Any) -> Any:
@@ -433,3 +434,26 @@ class Boxes:
             and np.array_equal(self.max_xyz, other.max_xyz)
             and same_yaw
         )
+
+
+#: the first columns of every detections table, in this order
+DETECTION_COLUMNS = ("id", "x_m", "y_m", "z_m", "n_points", "volume_m3", "mean_reflectance_pct", "psi",
+                     "extent_x_m", "extent_y_m", "extent_z_m")
+
+
+@dataclass(frozen=True)
+class DetectionTable:
+    """Detected fruit, one row each: a mapping of column name to a JSON-ready value (int, float, str)."""
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        return iter(self.rows)
+
+    @property
+    def columns(self) -> list[str]:
+        """The column names (the first row's keys; :data:`DETECTION_COLUMNS` for an empty table)."""
+        return list(self.rows[0]) if self.rows else list(DETECTION_COLUMNS)

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from mtls.cloud import PointCloud, TimeReference
-from mtls.georef.time import GPS_EPOCH_UNIX_S
+from mtls.time import GPS_EPOCH_UNIX_S
 
 __all__ = ["describe", "guess_reflectance_scale", "GPS_EPOCH_UNIX_S"]
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 
 __all__ = ["describe_error", "MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError", "UsageError",
-           "MissingColumnError"]
+           "MissingColumnError", "decode_text"]
 
 
 class MtlsError(Exception):
@@ -104,3 +104,13 @@ def describe_error(exc: BaseException) -> str:
     if isinstance(exc, OSError) and not isinstance(exc, MtlsError) and exc.strerror:
         return f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
     return str(exc)
+
+
+def decode_text(data: bytes, path: str | os.PathLike[str], *, encoding: str = "utf-8") -> str:
+    """``data`` as text; bytes that are not ``encoding`` raise DataFormatError naming the file, line and byte."""
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise DataFormatError(f"not {encoding.upper()} text (byte 0x{data[exc.start]:02x}): {exc.reason}",
+                              path=path, line=line, offset=exc.start) from None

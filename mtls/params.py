@@ -178,7 +178,7 @@ def load_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise ConfigError("no such configuration file", path=p) from None
     except IsADirectoryError:
         raise ConfigError("is a folder, expected a TOML file", path=p) from None
-    from mtls.io._files import decode_text
+    from mtls.errors import decode_text
 
     try:
         return tomllib.loads(decode_text(data, p))

@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
 
         raise UsageError(f"--chunk-points must be >= 1; got {args.chunk_points}")
     if args.model:
-        from mtls.cluster.learn import load_model
+        from mtls.calibrate.learn import load_model
 
         load_model(args.model)  # a bad model file is a usage error before any input runs
     inputs = expand_inputs(args.inputs, recursive=args.recursive)

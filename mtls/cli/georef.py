@@ -48,7 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from mtls.errors import UsageError
-    from mtls.georef.run import georeference_files, georeference_recordings, qc_summary
+    from mtls.pipeline.georef import georeference_files, georeference_recordings, qc_summary
 
     offset = args.time_offset_s if args.time_offset_s == "auto" else float(args.time_offset_s)
     options = dict(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,

@@ -35,7 +35,7 @@ _KERNEL_COMMANDS = ("run", "detect", "steps", "sweep", "train")
 
 
 def _kernels_cached() -> bool:
-    from mtls.cluster.warm import kernels_cached
+    from mtls.pipeline.warm import kernels_cached
 
     return kernels_cached()
 
@@ -142,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                       file=sys.stderr, flush=True)
             code = int(args._run(args) or 0)
             if compiling and code == 0:
-                from mtls.cluster.warm import mark_cached
+                from mtls.pipeline.warm import mark_cached
 
                 mark_cached()
             sys.stdout.flush()

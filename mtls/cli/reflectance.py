@@ -26,7 +26,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from mtls.evaluate.reflectance import plot_reflectance, reflectance_by_class, write_reflectance_csv
+    from mtls.evaluate.reflectance import reflectance_by_class
+    from mtls.pipeline.figures import plot_reflectance, write_reflectance_csv
 
     names = {int(k): v for k, v in (pair.split(":") for pair in args.classes.split(","))}
     cloud = read_cloud(args.cloud, args)

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {len(res.files)} files to {res.out_dir}: {res.counts['apples']} apples, "
               f"{res.counts['returns']:,} returns in the truth cloud")
     if args.check:
-        from mtls.sim.check import format_checks, run_checks
+        from mtls.pipeline.twincheck import format_checks, run_checks
 
         checks = run_checks(res.out_dir, cfg)
         from mtls.io._files import atomic_path

@@ -28,9 +28,10 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from mtls.evaluate.sweep import plot_sweep, threshold_sweep, write_sweep_csv
+    from mtls.evaluate.sweep import threshold_sweep
     from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
     from mtls.params import DetectionParams, detection_params_from_toml
+    from mtls.pipeline.figures import plot_sweep, write_sweep_csv
 
     params = detection_params_from_toml(args.config) if args.config else DetectionParams()
     truth = read_lfuji_boxes(args.truth) if Path(args.truth).is_dir() else read_boxes_csv(args.truth)

@@ -32,12 +32,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from mtls.cluster.learn import save_model, train
+    from mtls.calibrate.learn import save_model, train
     from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
     from mtls.params import DetectionParams, detection_params_from_toml
 
     if args.convert:
-        from mtls.cluster.learn import convert_legacy_model
+        from mtls.calibrate.learn import convert_legacy_model
 
         if args.clouds or args.truth:
             raise UsageError("--convert takes no clouds and no --truth")

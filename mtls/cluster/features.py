@@ -22,9 +22,11 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from mtls.cloud import DetectionTable
 from mtls.cluster.hull import convex_hull_volume, convex_hull_volumes
 
-__all__ = ["ClusterFeatures", "cluster_features", "convex_hull_volume", "alpha_shape_volume", "group_slices"]
+__all__ = ["ClusterFeatures", "cluster_features", "convex_hull_volume", "alpha_shape_volume", "group_slices",
+           "detection_table"]
 
 
 @dataclass(frozen=True)
@@ -236,3 +238,21 @@ def cluster_features(
     else:
         volume = convex_hull_volumes(local, starts)
     return ClusterFeatures(ids, counts.astype(np.int64), mean_local + origin, hi - lo, volume, mean_r, psi)
+
+
+def detection_table(f: ClusterFeatures, extra: dict[str, np.ndarray] | None = None) -> DetectionTable:
+    """The detections as a :class:`~mtls.cloud.DetectionTable`: one row per cluster with
+    :data:`~mtls.cloud.DETECTION_COLUMNS` (plus the ``extra`` columns, one value per cluster)."""
+    rows = []
+    for i in range(len(f)):
+        row = {
+            "id": int(f.ids[i]), "x_m": float(f.centroid[i, 0]), "y_m": float(f.centroid[i, 1]),
+            "z_m": float(f.centroid[i, 2]), "n_points": int(f.n_points[i]), "volume_m3": float(f.volume_m3[i]),
+            "mean_reflectance_pct": float(f.mean_reflectance_pct[i]), "psi": float(f.psi[i]),
+            "extent_x_m": float(f.extent_m[i, 0]), "extent_y_m": float(f.extent_m[i, 1]),
+            "extent_z_m": float(f.extent_m[i, 2]),
+        }
+        for k, v in (extra or {}).items():
+            row[k] = v[i].item() if hasattr(v[i], "item") else v[i]
+        rows.append(row)
+    return DetectionTable(rows)

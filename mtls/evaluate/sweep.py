@@ -3,19 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import os
-from pathlib import Path
-
-import numpy as np
 
 from mtls.cloud import Boxes, PointCloud
 from mtls.cluster.detect import detect
 from mtls.evaluate.metrics import evaluate_points
-from mtls.evaluate.plots import new_figure, save_png
-from mtls.io._files import atomic_path
 from mtls.params import DetectionParams
 
-__all__ = ["threshold_sweep", "write_sweep_csv", "plot_sweep"]
+__all__ = ["threshold_sweep"]
 
 
 def threshold_sweep(cloud: PointCloud, truth: Boxes, thresholds_pct, *, params: DetectionParams | None = None,
@@ -32,25 +26,3 @@ def threshold_sweep(cloud: PointCloud, truth: Boxes, thresholds_pct, *, params: 
     return rows
 
 
-def write_sweep_csv(rows: list[dict], path: str | os.PathLike[str]) -> Path:
-    out = Path(path)
-    cols = list(rows[0]) if rows else ["reflectance_min_pct", "precision", "recall", "f1"]
-    with atomic_path(out) as tmp:
-        tmp.write_text(",".join(cols) + "\n" + "".join(",".join(repr(r[c]) for c in cols) + "\n" for r in rows))
-    return out
-
-
-def plot_sweep(rows: list[dict], path: str | os.PathLike[str]) -> Path:
-    """Precision (dashed), recall (dotted) and F1 (solid) against the threshold, as Fig. 7a."""
-    th = np.array([r["reflectance_min_pct"] for r in rows])
-    fig, ax = new_figure()
-    ax.plot(th, [100 * r["precision"] for r in rows], "g--", label="precision")
-    ax.plot(th, [100 * r["recall"] for r in rows], "r:", label="recall")
-    ax.plot(th, [100 * r["f1"] for r in rows], "b-", label="F1")
-    best = max(rows, key=lambda r: r["f1"])
-    ax.axvline(best["reflectance_min_pct"], color="k", lw=0.8, ls="-.",
-               label=f"best R_th {best['reflectance_min_pct']:g} % (F1 {100 * best['f1']:.1f} %)")
-    ax.set_xlabel("reflectance threshold R_th [%]")
-    ax.set_ylabel("%")
-    ax.legend(fontsize=8)
-    return save_png(fig, path)

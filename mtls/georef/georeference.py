@@ -13,7 +13,7 @@ uses the offset measured through the logging computer's clock, see
 Points are first cropped in the LiDAR frame (range, platform box, floor), then those
 whose time falls in a GNSS gap longer than ``max_gap_s`` or outside the track are
 dropped and counted. The QC report records every count, the time QC of
-:mod:`mtls.georef.clock`, the heading source and the measured clock offset.
+:mod:`mtls.io.clock`, the heading source and the measured clock offset.
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ import numpy as np
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.errors import DataFormatError
-from mtls.georef.clock import packet_times, point_times
 from mtls.georef.rig import Rig
-from mtls.georef.time import gps_to_utc
 from mtls.georef.trajectory import Trajectory
+from mtls.io.clock import packet_times, point_times
 from mtls.io.gnss import GnssTrack
 from mtls.io.velodyne import Vlp16Recording
+from mtls.time import gps_to_utc
 
 __all__ = ["georeference", "measure_clock_offset", "transform_points", "OUTPUT_COLUMNS"]
 

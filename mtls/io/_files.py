@@ -10,7 +10,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from mtls.errors import DataFormatError
+from mtls.errors import DataFormatError, decode_text
 
 __all__ = ["atomic_path", "check_readable", "decode_text", "ensure_finite_xyz", "keep_rows", "set_strict",
            "report_if_cut"]
@@ -91,16 +91,6 @@ def report_if_cut(path: str | os.PathLike[str], data: bytes | str) -> None:
     if _strict[0]:
         raise DataFormatError(msg + " (--strict)", path=path, line=lines)
     log.warning("%s: %s", path, msg)
-
-
-def decode_text(data: bytes, path: str | os.PathLike[str], *, encoding: str = "utf-8") -> str:
-    """``data`` as text; bytes that are not ``encoding`` raise DataFormatError naming the file, line and byte."""
-    try:
-        return data.decode(encoding)
-    except UnicodeDecodeError as exc:
-        line = data.count(b"\n", 0, exc.start) + 1
-        raise DataFormatError(f"not {encoding.upper()} text (byte 0x{data[exc.start]:02x}): {exc.reason}",
-                              path=path, line=line, offset=exc.start) from None
 
 
 def check_readable(path: str | os.PathLike[str]) -> Path:

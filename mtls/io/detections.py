@@ -16,35 +16,16 @@ from typing import Any
 
 import numpy as np
 
-from mtls.cluster.features import ClusterFeatures
+from mtls.cloud import DETECTION_COLUMNS, DetectionTable
 from mtls.io._files import atomic_path
 
-__all__ = ["detection_rows", "write_detections_csv", "write_detections_geojson", "DETECTION_COLUMNS"]
-
-DETECTION_COLUMNS = ("id", "x_m", "y_m", "z_m", "n_points", "volume_m3", "mean_reflectance_pct", "psi",
-                     "extent_x_m", "extent_y_m", "extent_z_m")
+__all__ = ["write_detections_csv", "write_detections_geojson", "DETECTION_COLUMNS"]
 
 
-def detection_rows(f: ClusterFeatures, extra: dict[str, np.ndarray] | None = None) -> list[dict[str, Any]]:
-    """One dict per detection with :data:`DETECTION_COLUMNS` (plus ``extra`` columns)."""
-    rows = []
-    for i in range(len(f)):
-        row = {
-            "id": int(f.ids[i]), "x_m": float(f.centroid[i, 0]), "y_m": float(f.centroid[i, 1]),
-            "z_m": float(f.centroid[i, 2]), "n_points": int(f.n_points[i]), "volume_m3": float(f.volume_m3[i]),
-            "mean_reflectance_pct": float(f.mean_reflectance_pct[i]), "psi": float(f.psi[i]),
-            "extent_x_m": float(f.extent_m[i, 0]), "extent_y_m": float(f.extent_m[i, 1]),
-            "extent_z_m": float(f.extent_m[i, 2]),
-        }
-        for k, v in (extra or {}).items():
-            row[k] = v[i].item() if hasattr(v[i], "item") else v[i]
-        rows.append(row)
-    return rows
-
-
-def write_detections_csv(rows: list[dict[str, Any]], path: str | os.PathLike[str]) -> Path:
-    """Write detection rows as CSV (header = keys of the first row, or the standard columns)."""
+def write_detections_csv(table: DetectionTable | list[dict[str, Any]], path: str | os.PathLike[str]) -> Path:
+    """Write detections as CSV (header = the table's columns, or the standard columns when empty)."""
     out = Path(path)
+    rows = list(table)
     cols = list(rows[0]) if rows else list(DETECTION_COLUMNS)
     with atomic_path(out) as tmp:
         with tmp.open("w", encoding="utf-8", newline="\n") as fh:
@@ -54,9 +35,11 @@ def write_detections_csv(rows: list[dict[str, Any]], path: str | os.PathLike[str
     return out
 
 
-def write_detections_geojson(rows: list[dict[str, Any]], path: str | os.PathLike[str], *, crs=None) -> Path:
-    """Write detection rows as a GeoJSON FeatureCollection of 3D points."""
+def write_detections_geojson(table: DetectionTable | list[dict[str, Any]], path: str | os.PathLike[str], *,
+                             crs=None) -> Path:
+    """Write detections as a GeoJSON FeatureCollection of 3D points."""
     out = Path(path)
+    rows = list(table)
     xyz = np.array([[r["x_m"], r["y_m"], r["z_m"]] for r in rows]).reshape(-1, 3)
     if crs is not None and len(rows):
         from pyproj import Transformer

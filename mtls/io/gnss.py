@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 
 from mtls.errors import DataFormatError
-from mtls.georef.time import unix_from_datetime, utc_to_gps
 from mtls.io._files import check_readable, decode_text, report_if_cut
 from mtls.io.text import _is_number
+from mtls.time import unix_from_datetime, utc_to_gps
 
 __all__ = ["GnssTrack", "NmeaStats", "parse_nmea_sentence", "read_nmea", "read_gnss_csv", "read_grap_track",
            "read_gnss", "utm_crs_for", "FIX_QUALITY"]

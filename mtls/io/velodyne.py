@@ -291,11 +291,11 @@ def read_velodyne_cloud(path: str | os.PathLike[str], *, nonfinite: str = "error
     """A recording as one sensor-frame cloud with absolute GPS ``time`` (what ``mtls convert REC.pcap`` writes).
 
     The hour comes from the position packets' ``$GPRMC`` (the host clock as a fallback,
-    with a warning; see :mod:`mtls.georef.clock`). Columns: ``time`` (GPS s),
+    with a warning; see :mod:`mtls.io.clock`). Columns: ``time`` (GPS s),
     ``timestamp_us``, ``laser_id``, ``ring``, ``azimuth_deg``, ``range_m``,
     ``reflectance``, ``return_type``, ``frame``.
     """
-    from mtls.georef.clock import point_times
+    from mtls.io.clock import point_times
 
     rec = read_velodyne(path, **options)
     try:

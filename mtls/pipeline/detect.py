@@ -41,7 +41,7 @@ class DetectJob(Job):
         if self.model_path is None:
             return None, None
         if self.model_path not in _MODELS:
-            from mtls.cluster.learn import load_model
+            from mtls.calibrate.learn import load_model
             from mtls.provenance import file_sha256
 
             _MODELS[self.model_path] = (load_model(self.model_path), file_sha256(self.model_path))

@@ -36,12 +36,13 @@ import numpy as np
 
 from mtls.cloud import PointCloud
 from mtls.cluster.detect import DetectionResult, check_reflectance, check_reflectance_scale, detect
+from mtls.cluster.features import detection_table
 from mtls.cluster.split import SplitMethod
 from mtls.describe import guess_reflectance_scale, reflectance_scale_from
 from mtls.errors import DataFormatError
 from mtls.io import read
 from mtls.io._files import atomic_path
-from mtls.io.detections import detection_rows, write_detections_csv, write_detections_geojson
+from mtls.io.detections import write_detections_csv, write_detections_geojson
 from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.params import DetectionParams, params_to_dict
 from mtls.pipeline.inputs import map_reflectance, output_stem
@@ -110,8 +111,8 @@ class _Detected:
 def _run_detector(pc: PointCloud, params: DetectionParams, method: SplitMethod, fp_filter: bool, model,
                   tile_m: float | None) -> _Detected:
     if model is not None:
+        from mtls.calibrate.learn import detect_with_model
         from mtls.cluster.features import cluster_features
-        from mtls.cluster.learn import detect_with_model
 
         t = time.perf_counter()
         labels = detect_with_model(pc, model, tile_m=tile_m)
@@ -182,7 +183,7 @@ def detect_file(
 ) -> dict[str, Path]:
     """Detect fruit in one file and write the outputs; returns their paths by kind.
 
-    With ``model`` (a :class:`~mtls.cluster.learn.DetectorModel`) the calibrated detector
+    With ``model`` (a :class:`~mtls.calibrate.learn.DetectorModel`) the calibrated detector
     runs instead of the paper's; with ``sphere_fit`` every row gets a RANSAC sphere
     (``sphere_x_m``, ``sphere_y_m``, ``sphere_z_m``, ``sphere_diameter_m``, NaN when no fit).
     ``tile_m`` runs tiled (see the module notes); without it the run tiles itself, with tiles of
@@ -234,7 +235,7 @@ def detect_file(
     record = provenance(inputs=inputs, params=params_to_dict(det.params),
                         split=method.value if model is None else "model", fp_filter=fp_filter, sphere_fit=sphere_fit,
                         command="detect", **extra_prov, **(extra_provenance or {}))
-    rows = detection_rows(det.feats, _sphere_columns(pc, det) if sphere_fit else None)
+    rows = detection_table(det.feats, _sphere_columns(pc, det) if sphere_fit else None)
     paths = {
         "csv": write_detections_csv(rows, out / f"{stem}.detections.csv"),
         "geojson": write_detections_geojson(rows, out / f"{stem}.detections.geojson", crs=crs),

@@ -168,7 +168,7 @@ class Pipeline:
         return outputs
 
     def _georef(self, out: Path, res: PipelineResult, force: bool, say) -> list[Path]:
-        from mtls.georef.run import georeference_files, georeference_recordings
+        from mtls.pipeline.georef import georeference_files, georeference_recordings
 
         opts = dict(self.georef)
         if "date" in opts and isinstance(opts["date"], str):
@@ -274,7 +274,7 @@ class Pipeline:
                     force, res, say, work)
 
     def _report(self, out: Path, clouds: list[Path], res: PipelineResult) -> Path:
-        from mtls.pipeline.report import pipeline_report
+        from mtls.report.markdown import pipeline_report
 
         text = pipeline_report(self, clouds, res)
         dst = out / "report.md"

@@ -30,7 +30,6 @@ import numpy as np
 
 from mtls.cloud import Boxes, PointCloud, TimeReference
 from mtls.georef.rig import MOUNTS
-from mtls.georef.time import unix_from_datetime, utc_to_gps
 from mtls.io._files import atomic_path
 from mtls.io.boxes import write_boxes_csv
 from mtls.io.las import write_las
@@ -41,6 +40,7 @@ from mtls.sim.gnss import Pass, gauss_markov, plan_pass, write_nmea_log
 from mtls.sim.packets import encode_data_packets, position_packet, rmc_sentence, write_pcap
 from mtls.sim.scanner import Raycaster, firing_schedule, object_normals, reflectance_model
 from mtls.sim.scene import CLASS_APPLE, Scene, build_scene
+from mtls.time import unix_from_datetime, utc_to_gps
 
 __all__ = ["simulate", "TwinResult", "local_to_utm", "tree_of_points"]
 

@@ -55,6 +55,7 @@ def single_bad_input_args(command, tmp_path):
     boxes = tmp_path / "b.csv"
     boxes.write_text("id,xmin,ymin,zmin,xmax,ymax,zmax\n0,0,0,0,1,1,1\n")
     return {
+        "run": [bad],  # not a TOML file
         "info": [bad],
         "convert": [bad, tmp_path / "o.pcd"],
         "merge": [bad, "-o", tmp_path / "m.las"],

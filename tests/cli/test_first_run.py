@@ -1,10 +1,10 @@
-"""The first command that compiles the kernels says so, once; make setup warms them (mtls.cluster.warm)."""
+"""The first command that compiles the kernels says so, once; make setup warms them (mtls.pipeline.warm)."""
 
 import subprocess
 import sys
 
 import mtls.io as mio
-from mtls.cluster import warm
+from mtls.pipeline import warm
 from tests.cluster.scene import apple_scene
 
 

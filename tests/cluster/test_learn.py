@@ -5,9 +5,9 @@ import pytest
 
 import mtls
 import mtls.io as mio
+from mtls.calibrate.learn import detect_with_model, load_model, merge_close, save_model, train
 from mtls.cli.main import main
 from mtls.cluster.detect import detect
-from mtls.cluster.learn import detect_with_model, load_model, merge_close, save_model, train
 from mtls.cluster.sphere import fit_sphere
 from mtls.errors import DataFormatError
 from mtls.evaluate.metrics import evaluate_points

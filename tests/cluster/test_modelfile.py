@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from sklearn.ensemble import RandomForestClassifier
 
+from mtls.calibrate.learn import load_model
+from mtls.calibrate.modelfile import MODEL_FORMAT, read_model_file, write_model_file
 from mtls.cli.main import main
-from mtls.cluster.learn import load_model
-from mtls.cluster.modelfile import MODEL_FORMAT, read_model_file, write_model_file
 from mtls.errors import DataFormatError
 
 
@@ -83,7 +83,7 @@ def test_convert_a_legacy_pickle_model(tmp_path, trained_model):
 
 @pytest.fixture(scope="module")
 def trained_model():
-    from mtls.cluster.learn import train
+    from mtls.calibrate.learn import train
     from tests.cluster.scene import apple_scene
 
     trees = [apple_scene(seed=s, n_apples=20, pairs=4, leaves=10_000) for s in (21, 22)]

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mtls.calibrate.learn import detect_with_model, train
 from mtls.cluster.detect import detect
-from mtls.cluster.learn import detect_with_model, train
 from mtls.cluster.order import canonical_order
 from tests.cluster.scene import apple_scene
 

@@ -5,7 +5,7 @@ import pickle
 import numpy as np
 import pytest
 
-from mtls.cluster.learn import MODEL_FORMAT, load_model
+from mtls.calibrate.learn import MODEL_FORMAT, load_model
 from mtls.cluster.pairs import PAIR_FEATURES, merge_pairs, pair_table
 from mtls.cluster.pointfeatures import POINT_FEATURES, point_features
 from mtls.errors import DataFormatError

@@ -10,10 +10,10 @@ from scipy.spatial import cKDTree
 import mtls.io as mio
 from mtls.cli.main import main
 from mtls.errors import ConfigError, DataFormatError
-from mtls.georef.clock import recording_date
 from mtls.georef.georeference import georeference
 from mtls.georef.rig import Rig, load_rig
 from mtls.georef.trajectory import build_trajectory
+from mtls.io.clock import recording_date
 from mtls.io.gnss import GnssTrack, read_gnss
 from mtls.io.velodyne import read_velodyne
 from tests.conftest import ROOT

@@ -2,7 +2,7 @@ import datetime as dt
 
 import numpy as np
 
-from mtls.georef.time import gps_to_utc, leap_seconds, resolve_hours, unix_from_datetime, utc_to_gps
+from mtls.time import gps_to_utc, leap_seconds, resolve_hours, unix_from_datetime, utc_to_gps
 
 
 def test_leap_seconds_table():

@@ -111,7 +111,7 @@ def row(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
-    from mtls.cluster.learn import save_model, train
+    from mtls.calibrate.learn import save_model, train
     from tests.cluster.scene import apple_scene
 
     trees = [apple_scene(seed=s, n_apples=20, pairs=5, leaves=10_000) for s in (31, 32)]

@@ -12,7 +12,7 @@ def paper_twin(tmp_path_factory):
     def get(seed: int, name: str = "paper"):
         key = (name, seed)
         if key not in cache:
-            from mtls.sim.check import georeference_twin
+            from mtls.pipeline.twincheck import georeference_twin
             from mtls.sim.twin import simulate
 
             out = tmp_path_factory.mktemp(f"{name}_{seed}")

@@ -8,10 +8,10 @@ import pytest
 
 import mtls.io as mio
 from mtls.cli.main import main
-from mtls.georef.run import georeference_files
 from mtls.io.boxes import read_boxes_csv
 from mtls.io.velodyne import read_velodyne
-from mtls.sim.check import CALIBRATION_GATE, ablation_scores, calibration_gate, twin_trees
+from mtls.pipeline.georef import georeference_files
+from mtls.pipeline.twincheck import CALIBRATION_GATE, ablation_scores, calibration_gate, twin_trees
 from mtls.sim.compare import georef_errors
 from mtls.sim.config import load_twin_config, preset
 from mtls.sim.twin import simulate
@@ -91,7 +91,7 @@ def test_cli_simulate(tmp_path):
 @pytest.mark.slow
 def test_default_twin_fidelity_gates(paper_twin):
     """The paper-sized twin (seed 1): Table 1, Table 4 counts and the detector's band (issue 4, item 5)."""
-    from mtls.sim.check import run_checks
+    from mtls.pipeline.twincheck import run_checks
 
     res = run_checks(paper_twin(1), preset("paper"))
     assert all(v["ok"] for v in res["table1"].values()), res["table1"]
@@ -109,7 +109,7 @@ def _calibration_scores(paper_twin, name, test_seed=2):
     Returns, for S+M2+FPr, the calibrated detector and it with the splitter and with the FP model switched
     off, per-tree F1, precision and recall; the trees; and the calibrated labels.
     """
-    from mtls.cluster.learn import train
+    from mtls.calibrate.learn import train
 
     spacing = preset(name).scene.tree_spacing_m
     if name not in _MODELS:

@@ -9,11 +9,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-from mtls.georef.clock import recording_date
 from mtls.georef.georeference import georeference
 from mtls.georef.rig import Rig, load_rig
 from mtls.georef.trajectory import build_trajectory, read_imu_csv
 from mtls.io._files import atomic_path
+from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
 from mtls.io.las import write_las
 from mtls.io.velodyne import read_velodyne

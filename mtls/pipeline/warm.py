@@ -1,4 +1,4 @@
-"""Compile the numba kernels once (``make setup`` runs ``python -m mtls.cluster.warm``).
+"""Compile the numba kernels once (``make setup`` runs ``python -m mtls.pipeline.warm``).
 
 numba compiles a kernel the first time it runs and caches the machine code beside the module
 (``__pycache__/*.nbi``, ``*.nbc``); a fresh install therefore spends about a minute compiling on

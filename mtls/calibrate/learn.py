@@ -19,7 +19,7 @@ held-out tree is scored with models that never saw it, its point probabilities i
 come from a classifier trained on the other trees). The models are then refitted on every tree
 at the best grid point.
 
-The model file (a skops archive that loads without running code, :mod:`mtls.cluster.modelfile`,
+The model file (a skops archive that loads without running code, :mod:`mtls.calibrate.modelfile`,
 written atomically) records a format version, the three feature lists, the resolved parameters,
 the chosen grid point, the cross-validated F1, the training-data hashes and the scikit-learn
 version; :func:`load_model` checks them.
@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
+from mtls.calibrate.modelfile import MODEL_FORMAT, read_legacy_pickle, read_model_file, training_json, write_model_file
 from mtls.cloud import Boxes, PointCloud
 from mtls.cluster.detect import check_reflectance, cluster_points
 from mtls.cluster.features import cluster_features, group_slices
-from mtls.cluster.modelfile import MODEL_FORMAT, read_legacy_pickle, read_model_file, training_json, write_model_file
 from mtls.cluster.order import canonical_order
 from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.pairs import PAIR_FEATURES, merge_close, merge_pairs, pair_table
@@ -392,7 +392,7 @@ def ablate(model: DetectorModel, stage: str) -> DetectorModel:
 
 
 def save_model(model: DetectorModel, path: str | os.PathLike[str]) -> Path:
-    """Write a model file (a skops archive, atomic; see :mod:`mtls.cluster.modelfile`)."""
+    """Write a model file (a skops archive, atomic; see :mod:`mtls.calibrate.modelfile`)."""
     from mtls.params import params_to_dict
 
     doc = {"params": params_to_dict(model.params), "point_model": model.point_model,

@@ -70,8 +70,8 @@ def ablation_scores(trees: list[tuple[PointCloud, Any]], model: Any) -> tuple[di
     each detector to ``{"f1", "precision", "recall"}`` arrays, one value per tree (what
     :func:`calibration_gate` reads).
     """
+    from mtls.calibrate.learn import ablate, detect_with_model
     from mtls.cluster.detect import detect
-    from mtls.cluster.learn import ablate, detect_with_model
     from mtls.evaluate.metrics import evaluate_points
 
     rows = {k: {"f1": [], "precision": [], "recall": []} for k in ABLATIONS}
@@ -141,7 +141,7 @@ def reflectance_table(truth: PointCloud, meta: dict, spacing: float) -> dict[str
 
 def georeference_twin(twin_dir: str | Path, *, time_offset_s: float | str = "auto") -> tuple[PointCloud, list]:
     """Georeference every side of a twin output folder and merge them; returns (cloud, QC reports)."""
-    from mtls.georef.run import georeference_files
+    from mtls.pipeline.georef import georeference_files
 
     d = Path(twin_dir)
     meta = json.loads((d / "twin.json").read_text())

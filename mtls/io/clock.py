@@ -9,7 +9,7 @@ preference, from
 3. the capture's host clock (with a warning: the PC clock may be minutes off).
 
 Each data packet takes the reference of the nearest position packet in capture
-order (hour rollovers between them are resolved by :func:`~mtls.georef.time.resolve_hours`).
+order (hour rollovers between them are resolved by :func:`~mtls.time.resolve_hours`).
 Times are returned as GPS seconds (UTC + leap seconds).
 """
 
@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 
 from mtls.errors import DataFormatError
-from mtls.georef.time import resolve_hours, unix_from_datetime, utc_to_gps
 from mtls.io.gnss import GnssTrack, parse_nmea_sentence
 from mtls.io.velodyne import Vlp16Recording
+from mtls.time import resolve_hours, unix_from_datetime, utc_to_gps
 
 __all__ = ["packet_times", "point_times", "recording_date"]
 
@@ -96,7 +96,7 @@ def packet_times(rec: Vlp16Recording, *, gnss: GnssTrack | None = None) -> tuple
         ref = refs[use]
     elif gnss is not None and len(gnss):
         source = "nmea_log"
-        from mtls.georef.time import gps_to_utc
+        from mtls.time import gps_to_utc
 
         span = gps_to_utc(gnss.time_s)
         ref = np.full(counter.shape, float(np.median(span)))

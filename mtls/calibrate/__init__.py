@@ -1,0 +1,1 @@
+"""Calibrating the detector from labelled trees (mtls train): learned models over the paper's stages, scored as the paper scores."""

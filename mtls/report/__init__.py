@@ -1,0 +1,1 @@
+"""Reports of runs (Markdown; the pipeline writes one after its stages)."""

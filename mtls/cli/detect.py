@@ -82,6 +82,13 @@ def run(args: argparse.Namespace) -> int:
     job = DetectJob(out_dir=str(args.out), params=params, split=args.split, fp_filter=not args.no_fp_filter,
                     model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args),
                     tile_m=args.tile_m, memory_gb=args.memory_gb, chunk_points=args.chunk_points)
-    report = run_batch(inputs, job, out_dir=args.out, workers=args.workers, scheduler=args.scheduler,
-                       force=args.force, progress=partial(progress, desc="detect", quiet=args.quiet > 0))
+    from mtls.cli.status import StageStatus
+    from mtls.pipeline.files import stage_reporter
+
+    if len(inputs) == 1 and not args.scheduler:  # one input runs here: its stages on the status line
+        with StageStatus("detect", quiet=args.quiet > 0) as status, stage_reporter(status):
+            report = run_batch(inputs, job, out_dir=args.out, workers=1, force=args.force)
+    else:
+        report = run_batch(inputs, job, out_dir=args.out, workers=args.workers, scheduler=args.scheduler,
+                           force=args.force, progress=partial(progress, desc="detect", quiet=args.quiet > 0))
     return report_batch(report, args.out, quiet=args.quiet > 0)

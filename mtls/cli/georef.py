@@ -2,7 +2,7 @@
 
 Several recordings (both sides of a row, a row in parts) go into one cloud:
 ``--lidar side_1.pcap side_2.pcap --gnss side_1.nmea side_2.nmea`` (one GNSS log per recording, or one
-for all). Each point's recording is its LAS ``point_source_id`` (1, 2, ... in the order given); the QC
+for all), or ``--manifest recordings.csv`` (columns ``lidar,gnss``, a row per recording). Each point's recording is its LAS ``point_source_id`` (1, 2, ... in the order given); the QC
 report has one entry per recording.
 """
 
@@ -16,10 +16,13 @@ HELP = "georeference a VLP-16 recording with a GNSS track and the rig geometry"
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("georef", help=HELP, description=__doc__)
-    p.add_argument("--lidar", required=True, nargs="+", metavar="REC",
+    p.add_argument("--lidar", nargs="+", metavar="REC",
                    help="VLP-16 recordings: pcap, pcapng, ROS bag or raw payloads (several: one cloud)")
-    p.add_argument("--gnss", required=True, nargs="+", metavar="TRACK",
+    p.add_argument("--gnss", nargs="+", metavar="TRACK",
                    help="NMEA log, GRAP track text or CSV: one per recording, or one for all")
+    p.add_argument("--manifest", metavar="CSV",
+                   help="instead of --lidar/--gnss: a CSV with columns lidar,gnss, one recording per row (paths "
+                        "relative to the manifest's folder)")
     p.add_argument("--rig", required=True, metavar="TOML",
                    help="rig TOML (examples/rig_grap.toml, examples/rig_paper.toml)")
     p.add_argument("-o", "--out", required=True, metavar="FILE",
@@ -50,6 +53,14 @@ def run(args: argparse.Namespace) -> int:
     from mtls.errors import UsageError
     from mtls.pipeline.georef import georeference_files, georeference_recordings, qc_summary
 
+    if args.manifest:
+        if args.lidar or args.gnss:
+            raise UsageError("--manifest replaces --lidar and --gnss: give one or the other")
+        from mtls.pipeline.inputs import read_manifest
+
+        args.lidar, args.gnss = read_manifest(args.manifest)
+    elif not args.lidar or not args.gnss:
+        raise UsageError("give --lidar REC... and --gnss TRACK..., or --manifest CSV")
     offset = args.time_offset_s if args.time_offset_s == "auto" else float(args.time_offset_s)
     options = dict(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
                    time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
@@ -60,12 +71,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{len(args.lidar)} recording(s) but {len(args.gnss)} GNSS log(s): give one per recording "
                          f"or one for all")
     gnss = args.gnss * len(args.lidar) if len(args.gnss) == 1 else args.gnss
-    if len(args.lidar) == 1:
-        out, qc_path, qc = georeference_files(args.lidar[0], gnss[0], args.rig, args.out, **options)
-    else:
-        if args.imu:
-            raise UsageError("--imu takes one attitude log: georeference several recordings with an IMU one by one")
-        out, qc_path, qc = georeference_recordings(list(zip(args.lidar, gnss)), args.rig, args.out, **options)
+    if len(args.lidar) > 1 and args.imu:
+        raise UsageError("--imu takes one attitude log: georeference several recordings with an IMU one by one")
+    from mtls.cli.status import StageStatus
+
+    with StageStatus("georef", quiet=args.quiet > 0) as status:
+        if len(args.lidar) == 1:
+            out, qc_path, qc = georeference_files(args.lidar[0], gnss[0], args.rig, args.out, progress=status,
+                                                  **options)
+        else:
+            out, qc_path, qc = georeference_recordings(list(zip(args.lidar, gnss)), args.rig, args.out,
+                                                       progress=status, **options)
     if args.quiet == 0:
         print(f"wrote {out} and {qc_path}")
         print(qc_summary(qc))

@@ -23,11 +23,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mtls.cli.status import StageStatus
+    from mtls.pipeline.files import stage_reporter
     from mtls.pipeline.pipeline import load_pipeline
 
     pipe = load_pipeline(args.pipeline, out=args.out)
-    show = (lambda msg: print(msg, file=sys.stderr, flush=True)) if args.quiet == 0 else None
-    res = pipe.run(force=args.force, progress=show)
+
+    def stage(msg: str) -> None:  # each stage's start and cache verdict as a line, the steps on the status line
+        if args.quiet == 0:
+            print(msg, file=sys.stderr, flush=True)
+
+    with StageStatus("run", quiet=args.quiet > 0) as status, stage_reporter(status):
+        res = pipe.run(force=args.force, progress=stage, status=status)
     if args.quiet == 0:
         summary = f"wrote {res.report}: {res.detections} detections"
         if res.scores is not None:

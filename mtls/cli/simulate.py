@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 
 HELP = "simulate the MTLS rig in an orchard row: raw pcap/NMEA files plus their truth"
 log = logging.getLogger(__name__)
@@ -27,12 +26,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mtls.cli.status import StageStatus
     from mtls.sim.config import load_twin_config
     from mtls.sim.twin import simulate
 
     cfg = load_twin_config(args.config, preset_name=args.preset)
-    show = (lambda msg: print(msg, file=sys.stderr)) if args.quiet == 0 and sys.stderr.isatty() else None
-    res = simulate(cfg, args.seed, args.out, progress=show)
+    with StageStatus("simulate", quiet=args.quiet > 0) as status:
+        res = simulate(cfg, args.seed, args.out, progress=status)
     if args.quiet == 0:
         print(f"wrote {len(res.files)} files to {res.out_dir}: {res.counts['apples']} apples, "
               f"{res.counts['returns']:,} returns in the truth cloud")

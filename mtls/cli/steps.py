@@ -43,7 +43,10 @@ def run(args: argparse.Namespace) -> int:
     def one(path) -> None:
         t = Path(truths[str(path)])
         truth = read_lfuji_boxes(t) if t.is_dir() else read_boxes_csv(t)
-        rows = step_table(read_cloud(path, args), truth, params)
+        from mtls.cli.status import StageStatus
+
+        with StageStatus("steps", quiet=args.quiet > 0 or len(inputs) > 1) as status:
+            rows = step_table(read_cloud(path, args), truth, params, progress=status)
         if len(inputs) > 1:
             print(path)
         print(format_step_table(rows, markdown=args.markdown), flush=True)

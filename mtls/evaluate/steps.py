@@ -7,6 +7,7 @@ result, and every row carries the localisation/identification scores and its tim
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from mtls.cloud import Boxes, PointCloud
@@ -21,13 +22,16 @@ STEPS = (("S", "none", False), ("S+M1", "m1", False), ("S+M2", "m2", False), ("S
          ("S+FPr", "none", True), ("S+M1+FPr", "m1", True), ("S+M2+FPr", "m2", True), ("S+M3+FPr", "m3", True))
 
 
-def step_table(cloud: PointCloud, truth: Boxes, params: DetectionParams | None = None) -> list[dict[str, Any]]:
-    """One row per step: name, scores (as in :class:`~mtls.evaluate.metrics.Scores`), seconds, detections."""
+def step_table(cloud: PointCloud, truth: Boxes, params: DetectionParams | None = None, *,
+               progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """One row per step: name, scores (as in :class:`~mtls.evaluate.metrics.Scores`), seconds, detections;
+    ``progress`` is called with each step and each of its detector stages."""
     params = params or DetectionParams()
     rows = []
     for name, split, fp in STEPS:
         t0 = time.perf_counter()
-        res = detect(cloud, params, split=split, fp_filter=fp)
+        say = None if progress is None else (lambda stage, name=name: progress(f"{name}: {stage}"))
+        res = detect(cloud, params, split=split, fp_filter=fp, progress=say)
         dt = time.perf_counter() - t0
         s = evaluate_points(cloud.xyz, res.labels, truth).as_dict()
         rows.append(dict(s, step=name, seconds=dt, timings_s=res.timings_s))

@@ -444,7 +444,9 @@ def write_las_chunks(
 
     def packed(cloud: PointCloud) -> Any:
         cols = cloud.columns
-        las = laspy.LasData(header)
+        # records allocated at their final size: assigning the first array to an empty LasData grows it by
+        # np.append, a copy of every record (a fifth of the write)
+        las = laspy.LasData(header, points=laspy.ScaleAwarePointRecord.zeros(cloud.n_points, header=header))
         las.x = np.ascontiguousarray(cloud.xyz[:, 0])  # laspy scales contiguous input 2x faster
         las.y = np.ascontiguousarray(cloud.xyz[:, 1])
         las.z = np.ascontiguousarray(cloud.xyz[:, 2])

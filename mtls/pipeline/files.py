@@ -28,6 +28,8 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,9 +50,24 @@ from mtls.params import DetectionParams, params_to_dict
 from mtls.pipeline.inputs import map_reflectance, output_stem
 from mtls.provenance import provenance
 
-__all__ = ["detect_file", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes", "DEFAULT_TILE_M"]
+__all__ = ["detect_file", "stage_reporter", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes", "DEFAULT_TILE_M"]
 
 log = logging.getLogger(__name__)
+
+_REPORTER: list[Callable[[str], None] | None] = [None]
+
+
+@contextmanager
+def stage_reporter(progress: Callable[[str], None] | None) -> Iterator[None]:
+    """Within the block, :func:`detect_file` called without ``progress`` reports its stages to ``progress``
+    (how the CLI's status line reaches a batch job run in this process)."""
+    old = _REPORTER[0]
+    _REPORTER[0] = progress
+    try:
+        yield
+    finally:
+        _REPORTER[0] = old
+
 
 DEFAULT_TILE_M = 10.0  #: tile length when a run tiles itself because of its memory estimate
 _BASE_BYTES = 400 * 2**20  #: the interpreter with NumPy, SciPy, scikit-learn, numba and Open3D loaded (measured ~350 MB)
@@ -109,8 +126,9 @@ class _Detected:
 
 
 def _run_detector(pc: PointCloud, params: DetectionParams, method: SplitMethod, fp_filter: bool, model,
-                  tile_m: float | None) -> _Detected:
+                  tile_m: float | None, say: Callable[[str], None]) -> _Detected:
     if model is not None:
+        say("calibrated detector")
         from mtls.calibrate.learn import detect_with_model
         from mtls.cluster.features import cluster_features
 
@@ -119,7 +137,7 @@ def _run_detector(pc: PointCloud, params: DetectionParams, method: SplitMethod, 
         sel = labels >= 0
         feats = cluster_features(pc.xyz[sel], pc["reflectance"][sel].astype(np.float64), labels[sel])
         return _Detected(None, labels, feats, model.params, None, {"model": time.perf_counter() - t})
-    result = detect(pc, params, split=method, fp_filter=fp_filter, tile_m=tile_m)
+    result = detect(pc, params, split=method, fp_filter=fp_filter, tile_m=tile_m, progress=say)
     return _Detected(None, result.labels, result.detections, params, result, result.timings_s)
 
 
@@ -127,8 +145,8 @@ def _candidate_floor(params: DetectionParams, model) -> float:
     return float(model.params.reflectance_min_pct if model is not None else params.reflectance_min_pct)
 
 
-def _read_candidates(path: Path, floor_pct: float, chunk_points: int, reflectance: dict[str, Any]
-                     ) -> tuple[PointCloud, np.ndarray, LasLayout, int]:
+def _read_candidates(path: Path, floor_pct: float, chunk_points: int, reflectance: dict[str, Any],
+                     say: Callable[[str], None]) -> tuple[PointCloud, np.ndarray, LasLayout, int]:
     """Pass 1: (the points that can pass the threshold, as a cloud in file order; their input indices; the
     layout of the labelled output; the number of chunks). Keeps every point with R >= floor in the stored
     dtype or in float64 (a superset of both comparisons the detectors make)."""
@@ -137,7 +155,9 @@ def _read_candidates(path: Path, floor_pct: float, chunk_points: int, reflectanc
     layout: LasLayout | None = None
     offset = 0
     lo, hi, over, n_chunks = np.inf, -np.inf, 0, 0
+    total = _las_shape(path)
     for chunk in read_las_chunks(path, chunk_points):
+        say(f"reading chunk {n_chunks + 1} of {-(-total[0] // chunk_points) if total else '?'}")
         chunk = map_reflectance(chunk, column=reflectance.get("from"), scale=reflectance.get("scale"),
                                 max_pct=reflectance.get("max"), path=path)
         n_chunks += 1
@@ -180,6 +200,7 @@ def detect_file(
     memory_gb: float | None = None,
     reflectance: dict[str, Any] | None = None,
     chunk_points: int | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Path]:
     """Detect fruit in one file and write the outputs; returns their paths by kind.
 
@@ -189,7 +210,7 @@ def detect_file(
     ``tile_m`` runs tiled (see the module notes); without it the run tiles itself, with tiles of
     :data:`DEFAULT_TILE_M`, when its estimated memory exceeds ``memory_gb`` (default 60 % of RAM).
     ``reflectance`` holds the ``--reflectance-from/-scale/-max`` options (applied when the
-    file is read here, not to a given ``cloud``).
+    file is read here, not to a given ``cloud``). ``progress`` is called with each stage's name.
     """
     params = params or DetectionParams()
     method = SplitMethod.parse(split)
@@ -197,6 +218,12 @@ def detect_file(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = output_stem(src)
+    report = progress or _REPORTER[0]
+
+    def say(stage: str) -> None:
+        if report is not None:
+            report(f"{src.name}: {stage}")
+
     refl = dict(reflectance or {})
     budget = memory_budget_bytes(memory_gb)
     estimate = estimate_whole_run_bytes(src) if cloud is None else _BASE_BYTES
@@ -215,18 +242,20 @@ def detect_file(
         per_point = 3 * shape[1] + 48
         n_chunk = chunk_points or int(np.clip(budget / 8 / per_point, 50_000, 5_000_000))
         t = time.perf_counter()
-        pc, label_index, layout, n_chunks = _read_candidates(src, _candidate_floor(params, model), n_chunk, refl)
+        pc, label_index, layout, n_chunks = _read_candidates(src, _candidate_floor(params, model), n_chunk, refl, say)
         execution.update(chunk_points=n_chunk, chunks=n_chunks, candidate_points=pc.n_points,
                          read_s=time.perf_counter() - t)
         n_input = layout.n_points
         crs = layout.crs
     else:
+        say("reading")
         pc = cloud if cloud is not None else map_reflectance(read(src), column=refl.get("from"),
                                                              scale=refl.get("scale"), max_pct=refl.get("max"),
                                                              path=src)
         n_input = pc.n_points
         crs = pc.crs
-    det = _run_detector(pc, params, method, fp_filter, model, tile_m)
+    det = _run_detector(pc, params, method, fp_filter, model, tile_m, say)
+    say("writing the outputs")
     if chunked:
         det.label_index = label_index
     inputs = {"cloud": src}

@@ -6,6 +6,7 @@ import datetime as dt
 import json
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +42,10 @@ def georeference_files(
     imu: str | os.PathLike[str] | None = None,
     fix_filter: tuple[str, ...] | None = None,
     vertical_offsets: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[Path, Path, dict[str, Any]]:
-    """Decode, georeference and write a UTM LAS plus its QC report (``<out stem>.qc.json``).
+    """Decode, georeference and write a UTM LAS plus its QC report (``<out stem>.qc.json``); ``progress``
+    is called with the name of each step.
 
     Returns
     -------
@@ -51,7 +54,10 @@ def georeference_files(
     cloud, qc, record = _georeference_one(lidar, gnss, rig, crs=crs, gnss_format=gnss_format, gnss_crs=gnss_crs,
                                           date=date, time_offset_s=time_offset_s, max_gap_s=max_gap_s,
                                           smooth_window=smooth_window, heading_deg=heading_deg, imu=imu,
-                                          fix_filter=fix_filter, vertical_offsets=vertical_offsets)
+                                          fix_filter=fix_filter, vertical_offsets=vertical_offsets,
+                                          progress=progress)
+    if progress is not None:
+        progress(f"writing {Path(out).name}")
     return _write(cloud, qc, record, Path(out))
 
 
@@ -65,9 +71,13 @@ def _write(cloud: Any, qc: dict[str, Any], record: dict[str, Any], out_path: Pat
 
 
 def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, time_offset_s, max_gap_s, smooth_window,
-                      heading_deg, imu, fix_filter, vertical_offsets) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+                      heading_deg, imu, fix_filter, vertical_offsets, progress=None
+                      ) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
+    say = progress or (lambda stage: None)
+    say(f"decoding {Path(lidar).name}")
     rec = read_velodyne(lidar, vertical_offsets=vertical_offsets)
+    say(f"reading {Path(gnss).name}")
     day = date or recording_date(rec)
     track = read_gnss(gnss, format=gnss_format, date=day, crs=gnss_crs)
     if fix_filter:
@@ -76,6 +86,7 @@ def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, tim
     traj = build_trajectory(track, smooth_window=smooth_window, max_gap_s=max_gap_s, heading_deg=heading_deg,
                             attitude=attitude)
     rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
+    say(f"georeferencing {rec.cloud.n_points:,} returns")
     cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs)
     inputs = {"lidar": lidar, "gnss": gnss}
     if not isinstance(rig, Rig):
@@ -114,9 +125,10 @@ def georeference_recordings(
         raise InputError("no recording given")
     if len(recordings) > 65535:
         raise InputError(f"{len(recordings)} recordings: point_source_id holds at most 65,535")
+    progress = options.pop("progress", None)
     clouds, qcs, params = [], [], None
     for k, (lidar, gnss) in enumerate(recordings, start=1):
-        cloud, qc, record = _georeference_one(lidar, gnss, rig, **_defaults(options))
+        cloud, qc, record = _georeference_one(lidar, gnss, rig, **_defaults(options), progress=progress)
         clouds.append(cloud.with_columns(point_source_id=np.full(cloud.n_points, k, np.uint16)))
         qcs.append(qc)
         params = record["params"]
@@ -132,6 +144,8 @@ def georeference_recordings(
                         recordings=[{"point_source_id": k, "lidar": str(a), "gnss": str(b)}
                                     for k, (a, b) in enumerate(recordings, start=1)])
     counts = {key: sum(q["counts"][key] for q in qcs) for key in qcs[0]["counts"]}
+    if progress is not None:
+        progress(f"writing {Path(out).name}")
     return _write(merged, {"recordings": qcs, "counts": counts}, record, Path(out))
 
 
@@ -140,7 +154,8 @@ def _defaults(options: dict[str, Any]) -> dict[str, Any]:
     import inspect
 
     sig = inspect.signature(georeference_files)
-    kw = {n: p.default for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
+    kw = {n: p.default for n, p in sig.parameters.items()
+          if p.kind is inspect.Parameter.KEYWORD_ONLY and n != "progress"}
     unknown = sorted(set(options) - set(kw))
     if unknown:
         raise TypeError(f"unknown option(s) {unknown}")

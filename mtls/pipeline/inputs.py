@@ -19,7 +19,8 @@ from typing import Any
 
 from mtls.errors import DataFormatError, UsageError
 
-__all__ = ["CLOUD_EXTENSIONS", "OUTPUT_SUFFIXES", "expand_inputs", "output_stem", "match_truth", "map_reflectance"]
+__all__ = ["CLOUD_EXTENSIONS", "OUTPUT_SUFFIXES", "expand_inputs", "output_stem", "match_truth", "map_reflectance",
+           "read_manifest"]
 
 log = logging.getLogger(__name__)
 
@@ -168,3 +169,38 @@ def map_reflectance(cloud: Any, *, column: str | None = None, scale: float | Non
                         path or "cloud", int(over.sum()), max_pct)
             r = np.minimum(r, 100.0)
     return cloud.with_columns(reflectance=r.astype(np.float32))
+
+
+def read_manifest(path: str | os.PathLike[str]) -> tuple[list[Path], list[Path]]:
+    """(recordings, GNSS logs) of a manifest CSV with columns ``lidar,gnss`` (a row per recording; further
+    columns ignored), paths relative to the manifest's folder.
+
+    Raises
+    ------
+    DataFormatError
+        Naming the file and line of a missing column or an empty cell.
+    """
+    import csv
+
+    from mtls.errors import decode_text
+
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"{p}: no such manifest")
+    rows = list(csv.reader(decode_text(p.read_bytes(), p).splitlines()))
+    if not rows or not {"lidar", "gnss"} <= {c.strip() for c in rows[0]}:
+        raise DataFormatError(f"expected a header with columns lidar,gnss; got {rows[0] if rows else 'nothing'}",
+                              path=p, line=1)
+    head = [c.strip() for c in rows[0]]
+    li, gi = head.index("lidar"), head.index("gnss")
+    lidar, gnss = [], []
+    for n, row in enumerate(rows[1:], start=2):
+        if not any(c.strip() for c in row):
+            continue
+        if len(row) <= max(li, gi) or not row[li].strip() or not row[gi].strip():
+            raise DataFormatError("a row without a lidar or gnss path", path=p, line=n)
+        lidar.append(p.parent / row[li].strip())
+        gnss.append(p.parent / row[gi].strip())
+    if not lidar:
+        raise DataFormatError("the manifest lists no recording", path=p)
+    return lidar, gnss

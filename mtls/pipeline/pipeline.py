@@ -129,8 +129,13 @@ class Pipeline:
         """The resolved detector parameters."""
         return self._params
 
-    def run(self, *, force: bool = False, progress: Callable[[str], None] | None = None) -> PipelineResult:
-        """Run every stage whose outputs are not current (all of them with ``force``)."""
+    def run(self, *, force: bool = False, progress: Callable[[str], None] | None = None,
+            status: Callable[[str], None] | None = None) -> PipelineResult:
+        """Run every stage whose outputs are not current (all of them with ``force``).
+
+        ``progress`` is told each stage's start and whether it was cached; ``status`` the steps within
+        a stage (decoding, the detector's stages, ...)."""
+        self._status = status
         out = Path(self.out)
         out.mkdir(parents=True, exist_ok=True)
         res = PipelineResult()
@@ -183,10 +188,12 @@ class Pipeline:
 
         def work() -> dict[str, Path]:
             dst = folder / "row.las"
+            status = getattr(self, "_status", None)
             if len(self.lidar) == 1:
-                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], self.rig, dst, **opts)
+                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], self.rig, dst, progress=status, **opts)
             else:
-                cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), self.rig, dst, **opts)
+                cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), self.rig, dst, progress=status,
+                                                       **opts)
             return {"cloud": Path(cloud), "qc": Path(qc)}
 
         outputs = self._stage("georef", folder, inputs, {k: str(v) for k, v in opts.items()}, force, res, say, work)

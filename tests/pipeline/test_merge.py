@@ -68,3 +68,15 @@ def test_georef_of_both_sides_gives_one_cloud(tmp_path):
     assert cli("georef", "--lidar", twin / "side_1.pcap", twin / "side_2.pcap", "--gnss", twin / "side_1.nmea",
                twin / "side_2.nmea", twin / "side_1.nmea", "--rig", twin / "rig.toml",
                "-o", tmp_path / "bad.las").returncode == 2
+    # the same recordings through a manifest: the same points
+    manifest = twin / "recordings.csv"
+    manifest.write_text("lidar,gnss,note\nside_1.pcap,side_1.nmea,east side\nside_2.pcap,side_2.nmea,west side\n")
+    r = cli("georef", "--manifest", manifest, "--rig", twin / "rig.toml", "-o", tmp_path / "m.las",
+            "--gnss-crs", "EPSG:25831")
+    assert r.returncode == 0, r.stderr
+    m = mio.read(tmp_path / "m.las")
+    np.testing.assert_array_equal(m.xyz, row.xyz)
+    np.testing.assert_array_equal(m["point_source_id"], row["point_source_id"])
+    (twin / "bad.csv").write_text("lidar,gnss\nside_1.pcap,\n")
+    r = cli("georef", "--manifest", twin / "bad.csv", "--rig", twin / "rig.toml", "-o", tmp_path / "b.las")
+    assert r.returncode == 2 and "bad.csv, line 2" in r.stderr

@@ -31,7 +31,7 @@ COMMANDS = ("run", "info", "convert", "merge", "georef", "simulate", "detect", "
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141
 #: commands whose first run compiles the detector's kernels
-_KERNEL_COMMANDS = ("run", "detect", "steps", "sweep", "train")
+_KERNEL_COMMANDS = ("run", "detect", "steps", "sweep", "train", "georef", "convert", "info")
 
 
 def _kernels_cached() -> bool:

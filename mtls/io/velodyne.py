@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.errors import DataFormatError
@@ -103,6 +104,92 @@ def _parse_position(payload: bytes, announced: int, host: float, sequence: int) 
         blob = payload[206:].split(b"\x00", 1)[0]
         text = blob.decode("ascii", errors="replace").strip()
     return PositionPacket(ts, pps, text, host, truncated, sequence)
+
+
+@njit(cache=True, inline="always")
+def _u16(arr, p, i):
+    """The little-endian uint16 at byte i of packet p, as int64."""
+    return np.int64(arr[p, i]) | (np.int64(arr[p, i + 1]) << 8)
+
+
+@njit(cache=True)
+def _gather_returns(arr, az, gap, ratio, offs_us, ts, frame_of_block, mode_code, keep_partial):
+    """Every kept return of the data packets, in (packet, block, slot) order, in one compiled pass.
+
+    ``mode_code``: 0 strongest, 1 dual, 2 last. A return is kept when its distance is > 0, it lies
+    in a frame (unless ``keep_partial``) and, in dual mode, it is not the strongest return of a pair
+    equal to the last one (that one becomes ``RETURN_BOTH``). The azimuth of slot s of block b is
+    ``(az + floor(gap * ratio[b, s] + 0.5)) % 36000`` and its time ``ts + offs_us[b, s]`` (VeloView's
+    interpolation and rounding, as the NumPy decoder computed them). Returns the kept returns'
+    distance counts, channel, azimuth (0.01 deg), time past the hour (us) and its rounding, reflectivity,
+    return type, frame and packet, and the number of dual duplicates removed.
+    """
+    n_pkt = arr.shape[0]
+    n = 0
+    n_dup = 0
+    for p in range(n_pkt):  # pass 1: count (dual duplicates are counted in every frame, the partial one too)
+        for b in range(12):
+            skip = frame_of_block[p * 12 + b] < 0 and not keep_partial
+            base = b * 100 + 4
+            for s in range(32):
+                d = _u16(arr, p, base + 3 * s)
+                if mode_code == 1 and b % 2 == 1:
+                    e = base - 100
+                    if d == _u16(arr, p, e + 3 * s) and arr[p, base + 3 * s + 2] == arr[p, e + 3 * s + 2]:
+                        n_dup += d > 0
+                        continue
+                if d == 0 or skip:
+                    continue
+                n += 1
+    dist = np.empty(n, np.int64)
+    chan = np.empty(n, np.int64)
+    azimuth = np.empty(n, np.int64)
+    t_us = np.empty(n, np.float64)
+    t_round = np.empty(n, np.int64)
+    refl = np.empty(n, np.uint8)
+    rtype = np.empty(n, np.uint8)
+    frame = np.empty(n, np.int32)
+    packet = np.empty(n, np.int32)
+    k = 0
+    for p in range(n_pkt):  # pass 2: fill
+        tp = np.float64(ts[p])
+        g = np.float64(gap[p])
+        for b in range(12):
+            fb = frame_of_block[p * 12 + b]
+            if fb < 0 and not keep_partial:
+                continue
+            base = b * 100 + 4
+            a0 = az[p, b]
+            for s in range(32):
+                d = _u16(arr, p, base + 3 * s)
+                if d == 0:
+                    continue
+                r = arr[p, base + 3 * s + 2]
+                rt = 1
+                if mode_code == 2:
+                    rt = 2
+                elif mode_code == 1:
+                    if b % 2 == 0:
+                        rt = 2
+                        o = base + 100
+                        if d == _u16(arr, p, o + 3 * s) and r == arr[p, o + 3 * s + 2]:
+                            rt = 3
+                    else:
+                        e = base - 100
+                        if d == _u16(arr, p, e + 3 * s) and r == arr[p, e + 3 * s + 2]:
+                            continue
+                t = tp + offs_us[b, s]
+                dist[k] = d
+                chan[k] = s % 16
+                azimuth[k] = (a0 + np.int64(np.floor(g * ratio[b, s] + 0.5))) % 36000
+                t_us[k] = t
+                t_round[k] = np.int64(np.floor(t + 0.5))
+                refl[k] = r
+                rtype[k] = rt
+                frame[k] = fb
+                packet[k] = p
+                k += 1
+    return dist, chan, azimuth, t_us, t_round, refl, rtype, frame, packet, n_dup
 
 
 def decode_vlp16(
@@ -181,9 +268,6 @@ def decode_vlp16(
     dual = mode == "dual"
     ts = arr[:, 1200:1204].copy().view("<u4")[:, 0]
     az = (blocks[:, :, 2].astype(np.int64) | (blocks[:, :, 3].astype(np.int64) << 8))  # (P, 12)
-    raw = blocks[:, :, 4:].reshape(-1, 12, 32, 3)
-    dist = raw[..., 0].astype(np.int64) | (raw[..., 1].astype(np.int64) << 8)  # (P, 12, 32)
-    refl = raw[..., 2]
     n_pkt = arr.shape[0]
 
     # VeloView: one azimuth gap per packet, the upper median of its block-to-block gaps
@@ -197,13 +281,8 @@ def decode_vlp16(
     blk = (np.arange(12) // step).astype(np.float64)[:, None]
     t_adj = blk * BLOCK_US + chan[None, :] * CHANNEL_US + seq[None, :] * SEQUENCE_US
     ratio = (t_adj - blk * BLOCK_US) / ((blk + 1) * BLOCK_US - blk * BLOCK_US)  # (12, 32), VeloView's rounding
-    adj = np.floor(gap[:, None, None] * ratio[None] + 0.5).astype(np.int64)  # vtkMath::Round
-    azimuth = (az[:, :, None] + adj) % 36000  # (P, 12, 32)
-
     block_time = (np.arange(12) // step) * BLOCK_US
-    offs_us = block_time[:, None] + frac_us[None, :]  # (12, 32)
-    t_us = ts[:, None, None].astype(np.float64) + offs_us[None]
-    t_round = np.floor(t_us + 0.5).astype(np.int64)
+    offs_us = np.ascontiguousarray(block_time[:, None] + frac_us[None, :])  # (12, 32)
 
     # frames: a new frame at each block whose azimuth is below the previous block's
     blk_az = az.reshape(-1)
@@ -212,27 +291,17 @@ def decode_vlp16(
     if dual:
         wrap[1::2] = False  # the two blocks of a pair share an azimuth
     frame_of_block = np.cumsum(wrap) - 1
-    frame = np.broadcast_to(frame_of_block.reshape(n_pkt, 12, 1), dist.shape)
 
-    return_type = np.full(dist.shape, RETURN_STRONGEST, np.uint8)
-    keep = dist > 0
+    mode_code = 1 if dual else 2 if mode == "last" else 0
+    dist, chan_pt, azimuth, t_us, t_round, refl, return_type, frame, pkt_index, n_dup = _gather_returns(
+        np.ascontiguousarray(arr), az, gap.astype(np.int64), np.ascontiguousarray(ratio), offs_us, ts,
+        frame_of_block.astype(np.int64), mode_code, bool(keep_partial_first_frame))
     if dual:
-        return_type[:, 0::2, :] = RETURN_LAST
-        same = (dist[:, 0::2] == dist[:, 1::2]) & (refl[:, 0::2] == refl[:, 1::2])
-        return_type[:, 0::2][same] = RETURN_BOTH
-        dup = np.zeros(dist.shape, bool)
-        dup[:, 1::2] = same
-        keep &= ~dup
-        counts["dual_duplicates_removed"] = int((same & (dist[:, 0::2] > 0)).sum())
-    elif mode == "last":
-        return_type[:] = RETURN_LAST
-    if not keep_partial_first_frame:
-        keep &= frame >= 0
+        counts["dual_duplicates_removed"] = int(n_dup)
 
-    d_m = dist[keep] * 0.002
-    chan_pt = np.broadcast_to(np.tile(np.arange(16), 2)[None, None, :], dist.shape)[keep]
+    d_m = dist * 0.002
     omega = np.deg2rad(ELEVATION_DEG[chan_pt])
-    alpha = np.deg2rad(azimuth[keep] / 100.0)
+    alpha = np.deg2rad(azimuth / 100.0)
     xy = d_m * np.cos(omega)
     z = d_m * np.sin(omega)
     if vertical_offsets:
@@ -241,18 +310,17 @@ def decode_vlp16(
     order_elev = np.argsort(ELEVATION_DEG)
     ring_of_chan = np.empty(16, np.uint8)
     ring_of_chan[order_elev] = np.arange(16)
-    pkt_index = np.broadcast_to(np.arange(n_pkt)[:, None, None], dist.shape)[keep]
     cols = {
-        "timestamp_us": t_round[keep],
-        "time_past_hour_s": t_us[keep] * 1e-6,
+        "timestamp_us": t_round,
+        "time_past_hour_s": t_us * 1e-6,
         "laser_id": chan_pt.astype(np.uint8),
         "ring": ring_of_chan[chan_pt],
-        "azimuth_deg": (azimuth[keep] / 100.0),
+        "azimuth_deg": (azimuth / 100.0),
         "range_m": d_m,
-        "reflectance": refl[keep].astype(np.float32),
-        "return_type": return_type[keep],
-        "frame": frame[keep].astype(np.int32),
-        "packet": pkt_index.astype(np.int32),
+        "reflectance": refl.astype(np.float32),
+        "return_type": return_type,
+        "frame": frame,
+        "packet": pkt_index,
     }
     cloud = PointCloud(xyz, cols, frame="sensor", time_reference=TimeReference.RELATIVE)
     period = 12 * BLOCK_US / step

@@ -22,7 +22,7 @@ log = logging.getLogger(__name__)
 #: modules holding cached numba kernels
 KERNEL_MODULES = ("mtls/cluster/dbscan.py", "mtls/cluster/detect.py", "mtls/cluster/features.py",
                   "mtls/cluster/grid.py", "mtls/cluster/hull.py", "mtls/cluster/kmeans.py", "mtls/cluster/knn.py",
-                  "mtls/cluster/order.py", "mtls/cluster/split.py", "mtls/io/_lzf.py")
+                  "mtls/cluster/order.py", "mtls/cluster/split.py", "mtls/io/_lzf.py", "mtls/io/velodyne.py")
 _ROOT = Path(__file__).resolve().parents[2]
 _MARKER = Path(__file__).resolve().parent / "__pycache__" / "mtls-kernels-warm.json"
 
@@ -80,6 +80,16 @@ def warm() -> float:
         for split in ("m2", "m3"):
             detect(cloud, params, split=split)
     mean_knn_distance(xyz, k=20)
+    from mtls.cluster.knn import _kd_tree_mean  # the kd-tree path of far or dense points
+
+    _kd_tree_mean(xyz[:100], xyz[:5], 3)
+    from mtls.io.pcap import UdpPackets
+    from mtls.io.velodyne import decode_vlp16
+
+    block = bytes([0xFF, 0xEE, 0x10, 0x27]) + bytes([0xF4, 0x01, 0x30]) * 32  # 1000 counts = 2 m, azimuth 100 deg
+    packet = block * 12 + (1000).to_bytes(4, "little") + bytes([0x37, 0x22])
+    decode_vlp16(UdpPackets(np.zeros(1), np.array([2368]), [packet], np.array([1206]), np.zeros(1, np.int64), 0),
+                 keep_partial_first_frame=True)
     with tempfile.TemporaryDirectory() as tmp:
         read(write(cloud, Path(tmp) / "w.pcd", data="binary_compressed"))
     mark_cached()

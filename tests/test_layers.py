@@ -1,8 +1,8 @@
 """The package's layers (../shared/docs/ARCHITECTURE.md, the README's layout): every import points down.
 
-Bottom up: core -> io -> the stages georef, cluster, sizing, orchard (algorithms on in-memory
-types) -> evaluate (it runs the detector for Table 2 and the sweeps) -> sim -> calibrate ->
-report -> pipeline (where files meet algorithms) -> cli. A module may import its own package and
+Bottom up: core -> io -> the stages georef, cluster, sizing (algorithms on in-memory types) ->
+orchard (trees from the cloud, with the detector's DBSCAN) -> evaluate (it runs the detector for
+Table 2 and the sweeps) -> sim -> calibrate -> report -> pipeline (where files meet algorithms) -> cli. A module may import its own package and
 any lower layer, never a higher one or a sibling of its layer. Imports inside functions count.
 """
 
@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "mtls"
 
 CORE = ("errors", "enums", "cloud", "params", "time", "provenance", "describe", "__init__", "testing")
-LAYERS = [CORE, ("io",), ("georef", "cluster", "sizing", "orchard"), ("evaluate",), ("sim",), ("calibrate",),
+LAYERS = [CORE, ("io",), ("georef", "cluster", "sizing"), ("orchard",), ("evaluate",), ("sim",), ("calibrate",),
           ("report",), ("pipeline",), ("cli",)]
 LEVEL = {name: k for k, names in enumerate(LAYERS) for name in names}
 

@@ -36,10 +36,10 @@ TABLE1 = {"leaf": (28.96, 13.73), "wood": (29.10, 15.12), "apple": (44.35, 16.80
 
 #: what the calibrated detector must reach on every row (three trees) of an unseen twin, trained on two trees
 #: of seed 1, against S+M2+FPr on the same trees. Measured by benchmarks/quality_spread.py over seeds 2-6 of the
-#: paper and dense twins (10 rows): row mean F1 0.760-0.909, trees >= 0.723, F1 gain +0.026 to +0.098, precision
-#: 0.860-0.958, recall gain +0.001 to +0.136; the bounds keep a margin below each. With the FP model switched
-#: off, precision is 0.712-0.780 on every row; with the splitter off, recall falls by 0.068-0.310: both fail
-#: on all ten rows.
+#: paper and dense twins (10 rows, row means): F1 0.784-0.909, trees >= 0.712, F1 gain +0.050 to +0.117,
+#: precision 0.859-0.947, recall gain +0.052 to +0.165; the bounds keep a margin below each. With the FP model
+#: switched off, precision is 0.672-0.780; with the splitter off, recall falls by 0.168-0.274: both fail on all
+#: ten rows.
 CALIBRATION_GATE = {"row_mean_f1": 0.74, "tree_f1": 0.70, "gain_f1": 0.01, "precision": 0.82,
                     "recall_loss": 0.03}
 

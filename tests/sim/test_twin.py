@@ -160,8 +160,8 @@ def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
 def test_calibrated_detector_on_another_orchard(paper_twin):
     """Issue 5, item 6, on the "dense" orchard (denser foliage, smaller fruit, more fruit per cluster).
 
-    Measured (seed 2): S+M2+FPr 0.788/0.731/0.774, calibrated 0.848/0.858/0.836; over seeds 2-6 the
-    calibrated row mean is 0.760-0.848 (benchmarks/quality_spread.py).
+    Measured (seed 2): S+M2+FPr 0.788/0.731/0.774, calibrated 0.850/0.886/0.860; over seeds 2-6 the
+    calibrated row mean is 0.784-0.867 (benchmarks/quality_spread.py).
     """
     rows, _, _ = _calibration_scores(paper_twin, "dense")
     _check_gate(rows, "dense twin seed 2")

@@ -10,6 +10,7 @@ RFC 7946) and ``mtls:crs`` is null.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -35,22 +36,29 @@ def write_detections_csv(table: DetectionTable | list[dict[str, Any]], path: str
     return out
 
 
+def _json_value(v: Any) -> Any:
+    """JSON has no NaN or infinity: an unknown number (a size without a fit) is null."""
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
 def write_detections_geojson(table: DetectionTable | list[dict[str, Any]], path: str | os.PathLike[str], *,
-                             crs=None) -> Path:
-    """Write detections as a GeoJSON FeatureCollection of 3D points."""
+                             crs=None, id_key: str = "id") -> Path:
+    """Write rows with ``x_m``, ``y_m`` (and ``z_m``, when the rows have it) as a GeoJSON FeatureCollection of
+    points; each feature's id is its row's ``id_key``, its properties the row."""
     out = Path(path)
     rows = list(table)
-    xyz = np.array([[r["x_m"], r["y_m"], r["z_m"]] for r in rows]).reshape(-1, 3)
+    has_z = bool(rows) and "z_m" in rows[0]
+    keys = ("x_m", "y_m", "z_m") if has_z else ("x_m", "y_m")
+    xyz = np.array([[r[k] for k in keys] for r in rows], dtype=np.float64).reshape(-1, len(keys))
     if crs is not None and len(rows):
         from pyproj import Transformer
 
-        tr = Transformer.from_crs(crs, "EPSG:4979", always_xy=True)
-        lon, lat, h = tr.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
-        coords = np.column_stack([lon, lat, h])
+        tr = Transformer.from_crs(crs, "EPSG:4979" if has_z else "EPSG:4326", always_xy=True)
+        coords = np.column_stack(tr.transform(*(xyz[:, k] for k in range(len(keys)))))
     else:
         coords = xyz
-    feats = [{"type": "Feature", "id": r["id"], "geometry": {"type": "Point", "coordinates": [float(c) for c in co]},
-              "properties": r} for r, co in zip(rows, coords)]
+    feats = [{"type": "Feature", "id": r[id_key], "geometry": {"type": "Point", "coordinates": [float(c) for c in co]},
+              "properties": {k: _json_value(v) for k, v in r.items()}} for r, co in zip(rows, coords)]
     doc = {"type": "FeatureCollection", "mtls:crs": crs.to_string() if crs is not None else None, "features": feats}
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")

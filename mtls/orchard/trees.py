@@ -34,7 +34,7 @@ from mtls.errors import InputError
 from mtls.orchard.ground import GroundModel, fit_ground
 from mtls.orchard.trunks import Trunks, find_trunks
 
-__all__ = ["Row", "assign_trees", "count_per_tree", "row_from_points", "TreeRow", "find_trees"]
+__all__ = ["Row", "assign_trees", "count_per_tree", "row_from_points", "TreeRow", "find_trees", "trees_from_positions"]
 
 
 @dataclass(frozen=True)
@@ -186,6 +186,11 @@ def find_trees(xyz: npt.ArrayLike, *, slice_m: tuple[float, float] = (0.15, 0.55
         raise InputError(f"no trunk found: no narrow vertical column of returns {slice_m[0]:g}-{slice_m[1]:g} m above "
                          "the ground (a cloud cropped above the trunks, or trees without a clear trunk: give the "
                          "trunk positions instead)")
+    return _tree_row(p, row, ground, trunks, canopy_min_m, canopy_half_width_m, gap_ratio, lone_half_width_m)
+
+
+def _tree_row(p: np.ndarray, row: Row, ground: GroundModel, trunks: Trunks, canopy_min_m: float,
+              canopy_half_width_m: float, gap_ratio: float, lone_half_width_m: float) -> TreeRow:
     s, u = row.along(p), row.across(p)
     h = p[:, 2] - ground.at(s)
     canopy = s[(h > canopy_min_m) & (np.abs(u) <= canopy_half_width_m)]
@@ -196,3 +201,23 @@ def find_trees(xyz: npt.ArrayLike, *, slice_m: tuple[float, float] = (0.15, 0.55
     else:
         limits = (float(ts[0] - lone_half_width_m), float(ts[0] + lone_half_width_m))
     return TreeRow(Row(row.origin_xy, row.heading_rad, tuple(float(x) for x in ts)), ground, trunks, bounds, limits)
+
+
+def trees_from_positions(xyz: npt.ArrayLike, trunk_xy: npt.ArrayLike, *, canopy_min_m: float = 0.5,
+                         canopy_half_width_m: float = 1.5, gap_ratio: float = 0.3,
+                         lone_half_width_m: float = 0.75) -> TreeRow:
+    """A :class:`TreeRow` from known trunk positions (UTM x, y; any order): the axis through them, the ground and
+    the boundaries from the cloud as :func:`find_trees` computes them. Trees are numbered along the axis."""
+    p = np.asarray(xyz, np.float64).reshape(-1, 3)
+    t = np.asarray(trunk_xy, np.float64).reshape(-1, 2)
+    if t.shape[0] == 0:
+        raise InputError("no trunk positions given")
+    if p.shape[0] < 100:
+        raise InputError(f"{p.shape[0]} points: too few to find the ground in")
+    row = _axis(t) if t.shape[0] > 1 else _axis(p[:, :2])
+    ground = fit_ground(row.along(p), p[:, 2])
+    pts = np.column_stack([t, np.zeros(t.shape[0])])
+    s, u = row.along(pts), row.across(pts)
+    o = np.argsort(s)
+    trunks = Trunks(s[o], u[o], np.zeros(o.size, np.int64))
+    return _tree_row(p, row, ground, trunks, canopy_min_m, canopy_half_width_m, gap_ratio, lone_half_width_m)

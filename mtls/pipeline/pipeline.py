@@ -135,12 +135,11 @@ class Pipeline:
 
         ``progress`` is told each stage's start and whether it was cached; ``status`` the steps within
         a stage (decoding, the detector's stages, ...)."""
-        self._status = status
         out = Path(self.out)
         out.mkdir(parents=True, exist_ok=True)
         res = PipelineResult()
         say = progress or (lambda msg: None)
-        clouds = self._georef(out, res, force, say) if self.lidar else list(self.cloud)
+        clouds = self._georef(out, res, force, say, status) if self.lidar else list(self.cloud)
         labels = self._detect(out, clouds, res, force, say)
         if self.truth is not None and len(labels) == 1:
             self._evaluate(out, labels[0], res, force, say)
@@ -172,7 +171,7 @@ class Pipeline:
         res.outputs[name] = outputs
         return outputs
 
-    def _georef(self, out: Path, res: PipelineResult, force: bool, say) -> list[Path]:
+    def _georef(self, out: Path, res: PipelineResult, force: bool, say, status) -> list[Path]:
         from mtls.pipeline.georef import georeference_files, georeference_recordings
 
         opts = dict(self.georef)
@@ -188,7 +187,6 @@ class Pipeline:
 
         def work() -> dict[str, Path]:
             dst = folder / "row.las"
-            status = getattr(self, "_status", None)
             if len(self.lidar) == 1:
                 cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], self.rig, dst, progress=status, **opts)
             else:

@@ -68,6 +68,7 @@ def single_bad_input_args(command, tmp_path):
         "reflectance": [bad, "-o", tmp_path / "r"],
         "sweep": [bad, "--truth", boxes, "-o", tmp_path / "s"],
         "train": [bad, "--truth", boxes, "-o", tmp_path / "m.skops"],
+        "orchard": [bad, "--detections", tmp_path, "-o", tmp_path / "o"],
     }[command]
 
 

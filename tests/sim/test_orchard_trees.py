@@ -84,3 +84,63 @@ def test_no_ground_and_no_trunks_are_clear_errors(paper_twin):
         find_trees(above)
     with pytest.raises(InputError, match="too few"):
         find_trees(cloud.xyz[:10])
+
+
+def cli(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+
+
+def test_mtls_orchard_tables_on_the_default_twin(paper_twin, tmp_path):
+    import csv
+
+    from mtls.sim.config import preset
+
+    twin = paper_twin(1)
+    cloud = twin / "georef_side_1.las"
+    assert cli("-q", "detect", cloud, "-o", tmp_path / "det", "--sphere-fit").returncode == 0
+    r = cli("orchard", cloud, "--detections", tmp_path / "det", "-o", tmp_path / "orch")
+    assert r.returncode == 0, r.stderr
+    trees = list(csv.DictReader((tmp_path / "orch" / "georef_side_1.trees.csv").open()))
+    fruit = list(csv.DictReader((tmp_path / "orch" / "georef_side_1.fruit.csv").open()))
+    dets = list(csv.DictReader((tmp_path / "det" / "georef_side_1.detections.csv").open()))
+    assert len(trees) == 3 and [f["id"] for f in fruit] == [d["id"] for d in dets]  # one row per detection
+    # counts per tree are the fruit table's tree ids, and every fruit inside a tree is counted once
+    ids = [int(f["tree_id"]) for f in fruit]
+    assert [int(t["fruit"]) for t in trees] == [ids.count(k) for k in range(3)]
+    assert sum(int(t["fruit"]) for t in trees) >= 0.97 * len(fruit)
+    # trunks as found by find_trees; canopy against the twin's geometry (tall spindle, 3.75 m; the
+    # scanner, 2.4 m away at 1.8 m, sees the top of the canopy only partly)
+    truth = truth_trunks(twin)
+    xy = np.array([[float(t["x_m"]), float(t["y_m"])] for t in trees])
+    assert np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1).max() <= 0.10
+    cfg = preset("paper").scene
+    for t in trees:
+        assert 0.7 * cfg.tree_height_m <= float(t["canopy_height_m"]) <= cfg.tree_height_m + 0.2
+        assert 0.5 <= float(t["canopy_length_m"]) <= cfg.tree_spacing_m + 0.2
+        # the sphere fit of 77 mm apples: the paper detector keeps only their bright caps (R > 60 %), so the
+        # spheres run small (48-52 mm here; the calibrated detector's are within 12-15 mm, README)
+        assert 0.035 <= float(t["fruit_diameter_mean_m"]) <= 0.1
+        assert 0.5 <= float(t["fruit_height_mean_m"]) <= cfg.tree_height_m
+        assert 0 < float(t["volume_voxels_m3"]) and 0 < float(t["volume_hull_m3"])
+    doc = json.loads((tmp_path / "orch" / "georef_side_1.trees.geojson").read_text())
+    assert len(doc["features"]) == 3 and doc["features"][0]["geometry"]["coordinates"][1] > 41  # lat, Agramunt
+    block = (tmp_path / "orch" / "block.csv").read_text().splitlines()
+    assert block[0] == "row,trees,fruit,fruit_per_tree" and block[-1].startswith("block,3,")
+    # known trunks instead: the same trees
+    (tmp_path / "trunks.csv").write_text("x_m,y_m\n" + "".join(f"{float(x)!r},{float(y)!r}\n" for x, y in truth))
+    r = cli("orchard", cloud, "--detections", tmp_path / "det", "-o", tmp_path / "known", "--trees",
+            tmp_path / "trunks.csv")
+    assert r.returncode == 0, r.stderr
+    known = list(csv.DictReader((tmp_path / "known" / "georef_side_1.trees.csv").open()))
+    assert abs(sum(int(t["fruit"]) for t in known) - sum(int(t["fruit"]) for t in trees)) <= 3
+    # detections of another cloud: refused, naming them
+    other = tmp_path / "det2"
+    other.mkdir()
+    shifted = "".join(line if k == 0 else line.replace(line.split(",")[1], str(float(line.split(",")[1]) + 500), 1)
+                      for k, line in enumerate((tmp_path / "det" / "georef_side_1.detections.csv").open()))
+    (other / "georef_side_1.detections.csv").write_text(shifted)
+    r = cli("orchard", cloud, "--detections", other, "-o", tmp_path / "bad")
+    assert r.returncode == 2 and "lie outside the cloud" in r.stderr

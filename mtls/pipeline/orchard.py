@@ -1,0 +1,102 @@
+"""``mtls orchard`` on files: a row's cloud and its detections to per-tree and per-fruit tables.
+
+For a cloud ``<stem>.<ext>`` and its ``<stem>.detections.csv`` (from ``mtls detect``) the outputs are
+``<stem>.trees.csv`` and ``<stem>.trees.geojson`` (one row / point per tree), ``<stem>.fruit.csv`` and
+``<stem>.fruit.geojson`` (one per detection) and ``<stem>.orchard.json`` (provenance: inputs with
+their SHA-256, the parameters, how the trees were found, counts). See :mod:`mtls.orchard.tally` for
+the columns. With ``trees_csv`` (columns ``x_m``, ``y_m``, UTM) the trunks are taken from it instead
+of being found in the cloud.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mtls.errors import DataFormatError, InputError, decode_text
+from mtls.io import read
+from mtls.io._files import atomic_path
+from mtls.io.detections import write_detections_csv, write_detections_geojson
+from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
+from mtls.orchard.trees import find_trees, trees_from_positions
+from mtls.pipeline.inputs import output_stem
+from mtls.provenance import provenance
+
+__all__ = ["orchard_file", "read_table_csv", "SIZE_COLUMNS"]
+
+#: detection columns holding a fruit diameter, in order of preference
+SIZE_COLUMNS = ("diameter_m", "sphere_diameter_m")
+
+
+def read_table_csv(path: str | os.PathLike[str], required: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """A CSV with a header as float columns; a missing column or a bad number names the file and line."""
+    p = Path(path)
+    rows = list(csv.reader(decode_text(p.read_bytes(), p).splitlines()))
+    if not rows:
+        raise DataFormatError("empty file, expected a header", path=p, line=1)
+    head = [c.strip() for c in rows[0]]
+    missing = [c for c in required if c not in head]
+    if missing:
+        raise DataFormatError(f"missing column(s) {missing}; the header has {head}", path=p, line=1)
+    cols: dict[str, list[float]] = {c: [] for c in head}
+    for n, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(head):
+            raise DataFormatError(f"{len(row)} fields, expected {len(head)}", path=p, line=n)
+        for c, v in zip(head, row):
+            try:
+                cols[c].append(float(v) if v.strip() not in ("", "nan", "None") else float("nan"))
+            except ValueError:
+                raise DataFormatError(f"column {c!r}: {v!r} is not a number", path=p, line=n) from None
+    return {c: np.asarray(v, np.float64) for c, v in cols.items()}
+
+
+def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.PathLike[str],
+                 out_dir: str | os.PathLike[str], *, trees_csv: str | os.PathLike[str] | None = None,
+                 voxel_m: float = VOXEL_M) -> dict[str, Any]:
+    """Write the tables of one row (see the module docstring); returns the outputs and the per-tree rows."""
+    src, dets_path = Path(cloud_path), Path(detections_csv)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = output_stem(src)
+    cloud = read(src)
+    dets = read_table_csv(dets_path, ("id", "x_m", "y_m", "z_m"))
+    fxyz = np.column_stack([dets["x_m"], dets["y_m"], dets["z_m"]])
+    lo, hi = cloud.bounds
+    outside = ~np.all((fxyz >= lo - 0.5) & (fxyz <= hi + 0.5), axis=1)
+    if fxyz.shape[0] and outside.mean() > 0.5:
+        raise InputError(f"{dets_path}: {int(outside.sum())} of {fxyz.shape[0]} detections lie outside the cloud "
+                         f"{src.name} (bounds {np.round(lo, 1).tolist()} - {np.round(hi, 1).tolist()}): are they "
+                         "this cloud's detections?")
+    if trees_csv is not None:
+        known = read_table_csv(trees_csv, ("x_m", "y_m"))
+        rows = trees_from_positions(cloud.xyz, np.column_stack([known["x_m"], known["y_m"]]))
+        how = {"trees": "given", "trees_csv": str(trees_csv)}
+    else:
+        rows = find_trees(cloud.xyz)
+        how = {"trees": "found in the cloud"}
+    size = next((dets[c] for c in SIZE_COLUMNS if c in dets), None)
+    fruit = fruit_table(rows, dets["id"].astype(np.int64), fxyz, size)
+    trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m)
+    paths = {
+        "trees_csv": write_detections_csv(trees, out / f"{stem}.trees.csv"),
+        "trees_geojson": write_detections_geojson(trees, out / f"{stem}.trees.geojson", crs=cloud.crs,
+                                                  id_key="tree_id"),
+        "fruit_csv": write_detections_csv(fruit, out / f"{stem}.fruit.csv"),
+        "fruit_geojson": write_detections_geojson(fruit, out / f"{stem}.fruit.geojson", crs=cloud.crs),
+    }
+    inputs = {"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
+    record = provenance(inputs=inputs, params={"voxel_m": voxel_m}, command="orchard", **how,
+                        counts={"trees": rows.n_trees, "fruit": len(fruit),
+                                "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)},
+                        outputs={k: str(v) for k, v in paths.items()})
+    with atomic_path(out / f"{stem}.orchard.json") as tmp:
+        tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    paths["record"] = out / f"{stem}.orchard.json"
+    return {"paths": paths, "trees": trees, "stem": stem}

@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from mtls.orchard.trees import TreeRow
 
-__all__ = ["tree_table", "fruit_table", "block_summary", "VOXEL_M"]
+__all__ = ["tree_table", "fruit_table", "block_summary", "count_regression", "VOXEL_M"]
 
 VOXEL_M = 0.05  #: voxel side of the canopy volume and cross-section, m
 
@@ -107,3 +107,24 @@ def block_summary(rows_by_name: dict[str, list[dict[str, Any]]]) -> list[dict[st
     out.append({"row": "block", "trees": n_trees, "fruit": n_fruit,
                 "fruit_per_tree": n_fruit / n_trees if n_trees else float("nan")})
     return out
+
+
+def count_regression(true_counts: npt.ArrayLike, lidar_counts: npt.ArrayLike) -> tuple[float, float]:
+    """(slope, R²) of LiDAR counts against true counts per tree, the line through the origin.
+
+    slope = Σxy / Σx² (the share of the fruit the scanner counts); R² = 1 - Σ(y - slope·x)² / Σ(y - ȳ)²,
+    the share of the between-tree variance the line explains (as the mango yield seed reports its
+    LiDAR counts against harvest counts). NaN when the true counts are all zero or the LiDAR counts
+    do not vary.
+    """
+    x = np.asarray(true_counts, np.float64)
+    y = np.asarray(lidar_counts, np.float64)
+    if x.shape != y.shape or x.size == 0:
+        raise ValueError(f"need as many true as LiDAR counts, at least one; got {x.shape} and {y.shape}")
+    sxx = float(x @ x)
+    if sxx == 0:
+        return float("nan"), float("nan")
+    slope = float(x @ y) / sxx
+    ss_tot = float(((y - y.mean()) ** 2).sum())
+    r2 = 1.0 - float(((y - slope * x) ** 2).sum()) / ss_tot if ss_tot > 0 else float("nan")
+    return slope, r2

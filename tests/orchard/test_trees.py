@@ -28,3 +28,15 @@ def test_yield_grid(tmp_path):
     assert dict(zip(zip(x0.tolist(), y0.tolist()), c.tolist())) == {(0.0, 0.0): 2, (1.0, 0.0): 1, (-1.0, 3.0): 1}
     text = write_yield_csv(tmp_path / "y.csv", x0, y0, c, 1.0).read_text()
     assert text.startswith("x_min_m") and text.count("\n") == 4
+
+
+def test_count_regression_hand_worked():
+    from mtls.orchard.tally import count_regression
+
+    # y = 0.8 x exactly: slope 0.8, R² 1
+    slope, r2 = count_regression([10, 20, 30], [8, 16, 24])
+    assert slope == pytest.approx(0.8) and r2 == pytest.approx(1.0)
+    # x = (1, 2), y = (1, 3): slope = (1 + 6) / (1 + 4) = 1.4; residuals -0.4, 0.2; SS_tot = 2
+    slope, r2 = count_regression([1, 2], [1, 3])
+    assert slope == pytest.approx(1.4) and r2 == pytest.approx(1 - (0.16 + 0.04) / 2.0)
+    assert np.isnan(count_regression([0, 0], [1, 2])[0])

@@ -144,3 +144,31 @@ def test_mtls_orchard_tables_on_the_default_twin(paper_twin, tmp_path):
     (other / "georef_side_1.detections.csv").write_text(shifted)
     r = cli("orchard", cloud, "--detections", other, "-o", tmp_path / "bad")
     assert r.returncode == 2 and "lie outside the cloud" in r.stderr
+
+
+def test_per_tree_counts_against_the_truth(tmp_path):
+    """Issue 14, item 5, for the paper pipeline: LiDAR counts per tree against the true apples per tree, on a
+    12-tree row whose trees carry 30 ± 12 apples (so that the counts vary between trees, as harvests do)."""
+    from mtls.orchard.tally import count_regression
+    from mtls.pipeline.twincheck import georeference_twin
+    from mtls.sim.config import preset
+    from mtls.sim.twin import simulate
+
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, n_trees=12, tree_spacing_m=1.0,
+                                                             apples_per_tree=30, apples_per_tree_sd=12),
+                              motion=dataclasses.replace(cfg.motion, sides=2))
+    simulate(cfg, 11, tmp_path)
+    georeference_twin(tmp_path)
+    cloud = mio.PointCloud.concatenate([mio.read(tmp_path / f"georef_side_{k}.las") for k in (1, 2)])
+    rows = find_trees(cloud.xyz)
+    match = np.linalg.norm(rows.trunk_xy[:, None] - truth_trunks(tmp_path)[None], axis=2).argmin(axis=1)
+    apples = np.genfromtxt(tmp_path / "truth_apples.csv", delimiter=",", names=True)
+    true = np.bincount(apples["tree"].astype(int), minlength=12)
+    tree = rows.tree_of(detect(cloud).detections.centroid)
+    lidar = np.zeros(12, np.int64)
+    np.add.at(lidar, match[tree[tree >= 0]], 1)
+    slope, r2 = count_regression(true, lidar)
+    print(f"\nper-tree counts: true {true.tolist()}, LiDAR {lidar.tolist()}: slope {slope:.3f}, R² {r2:.3f}")
+    assert true.std() > 5  # the row's yields do vary
+    assert 0.6 <= slope <= 1.2 and r2 >= 0.7

@@ -40,7 +40,7 @@ from mtls.cloud import PointCloud
 from mtls.cluster.detect import DetectionResult, check_reflectance, check_reflectance_scale, detect
 from mtls.cluster.features import detection_table
 from mtls.cluster.split import SplitMethod
-from mtls.describe import guess_reflectance_scale, reflectance_scale_from
+from mtls.describe import reflectance_scale_from
 from mtls.errors import DataFormatError
 from mtls.io import read
 from mtls.io._files import atomic_path
@@ -106,9 +106,12 @@ def estimate_whole_run_bytes(path: str | os.PathLike[str]) -> int:
     points (benchmarks/bench_row.py), within 15 %.
     """
     p = Path(path)
-    shape = _las_shape(p)
+    return _estimate(p, _las_shape(p))
+
+
+def _estimate(path: Path, shape: tuple[int, int] | None) -> int:
     if shape is None:
-        return _BASE_BYTES + 6 * p.stat().st_size
+        return _BASE_BYTES + 6 * path.stat().st_size
     n, record = shape
     return _BASE_BYTES + n * (3 * record + 48)
 
@@ -145,7 +148,7 @@ def _candidate_floor(params: DetectionParams, model) -> float:
     return float(model.params.reflectance_min_pct if model is not None else params.reflectance_min_pct)
 
 
-def _read_candidates(path: Path, floor_pct: float, chunk_points: int, reflectance: dict[str, Any],
+def _read_candidates(path: Path, floor_pct: float, chunk_points: int, n_points: int, reflectance: dict[str, Any],
                      say: Callable[[str], None]) -> tuple[PointCloud, np.ndarray, LasLayout, int]:
     """Pass 1: (the points that can pass the threshold, as a cloud in file order; their input indices; the
     layout of the labelled output; the number of chunks). Keeps every point with R >= floor in the stored
@@ -155,20 +158,22 @@ def _read_candidates(path: Path, floor_pct: float, chunk_points: int, reflectanc
     layout: LasLayout | None = None
     offset = 0
     lo, hi, over, n_chunks = np.inf, -np.inf, 0, 0
-    total = _las_shape(path)
     for chunk in read_las_chunks(path, chunk_points):
-        say(f"reading chunk {n_chunks + 1} of {-(-total[0] // chunk_points) if total else '?'}")
+        say(f"reading chunk {n_chunks + 1} of {-(-n_points // chunk_points)}")
         chunk = map_reflectance(chunk, column=reflectance.get("from"), scale=reflectance.get("scale"),
                                 max_pct=reflectance.get("max"), path=path)
         n_chunks += 1
         with_ids = chunk.with_columns(detection_id=np.zeros(chunk.n_points, np.int32))
         lay = LasLayout.of(with_ids)
         layout = lay if layout is None else layout.merged(lay)
-        if "reflectance" not in chunk or guess_reflectance_scale(chunk["reflectance"]) == "invalid":
-            check_reflectance(chunk)  # raises, saying how to map intensity, or counting NaN and negative values
+        if "reflectance" not in chunk:
+            check_reflectance(chunk)  # raises, saying how to map intensity
         r = np.asarray(chunk["reflectance"])
         if r.size:
-            lo, hi = min(lo, float(r.min())), max(hi, float(r.max()))
+            c_lo, c_hi = float(r.min()), float(r.max())  # NaN and infinities reach the min or the max
+            if reflectance_scale_from(c_lo, c_hi, 0, r.size) == "invalid":
+                check_reflectance(chunk)  # raises, counting the NaN and negative values
+            lo, hi = min(lo, c_lo), max(hi, c_hi)
             over += int(np.count_nonzero(r > 100.0))
         keep = np.flatnonzero((np.asarray(r, np.float64) >= floor_pct) | np.greater_equal(r, floor_pct))
         parts.append(chunk.select(keep))
@@ -226,7 +231,8 @@ def detect_file(
 
     refl = dict(reflectance or {})
     budget = memory_budget_bytes(memory_gb)
-    estimate = estimate_whole_run_bytes(src) if cloud is None else _BASE_BYTES
+    shape = _las_shape(src) if cloud is None else None  # the header, read once
+    estimate = _estimate(src, shape) if cloud is None else _BASE_BYTES
     if tile_m is None and cloud is None and estimate > budget:
         tile_m = DEFAULT_TILE_M
         log.info("%s: an untiled run needs about %.2f GB, above the %.2f GB budget: tiles of %g m",
@@ -234,15 +240,15 @@ def detect_file(
     else:
         log.info("%s: an untiled run needs about %.2f GB (budget %.2f GB)", src.name, estimate / 2**30,
                  budget / 2**30)
-    chunked = tile_m is not None and cloud is None and _las_shape(src) is not None
+    chunked = tile_m is not None and shape is not None
     execution: dict[str, Any] = {"tile_m": tile_m, "memory_estimate_bytes": estimate, "memory_budget_bytes": budget,
                                  "chunked_read": chunked}
     if chunked:
-        shape = _las_shape(src)
         per_point = 3 * shape[1] + 48
         n_chunk = chunk_points or int(np.clip(budget / 8 / per_point, 50_000, 5_000_000))
         t = time.perf_counter()
-        pc, label_index, layout, n_chunks = _read_candidates(src, _candidate_floor(params, model), n_chunk, refl, say)
+        pc, label_index, layout, n_chunks = _read_candidates(src, _candidate_floor(params, model), n_chunk, shape[0],
+                                                             refl, say)
         execution.update(chunk_points=n_chunk, chunks=n_chunks, candidate_points=pc.n_points,
                          read_s=time.perf_counter() - t)
         n_input = layout.n_points

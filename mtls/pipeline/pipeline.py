@@ -207,23 +207,22 @@ class Pipeline:
                         sphere_fit=bool(d.get("sphere_fit", False)), tile_m=d.get("tile_m"),
                         memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"))
         cached = not force and all(job.is_done(c) for c in clouds)
-        if cached:
+        if cached:  # the batch runner is not asked: it would hash every input again
             log.info("detect: inputs and parameters unchanged, not redone (%s)", out / "detect")
             say("detect: unchanged, not redone")
         else:
             say("detect ...")
-        report = run_batch(clouds, job, out_dir=out / "detect", force=force, workers=1)
-        if report.failed:
-            first = report.failed[0]
-            raise InputError(f"detect failed on {first.path}: {first.error} (traceback: "
-                             f"{out / 'detect' / 'failed'})")
+            report = run_batch(clouds, job, out_dir=out / "detect", force=force, workers=1)
+            if report.failed:
+                first = report.failed[0]
+                raise InputError(f"detect failed on {first.path}: {first.error} (traceback: "
+                                 f"{out / 'detect' / 'failed'})")
         res.stages["detect"] = "cached" if cached else "ran"
         outs = {}
         for c in clouds:
             outs.update({f"{c.stem}.{k}": v for k, v in job.outputs(c).items()})
         res.outputs["detect"] = outs
-        res.detections = sum(i.detections or 0 for i in report.items) if not cached else sum(
-            json.loads(job.outputs(c)["run"].read_text())["counts"]["detections"] for c in clouds)
+        res.detections = sum(json.loads(job.outputs(c)["run"].read_text())["counts"]["detections"] for c in clouds)
         return [job.outputs(c)["labels"] for c in clouds]
 
     def _truth(self):

@@ -30,7 +30,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["DetectionParams", "check_range", "load_toml", "params_from_mapping", "params_to_dict",
-           "detection_params_from_toml"]
+           "detection_params_from_toml", "detect_settings_from_toml"]
 
 P = TypeVar("P")
 
@@ -210,3 +210,26 @@ def detection_params_from_toml(path: str | os.PathLike[str]) -> DetectionParams:
     if not isinstance(table, dict):
         raise ConfigError("[detect] must be a table", path=path, key="detect")
     return params_from_mapping(DetectionParams, table, path=path, table="detect")
+
+
+def detect_settings_from_toml(path: str | os.PathLike[str]) -> tuple[DetectionParams, str | None, bool | None]:
+    """(parameters, split, fp_filter) of a configuration: its ``[detect]`` table (optional here) and the top-level
+    ``split`` (``none``, ``m1``, ``m2``, ``m3``) and ``fp_filter`` (bool), None where absent (a sweep's best.toml).
+
+    Raises
+    ------
+    ConfigError
+        On a syntax error, an unknown ``[detect]`` key or a bad value, naming the file and key.
+    """
+    doc = load_toml(path)
+    if not {"detect", "split", "fp_filter"} & set(doc):
+        raise ConfigError(f"no [detect] table, split or fp_filter (tables and keys: {sorted(doc)})", path=path)
+    table = doc.get("detect", {})
+    if not isinstance(table, dict):
+        raise ConfigError("[detect] must be a table", path=path, key="detect")
+    split, fp = doc.get("split"), doc.get("fp_filter")
+    if split is not None and split not in ("none", "m1", "m2", "m3"):
+        raise ConfigError(f"split must be none, m1, m2 or m3; got {split!r}", path=path, key="split")
+    if fp is not None and not isinstance(fp, bool):
+        raise ConfigError(f"fp_filter must be true or false; got {fp!r}", path=path, key="fp_filter")
+    return params_from_mapping(DetectionParams, table, path=path, table="detect"), split, fp

@@ -31,9 +31,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="clouds with a reflectance column in %% (UTM metres): files, folders or glob patterns")
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
                    help="output folder (created): <stem>.detections.csv/.geojson, .labels.las, .run.json per input")
-    p.add_argument("--config", metavar="TOML", help="TOML file whose [detect] table overrides Table A1")
-    p.add_argument("--split", choices=("none", "m1", "m2", "m3"), default="m2",
-                   help="cluster splitting: none, M1 Gaussian projections, M2 decision tree, M3 both (default m2)")
+    p.add_argument("--config", metavar="TOML",
+                   help="TOML file whose [detect] table overrides Table A1 (and whose top-level split and fp_filter "
+                        "are the defaults of --split and --no-fp-filter, as in a sweep's best.toml)")
+    p.add_argument("--split", choices=("none", "m1", "m2", "m3"), default=None,
+                   help="cluster splitting: none, M1 Gaussian projections, M2 decision tree, M3 both (default: "
+                        "--config's split, else m2)")
     p.add_argument("--no-fp-filter", action="store_true", help="skip the false-positive filter")
     p.add_argument("--model", default=None, metavar="MODEL",
                    help="a calibrated detector from mtls train (a .skops file; replaces --split and --config)")
@@ -56,12 +59,15 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from functools import partial
 
-    from mtls.params import DetectionParams, detection_params_from_toml
+    from mtls.params import DetectionParams, detect_settings_from_toml
     from mtls.pipeline.batch import run_batch
     from mtls.pipeline.detect import DetectJob
     from mtls.pipeline.inputs import expand_inputs
 
-    params = detection_params_from_toml(args.config) if args.config else DetectionParams()
+    params, cfg_split, cfg_fp = (detect_settings_from_toml(args.config) if args.config
+                                 else (DetectionParams(), None, None))
+    split = args.split or cfg_split or "m2"
+    fp_filter = False if args.no_fp_filter else (True if cfg_fp is None else cfg_fp)
     if args.tile_m is not None and not args.tile_m > 0:
         from mtls.errors import UsageError
 
@@ -79,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
         load_model(args.model)  # a bad model file is a usage error before any input runs
     inputs = expand_inputs(args.inputs, recursive=args.recursive)
-    job = DetectJob(out_dir=str(args.out), params=params, split=args.split, fp_filter=not args.no_fp_filter,
+    job = DetectJob(out_dir=str(args.out), params=params, split=split, fp_filter=fp_filter,
                     model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args),
                     tile_m=args.tile_m, memory_gb=args.memory_gb, chunk_points=args.chunk_points)
     from mtls.cli.status import StageStatus

@@ -36,7 +36,9 @@ from mtls.describe import guess_reflectance_scale
 from mtls.errors import DataFormatError
 from mtls.params import DetectionParams
 
-__all__ = ["DetectionResult", "detect", "check_reflectance", "check_reflectance_scale", "cluster_points"]
+__all__ = ["DetectionResult", "detect", "check_reflectance", "check_reflectance_scale", "cluster_points",
+           "STAGE_PARAMS", "stage_key", "DetectorPoints", "DetectorSegments", "DetectorSplit", "detector_points",
+           "detector_segments", "detector_split", "detector_result"]
 
 log = logging.getLogger(__name__)
 
@@ -213,6 +215,156 @@ def _empty_features() -> ClusterFeatures:
     return cluster_features(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))
 
 
+#: the parameters each stage reads (a sweep reuses a stage's result while its own and upstream values stay)
+STAGE_PARAMS: dict[str, tuple[str, ...]] = {
+    "points": ("reflectance_min_pct", "reflectance_rule", "sor_k", "sor_alpha"),
+    "segments": ("dbscan_min_points", "dbscan_eps_m", "dbscan_core_rule", "dbscan_growth", "volume_method",
+                 "alpha_shrink", "psi_basis"),
+    "split": ("v_k1_m3", "p_k1", "r_k1_pct", "psi_k1", "p_k2", "psi_k2", "v_k2_m3", "v_k3_m3", "m1_pixel_m",
+              "m1_kernel_px", "m1_sigma_px", "kmeans_seed", "kmeans_n_init"),
+    "fp_filter": ("psi_fp", "r_fp_pct", "v_fp_m3"),
+}
+
+
+def stage_key(params: DetectionParams, stage: str) -> tuple:
+    """The values of ``stage``'s parameters and of every stage above it (see :data:`STAGE_PARAMS`)."""
+    names: list[str] = []
+    for name, fields in STAGE_PARAMS.items():
+        names.extend(fields)
+        if name == stage:
+            return tuple(getattr(params, f) for f in names)
+    raise ValueError(f"unknown stage {stage!r}; stages: {list(STAGE_PARAMS)}")
+
+
+@dataclass(frozen=True)
+class DetectorPoints:
+    """The first stage: the points kept by the threshold (in canonical order) and by the outlier removal."""
+
+    n_input: int
+    threshold_mask: np.ndarray  #: bool (N,)
+    n_threshold: int
+    index: np.ndarray  #: int64 (M,): input index of each inlier
+    xyz: np.ndarray  #: float64 (M, 3)
+    reflectance_pct: np.ndarray  #: float64 (M,)
+    tiles: TilePlan | None
+    timings_s: dict[str, float]
+
+
+@dataclass(frozen=True)
+class DetectorSegments:
+    """The second stage: DBSCAN clusters of the inliers and their features."""
+
+    labels: np.ndarray  #: int64 (M,)
+    features: ClusterFeatures
+    timings_s: dict[str, float]
+
+
+@dataclass(frozen=True)
+class DetectorSplit:
+    """The third stage: K per cluster and the clusters after K-means."""
+
+    method: SplitMethod
+    k: np.ndarray  #: int64 (C_seg,)
+    labels: np.ndarray  #: int64 (M,)
+    features: ClusterFeatures
+    timings_s: dict[str, float]
+
+
+def _feature_options(params: DetectionParams) -> dict:
+    return dict(volume_method=params.volume_method, alpha_shrink=params.alpha_shrink, psi_basis=params.psi_basis)
+
+
+def detector_points(cloud: PointCloud, params: DetectionParams, *, tile_m: float | None = None,
+                    progress: Callable[[str], None] | None = None) -> DetectorPoints:
+    """Stage 1 of :func:`detect`: the reflectance threshold and the sparse outlier removal."""
+    n = cloud.n_points
+    r = _checked_reflectance(cloud) if n else np.zeros(0)
+    if progress is not None:
+        progress("threshold")
+    t = time.perf_counter()
+    keep, idx_t, xyz_t, r_t = _threshold(cloud.xyz, r, float(params.reflectance_min_pct), params.reflectance_rule)
+    if idx_t.size:  # every later step sees the same sequence, whatever the input's order (mtls.cluster.order)
+        o = canonical_order(xyz_t, r_t)
+        idx_t, xyz_t, r_t = idx_t[o], xyz_t[o], r_t[o]
+    timings = {"threshold": time.perf_counter() - t}
+    plan = plan_tiles(xyz_t, tile_m) if tile_m is not None and idx_t.size else None
+    if progress is not None:
+        progress("outliers")
+    t = time.perf_counter()
+    inl = (sparse_outlier_mask(xyz_t, k=params.sor_k, alpha=params.sor_alpha, tiles=plan) if idx_t.size
+           else np.zeros(0, bool))
+    out = DetectorPoints(n, keep, int(idx_t.size), idx_t[inl], xyz_t[inl], r_t[inl], plan, timings)
+    timings["outliers"] = time.perf_counter() - t
+    return out
+
+
+def detector_segments(points: DetectorPoints, params: DetectionParams, *,
+                      progress: Callable[[str], None] | None = None) -> DetectorSegments:
+    """Stage 2 of :func:`detect`: DBSCAN and the segmentation clusters' features."""
+    if progress is not None:
+        progress("dbscan")
+    t = time.perf_counter()
+    lab = cluster_points(points.xyz, params, points.tiles) if points.index.size else np.zeros(0, np.int64)
+    timings = {"dbscan": time.perf_counter() - t}
+    if progress is not None:
+        progress("features")
+    t = time.perf_counter()
+    f = (cluster_features(points.xyz, points.reflectance_pct, lab, **_feature_options(params)) if points.index.size
+         else _empty_features())
+    timings["features"] = time.perf_counter() - t
+    return DetectorSegments(lab, f, timings)
+
+
+def detector_split(points: DetectorPoints, segments: DetectorSegments, params: DetectionParams,
+                   split: SplitMethod | str, *, progress: Callable[[str], None] | None = None) -> DetectorSplit:
+    """Stage 3 of :func:`detect`: K per cluster (M1, M2, M3 or none) and the K-means split."""
+    method = SplitMethod.parse(split)
+    if progress is not None:
+        progress("split")
+    t = time.perf_counter()
+    sub_xyz, sub_r, lab_seg, f_seg = points.xyz, points.reflectance_pct, segments.labels, segments.features
+    if method is SplitMethod.NONE or len(f_seg) == 0:
+        k = np.ones(len(f_seg), np.int64)
+    elif method is SplitMethod.M2:
+        k = predict_k_tree(f_seg, params)
+    elif method is SplitMethod.M1:
+        k = predict_k_projections(sub_xyz, sub_r, lab_seg, f_seg, params)
+    else:
+        k = predict_k_combined(sub_xyz, sub_r, lab_seg, f_seg, params)
+    if (k > 1).any():
+        lab_split = split_clusters(sub_xyz, lab_seg, f_seg.ids, k, seed=params.kmeans_seed, n_init=params.kmeans_n_init)
+        f_split = _update_features(f_seg, k, sub_xyz, sub_r, lab_split, _feature_options(params))
+    else:
+        lab_split, f_split = lab_seg, f_seg
+    return DetectorSplit(method, k, lab_split, f_split, {"split": time.perf_counter() - t})
+
+
+def detector_result(points: DetectorPoints, segments: DetectorSegments, split: DetectorSplit,
+                    params: DetectionParams, *, fp_filter: bool = True,
+                    progress: Callable[[str], None] | None = None) -> DetectionResult:
+    """Stage 4 of :func:`detect`: the false-positive filter, and the result of the three stages before it."""
+    if progress is not None:
+        progress("fp_filter")
+    t = time.perf_counter()
+    lab_split, f_split = split.labels, split.features
+    if fp_filter and len(f_split):
+        drop = false_positive_mask(f_split, params)
+        lab_final = np.where(np.isin(lab_split, f_split.ids[drop]), -1, lab_split)
+        dets = f_split.select(~drop)
+    else:
+        lab_final, dets = lab_split, f_split
+    timings = {**points.timings_s, **segments.timings_s, **split.timings_s, "fp_filter": time.perf_counter() - t}
+    log.info("%d points: %d above R_th, %d inliers, %d clusters, %d after split, %d detections",
+             points.n_input, points.n_threshold, points.index.size, len(segments.features), len(f_split), len(dets))
+    return DetectionResult(
+        params=params, split=split.method, fp_filter=fp_filter, n_input=points.n_input,
+        threshold_mask=points.threshold_mask, inlier_index=points.index,
+        inlier_labels_segmentation=segments.labels, inlier_labels_split=lab_split, inlier_labels=lab_final,
+        features_segmentation=segments.features, k_predicted=split.k, features_split=f_split, detections=dets,
+        timings_s=timings,
+    )
+
+
 def detect(
     cloud: PointCloud,
     params: DetectionParams | None = None,
@@ -223,6 +375,10 @@ def detect(
     tile_m: float | None = None,
 ) -> DetectionResult:
     """Detect apples in a cloud with reflectance in %.
+
+    The four stages are also public (:func:`detector_points`, :func:`detector_segments`,
+    :func:`detector_split`, :func:`detector_result`), so that a sweep runs each once per distinct
+    setting of its parameters (:data:`STAGE_PARAMS`) and of those above it.
 
     Parameters
     ----------
@@ -255,66 +411,7 @@ def detect(
     """
     params = params or DetectionParams()
     method = SplitMethod.parse(split)
-    n = cloud.n_points
-    timings: dict[str, float] = {}
-
-    def step(name: str) -> float:
-        if progress is not None:
-            progress(name)
-        return time.perf_counter()
-
-    r = _checked_reflectance(cloud) if n else np.zeros(0)
-    t = step("threshold")
-    keep, idx_t, xyz_t, r_t = _threshold(cloud.xyz, r, float(params.reflectance_min_pct), params.reflectance_rule)
-    if idx_t.size:  # every later step sees the same sequence, whatever the input's order (mtls.cluster.order)
-        o = canonical_order(xyz_t, r_t)
-        idx_t, xyz_t, r_t = idx_t[o], xyz_t[o], r_t[o]
-    timings["threshold"] = time.perf_counter() - t
-
-    plan = plan_tiles(xyz_t, tile_m) if tile_m is not None and idx_t.size else None
-    t = step("outliers")
-    inl = (sparse_outlier_mask(xyz_t, k=params.sor_k, alpha=params.sor_alpha, tiles=plan) if idx_t.size
-           else np.zeros(0, bool))
-    idx, sub_xyz, sub_r = idx_t[inl], xyz_t[inl], r_t[inl]
-    timings["outliers"] = time.perf_counter() - t
-
-    t = step("dbscan")
-    lab_seg = (cluster_points(sub_xyz, params, plan) if idx.size else np.zeros(0, np.int64))
-    timings["dbscan"] = time.perf_counter() - t
-
-    t = step("features")
-    fopts = dict(volume_method=params.volume_method, alpha_shrink=params.alpha_shrink, psi_basis=params.psi_basis)
-    f_seg = cluster_features(sub_xyz, sub_r, lab_seg, **fopts) if idx.size else _empty_features()
-    timings["features"] = time.perf_counter() - t
-
-    t = step("split")
-    if method is SplitMethod.NONE or len(f_seg) == 0:
-        k = np.ones(len(f_seg), np.int64)
-    elif method is SplitMethod.M2:
-        k = predict_k_tree(f_seg, params)
-    elif method is SplitMethod.M1:
-        k = predict_k_projections(sub_xyz, sub_r, lab_seg, f_seg, params)
-    else:
-        k = predict_k_combined(sub_xyz, sub_r, lab_seg, f_seg, params)
-    if (k > 1).any():
-        lab_split = split_clusters(sub_xyz, lab_seg, f_seg.ids, k, seed=params.kmeans_seed, n_init=params.kmeans_n_init)
-        f_split = _update_features(f_seg, k, sub_xyz, sub_r, lab_split, fopts)
-    else:
-        lab_split, f_split = lab_seg, f_seg
-    timings["split"] = time.perf_counter() - t
-
-    t = step("fp_filter")
-    if fp_filter and len(f_split):
-        drop = false_positive_mask(f_split, params)
-        lab_final = np.where(np.isin(lab_split, f_split.ids[drop]), -1, lab_split)
-        dets = f_split.select(~drop)
-    else:
-        lab_final, dets = lab_split, f_split
-    timings["fp_filter"] = time.perf_counter() - t
-    log.info("%d points: %d above R_th, %d inliers, %d clusters, %d after split, %d detections",
-             n, idx_t.size, idx.size, len(f_seg), len(f_split), len(dets))
-    return DetectionResult(
-        params=params, split=method, fp_filter=fp_filter, n_input=n, threshold_mask=keep, inlier_index=idx,
-        inlier_labels_segmentation=lab_seg, inlier_labels_split=lab_split, inlier_labels=lab_final,
-        features_segmentation=f_seg, k_predicted=k, features_split=f_split, detections=dets, timings_s=timings,
-    )
+    pts = detector_points(cloud, params, tile_m=tile_m, progress=progress)
+    seg = detector_segments(pts, params, progress=progress)
+    spl = detector_split(pts, seg, params, method, progress=progress)
+    return detector_result(pts, seg, spl, params, fp_filter=fp_filter, progress=progress)

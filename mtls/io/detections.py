@@ -9,6 +9,7 @@ RFC 7946) and ``mtls:crs`` is null.
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -18,9 +19,11 @@ from typing import Any
 import numpy as np
 
 from mtls.cloud import DETECTION_COLUMNS, DetectionTable
+from mtls.errors import DataFormatError, decode_text
 from mtls.io._files import atomic_path
 
-__all__ = ["write_detections_csv", "write_detections_geojson", "DETECTION_COLUMNS"]
+__all__ = ["write_detections_csv", "write_detections_geojson", "read_table_csv", "read_detections_csv",
+           "DETECTION_COLUMNS"]
 
 
 def write_detections_csv(table: DetectionTable | list[dict[str, Any]], path: str | os.PathLike[str]) -> Path:
@@ -63,3 +66,34 @@ def write_detections_geojson(table: DetectionTable | list[dict[str, Any]], path:
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     return out
+
+
+def read_table_csv(path: str | os.PathLike[str], required: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """A CSV with a header as float columns; a missing column or a bad number names the file and line."""
+    p = Path(path)
+    rows = list(csv.reader(decode_text(p.read_bytes(), p).splitlines()))
+    if not rows:
+        raise DataFormatError("empty file, expected a header", path=p, line=1)
+    head = [c.strip() for c in rows[0]]
+    missing = [c for c in required if c not in head]
+    if missing:
+        raise DataFormatError(f"missing column(s) {missing}; the header has {head}", path=p, line=1)
+    cols: dict[str, list[float]] = {c: [] for c in head}
+    for n, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(head):
+            raise DataFormatError(f"{len(row)} fields, expected {len(head)}", path=p, line=n)
+        for c, v in zip(head, row):
+            try:
+                cols[c].append(float(v) if v.strip() not in ("", "nan", "None") else float("nan"))
+            except ValueError:
+                raise DataFormatError(f"column {c!r}: {v!r} is not a number", path=p, line=n) from None
+    return {c: np.asarray(v, np.float64) for c, v in cols.items()}
+
+
+def read_detections_csv(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+    """A detections CSV of mtls detect as float columns (``id`` as int64); the first eight columns are required."""
+    cols = read_table_csv(path, DETECTION_COLUMNS[:8])
+    cols["id"] = cols["id"].astype(np.int64)
+    return cols

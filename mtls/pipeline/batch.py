@@ -28,8 +28,9 @@ import os
 import time
 import traceback
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,7 @@ from mtls.errors import MtlsError, describe_error
 from mtls.io._files import atomic_path
 from mtls.pipeline.inputs import output_stem
 
-__all__ = ["Job", "ItemReport", "BatchReport", "run_batch"]
+__all__ = ["Job", "ItemReport", "BatchReport", "run_batch", "map_tasks"]
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +140,47 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
+def map_tasks(fn: Callable[[Any], Any], items: Sequence[Any], *, workers: int | None = None,
+              scheduler: str | None = None, progress: Callable[[Any], Any] | None = None,
+              name: str = "task") -> tuple[str, Iterator[tuple[int, Any]]]:
+    """Run ``fn(item)`` for every item where the module docstring says; yields ``(index, result)`` as each ends.
+
+    ``fn`` and the items must be picklable (``functools.partial`` of a module-level function is);
+    ``fn`` should not raise (wrap it, as :func:`run_batch` does). Returns where the work runs (for
+    the report) and the iterator of results, in the order they finish.
+    """
+    wrap = progress or (lambda it, total=None: it)
+    n_local = workers if workers is not None else min(len(items), _cores())
+    if scheduler:
+        return f"dask scheduler {scheduler}", _on_dask(fn, items, scheduler, wrap, name)
+    if n_local <= 1 or len(items) <= 1:
+        return "in-process", ((k, fn(items[k])) for k in wrap(range(len(items)), total=len(items)))
+    return f"{n_local} local worker processes", _on_pool(fn, items, n_local, wrap)
+
+
+def _on_dask(fn, items, scheduler, wrap, name) -> Iterator[tuple[int, Any]]:
+    from distributed import Client, as_completed
+
+    with Client(scheduler) as client:
+        futures = {client.submit(fn, item, pure=False, key=f"mtls-{name}-{k}-{time.time_ns()}"): k
+                   for k, item in enumerate(items)}
+        for fut in wrap(as_completed(futures), total=len(futures)):
+            yield futures[fut], fut.result()
+
+
+def _on_pool(fn, items, n_local, wrap) -> Iterator[tuple[int, Any]]:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import as_completed as done
+
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(n_local, mp_context=ctx, initializer=_init_worker,
+                             initargs=(max(1, _cores() // n_local),)) as pool:
+        futures = {pool.submit(fn, item): k for k, item in enumerate(items)}
+        for fut in wrap(done(futures), total=len(futures)):
+            yield futures[fut], fut.result()
+
+
 def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: str | os.PathLike[str],
               workers: int | None = None, scheduler: str | None = None, force: bool = False,
               progress: Callable[[Any], Any] | None = None) -> BatchReport:
@@ -180,31 +222,10 @@ def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: st
             with atomic_path(log_path) as tmp:
                 tmp.write_text(f"{paths[k]}\n{item.error}\n\n{res.get('traceback', '')}", encoding="utf-8")
 
-    wrap = progress or (lambda it, total=None: it)
-    n_local = workers if workers is not None else min(len(todo), _cores())
-    if scheduler:
-        from distributed import Client, as_completed
-
-        report.where = f"dask scheduler {scheduler}"
-        with Client(scheduler) as client:
-            futures = {client.submit(_guarded, job, paths[k], pure=False, key=f"mtls-{job.name}-{k}-{time.time_ns()}"): k
-                       for k in todo}
-            for fut in wrap(as_completed(futures), total=len(futures)):
-                finished(futures[fut], fut.result())
-    elif n_local <= 1 or len(todo) <= 1:
-        for k in wrap(todo, total=len(todo)):
-            finished(k, _guarded(job, paths[k]))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-        from concurrent.futures import as_completed as done
-
-        report.where = f"{n_local} local worker processes"
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(n_local, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(max(1, _cores() // n_local),)) as pool:
-            futures = {pool.submit(_guarded, job, paths[k]): k for k in todo}
-            for fut in wrap(done(futures), total=len(futures)):
-                finished(futures[fut], fut.result())
+    where, results = map_tasks(partial(_guarded, job), [paths[k] for k in todo], workers=workers,
+                               scheduler=scheduler, progress=progress, name=job.name)
+    report.where = where
+    for j, res in results:
+        finished(todo[j], res)
     report.write_json(out / "batch.json")
     return report

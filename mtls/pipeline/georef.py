@@ -70,6 +70,17 @@ def _write(cloud: Any, qc: dict[str, Any], record: dict[str, Any], out_path: Pat
     return out_path, qc_path, qc
 
 
+def antenna_track(traj: Any, max_points: int = 600) -> dict[str, Any]:
+    """The antenna's path for the QC report: at most ``max_points`` fixes, evenly spaced (GPS s, E and N in m)."""
+    import numpy as np
+
+    n = traj.time_s.size
+    idx = np.unique(np.linspace(0, n - 1, min(n, max_points)).round().astype(np.int64)) if n else np.zeros(0, int)
+    return {"time_gps_s": [round(float(t), 3) for t in traj.time_s[idx]],
+            "x_m": [round(float(v), 3) for v in traj.xyz[idx, 0]],
+            "y_m": [round(float(v), 3) for v in traj.xyz[idx, 1]]}
+
+
 def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, time_offset_s, max_gap_s, smooth_window,
                       heading_deg, imu, fix_filter, vertical_offsets, progress=None
                       ) -> tuple[Any, dict[str, Any], dict[str, Any]]:
@@ -88,6 +99,7 @@ def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, tim
     rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
     say(f"georeferencing {rec.cloud.n_points:,} returns")
     cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs)
+    qc["antenna_track"] = antenna_track(traj)
     inputs = {"lidar": lidar, "gnss": gnss}
     if not isinstance(rig, Rig):
         inputs["rig"] = rig

@@ -10,7 +10,6 @@ of being found in the cloud.
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 from pathlib import Path
@@ -18,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from mtls.errors import DataFormatError, InputError, decode_text
+from mtls.errors import InputError
 from mtls.io import read
 from mtls.io._files import atomic_path
-from mtls.io.detections import write_detections_csv, write_detections_geojson
+from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
 from mtls.orchard.trees import find_trees, trees_from_positions
 from mtls.pipeline.inputs import output_stem
@@ -31,30 +30,6 @@ __all__ = ["orchard_file", "read_table_csv", "SIZE_COLUMNS"]
 
 #: detection columns holding a fruit diameter, in order of preference
 SIZE_COLUMNS = ("diameter_m", "sphere_diameter_m")
-
-
-def read_table_csv(path: str | os.PathLike[str], required: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """A CSV with a header as float columns; a missing column or a bad number names the file and line."""
-    p = Path(path)
-    rows = list(csv.reader(decode_text(p.read_bytes(), p).splitlines()))
-    if not rows:
-        raise DataFormatError("empty file, expected a header", path=p, line=1)
-    head = [c.strip() for c in rows[0]]
-    missing = [c for c in required if c not in head]
-    if missing:
-        raise DataFormatError(f"missing column(s) {missing}; the header has {head}", path=p, line=1)
-    cols: dict[str, list[float]] = {c: [] for c in head}
-    for n, row in enumerate(rows[1:], start=2):
-        if not row:
-            continue
-        if len(row) != len(head):
-            raise DataFormatError(f"{len(row)} fields, expected {len(head)}", path=p, line=n)
-        for c, v in zip(head, row):
-            try:
-                cols[c].append(float(v) if v.strip() not in ("", "nan", "None") else float("nan"))
-            except ValueError:
-                raise DataFormatError(f"column {c!r}: {v!r} is not a number", path=p, line=n) from None
-    return {c: np.asarray(v, np.float64) for c, v in cols.items()}
 
 
 def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.PathLike[str],

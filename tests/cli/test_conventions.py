@@ -69,6 +69,7 @@ def single_bad_input_args(command, tmp_path):
         "sweep": [bad, "--truth", boxes, "-o", tmp_path / "s"],
         "train": [bad, "--truth", boxes, "-o", tmp_path / "m.skops"],
         "orchard": [bad, "--detections", tmp_path, "-o", tmp_path / "o"],
+        "report": [bad],  # a file, not an output folder
     }[command]
 
 

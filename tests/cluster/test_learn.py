@@ -98,17 +98,18 @@ def test_reflectance_and_sweep_cli(trees, tmp_path):
     assert apples["class"] == "apples" and int(apples["n"]) == int((r > 50).sum())
     assert float(apples["mean_pct"]) == pytest.approx(r[r > 50].mean(), abs=0.01)
     boxes = mtls.write_boxes(truth, tmp_path / "b.csv")
-    assert main(["-q", "sweep", str(labelled), "--truth", str(boxes), "-o", str(tmp_path / "s"), "--from", "50",
-                 "--to", "70", "--step", "10"]) == 0
+    assert main(["-q", "sweep", str(labelled), "--truth", str(boxes), "-o", str(tmp_path / "s"), "--param",
+                 "detect.reflectance_min_pct=50:70:10", "--no-fp-filter"]) == 0
     import csv
 
-    with (tmp_path / "s" / "sweep.csv").open() as fh:
-        sweep = list(csv.DictReader(fh))
-    assert [float(r["reflectance_min_pct"]) for r in sweep] == [50.0, 60.0, 70.0]
+    with (tmp_path / "s" / "results.csv").open() as fh:
+        sweep = [r for r in csv.DictReader(fh) if r["input"] == "pooled"]
+    assert [float(r["detect.reflectance_min_pct"]) for r in sweep] == [50.0, 60.0, 70.0]
     for row in sweep:  # each row is the detector at that R_th before FP removal (Fig. 7a), scored directly
-        th = float(row["reflectance_min_pct"])
+        th = float(row["detect.reflectance_min_pct"])
         res = detect(mio.read(labelled), DetectionParams(reflectance_min_pct=th), fp_filter=False)
         assert float(row["f1"]) == pytest.approx(evaluate_points(cloud.xyz, res.labels, truth).f1, abs=1e-6), th
+        assert row["fp_filter"] == "false" and row["split"] == "m2"
 
 
 def test_steps_cli(trees, tmp_path):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+import mtls
 import mtls.io as mio
 from mtls.pipeline.batch import run_batch
 from mtls.pipeline.detect import DetectJob
@@ -21,8 +22,11 @@ from tests.cluster.scene import apple_scene
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     d = tmp_path_factory.mktemp("clouds")
+    (d / "truth").mkdir()
     for k in range(3):
-        mio.write(apple_scene(seed=10 + k, n_apples=25, pairs=4, leaves=30_000)[0], d / f"tree{k}.las")
+        cloud, boxes = apple_scene(seed=10 + k, n_apples=25, pairs=4, leaves=30_000)
+        mio.write(cloud, d / f"tree{k}.las")
+        mtls.write_boxes(boxes, d / "truth" / f"tree{k}.csv")
     return d
 
 
@@ -114,9 +118,17 @@ def dask_cluster(tmp_path):
 
 def test_a_dask_cluster_gives_the_same_bytes_as_the_serial_run(folder, tmp_path):
     assert cli("detect", folder, "-o", tmp_path / "serial", "--workers", "1").returncode == 0
+    sweep = ["sweep", folder, "--truth", folder / "truth", "--param", "detect.reflectance_min_pct=55,65", "--param",
+             "split=m1,m2"]
+    assert cli(*sweep, "-o", tmp_path / "sweep_serial", "--workers", "1").returncode == 0
     with dask_cluster(tmp_path) as address:
         r = cli("detect", folder, "-o", tmp_path / "dask", "--scheduler", address)
+        s = cli(*sweep, "-o", tmp_path / "sweep_dask", "--scheduler", address)
     assert r.returncode == 0, r.stderr
+    assert s.returncode == 0, s.stderr  # the sweep's tasks on the same cluster: the same results
+    assert json.loads((tmp_path / "sweep_dask" / "sweep.json").read_text())["where"] == f"dask scheduler {address}"
+    for name in ("results.csv", "best.toml"):
+        assert (tmp_path / "sweep_serial" / name).read_bytes() == (tmp_path / "sweep_dask" / name).read_bytes()
     assert f"dask scheduler {address}" in json.loads((tmp_path / "dask" / "batch.json").read_text())["where"]
     assert digests(tmp_path / "serial") == digests(tmp_path / "dask") and len(digests(tmp_path / "dask")) == 9
 

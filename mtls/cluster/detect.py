@@ -316,8 +316,13 @@ def detector_segments(points: DetectorPoints, params: DetectionParams, *,
 
 
 def detector_split(points: DetectorPoints, segments: DetectorSegments, params: DetectionParams,
-                   split: SplitMethod | str, *, progress: Callable[[str], None] | None = None) -> DetectorSplit:
-    """Stage 3 of :func:`detect`: K per cluster (M1, M2, M3 or none) and the K-means split."""
+                   split: SplitMethod | str, *, progress: Callable[[str], None] | None = None,
+                   memo: dict | None = None) -> DetectorSplit:
+    """Stage 3 of :func:`detect`: K per cluster (M1, M2, M3 or none) and the K-means split.
+
+    ``memo``: a dict the caller keeps across calls on the same cloud (a sweep): M1's K of a cluster
+    made of the same input points is taken from it (:func:`~mtls.cluster.split.predict_k_projections`).
+    """
     method = SplitMethod.parse(split)
     if progress is not None:
         progress("split")
@@ -328,9 +333,9 @@ def detector_split(points: DetectorPoints, segments: DetectorSegments, params: D
     elif method is SplitMethod.M2:
         k = predict_k_tree(f_seg, params)
     elif method is SplitMethod.M1:
-        k = predict_k_projections(sub_xyz, sub_r, lab_seg, f_seg, params)
+        k = predict_k_projections(sub_xyz, sub_r, lab_seg, f_seg, params, memo=memo, point_ids=points.index)
     else:
-        k = predict_k_combined(sub_xyz, sub_r, lab_seg, f_seg, params)
+        k = predict_k_combined(sub_xyz, sub_r, lab_seg, f_seg, params, memo=memo, point_ids=points.index)
     if (k > 1).any():
         lab_split = split_clusters(sub_xyz, lab_seg, f_seg.ids, k, seed=params.kmeans_seed, n_init=params.kmeans_n_init)
         f_split = _update_features(f_seg, k, sub_xyz, sub_r, lab_split, _feature_options(params))

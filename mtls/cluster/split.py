@@ -32,7 +32,7 @@ from mtls.cluster.kmeans import kmeans_runs
 from mtls.params import DetectionParams
 
 __all__ = ["SplitMethod", "predict_k_tree", "predict_k_projections", "predict_k_combined", "split_clusters",
-           "is_multiple", "gaussian_kernel"]
+           "is_multiple", "gaussian_kernel", "sparse_convolve"]
 
 
 class SplitMethod(ParsableEnum):
@@ -80,7 +80,141 @@ def gaussian_kernel(size: int, sigma: float) -> np.ndarray:
     return g / g.sum()
 
 
+@njit(cache=True)
+def sparse_convolve(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """``scipy.ndimage.convolve(img, kernel, mode="constant", cval=0)``, bit for bit, from the nonzero pixels.
+
+    A projection image is mostly empty: each nonzero pixel adds its value times the kernel around
+    it. The terms of every output pixel are added in SciPy's order (the flipped kernel's elements
+    in C order, those with a weight of at most DBL_EPSILON left out, as ``NI_Correlate`` does), and
+    the empty pixels' terms, +0.0, change no sum, so the result equals SciPy's exactly (tested).
+    """
+    s0, s1 = kernel.shape
+    c0 = s0 // 2 - (1 if s0 % 2 == 0 else 0)  # convolve's origin shift for even sizes
+    c1 = s1 // 2 - (1 if s1 % 2 == 0 else 0)
+    n0, n1 = img.shape
+    m = 0
+    for a in range(n0):
+        for b in range(n1):
+            if img[a, b] != 0.0:
+                m += 1
+    nz0 = np.empty(m, np.int64)
+    nz1 = np.empty(m, np.int64)
+    val = np.empty(m)
+    t = 0
+    for a in range(n0):
+        for b in range(n1):
+            if img[a, b] != 0.0:
+                nz0[t] = a
+                nz1[t] = b
+                val[t] = img[a, b]
+                t += 1
+    out = np.zeros((n0, n1))
+    inside = m > 0 and nz0.min() >= s0 and nz0.max() < n0 - s0 and nz1.min() >= s1 and nz1.max() < n1 - s1
+    if inside:  # every term lands in the image: flat indices, no bounds checks (the same sums in the same order)
+        flat = out.ravel()
+        base = nz0 * n1 + nz1
+        for j0 in range(s0):
+            for j1 in range(s1):
+                w = kernel[s0 - 1 - j0, s1 - 1 - j1]
+                if abs(w) <= 2.220446049250313e-16:
+                    continue
+                off = (c0 - j0) * n1 + (c1 - j1)
+                for t in range(m):
+                    flat[base[t] + off] += w * val[t]
+        return out
+    for j0 in range(s0):
+        for j1 in range(s1):
+            w = kernel[s0 - 1 - j0, s1 - 1 - j1]
+            if abs(w) <= 2.220446049250313e-16:
+                continue
+            for t in range(m):
+                o0 = nz0[t] - j0 + c0
+                o1 = nz1[t] - j1 + c1
+                if 0 <= o0 < n0 and 0 <= o1 < n1:
+                    out[o0, o1] += w * val[t]
+    return out
+
+
+@njit(cache=True)
+def _count_maxima_kernel(u: np.ndarray, v: np.ndarray, r: np.ndarray, pix: float, margin: int,
+                         kernel: np.ndarray) -> int:
+    """Regional maxima of one projection, as :func:`_count_maxima_reference` computes them, in one compiled pass."""
+    n = u.size
+    umin = u.min()
+    vmin = v.min()
+    iu = np.empty(n, np.int64)
+    iv = np.empty(n, np.int64)
+    for t in range(n):
+        iu[t] = np.int64(np.floor((u[t] - umin) / pix)) + margin
+        iv[t] = np.int64(np.floor((v[t] - vmin) / pix)) + margin
+    n0 = iu.max() + margin + 1
+    n1 = iv.max() + margin + 1
+    total = np.zeros((n0, n1))
+    count = np.zeros((n0, n1), np.int64)
+    for t in range(n):  # np.bincount's order: the points in turn
+        total[iu[t], iv[t]] += r[t]
+        count[iu[t], iv[t]] += 1
+    img = np.zeros((n0, n1))
+    for a in range(n0):
+        for b in range(n1):
+            if count[a, b] > 0:
+                img[a, b] = total[a, b] / count[a, b]
+    smooth = sparse_convolve(img, kernel)
+    top = smooth.max()
+    if top <= 0:
+        return 1
+    tol = 1e-7 * top
+    floor_value = 1e-3 * top
+    peak = np.zeros((n0, n1), np.bool_)
+    for a in range(n0):
+        for b in range(n1):
+            if not smooth[a, b] > floor_value:
+                continue
+            m = 0.0  # maximum_filter(size=3, mode="constant", cval=0.0)
+            for da in range(-1, 2):
+                for db in range(-1, 2):
+                    x, y = a + da, b + db
+                    if 0 <= x < n0 and 0 <= y < n1 and smooth[x, y] > m:
+                        m = smooth[x, y]
+            peak[a, b] = smooth[a, b] >= m - tol
+    # connected components of the peaks, 8-connected (ndimage.label with a 3 x 3 structure)
+    seen = np.zeros((n0, n1), np.bool_)
+    stack = np.empty(n0 * n1 * 2, np.int64)
+    k = 0
+    for a in range(n0):
+        for b in range(n1):
+            if peak[a, b] and not seen[a, b]:
+                k += 1
+                seen[a, b] = True
+                stack[0] = a
+                stack[1] = b
+                top_i = 2
+                while top_i:
+                    y = stack[top_i - 1]
+                    x = stack[top_i - 2]
+                    top_i -= 2
+                    for da in range(-1, 2):
+                        for db in range(-1, 2):
+                            xx, yy = x + da, y + db
+                            if 0 <= xx < n0 and 0 <= yy < n1 and peak[xx, yy] and not seen[xx, yy]:
+                                seen[xx, yy] = True
+                                stack[top_i] = xx
+                                stack[top_i + 1] = yy
+                                top_i += 2
+    return max(k, 1)
+
+
 def _count_maxima(u: np.ndarray, v: np.ndarray, r: np.ndarray, params: DetectionParams, kernel: np.ndarray) -> int:
+    """Regional maxima of the Gaussian-smoothed mean-reflectance image of one projection (at least 1)."""
+    return int(_count_maxima_kernel(np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
+                                    np.ascontiguousarray(r, dtype=np.float64), float(params.m1_pixel_m),
+                                    int(params.m1_kernel_px), kernel))
+
+
+def _count_maxima_reference(u: np.ndarray, v: np.ndarray, r: np.ndarray, params: DetectionParams,
+                            kernel: np.ndarray) -> int:
+    """M1's maxima count with NumPy and SciPy (the definition :func:`_count_maxima` is tested against)."""
     from scipy import ndimage
 
     pix = params.m1_pixel_m
@@ -105,11 +239,16 @@ def _count_maxima(u: np.ndarray, v: np.ndarray, r: np.ndarray, params: Detection
 
 def predict_k_projections(
     xyz: npt.ArrayLike, reflectance_pct: npt.ArrayLike, labels: npt.ArrayLike, f: ClusterFeatures,
-    params: DetectionParams, *, only: np.ndarray | None = None,
+    params: DetectionParams, *, only: np.ndarray | None = None, memo: dict | None = None,
+    point_ids: np.ndarray | None = None,
 ) -> np.ndarray:
     """K per cluster from Gaussian-smoothed projections (M1), int64 (C,).
 
-    ``only`` (bool (C,)) restricts the work to some clusters; the others get K = 1.
+    ``only`` (bool (C,)) restricts the work to some clusters; the others get K = 1. With ``memo`` (a
+    dict kept by the caller) and ``point_ids`` (an id per point, e.g. its index in the input cloud),
+    a cluster made of the same points as one seen before takes that cluster's K: K depends on the
+    points and the M1 parameters only, and the points come in their canonical order
+    (:mod:`mtls.cluster.order`), so the answer is the one computed again (a sweep's saving).
     """
     p = np.asarray(xyz, dtype=np.float64)
     r = np.asarray(reflectance_pct, dtype=np.float64)
@@ -122,21 +261,30 @@ def predict_k_projections(
             continue
         i = pos[int(cid)]
         idx = order[starts[i]:starts[i + 1]]
-        q = p[idx] - p[idx].mean(axis=0)
-        rr = r[idx]
         if idx.size < 3:
             continue
+        key = None
+        if memo is not None and point_ids is not None:
+            key = (params.m1_pixel_m, params.m1_kernel_px, params.m1_sigma_px, np.sort(point_ids[idx]).tobytes())
+            if key in memo:
+                k[row] = memo[key]
+                continue
+        q = p[idx] - p[idx].mean(axis=0)
+        rr = r[idx]
         _, _, vt = np.linalg.svd(q, full_matrices=False)
         pc = q @ vt[:2].T
         planes = ((q[:, 0], q[:, 2]), (q[:, 1], q[:, 2]), (q[:, 0], q[:, 1]), (pc[:, 0], pc[:, 1]))
         k[row] = max(_count_maxima(u, v, rr, params, kernel) for u, v in planes)
+        if key is not None:
+            memo[key] = int(k[row])
     return k
 
 
-def predict_k_combined(xyz, reflectance_pct, labels, f: ClusterFeatures, params: DetectionParams) -> np.ndarray:
-    """K per cluster from M3: step 1 of the tree, then M1 for the multiple clusters."""
+def predict_k_combined(xyz, reflectance_pct, labels, f: ClusterFeatures, params: DetectionParams, *,
+                       memo: dict | None = None, point_ids: np.ndarray | None = None) -> np.ndarray:
+    """K per cluster from M3: step 1 of the tree, then M1 for the multiple clusters (``memo``: as M1)."""
     multi = is_multiple(f, params)
-    return predict_k_projections(xyz, reflectance_pct, labels, f, params, only=multi)
+    return predict_k_projections(xyz, reflectance_pct, labels, f, params, only=multi, memo=memo, point_ids=point_ids)
 
 
 @njit(cache=True, parallel=True)

@@ -47,15 +47,26 @@ class Overlap:
         return np.where(top >= min_points, best, -1).astype(np.int64)
 
 
-def overlap(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, boxes: Boxes) -> Overlap:
-    """Overlap of per-point detection ids (-1 = none) with ground-truth boxes."""
+def overlap(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, boxes: Boxes, *,
+            pairs: tuple[np.ndarray, np.ndarray] | None = None) -> Overlap:
+    """Overlap of per-point detection ids (-1 = none) with ground-truth boxes.
+
+    ``pairs``: :func:`points_in_boxes` of all of ``xyz``, when the caller scores several labellings of
+    the same points (a sweep); the overlap is the same as without it.
+    """
     p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     det = np.asarray(detection_id, dtype=np.int64)
     sel = np.flatnonzero(det >= 0)
     ids, inv = np.unique(det[sel], return_inverse=True)
     n_det = ids.size
     n_points = np.bincount(inv, minlength=n_det).astype(np.int64)
-    pi, bi = points_in_boxes(p[sel], boxes)
+    if pairs is None:
+        pi, bi = points_in_boxes(p[sel], boxes)
+    else:  # the pairs of the labelled points, numbered as in ``sel``
+        rank = np.full(det.size, -1, np.int64)
+        rank[sel] = np.arange(sel.size)
+        keep = rank[pairs[0]] >= 0
+        pi, bi = rank[pairs[0][keep]], pairs[1][keep]
     inside_any = np.zeros(sel.size, bool)
     inside_any[pi] = True
     n_inside = np.bincount(inv[inside_any], minlength=n_det).astype(np.int64)

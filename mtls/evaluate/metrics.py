@@ -201,7 +201,8 @@ def visible_boxes(truth: Boxes, xyz: npt.ArrayLike, min_points: int) -> Boxes:
 
 
 def evaluate_points(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, truth: Boxes, *, min_points_in_box: int = 10,
-                    iod_threshold: float = IOD_THRESHOLD, assignment: str = "paper") -> Scores:
+                    iod_threshold: float = IOD_THRESHOLD, assignment: str = "paper",
+                    pairs: tuple[np.ndarray, np.ndarray] | None = None) -> Scores:
     """Score per-point detection ids (-1 none) against ground-truth boxes.
 
     Parameters
@@ -219,6 +220,9 @@ def evaluate_points(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, truth: Boxe
     assignment
         ``"paper"`` (default, Section 2.4), ``"one_to_one"`` (Hungarian) or ``"public_code"`` (the
         authors' MATLAB scoring).
+    pairs
+        Every (point, box) pair of ``xyz`` (``truth.point_pairs(xyz)``), to score several labellings of
+        the same points without finding them again.
     """
-    return score_overlap(overlap(xyz, detection_id, truth), len(truth), min_points_in_box=min_points_in_box,
+    return score_overlap(overlap(xyz, detection_id, truth, pairs=pairs), len(truth), min_points_in_box=min_points_in_box,
                          iod_threshold=iod_threshold, assignment=assignment)

@@ -272,12 +272,13 @@ def sweep_cloud(cloud: PointCloud, truth: Boxes, combos: Sequence[Combination], 
     cache_points: dict[tuple, Any] = {}
     cache_segments: dict[tuple, Any] = {}
     cache_split: dict[tuple, Any] = {}
+    memo: dict = {}  # M1's K per cluster of the same points, across combinations
     order = sorted(range(len(combos)), key=lambda i: (_sort_key(combos[i]), i))
     rows: dict[int, dict[str, Any]] = {}
     for i in order:
         c = combos[i]
         try:
-            rows[i] = _run_one(cloud, truth, c, cache_points, cache_segments, cache_split,
+            rows[i] = _run_one(cloud, truth, c, cache_points, cache_segments, cache_split, memo,
                                min_points_in_box=min_points_in_box, assignment=assignment)
         except (MtlsError, ValueError, MemoryError) as exc:
             if errors != "record":
@@ -288,8 +289,8 @@ def sweep_cloud(cloud: PointCloud, truth: Boxes, combos: Sequence[Combination], 
     return [rows[i] for i in range(len(combos))]
 
 
-def _run_one(cloud, truth, c: Combination, cache_points, cache_segments, cache_split, *, min_points_in_box: int,
-             assignment: str) -> dict[str, Any]:
+def _run_one(cloud, truth, c: Combination, cache_points, cache_segments, cache_split, memo, *,
+             min_points_in_box: int, assignment: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     ran = []
     kp = stage_key(c.params, "points")
@@ -297,9 +298,10 @@ def _run_one(cloud, truth, c: Combination, cache_points, cache_segments, cache_s
         cache_points.clear()  # the points of one setting stay while its combinations run (sorted)
         cache_segments.clear()
         cache_split.clear()
-        cache_points[kp] = detector_points(cloud, c.params)
+        pts = detector_points(cloud, c.params)
+        cache_points[kp] = (pts, truth.point_pairs(pts.xyz))  # the inliers' boxes, for every labelling of them
         ran.append("points")
-    pts = cache_points[kp]
+    pts, pairs = cache_points[kp]
     ks = stage_key(c.params, "segments")
     if ks not in cache_segments:
         cache_segments[ks] = detector_segments(pts, c.params)
@@ -307,10 +309,12 @@ def _run_one(cloud, truth, c: Combination, cache_points, cache_segments, cache_s
     seg = cache_segments[ks]
     kk = (stage_key(c.params, "split"), c.split)
     if kk not in cache_split:
-        cache_split[kk] = detector_split(pts, seg, c.params, c.split)
+        cache_split[kk] = detector_split(pts, seg, c.params, c.split, memo=memo)
         ran.append("split")
     res = detector_result(pts, seg, cache_split[kk], c.params, fp_filter=c.fp_filter)
-    s = evaluate_points(cloud.xyz, res.labels, truth, min_points_in_box=min_points_in_box, assignment=assignment)
+    # the inliers alone: the points no detection holds play no part in the scores (the same counts, exactly)
+    s = evaluate_points(pts.xyz, res.inlier_labels, truth, min_points_in_box=min_points_in_box, assignment=assignment,
+                        pairs=pairs)
     return dict({k: getattr(s, k) for k in SCORE_COLUMNS}, combination=c.index, seconds=time.perf_counter() - t0,
                 stages_run=ran + ["fp_filter", "evaluate"])
 

@@ -98,3 +98,50 @@ def test_split_is_seeded_and_keeps_ids():
     assert set(out[:600]) == {0, 2} and set(out[600:]) == {1}
     assert out[0] == 0 and len(set(out[:300])) == 1
     assert np.array_equal(out, split_clusters(pts, labels, np.array([0, 1]), np.array([2, 1]), seed=0))
+
+
+def test_sparse_convolve_equals_scipy_bit_for_bit():
+    """M1's smoothing from the nonzero pixels: SciPy's ndimage.convolve (constant mode) to the last bit, for the
+    Table A1 kernel, kernels with weights below DBL_EPSILON (which SciPy leaves out), even and odd sizes, and
+    nonzero pixels at the image's edge."""
+    from scipy import ndimage
+
+    from mtls.cluster.split import gaussian_kernel, sparse_convolve
+
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        size = int(rng.choice([20, 4, 5, 7]))
+        k = gaussian_kernel(size, 3.5 if trial % 2 else float(rng.uniform(0.8, 6.0)))
+        shape = (int(rng.integers(size, 80)), int(rng.integers(size, 80)))
+        img = np.zeros(shape)
+        m = rng.random(shape) < rng.uniform(0.01, 0.4)
+        img[m] = rng.uniform(0, 100, m.sum())
+        assert np.array_equal(sparse_convolve(img, k), ndimage.convolve(img, k, mode="constant", cval=0.0)), trial
+    assert (gaussian_kernel(20, 1.0) <= np.finfo(float).eps).any()  # the case SciPy's footprint leaves out is tested
+
+
+def test_m1_maxima_count_equals_the_numpy_scipy_definition():
+    """The compiled count of regional maxima per projection against the NumPy/SciPy reference, on apples, pairs
+    and triples of apples, leaf-like blobs and degenerate clusters (a line, a single pixel)."""
+    from mtls.cluster.split import _count_maxima, _count_maxima_reference
+
+    rng = np.random.default_rng(9)
+    p = DetectionParams()
+    kernels = [gaussian_kernel(p.m1_kernel_px, p.m1_sigma_px), gaussian_kernel(20, 1.2), gaussian_kernel(7, 2.0)]
+    counts = set()
+    for trial in range(300):
+        n_apples = int(rng.integers(1, 4))
+        centres = rng.normal(scale=0.05, size=(n_apples, 3))
+        pts = np.concatenate([c + rng.normal(scale=0.02, size=(int(rng.integers(20, 200)), 3)) for c in centres])
+        if trial % 25 == 0:
+            pts = np.column_stack([np.linspace(0, 0.1, 30), np.zeros(30), np.zeros(30)])
+        if trial % 50 == 1:
+            pts = np.zeros((5, 3))
+        r = rng.uniform(40, 100, len(pts))
+        k = kernels[trial % 3]
+        params = p if trial % 3 == 0 else DetectionParams(m1_kernel_px=k.shape[0])
+        for u, v in ((pts[:, 0], pts[:, 2]), (pts[:, 1], pts[:, 2]), (pts[:, 0], pts[:, 1])):
+            a = _count_maxima(u, v, r, params, k)
+            assert a == _count_maxima_reference(u, v, r, params, k), trial
+            counts.add(a)
+    assert {1, 2, 3} <= counts  # single and multiple maxima both exercised

@@ -65,6 +65,7 @@ bench: setup
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_detect.py
 	$(PY) benchmarks/bench_knn.py
+	$(PY) benchmarks/bench_sweep.py
 
 clean:
 	rm -rf $(VENV) .lock-venv $(DEMO_OUT) bench_out .pytest_cache .hypothesis

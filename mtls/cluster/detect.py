@@ -337,7 +337,8 @@ def detector_split(points: DetectorPoints, segments: DetectorSegments, params: D
     else:
         k = predict_k_combined(sub_xyz, sub_r, lab_seg, f_seg, params, memo=memo, point_ids=points.index)
     if (k > 1).any():
-        lab_split = split_clusters(sub_xyz, lab_seg, f_seg.ids, k, seed=params.kmeans_seed, n_init=params.kmeans_n_init)
+        lab_split = split_clusters(sub_xyz, lab_seg, f_seg.ids, k, seed=params.kmeans_seed, n_init=params.kmeans_n_init,
+                                   memo=memo, point_ids=points.index)
         f_split = _update_features(f_seg, k, sub_xyz, sub_r, lab_split, _feature_options(params))
     else:
         lab_split, f_split = lab_seg, f_seg

@@ -256,6 +256,7 @@ def predict_k_projections(
     pos = {int(c): i for i, c in enumerate(ids)}
     kernel = gaussian_kernel(params.m1_kernel_px, params.m1_sigma_px)
     k = np.ones(len(f), np.int64)
+    rows, keys, us, vs, rs = [], [], [], [], []
     for row, cid in enumerate(f.ids):
         if only is not None and not only[row]:
             continue
@@ -270,14 +271,33 @@ def predict_k_projections(
                 k[row] = memo[key]
                 continue
         q = p[idx] - p[idx].mean(axis=0)
-        rr = r[idx]
         _, _, vt = np.linalg.svd(q, full_matrices=False)
         pc = q @ vt[:2].T
-        planes = ((q[:, 0], q[:, 2]), (q[:, 1], q[:, 2]), (q[:, 0], q[:, 1]), (pc[:, 0], pc[:, 1]))
-        k[row] = max(_count_maxima(u, v, rr, params, kernel) for u, v in planes)
-        if key is not None:
-            memo[key] = int(k[row])
+        rows.append(row)
+        keys.append(key)
+        us += [q[:, 0], q[:, 1], q[:, 0], pc[:, 0]]  # front x-z, side y-z, top x-y, the principal plane
+        vs += [q[:, 2], q[:, 2], q[:, 1], pc[:, 1]]
+        rs += [r[idx]] * 4
+    if rows:  # every projection of every cluster in one parallel pass; K is the most maxima over the four
+        bounds = np.zeros(len(us) + 1, np.int64)
+        np.cumsum([u.size for u in us], out=bounds[1:])
+        n = _count_maxima_batch(np.concatenate(us), np.concatenate(vs), np.concatenate(rs), bounds,
+                                float(params.m1_pixel_m), int(params.m1_kernel_px), kernel)
+        best = n.reshape(-1, 4).max(axis=1)
+        for row, key, kk in zip(rows, keys, best):
+            k[row] = kk
+            if key is not None:
+                memo[key] = int(kk)
     return k
+
+
+@njit(cache=True, parallel=True)
+def _count_maxima_batch(u, v, r, bounds, pix, margin, kernel):
+    out = np.empty(bounds.size - 1, np.int64)
+    for j in prange(bounds.size - 1):
+        a, b = bounds[j], bounds[j + 1]
+        out[j] = _count_maxima_kernel(u[a:b], v[a:b], r[a:b], pix, margin, kernel)
+    return out
 
 
 def predict_k_combined(xyz, reflectance_pct, labels, f: ClusterFeatures, params: DetectionParams, *,
@@ -331,12 +351,15 @@ def _split_all(p, order, starts, groups, ks, cids, first_new_ids, uniforms, max_
 
 
 def split_clusters(xyz: npt.ArrayLike, labels: npt.ArrayLike, ids: np.ndarray, k: np.ndarray, *, seed: int,
-                   n_init: int = 10, max_iter: int = 100) -> np.ndarray:
+                   n_init: int = 10, max_iter: int = 100, memo: dict | None = None,
+                   point_ids: np.ndarray | None = None) -> np.ndarray:
     """Split each cluster ``ids[i]`` into ``k[i]`` sub-clusters with seeded K-means.
 
     Returns new per-point labels (a copy); clusters with K = 1 are unchanged. The clusters are
     split in parallel; each draws its random numbers from ``numpy.random.default_rng(seed + id)``,
-    so the result does not depend on the order or the thread count.
+    so the result does not depend on the order or the thread count. With ``memo`` and ``point_ids``
+    (as :func:`predict_k_projections`), a cluster of the same points, id and K as one split before
+    takes that split's sub-clusters (K-means' answer depends on nothing else).
     """
     p = np.ascontiguousarray(xyz, dtype=np.float64).reshape(-1, 3)
     out = np.array(labels, dtype=np.int64, copy=True)
@@ -357,8 +380,26 @@ def split_clusters(xyz: npt.ArrayLike, labels: npt.ArrayLike, ids: np.ndarray, k
     ks = np.array([j[1] for j in jobs], np.int64)
     cids = np.array([j[2] for j in jobs], np.int64)
     first_new = next_id + np.concatenate([[0], np.cumsum(ks - 1)[:-1]]).astype(np.int64)  # in cluster order
-    uniforms = np.zeros((len(jobs), n_init, int(ks.max())))
-    for j, (_, kk, cid) in enumerate(jobs):
-        uniforms[j, :, :kk] = np.random.default_rng(seed + cid).random((n_init, kk))
-    _split_all(p, order, starts, groups, ks, cids, first_new, uniforms, int(max_iter), out)
+    keys: list = [None] * len(jobs)
+    todo = np.ones(len(jobs), bool)
+    if memo is not None and point_ids is not None:
+        for j, (i, kk, cid) in enumerate(jobs):
+            idx = order[starts[i]:starts[i + 1]]
+            keys[j] = ("kmeans", seed + cid, kk, n_init, max_iter, point_ids[idx].tobytes())
+            rank = memo.get(keys[j])
+            if rank is not None:  # the sub-cluster rank of each point, in the cluster's order
+                out[idx] = np.where(rank == 0, cid, first_new[j] + rank - 1)
+                todo[j] = False
+    if todo.any():
+        sel = np.flatnonzero(todo)
+        uniforms = np.zeros((sel.size, n_init, int(ks[sel].max())))
+        for t, j in enumerate(sel):
+            kk, cid = jobs[j][1], jobs[j][2]
+            uniforms[t, :, :kk] = np.random.default_rng(seed + cid).random((n_init, kk))
+        _split_all(p, order, starts, groups[sel], ks[sel], cids[sel], first_new[sel], uniforms, int(max_iter), out)
+        if memo is not None and point_ids is not None:
+            for j in sel:
+                idx = order[starts[jobs[j][0]]:starts[jobs[j][0] + 1]]
+                lab = out[idx]
+                memo[keys[j]] = np.where(lab == jobs[j][2], 0, lab - first_new[j] + 1)
     return out

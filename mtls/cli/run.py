@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     with StageStatus("run", quiet=args.quiet > 0) as status, stage_reporter(status):
         res = pipe.run(force=args.force, progress=stage, status=status)
     if args.quiet == 0:
-        summary = f"wrote {res.report}: {res.detections} detections"
+        summary = f"wrote {res.report} and {res.report_html}: {res.detections} detections"
         if res.scores is not None:
             s = res.scores
             summary += (f"; F1 {s['f1']:.3f}, Success_L {100 * s['success_l']:.1f} %, "

@@ -26,7 +26,7 @@ dashes as underscores::
 Each stage is cached (:mod:`mtls.pipeline.cache`): run again, a stage whose inputs and parameters
 did not change is not redone, and says so. Outputs: ``<out>/georef/row.las`` (+ ``row.qc.json``),
 ``<out>/detect/`` (the outputs of ``mtls detect``), ``<out>/evaluate/scores.json``,
-``<out>/steps/steps.json`` and ``<out>/report.md``.
+``<out>/steps/steps.json``, ``<out>/report.md`` and ``<out>/report.html``.
 """
 
 from __future__ import annotations
@@ -65,7 +65,8 @@ class PipelineResult:
     outputs: dict[str, dict[str, Path]] = field(default_factory=dict)
     scores: dict[str, Any] | None = None
     detections: int | None = None
-    report: Path | None = None
+    report: Path | None = None  #: report.md
+    report_html: Path | None = None  #: report.html (self-contained, mtls.report.build)
 
 
 @dataclass
@@ -278,12 +279,14 @@ class Pipeline:
                     force, res, say, work)
 
     def _report(self, out: Path, clouds: list[Path], res: PipelineResult) -> Path:
+        from mtls.report.build import write_report
         from mtls.report.markdown import pipeline_report
 
         text = pipeline_report(self, clouds, res)
         dst = out / "report.md"
         with atomic_path(dst) as tmp:
             tmp.write_text(text, encoding="utf-8")
+        res.report_html = write_report(out, out / "report.html", title=f"mtls pipeline: {out.resolve().name}")
         return dst
 
 

@@ -2,7 +2,6 @@
 
 Sections, each present when the folder holds what it needs (:func:`mtls.report.collect.collect`):
 
-- inputs and provenance (every results file's inputs with their SHA-256, parameters, versions);
 - counts per input (detect's run.json) and per tree (orchard's trees.csv);
 - the localisation and identification table (evaluate) and the per-step table, Table 2 (steps);
 - the sweep: metrics against each swept key (best pooled F1 over the other keys at each value),
@@ -10,7 +9,8 @@ Sections, each present when the folder holds what it needs (:func:`mtls.report.c
 - reflectance per class like Fig. 7b (a cloud with ``classification``, or detections against the rest);
 - the cluster features of Fig. A1/A2 (V, P, R̄, Ψ) coloured by the number of true fruit in the cluster;
 - georeferencing QC: the antenna track over a top view of the cloud, time offset, PPS, dropped counts;
-- a 3D view of the detections over a subsampled cloud.
+- a 3D view of the detections over a subsampled cloud;
+- inputs and provenance (every results file's inputs with their SHA-256, parameters, versions).
 
 Every random choice is a fixed stride (subsampling takes every k-th point), so the same folder gives
 the same page byte for byte.
@@ -395,8 +395,10 @@ def build_report(folder: str | os.PathLike[str], *, title: str | None = None) ->
     name = title or f"mtls report: {Path(folder).resolve().name}"
     md = [f"# {name}"]
     rep = _Report(res, name, md)
-    for section in (rep.provenance, rep.sweep, rep.scores, rep.counts, rep.georef, rep.reflectance, rep.features,
-                    rep.view3d):
+    rep.page.text(f"Results found: {', '.join(res.kinds)}; the inputs and their provenance are at the end.",
+                  css="note")
+    for section in (rep.sweep, rep.scores, rep.counts, rep.georef, rep.reflectance, rep.features, rep.view3d,
+                    rep.provenance):
         section()
     return rep.page.render(), "\n".join(md) + "\n"
 

@@ -40,7 +40,8 @@ document.body.setAttribute('data-plots',String(figs.length));
 function done(){pending-=1;if(pending<=0){finish();}}
 function finish(){document.body.setAttribute('data-plots-drawn',String(drawn));
 document.body.setAttribute('data-js-errors',String(window.__mtlsErrors.length));
-var pre=document.getElementById('js-errors');if(pre){pre.textContent=window.__mtlsErrors.join('\\n');}}
+var pre=document.getElementById('js-errors');if(pre){pre.textContent=window.__mtlsErrors.join('\\n');}
+if(location.hash){var t=document.getElementById(location.hash.slice(1));if(t){t.scrollIntoView();}}}
 if(typeof Plotly==='undefined'){window.__mtlsErrors.push('plotly is not loaded');finish();return;}
 if(!figs.length){finish();return;}
 figs.forEach(function(div){var spec=JSON.parse(document.getElementById(div.id+'-spec').textContent);

@@ -10,7 +10,9 @@
 5. add the twin's own figures (reflectance per class against Table 1, points and apples per
    tree) and, if the real GRAP recording is at hand, georeference it too;
 
-and write ``<out>/report.md``.
+6. find the trees in the cloud and count the fruit per tree (``mtls orchard``);
+
+and write ``<out>/report.md`` and ``<out>/report.html`` (self-contained, interactive plots).
 """
 
 from __future__ import annotations
@@ -100,6 +102,11 @@ def main() -> int:
     truth_apples = np.genfromtxt(out / "twin" / "truth_apples.csv", delimiter=",", names=True)
     label_tree = truth_apples["tree"][np.searchsorted(truth_apples["id"], labels.ids)]
 
+    print("mtls orchard: trees found in the cloud, fruit per tree ...", flush=True)
+    t0 = time.perf_counter()
+    cli("orchard", str(cloud_path), "--detections", str(out / "detect"), "-o", str(out / "orchard"))
+    times["orchard (trees, per-tree counts)"] = time.perf_counter() - t0
+
     real_lines: list[str] = []
     grap = args.realdata / "grap_mtls"
     if (grap / "velodyne_data_20frames_sample.pcap").is_file():
@@ -137,8 +144,12 @@ def main() -> int:
     lines += [f"| total | {time.perf_counter() - t_start:.1f} |", ""]
     report = out / "report.md"
     report.write_text("\n".join(lines))
+    from mtls.report.build import write_report
+
+    html = write_report(out, out / "report.html", title="mtls demo: the digital twin of the paper's experiment")
     print(f"wrote {report}: F1 {scores['f1']:.3f}, Success_L {100 * scores['success_l']:.1f} %, "
           f"Success_ID {100 * scores['success_id']:.1f} %")
+    print(f"report: {html} ({html.stat().st_size / 1e6:.1f} MB, self-contained: open it in a browser)")
     return 0
 
 

@@ -121,10 +121,27 @@ class _Report:
             if "x_m" in rows[0] and "y_m" in rows[0]:
                 x = [float(r["x_m"]) for r in rows]
                 y = [float(r["y_m"]) for r in rows]
-                self.page.figure(Figure("Yield map: fruit per tree at its trunk (UTM)", "E [m]", "N [m]",
-                                        traces=[Trace("scatter", x, y, colour=fruit, colour_label="fruit",
-                                                      size=14, text=[f"tree {i}: {f}" for i, f in zip(ids, fruit)])],
-                                        equal_axes=True))
+                traces = []
+                rec = self.res.orchard_records.get(path)
+                cloud_path = resolve(rec["inputs"]["cloud"]["path"], path.parent) if rec else None
+                if cloud_path is not None:  # the orthographic top view under the trees
+                    pc = self.cloud(cloud_path)
+                    idx = _every(pc.n_points, MAX_VIEW_POINTS)
+                    traces.append(Trace("scatter", pc.xyz[idx, 0].tolist(), pc.xyz[idx, 1].tolist(),
+                                        name="cloud (top view)", colour="#9a9", size=2, opacity=0.4))
+                traces.append(Trace("scatter", x, y, colour=fruit, colour_label="fruit", size=14,
+                                    text=[f"tree {i}: {f}" for i, f in zip(ids, fruit)], name="trees"))
+                self.page.figure(Figure("Yield map: fruit per tree at its trunk, over the cloud (UTM)", "E [m]",
+                                        "N [m]", traces=traces, equal_axes=True, height_px=480))
+            for col, label in (("diameter_m", "fruit diameter [mm]"), ("height_m", "fruit height above the ground [m]")):
+                vals = [float(r[col]) for r in self.res.fruit.get(path, []) if r.get(col) not in (None, "", "nan")]
+                vals = [v for v in vals if np.isfinite(v)]
+                if vals:
+                    scale = 1000.0 if col == "diameter_m" else 1.0
+                    h, e = np.histogram(np.asarray(vals) * scale, bins=30)
+                    self.page.figure(Figure(f"Fruit {label.split(' [')[0].replace('fruit ', '')} ({len(vals)} fruit)",
+                                            label, "fruit", traces=[Trace("bar", ((e[:-1] + e[1:]) / 2).round(3).tolist(),
+                                                                          h.tolist())]))
 
     def scores(self) -> None:
         if not self.res.scores and not self.res.steps:

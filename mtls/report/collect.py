@@ -41,7 +41,9 @@ class Results:
     steps: list[tuple[Path, list[dict[str, Any]]]] = field(default_factory=list)  #: steps.json (Table 2)
     sweep: tuple[Path, dict[str, Any]] | None = None  #: sweep.json
     sweep_rows: list[dict[str, str]] = field(default_factory=list)  #: results.csv
-    trees: list[tuple[Path, list[dict[str, str]]]] = field(default_factory=list)  #: orchard's trees.csv
+    trees: list[tuple[Path, list[dict[str, str]]]] = field(default_factory=list)  #: orchard's <stem>.trees.csv
+    fruit: dict[Path, list[dict[str, str]]] = field(default_factory=dict)  #: <stem>.fruit.csv by its trees.csv
+    orchard_records: dict[Path, dict[str, Any]] = field(default_factory=dict)  #: <stem>.orchard.json by trees.csv
     stages: dict[str, dict[str, Any]] = field(default_factory=dict)  #: a pipeline's stage.json by stage
 
     @property
@@ -166,13 +168,17 @@ def collect(folder: str | os.PathLike[str]) -> Results:
                 key = next(k for k in need if k not in rows[0])
                 raise ConfigError(f"no {key!r} column: not the results of this mtls version", path=csv_path, key=key)
             res.sweep, res.sweep_rows = (p, doc), rows
-        p = d / "trees.csv"
-        if p.is_file():
+        for p in sorted(d.glob("*trees.csv")):
             rows = _read_csv(p)
             if rows and not {"tree_id", "fruit"} <= set(rows[0]):
                 raise ConfigError("no 'tree_id' and 'fruit' columns: not mtls orchard's trees.csv", path=p,
                                   key="tree_id")
             res.trees.append((p, rows))
+            stem = p.name[: -len("trees.csv")]
+            if (d / f"{stem}fruit.csv").is_file():
+                res.fruit[p] = _read_csv(d / f"{stem}fruit.csv")
+            if (d / f"{stem}orchard.json").is_file():
+                res.orchard_records[p] = _load_json(d / f"{stem}orchard.json")
     if not res.kinds:
         raise ConfigError("no mtls results here (looked for <stem>.run.json, <stem>.qc.json, scores.json, steps.json, "
                           "sweep.json, trees.csv and a pipeline's stage.json, in the folder and its subfolders)",

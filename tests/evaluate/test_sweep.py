@@ -209,3 +209,4 @@ def test_threshold_sweep_is_fig_7a(scene):
         res = detect(cloud, DetectionParams(reflectance_min_pct=row["reflectance_min_pct"]), fp_filter=False)
         assert row["f1"] == evaluate_points(cloud.xyz, res.labels, truth).f1
     assert np.isfinite([r["precision"] for r in rows]).all()
+

@@ -33,6 +33,7 @@ __all__ = ["build_report", "write_report", "MAX_VIEW_POINTS"]
 
 log = logging.getLogger(__name__)
 MAX_VIEW_POINTS = 30_000  #: points of the cloud in the 3D view and the top view
+BLOCK_CELL_M = 1.0  #: the block yield map's cell
 _METRICS = (("f1", "F1", "solid"), ("precision", "precision", "dash"), ("recall", "recall", "dot"))
 
 
@@ -117,7 +118,7 @@ class _Report:
             extra = [c for c in ("x_m", "y_m", "canopy_height_m", "volume_voxel_m3") if c in rows[0]]
             self.table(["tree", "fruit"] + extra, [[r["tree_id"], r["fruit"]] + [_num(r[c]) for c in extra]
                                                    for r in rows])
-            self.page.figure(Figure("Fruit per tree", "tree", "fruit", traces=[Trace("bar", ids, fruit)]))
+            self.page.figure(Figure("Fruit per tree", "tree", "fruit", traces=[Trace("bar", [f"tree {i}" for i in ids], fruit)]))
             if "x_m" in rows[0] and "y_m" in rows[0]:
                 x = [float(r["x_m"]) for r in rows]
                 y = [float(r["y_m"]) for r in rows]
@@ -142,6 +143,21 @@ class _Report:
                     self.page.figure(Figure(f"Fruit {label.split(' [')[0].replace('fruit ', '')} ({len(vals)} fruit)",
                                             label, "fruit", traces=[Trace("bar", ((e[:-1] + e[1:]) / 2).round(3).tolist(),
                                                                           h.tolist())]))
+
+    def block_map(self) -> None:
+        """Fruit per cell in UTM over every row's fruit table (a block when several rows are in the folder)."""
+        from mtls.orchard.yieldmap import yield_grid
+
+        pts = [[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for rows in self.res.fruit.values() for r in rows
+               if r.get("x_m") not in (None, "")]
+        if not pts:
+            return
+        x0, y0, n = yield_grid(np.asarray(pts), cell_m=BLOCK_CELL_M)
+        half = BLOCK_CELL_M / 2
+        self.page.figure(Figure(f"Yield map: fruit per {BLOCK_CELL_M:g} m cell (UTM), {len(self.res.fruit)} row(s)",
+                                "E [m]", "N [m]", traces=[Trace("scatter", (x0 + half).tolist(), (y0 + half).tolist(),
+                                                                colour=n.tolist(), colour_label="fruit per cell",
+                                                                size=12, symbol="square")], equal_axes=True))
 
     def scores(self) -> None:
         if not self.res.scores and not self.res.steps:
@@ -414,7 +430,7 @@ def build_report(folder: str | os.PathLike[str], *, title: str | None = None) ->
     rep = _Report(res, name, md)
     rep.page.text(f"Results found: {', '.join(res.kinds)}; the inputs and their provenance are at the end.",
                   css="note")
-    for section in (rep.sweep, rep.scores, rep.counts, rep.georef, rep.reflectance, rep.features, rep.view3d,
+    for section in (rep.sweep, rep.scores, rep.counts, rep.block_map, rep.georef, rep.reflectance, rep.features, rep.view3d,
                     rep.provenance):
         section()
     return rep.page.render(), "\n".join(md) + "\n"

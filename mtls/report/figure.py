@@ -36,6 +36,7 @@ class Trace:
     text: Sequence[str] | None = None
     opacity: float = 1.0
     bins: int | None = None
+    symbol: str = "circle"  #: marker: circle or square
 
 
 @dataclass
@@ -71,9 +72,10 @@ def _num(values: Sequence[Any]) -> list[Any]:
 
 def _marker(t: Trace, k: int) -> dict[str, Any]:
     if t.colour is None or isinstance(t.colour, str):
-        return {"color": t.colour or COLOURS[k % len(COLOURS)], "size": t.size, "opacity": t.opacity}
+        return {"color": t.colour or COLOURS[k % len(COLOURS)], "size": t.size, "opacity": t.opacity,
+                "symbol": t.symbol}
     return {"color": _num(t.colour), "size": t.size, "opacity": t.opacity, "colorscale": "Viridis",
-            "showscale": True, "colorbar": {"title": {"text": t.colour_label}}}
+            "showscale": True, "colorbar": {"title": {"text": t.colour_label}}, "symbol": t.symbol}
 
 
 def to_plotly(fig: Figure) -> dict[str, Any]:
@@ -148,7 +150,8 @@ def to_png(fig: Figure, *, dpi: int = 80) -> bytes:
                     ax.plot(xs, ys, _DASH.get(t.dash, "-"), color=c, marker="o", ms=3, label=t.name or None)
                 else:
                     cc = c if isinstance(t.colour, (str, type(None))) else np.asarray(_num(t.colour), float)
-                    sc = ax.scatter(xs, ys, c=cc, s=t.size ** 2 / 2, alpha=t.opacity, label=t.name or None)
+                    sc = ax.scatter(xs, ys, c=cc, s=t.size ** 2 / 2, alpha=t.opacity, label=t.name or None,
+                                    marker="s" if t.symbol == "square" else "o")
                     if not isinstance(t.colour, (str, type(None))):
                         mfig.colorbar(sc, ax=ax, label=t.colour_label)
             elif t.kind == "bar":

@@ -118,7 +118,8 @@ class _Report:
             extra = [c for c in ("x_m", "y_m", "canopy_height_m", "volume_voxel_m3") if c in rows[0]]
             self.table(["tree", "fruit"] + extra, [[r["tree_id"], r["fruit"]] + [_num(r[c]) for c in extra]
                                                    for r in rows])
-            self.page.figure(Figure("Fruit per tree", "tree", "fruit", traces=[Trace("bar", [f"tree {i}" for i in ids], fruit)]))
+            self.page.figure(Figure("Fruit per tree", "tree", "fruit",
+                                    traces=[Trace("bar", [f"tree {i}" for i in ids], fruit)]))
             if "x_m" in rows[0] and "y_m" in rows[0]:
                 x = [float(r["x_m"]) for r in rows]
                 y = [float(r["y_m"]) for r in rows]

@@ -146,3 +146,15 @@ def test_a_folder_without_results_or_of_an_older_format_is_a_usage_error(tmp_pat
     (old / "t.run.json").write_text(json.dumps({"inputs": {}, "params": {}, "software": {}}))
     r = cli("report", old)
     assert r.returncode == 2 and "t.run.json" in r.stderr and "'counts'" in r.stderr
+
+
+def test_orchard_report(browser, pipeline_out, tmp_path):
+    """Per-tree counts, the yield map over the cloud's top view, the block's map per UTM cell and the fruit height
+    histogram of mtls orchard's tables."""
+    r = cli("-q", "orchard", pipeline_out / "georef" / "row.las", "--detections", pipeline_out / "detect", "-o",
+            tmp_path / "orchard")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "orchard.html"
+    assert cli("report", tmp_path / "orchard", "-o", out).returncode == 0
+    check_page(browser, out, tmp_path, titles=["Fruit per tree", "Yield map: fruit per tree at its trunk",
+                                               "Yield map: fruit per 1 m cell", "Fruit height"], view3d=False)

@@ -146,29 +146,65 @@ def test_mtls_orchard_tables_on_the_default_twin(paper_twin, tmp_path):
     assert r.returncode == 2 and "lie outside the cloud" in r.stderr
 
 
-def test_per_tree_counts_against_the_truth(tmp_path):
-    """Issue 14, item 5, for the paper pipeline: LiDAR counts per tree against the true apples per tree, on a
-    12-tree row whose trees carry 30 ± 12 apples (so that the counts vary between trees, as harvests do)."""
-    from mtls.orchard.tally import count_regression
+@pytest.fixture(scope="module")
+def varied_row(tmp_path_factory):
+    """A 12-tree row whose trees carry 30 ± 12 apples (so that the counts vary between trees, as harvests do), both
+    sides georeferenced; its trees found in the cloud and matched to the twin's trunks; the true apples per tree."""
     from mtls.pipeline.twincheck import georeference_twin
     from mtls.sim.config import preset
     from mtls.sim.twin import simulate
 
+    d = tmp_path_factory.mktemp("varied_row")
     cfg = preset("tiny")
     cfg = dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, n_trees=12, tree_spacing_m=1.0,
                                                              apples_per_tree=30, apples_per_tree_sd=12),
                               motion=dataclasses.replace(cfg.motion, sides=2))
-    simulate(cfg, 11, tmp_path)
-    georeference_twin(tmp_path)
-    cloud = mio.PointCloud.concatenate([mio.read(tmp_path / f"georef_side_{k}.las") for k in (1, 2)])
+    simulate(cfg, 11, d)
+    georeference_twin(d)
+    cloud = mio.PointCloud.concatenate([mio.read(d / f"georef_side_{k}.las") for k in (1, 2)])
     rows = find_trees(cloud.xyz)
-    match = np.linalg.norm(rows.trunk_xy[:, None] - truth_trunks(tmp_path)[None], axis=2).argmin(axis=1)
-    apples = np.genfromtxt(tmp_path / "truth_apples.csv", delimiter=",", names=True)
+    match = np.linalg.norm(rows.trunk_xy[:, None] - truth_trunks(d)[None], axis=2).argmin(axis=1)
+    apples = np.genfromtxt(d / "truth_apples.csv", delimiter=",", names=True)
     true = np.bincount(apples["tree"].astype(int), minlength=12)
-    tree = rows.tree_of(detect(cloud).detections.centroid)
-    lidar = np.zeros(12, np.int64)
-    np.add.at(lidar, match[tree[tree >= 0]], 1)
+    assert true.std() > 5  # the row's yields do vary
+    return cloud, rows, match, true
+
+
+def _per_tree(rows, match, centres) -> np.ndarray:
+    tree = rows.tree_of(centres)
+    counts = np.zeros(12, np.int64)
+    np.add.at(counts, match[tree[tree >= 0]], 1)
+    return counts
+
+
+def test_per_tree_counts_against_the_truth(varied_row):
+    """Issue 14, item 5, for the paper pipeline: LiDAR counts per tree against the true apples per tree."""
+    from mtls.orchard.tally import count_regression
+
+    cloud, rows, match, true = varied_row
+    lidar = _per_tree(rows, match, detect(cloud).detections.centroid)
     slope, r2 = count_regression(true, lidar)
     print(f"\nper-tree counts: true {true.tolist()}, LiDAR {lidar.tolist()}: slope {slope:.3f}, R² {r2:.3f}")
-    assert true.std() > 5  # the row's yields do vary
+    assert 0.6 <= slope <= 1.2 and r2 >= 0.7
+
+
+def test_per_tree_counts_of_the_calibrated_detector(varied_row, paper_twin):
+    """Issue 14, item 5, for the calibrated model: trained on two trees of the paper twin (seed 1), as the
+    calibration tests train it, then counted per tree on the varied row (another seed, other trees)."""
+    from mtls.calibrate.learn import detect_with_model, train
+    from mtls.orchard.tally import count_regression
+    from mtls.pipeline.twincheck import twin_trees
+    from mtls.sim.config import preset
+
+    cloud, rows, match, true = varied_row
+    train_trees = twin_trees(paper_twin(1), preset("paper").scene.tree_spacing_m)[:2]
+    model = train([t for t, _ in train_trees], [b for _, b in train_trees])
+    labels = detect_with_model(cloud, model)
+    ids, inv = np.unique(labels[labels >= 0], return_inverse=True)
+    xyz = cloud.xyz[labels >= 0]
+    centres = np.column_stack([np.bincount(inv, weights=xyz[:, k]) for k in range(3)]) / np.bincount(inv)[:, None]
+    lidar = _per_tree(rows, match, centres)
+    slope, r2 = count_regression(true, lidar)
+    print(f"\ncalibrated per-tree counts: true {true.tolist()}, LiDAR {lidar.tolist()}: slope {slope:.3f}, "
+          f"R² {r2:.3f} ({ids.size} detections)")
     assert 0.6 <= slope <= 1.2 and r2 >= 0.7

@@ -98,6 +98,36 @@ class _Report:
         self.page.text(f"Results found: {kinds}.", css="note")
         self.md.append(f"\nResults found: {kinds}.")
 
+    def trees_in_cloud(self) -> None:
+        """Per-tree counts of a detect folder without orchard tables: the trees found in its labelled cloud."""
+        from mtls.errors import InputError
+        from mtls.io.detections import read_detections_csv
+        from mtls.orchard.trees import find_trees
+
+        for run_path, doc in self.res.runs:
+            out = doc["outputs"]
+            csv_path = resolve(out["csv"], run_path.parent) if out.get("csv") else None
+            labels_path = resolve(out["labels"], run_path.parent) if out.get("labels") else None
+            if csv_path is None or labels_path is None:
+                continue
+            name = labels_path.name
+            try:
+                rows = find_trees(self.cloud(labels_path).xyz)
+            except InputError as exc:
+                self.page.text(f"{name}: no trees found in the cloud ({exc}); no per-tree counts.", css="note")
+                continue
+            det = read_detections_csv(csv_path)
+            tree = rows.tree_of(np.column_stack([det["x_m"], det["y_m"], det["z_m"]]).reshape(-1, 3))
+            counts = np.bincount(tree[tree >= 0], minlength=rows.n_trees)
+            self.page.heading(f"Per tree, found in the cloud ({name})", level=3)
+            self.md.append(f"\n### Per tree, found in the cloud ({name})\n")
+            self.page.text(f"{rows.n_trees} trees found by mtls.orchard.find_trees (run mtls orchard for the full "
+                           f"tables); {int((tree < 0).sum())} detection(s) outside every tree.", css="note")
+            self.table(["tree", "fruit", "trunk E m", "trunk N m"],
+                       [[k, int(c), float(x), float(y)] for k, (c, (x, y)) in enumerate(zip(counts, rows.trunk_xy))])
+            self.page.figure(Figure(f"Fruit per tree (trees found in the cloud): {name}", "tree", "fruit",
+                                    traces=[Trace("bar", [f"tree {k}" for k in range(rows.n_trees)], counts.tolist())]))
+
     def counts(self) -> None:
         if not self.res.runs and not self.res.trees:
             return
@@ -110,6 +140,8 @@ class _Report:
                     "detections")
             self.table(cols, [[n] + [d["counts"].get(k, "") for k in keys] for n, (_, d) in zip(names, self.res.runs)])
             self.page.figure(Figure("Detections per input", "input", "detections", traces=[Trace("bar", names, dets)]))
+            if not self.res.trees:
+                self.trees_in_cloud()
         for path, rows in self.res.trees:
             ids = [r["tree_id"] for r in rows]
             fruit = [int(float(r["fruit"])) for r in rows]

@@ -135,5 +135,5 @@ class HtmlPage:
 
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
-        return f"{v:.4g}" if abs(v) < 1e4 else f"{v:,.0f}"
+        return f"{v:.4g}" if abs(v) < 1e4 else f"{v:.2f}"  # UTM coordinates to the centimetre
     return "" if v is None else str(v)

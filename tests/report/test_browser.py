@@ -98,7 +98,8 @@ def test_pipeline_report(browser, pipeline_out, tmp_path):
 
 def test_georef_detect_evaluate_steps_reports(browser, pipeline_out, tmp_path):
     for sub, titles, view3d in (("georef", ["Trajectory over the cloud"], False),
-                                ("detect", ["Detections per input", "V against P", "Reflectance per class"], True),
+                                ("detect", ["Detections per input", "V against P", "Reflectance per class",
+                                            "Fruit per tree (trees found in the cloud)"], True),
                                 ("evaluate", [], False), ("steps", ["F1 per step"], False)):
         out = tmp_path / f"{sub}.html"
         r = cli("report", pipeline_out / sub, "-o", out)

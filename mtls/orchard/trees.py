@@ -34,7 +34,8 @@ from mtls.errors import InputError
 from mtls.orchard.ground import GroundModel, fit_ground
 from mtls.orchard.trunks import Trunks, find_trunks
 
-__all__ = ["Row", "assign_trees", "count_per_tree", "row_from_points", "TreeRow", "find_trees", "trees_from_positions"]
+__all__ = ["Row", "assign_trees", "count_per_tree", "row_from_points", "TreeRow", "find_trees", "trees_from_positions",
+           "check_straight", "MAX_BEND_DEG"]
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,34 @@ def _axis(xy: np.ndarray) -> Row:
     return Row((float(c[0]), float(c[1])), float(np.arctan2(d[1], d[0])), ())
 
 
+#: the most a row may turn from the straight axis fitted to its trunks, degrees, over a few trunk spacings
+MAX_BEND_DEG = 5.0
+
+
+def check_straight(row: Row, trunk_xy: np.ndarray, *, max_bend_deg: float = MAX_BEND_DEG, window: int = 4) -> None:
+    """Raise :class:`InputError` when the trunks turn away from the row's straight axis by more than ``max_bend_deg``.
+
+    Trees are cut along one straight axis: where a row bends, the cut planes cross the canopies at an
+    angle and fruit go to the wrong tree. The direction of the row between trunk k and trunk k + ``window``
+    (a few spacings, so that a trunk's few centimetres of noise do not count) is compared with the axis.
+    """
+    t = np.asarray(trunk_xy, np.float64).reshape(-1, 2)
+    if t.shape[0] < 3:
+        return
+    pts = np.column_stack([t, np.zeros(t.shape[0])])
+    s, u = row.along(pts), row.across(pts)
+    o = np.argsort(s)
+    s, u, t = s[o], u[o], t[o]
+    w = min(window, s.size - 1)
+    ang = np.degrees(np.arctan2(u[w:] - u[:-w], s[w:] - s[:-w]))
+    k = int(np.argmax(np.abs(ang)))
+    if abs(ang[k]) > max_bend_deg:
+        raise InputError(f"the row curves: between trees {k} and {k + w} (trunk at E {t[k, 0]:.2f}, N {t[k, 1]:.2f}) "
+                         f"it turns {abs(ang[k]):.1f}° from the straight axis through its {s.size} trunks (at most "
+                         f"{max_bend_deg:g}°); trees are cut along a straight axis, so cut the cloud into straight "
+                         f"parts and run each")
+
+
 def _boundary(s: np.ndarray, a: float, b: float, gap_ratio: float) -> float:
     """The canopy boundary between trunks at a < b: the thinnest 15 cm of canopy in the middle half of [a, b]
     when it is a clear gap (below ``gap_ratio`` times the interval's median density), else the midpoint."""
@@ -155,13 +184,14 @@ def _boundary(s: np.ndarray, a: float, b: float, gap_ratio: float) -> float:
 
 def find_trees(xyz: npt.ArrayLike, *, slice_m: tuple[float, float] = (0.15, 0.55), canopy_min_m: float = 0.5,
                canopy_half_width_m: float = 1.5, gap_ratio: float = 0.3, lone_half_width_m: float = 0.75,
-               **trunk_options) -> TreeRow:
+               max_bend_deg: float = MAX_BEND_DEG, **trunk_options) -> TreeRow:
     """Find the ground, the trunks and the trees of a row in its cloud (UTM, metres; see the module notes).
 
     Raises
     ------
     InputError
-        When the cloud holds no ground or no trunk (with what was looked for).
+        When the cloud holds no ground or no trunk (with what was looked for), or when the row curves
+        (:func:`check_straight`).
     """
     p = np.asarray(xyz, np.float64).reshape(-1, 3)
     if p.shape[0] < 100:
@@ -186,6 +216,8 @@ def find_trees(xyz: npt.ArrayLike, *, slice_m: tuple[float, float] = (0.15, 0.55
         raise InputError(f"no trunk found: no narrow vertical column of returns {slice_m[0]:g}-{slice_m[1]:g} m above "
                          "the ground (a cloud cropped above the trunks, or trees without a clear trunk: give the "
                          "trunk positions instead)")
+    if len(trunks) > 1:
+        check_straight(row, xy, max_bend_deg=max_bend_deg)
     return _tree_row(p, row, ground, trunks, canopy_min_m, canopy_half_width_m, gap_ratio, lone_half_width_m)
 
 
@@ -205,7 +237,7 @@ def _tree_row(p: np.ndarray, row: Row, ground: GroundModel, trunks: Trunks, cano
 
 def trees_from_positions(xyz: npt.ArrayLike, trunk_xy: npt.ArrayLike, *, canopy_min_m: float = 0.5,
                          canopy_half_width_m: float = 1.5, gap_ratio: float = 0.3,
-                         lone_half_width_m: float = 0.75) -> TreeRow:
+                         lone_half_width_m: float = 0.75, max_bend_deg: float = MAX_BEND_DEG) -> TreeRow:
     """A :class:`TreeRow` from known trunk positions (UTM x, y; any order): the axis through them, the ground and
     the boundaries from the cloud as :func:`find_trees` computes them. Trees are numbered along the axis."""
     p = np.asarray(xyz, np.float64).reshape(-1, 3)
@@ -215,6 +247,7 @@ def trees_from_positions(xyz: npt.ArrayLike, trunk_xy: npt.ArrayLike, *, canopy_
     if p.shape[0] < 100:
         raise InputError(f"{p.shape[0]} points: too few to find the ground in")
     row = _axis(t) if t.shape[0] > 1 else _axis(p[:, :2])
+    check_straight(row, t, max_bend_deg=max_bend_deg)
     ground = fit_ground(row.along(p), p[:, 2])
     pts = np.column_stack([t, np.zeros(t.shape[0])])
     s, u = row.along(pts), row.across(pts)

@@ -40,3 +40,41 @@ def test_count_regression_hand_worked():
     slope, r2 = count_regression([1, 2], [1, 3])
     assert slope == pytest.approx(1.4) and r2 == pytest.approx(1 - (0.16 + 0.04) / 2.0)
     assert np.isnan(count_regression([0, 0], [1, 2])[0])
+
+
+def _row_cloud(sagitta_m: float, n: int = 8, spacing_m: float = 1.0, seed: int = 0):
+    """A hand-made row: ground, a 5 cm trunk per tree, an ellipsoid canopy; the trunks on a parabola whose middle
+    lies ``sagitta_m`` off the line through the end trunks (0: a straight row)."""
+    rng = np.random.default_rng(seed)
+    s = np.arange(n) * spacing_m
+    half = s[-1] / 2
+    off = sagitta_m * (1 - ((s - half) / half) ** 2)
+    g = rng.uniform([-1, -3, 0], [s[-1] + 1, 3, 0], (40_000, 3))
+    g[:, 2] = rng.normal(0, 0.01, len(g))
+    g[:, 1] += np.interp(g[:, 0], s, off)
+    pts = [g]
+    for x, y in zip(s, off):
+        a, z = rng.uniform(0, 2 * np.pi, 1500), rng.uniform(0, 0.9, 1500)
+        pts.append(np.column_stack([x + 0.05 * np.cos(a), y + 0.05 * np.sin(a), z]))
+        c = rng.normal(size=(4000, 3))
+        c /= np.linalg.norm(c, axis=1, keepdims=True)
+        pts.append(np.array([x, y, 2.0]) + c * np.array([0.45, 0.6, 0.9]) * rng.uniform(0.5, 1, (4000, 1)))
+    base = np.array([336000.0, 4623000.0, 300.0])
+    return np.concatenate(pts) + base, np.column_stack([s, off]) + base[:2]
+
+
+def test_a_row_that_curves_is_refused_with_where_it_bends():
+    from mtls.errors import InputError
+    from mtls.orchard.trees import find_trees, trees_from_positions
+
+    xyz, trunks = _row_cloud(0.0)
+    rows = find_trees(xyz)  # the straight row: every trunk found where it stands
+    assert rows.n_trees == 8 and np.abs(rows.trunk_xy - trunks).max() < 0.03
+    xyz, trunks = _row_cloud(0.2)  # a slight curve (3° over four trees): still one axis
+    assert find_trees(xyz).n_trees == 8
+    # 1 m off the line over 7 m: the trunks turn 13.8° (by hand: atan(0.98 x 1.0 / 4)) from the fitted axis
+    xyz, trunks = _row_cloud(1.0)
+    with pytest.raises(InputError, match=r"the row curves: between trees 0 and 4 .* turns 13\.\d°"):
+        find_trees(xyz)
+    with pytest.raises(InputError, match="the row curves"):
+        trees_from_positions(xyz, trunks)  # known trunks on a curve: the same answer

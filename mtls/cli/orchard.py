@@ -5,13 +5,17 @@ trees are found in the cloud (ground, trunks, boundaries; ``--trees CSV`` gives 
 columns x_m, y_m), every detection gets its tree, and OUTDIR holds ``<stem>.trees.csv/.geojson``,
 ``<stem>.fruit.csv/.geojson`` and ``<stem>.orchard.json``; ``block.csv`` sums the rows (trees, fruit,
 fruit per tree) and the block (``block.partial.csv`` when some rows failed).
+
+The rows run as a batch (as mtls detect's): ``--workers N`` local processes or ``--scheduler`` a Dask
+cluster; a row whose outputs exist and record the same cloud, detections and trunks (SHA-256) and mtls
+version is skipped (``--force`` redoes it); OUTDIR/batch.json and OUTDIR/failed/<stem>.log as detect's.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_input_options
+from mtls.cli.options import add_batch_options, add_input_options
 
 HELP = "trees, per-tree counts, sizes and canopy, and per-fruit tables of rows"
 
@@ -26,18 +30,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--trees", default=None, metavar="CSV",
                    help="known trunk positions (columns x_m, y_m, UTM) instead of finding them (one cloud)")
     add_input_options(p)
+    add_batch_options(p)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from mtls.cli.options import run_inputs
     from mtls.errors import UsageError
     from mtls.io._files import atomic_path
     from mtls.orchard.tally import block_summary
     from mtls.pipeline.inputs import expand_inputs, output_stem
-    from mtls.pipeline.orchard import orchard_file
 
     inputs = expand_inputs(args.clouds, recursive=args.recursive)
     if args.trees and len(inputs) > 1:
@@ -47,16 +50,22 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         raise UsageError(f"no detections for {', '.join(str(p) for p in missing)} in {det_dir} "
                          f"(expected <stem>.detections.csv: run mtls detect -o {det_dir} first)")
+    from functools import partial
+
+    from mtls.cli.options import progress, report_batch
+    from mtls.pipeline.batch import run_batch
+    from mtls.pipeline.orchard import OrchardJob, read_table_csv
+
+    job = OrchardJob(str(args.out), str(det_dir), trees_csv=args.trees)
+    report = run_batch(inputs, job, out_dir=args.out, workers=args.workers, scheduler=args.scheduler,
+                       force=args.force, progress=partial(progress, desc="orchard", quiet=args.quiet > 0))
+    code = report_batch(report, args.out, quiet=args.quiet > 0)
     tallies = {}
-
-    def one(path) -> None:
-        res = orchard_file(path, det_dir / f"{output_stem(path)}.detections.csv", args.out, trees_csv=args.trees)
-        tallies[res["stem"]] = res["trees"]
-        if args.quiet == 0:
-            fruit = sum(t["fruit"] for t in res["trees"])
-            print(f"{path}: {len(res['trees'])} trees, {fruit} fruit -> {res['paths']['trees_csv']}", flush=True)
-
-    code = run_inputs(inputs, one, desc="orchard", quiet=args.quiet > 0)
+    for item in report.items:
+        if item.status != "failed":
+            stem = output_stem(item.input)
+            t = read_table_csv(Path(args.out) / f"{stem}.trees.csv", ("tree_id", "fruit"))
+            tallies[stem] = [{"fruit": int(f)} for f in t["fruit"]]
     if tallies:
         rows = block_summary(tallies)
         name = "block.csv" if len(tallies) == len(inputs) else "block.partial.csv"  # never a silent partial sum

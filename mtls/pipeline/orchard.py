@@ -23,10 +23,11 @@ from mtls.io._files import atomic_path
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
 from mtls.orchard.trees import find_trees, trees_from_positions
+from mtls.pipeline.batch import Job
 from mtls.pipeline.inputs import output_stem
 from mtls.provenance import provenance
 
-__all__ = ["orchard_file", "read_table_csv", "SIZE_COLUMNS"]
+__all__ = ["orchard_file", "read_table_csv", "SIZE_COLUMNS", "OrchardJob"]
 
 #: detection columns holding a fruit diameter, in order of preference
 SIZE_COLUMNS = ("diameter_m", "sphere_diameter_m")
@@ -75,3 +76,47 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
         tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     paths["record"] = out / f"{stem}.orchard.json"
     return {"paths": paths, "trees": trees, "stem": stem}
+
+
+class OrchardJob(Job):
+    """``mtls orchard`` on one row, for the batch runner (:func:`mtls.pipeline.batch.run_batch`): picklable."""
+
+    name = "orchard"
+
+    def __init__(self, out_dir: str, detections_dir: str, trees_csv: str | None = None,
+                 voxel_m: float = VOXEL_M) -> None:
+        self.out_dir, self.detections_dir, self.trees_csv, self.voxel_m = out_dir, detections_dir, trees_csv, voxel_m
+
+    def detections_of(self, path: Path) -> Path:
+        return Path(self.detections_dir) / f"{output_stem(path)}.detections.csv"
+
+    def outputs(self, path: Path) -> list[Path]:
+        stem = output_stem(path)
+        return [Path(self.out_dir) / f"{stem}{s}" for s in (".trees.csv", ".trees.geojson", ".fruit.csv",
+                                                            ".fruit.geojson", ".orchard.json")]
+
+    def is_done(self, path: Path) -> bool:
+        """The five outputs exist and the record names the same cloud, detections and trunks (SHA-256), the
+        same voxel size and the same mtls."""
+        from mtls import __version__
+        from mtls.provenance import file_sha256
+
+        outs = self.outputs(path)
+        if not all(p.is_file() for p in outs):
+            return False
+        try:
+            rec = json.loads(outs[-1].read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return False
+        want = {"cloud": path, "detections": self.detections_of(path)}
+        if self.trees_csv:
+            want["trees"] = Path(self.trees_csv)
+        got = rec.get("inputs", {})
+        return (set(got) == set(want) and all(got[k].get("sha256") == file_sha256(v) for k, v in want.items())
+                and rec.get("params", {}).get("voxel_m") == self.voxel_m
+                and rec.get("software", {}).get("mtls") == __version__)
+
+    def __call__(self, path: Path) -> dict[str, Any]:
+        res = orchard_file(path, self.detections_of(path), self.out_dir, trees_csv=self.trees_csv,
+                           voxel_m=self.voxel_m)
+        return {"detections": int(sum(t["fruit"] for t in res["trees"]))}

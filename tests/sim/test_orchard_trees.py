@@ -129,6 +129,11 @@ def test_mtls_orchard_tables_on_the_default_twin(paper_twin, tmp_path):
     assert len(doc["features"]) == 3 and doc["features"][0]["geometry"]["coordinates"][1] > 41  # lat, Agramunt
     block = (tmp_path / "orch" / "block.csv").read_text().splitlines()
     assert block[0] == "row,trees,fruit,fruit_per_tree" and block[-1].startswith("block,3,")
+    # the batch runner's resume: the same command again skips the row, and block.csv is the same
+    again = cli("orchard", cloud, "--detections", tmp_path / "det", "-o", tmp_path / "orch")
+    assert again.returncode == 0, again.stderr
+    assert json.loads((tmp_path / "orch" / "batch.json").read_text())["items"][0]["status"] == "skipped"
+    assert (tmp_path / "orch" / "block.csv").read_text().splitlines() == block
     # known trunks instead: the same trees
     (tmp_path / "trunks.csv").write_text("x_m,y_m\n" + "".join(f"{float(x)!r},{float(y)!r}\n" for x, y in truth))
     r = cli("orchard", cloud, "--detections", tmp_path / "det", "-o", tmp_path / "known", "--trees",

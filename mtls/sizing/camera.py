@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from mtls.errors import ConfigError
 
-__all__ = ["Intrinsics", "Mount", "Pose", "load_camera_toml", "rotation_rpy", "visible"]
+__all__ = ["Intrinsics", "Mount", "Pose", "load_camera_toml", "poses_at", "rotation_rpy", "visible"]
 
 
 @dataclass(frozen=True)
@@ -162,6 +162,21 @@ class Mount:
         rp = np.asarray(platform_rotation, np.float64)
         rc = rotation_rpy(*self.rpy_deg)
         return Pose(np.asarray(platform_centre, np.float64) + rp @ np.asarray(self.lever_arm_m, np.float64), rp @ rc)
+
+
+def poses_at(trajectory: Any, mount: Mount, camera_time_s: npt.ArrayLike) -> list[Pose]:
+    """The camera's pose at each frame time (camera clock), from a georeferenced trajectory and the mount.
+
+    ``trajectory`` is a :class:`mtls.georef.trajectory.Trajectory` (anything with ``position(t)`` and
+    ``rpy(t)`` in radians on the GNSS clock): the frame at camera time t is taken at GNSS time
+    t - ``time_offset_s``; the platform's rotation is Rz(yaw) Ry(pitch) Rx(roll), as the LiDAR's
+    georeferencing uses (:mod:`mtls.georef.georeference`), and the camera's centre is the antenna's plus
+    the rotated lever arm (camera minus antenna, platform frame).
+    """
+    t = np.atleast_1d(np.asarray(camera_time_s, np.float64)) - mount.time_offset_s
+    pos = np.asarray(trajectory.position(t), np.float64).reshape(-1, 3)
+    rpy = np.degrees(np.asarray(trajectory.rpy(t), np.float64).reshape(-1, 3))
+    return [mount.pose(c, rotation_rpy(*a)) for c, a in zip(pos, rpy)]
 
 
 def load_camera_toml(path: str | os.PathLike[str]) -> tuple[Intrinsics, Mount]:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mtls.errors import ConfigError
-from mtls.sizing.camera import Intrinsics, Mount, Pose, load_camera_toml, rotation_rpy, visible
+from mtls.sizing.camera import Intrinsics, Mount, Pose, load_camera_toml, poses_at, rotation_rpy, visible
 
 INTR = Intrinsics(fx=1100.0, fy=1105.0, cx=640.0, cy=480.0, width=1280, height=960, k1=-0.12, k2=0.05,
                   p1=0.001, p2=-0.0007, k3=-0.01)
@@ -94,3 +94,29 @@ def test_camera_toml_and_its_errors(tmp_path):
     p.write_text("[mount]\n")
     with pytest.raises(ConfigError, match=r"no \[intrinsics\]"):
         load_camera_toml(p)
+
+
+def test_poses_from_the_trajectory_and_the_mount():
+    """The frame at camera time t is taken at GNSS time t - offset; centre = antenna + R(yaw) lever arm; the same
+    rotation convention as the LiDAR's georeferencing (checked against mtls.georef.georeference.transform_points)."""
+    from mtls.georef.georeference import transform_points
+    from mtls.georef.rig import Rig
+
+    class Track:  # the antenna moving east at 0.125 m/s, heading 30° (CCW from east), a little roll
+        def position(self, t):
+            t = np.asarray(t, float)
+            return np.column_stack([336000 + 0.125 * t, 4623000 + 0 * t, 300 + 0 * t])
+
+        def rpy(self, t):
+            t = np.asarray(t, float)
+            return np.column_stack([np.full(t.size, 0.02), np.zeros(t.size), np.full(t.size, np.radians(30))])
+
+    mount = Mount(lever_arm_m=(0.3, 0.2, -1.5), rpy_deg=(0, 0, 0), time_offset_s=0.11)
+    (pose,) = poses_at(Track(), mount, [10.11])  # GNSS time 10.0
+    rig = Rig(mount="identity", lidar_position_m=(0.3, 0.2, 2.0), antenna_position_m=(0.0, 0.0, 3.5))  # lever l
+    want = transform_points(np.zeros((1, 3)), np.array([10.0]), Track(), rig)[0]
+    np.testing.assert_allclose(pose.centre, want, atol=1e-9)
+    # a camera-frame point 2 m ahead, mapped by the pose and by the LiDAR's transform with the same rotation
+    p_cam = np.array([[0.1, -0.2, 2.0]])
+    want = transform_points(p_cam, np.array([10.0]), Track(), rig)[0]
+    np.testing.assert_allclose(pose.to_world(p_cam)[0], want, atol=1e-9)

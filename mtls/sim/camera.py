@@ -27,6 +27,7 @@ from mtls.sim.config import CameraConfig
 from mtls.sim.gnss import Pass
 from mtls.sim.scanner import Raycaster, object_normals
 from mtls.sim.scene import CLASS_APPLE, CLASS_GROUND, CLASS_LEAF, CLASS_WOOD, Scene
+from mtls.time import utc_to_gps
 
 __all__ = ["camera_pose", "render_frame", "render_pass"]
 
@@ -98,8 +99,14 @@ def render_frame(scene: Scene, caster: Raycaster, centre: np.ndarray, rot: np.nd
 
 
 def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out_dir: Path,
-                utc0: float) -> list[Path]:
-    """Render the frames of one pass into ``out_dir/camera_<side>/``; returns the files written."""
+                utc0: float, *, antenna_height_m: float | None = None) -> list[Path]:
+    """Render the frames of one pass into ``out_dir/camera_<side>/``; returns the files written.
+
+    ``camera.toml`` holds ``[intrinsics]`` and, with ``antenna_height_m``, ``[mount]`` as
+    :func:`mtls.sizing.camera.load_camera_toml` reads them (the lever arm from the GNSS antenna in the
+    platform frame: x forward, y left, z up; the camera looking left: roll -90°), and ``[frames]``
+    with each frame's GPS time, so that the folder works with the georeferenced trajectory as it is.
+    """
     folder = out_dir / f"camera_{p.side}"
     folder.mkdir(parents=True, exist_ok=True)
     times = np.arange(p.standstill_s, p.duration_s, 1.0 / cam.frame_rate_hz)
@@ -120,7 +127,15 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
         f"height_m = {cam.height_m!r}\nforward_offset_m = {cam.forward_offset_m!r}\n"
         'optical_axis = "platform left (toward the row)"\n'
         f"frame_utc_unix_s = [{', '.join(repr(float(utc0 + t)) for t in times)}]\n"
+        "\n[intrinsics]  # mtls.sizing.camera: pixel (i, j) spans [i, i + 1) x [j, j + 1); no distortion\n"
+        f"fx = {float(cam.fx_px)!r}\nfy = {float(cam.fy_px)!r}\ncx = {cam.width_px / 2!r}\ncy = {cam.height_px / 2!r}\n"
+        f"width = {cam.width_px}\nheight = {cam.height_px}\n"
     )
+    if antenna_height_m is not None:
+        toml += ("\n[mount]  # camera minus GNSS antenna, platform frame (x forward, y left, z up); camera -> platform\n"
+                 f"lever_arm_m = [{float(cam.forward_offset_m)!r}, 0.0, {float(cam.height_m - antenna_height_m)!r}]\n"
+                 "rpy_deg = [-90.0, 0.0, 0.0]\ntime_offset_s = 0.0\n")
+    toml += f"\n[frames]\ntime_gps_s = [{', '.join(repr(float(utc_to_gps(utc0 + t))) for t in times)}]\n"
     with atomic_path(folder / "camera.toml") as tmp:
         tmp.write_text(toml)
     files.append(folder / "camera.toml")

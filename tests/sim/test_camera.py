@@ -13,7 +13,8 @@ from mtls.sizing.amodal import diameter_from_masks, size_frame
 def twin(tmp_path_factory):
     cfg = preset("tiny")
     cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, enabled=True, width_px=480, height_px=360,
-                                                              fx_px=450.0, fy_px=450.0))
+                                                              fx_px=450.0, fy_px=450.0),
+                              gnss=dataclasses.replace(cfg.gnss, sigma_h_m=0.0, sigma_v_m=0.0))  # exact poses
     return cfg, simulate(cfg, 4, tmp_path_factory.mktemp("cam"))
 
 
@@ -64,3 +65,37 @@ def test_png_round_trip(tmp_path):
     np.testing.assert_array_equal(read_png(write_png(tmp_path / "a.png", img)), img)
     grey = img[..., 0]
     np.testing.assert_array_equal(read_png(write_png(tmp_path / "g.png", grey)), grey)
+
+
+def test_the_twin_camera_folder_with_the_camera_model_and_the_georeferenced_track(twin):
+    """Issue 15, items 1 and 3: camera.toml read by mtls.sizing.camera, the poses from the GNSS track (RTK noise
+    and all) and the mount, the true apple centres (UTM) projected into each frame, against the centroid of the
+    apple's amodal mask that the renderer's own ray casting drew. The fixture's GNSS has no noise, so that the
+    poses are the renderer's; with RTK noise (2 cm vertical, 30 s correlated) the offset is a few pixels."""
+    from mtls.georef.trajectory import build_trajectory
+    from mtls.io.gnss import read_gnss
+    from mtls.params import load_toml
+    from mtls.sizing.camera import load_camera_toml, poses_at
+
+    cfg, res = twin
+    folder = res.out_dir / "camera_1"
+    intr, mount = load_camera_toml(folder / "camera.toml")
+    assert (intr.width, intr.height, intr.fx) == (480, 360, 450.0)
+    times = load_toml(folder / "camera.toml")["frames"]["time_gps_s"]
+    traj = build_trajectory(read_gnss(res.out_dir / "side_1.nmea", crs=f"EPSG:{cfg.site.epsg}"))
+    apples = np.genfromtxt(res.out_dir / "truth_apples.csv", delimiter=",", names=True)
+    centres = np.column_stack([apples["x_m"], apples["y_m"], apples["z_m"]])
+    frames = sorted(folder.glob("frame_*.npz"))
+    assert len(frames) == len(times)
+    errors = []
+    for path, pose in zip(frames, poses_at(traj, mount, times)):
+        z = np.load(path)
+        u, v = intr.project_camera(pose.to_camera(centres[z["amodal_ids"]]))
+        for k, mask in enumerate(z["amodal"]):
+            if mask.sum() < 20 or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+                continue  # whole silhouettes only
+            jj, ii = np.nonzero(mask)
+            errors.append(np.hypot(ii.mean() + 0.5 - u[k], jj.mean() + 0.5 - v[k]))
+    errors = np.array(errors)
+    print(f"\n{errors.size} silhouettes: centre error median {np.median(errors):.2f} px, max {errors.max():.2f} px")
+    assert errors.size > 50 and np.median(errors) < 0.5 and errors.max() < 1.5

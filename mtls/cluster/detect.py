@@ -293,9 +293,9 @@ def detector_points(cloud: PointCloud, params: DetectionParams, *, tile_m: float
     t = time.perf_counter()
     inl = (sparse_outlier_mask(xyz_t, k=params.sor_k, alpha=params.sor_alpha, tiles=plan) if idx_t.size
            else np.zeros(0, bool))
-    out = DetectorPoints(n, keep, int(idx_t.size), idx_t[inl], xyz_t[inl], r_t[inl], plan, timings)
+    idx, sub_xyz, sub_r = idx_t[inl], xyz_t[inl], r_t[inl]
     timings["outliers"] = time.perf_counter() - t
-    return out
+    return DetectorPoints(n, keep, int(idx_t.size), idx, sub_xyz, sub_r, plan, timings)
 
 
 def detector_segments(points: DetectorPoints, params: DetectionParams, *,

@@ -44,7 +44,7 @@ from mtls.evaluate.metrics import Scores, evaluate_points, score_counts
 from mtls.params import DetectionParams, params_from_mapping
 
 __all__ = ["Combination", "Range", "parse_grid", "expand_grid", "sweep_cloud", "pooled_scores", "threshold_sweep",
-           "SCORE_COLUMNS", "SPLITS", "parse_param_shorthand"]
+           "SCORE_COLUMNS", "SPLITS", "parse_param_shorthand", "format_value"]
 
 SPLITS = ("none", "m1", "m2", "m3")
 #: the Section 2.4 metrics every sweep row carries, in this order
@@ -88,14 +88,17 @@ class Combination:
 
     def label(self) -> str:
         """``detect.reflectance_min_pct=60, split=m2`` (the swept values only)."""
-        return ", ".join(f"{k}={_fmt(v)}" for k, v in self.values) or "defaults"
+        return ", ".join(f"{k}={format_value(v)}" for k, v in self.values) or "defaults"
 
     def settings(self) -> dict[str, Any]:
         """Every setting (the resolved ``[detect]`` table, ``split``, ``fp_filter``), JSON-ready."""
         return {"detect": dataclasses.asdict(self.params), "split": self.split, "fp_filter": self.fp_filter}
 
 
-def _fmt(v: Any) -> str:
+def format_value(v: Any) -> str:
+    """A swept value as a sweep file writes it: ``true``/``false``, floats by ``:g``, the rest as text."""
+    if v is None:
+        return ""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, float):

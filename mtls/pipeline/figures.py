@@ -1,4 +1,4 @@
-"""Tables and figures of the evaluation as files: Table 1's CSV and Fig. 7b, Fig. 7a's sweep CSV and plot.
+"""Tables and figures of the evaluation as files: Table 1's CSV and Fig. 7b (a sweep's figures are in its HTML report).
 
 The numbers come from :mod:`mtls.evaluate` (in memory); this module only writes them, as PNG
 (matplotlib, Agg backend) and CSV, each under a temporary name renamed when complete.
@@ -14,7 +14,7 @@ import numpy as np
 from mtls.cloud import PointCloud
 from mtls.io._files import atomic_path
 
-__all__ = ["new_figure", "save_png", "write_reflectance_csv", "plot_reflectance", "write_sweep_csv", "plot_sweep"]
+__all__ = ["new_figure", "save_png", "write_reflectance_csv", "plot_reflectance"]
 
 
 def new_figure(width_in: float = 6.0, height_in: float = 4.0):
@@ -63,29 +63,5 @@ def plot_reflectance(cloud: PointCloud, rows: list[dict], path: str | os.PathLik
         ax.axvline(threshold_pct, color="k", ls="-.", lw=1, label=f"R_th = {threshold_pct:g} %")
     ax.set_xlabel("apparent reflectance R [%]")
     ax.set_ylabel("density")
-    ax.legend(fontsize=8)
-    return save_png(fig, path)
-
-
-def write_sweep_csv(rows: list[dict], path: str | os.PathLike[str]) -> Path:
-    out = Path(path)
-    cols = list(rows[0]) if rows else ["reflectance_min_pct", "precision", "recall", "f1"]
-    with atomic_path(out) as tmp:
-        tmp.write_text(",".join(cols) + "\n" + "".join(",".join(repr(r[c]) for c in cols) + "\n" for r in rows))
-    return out
-
-
-def plot_sweep(rows: list[dict], path: str | os.PathLike[str]) -> Path:
-    """Precision (dashed), recall (dotted) and F1 (solid) against the threshold, as Fig. 7a."""
-    th = np.array([r["reflectance_min_pct"] for r in rows])
-    fig, ax = new_figure()
-    ax.plot(th, [100 * r["precision"] for r in rows], "g--", label="precision")
-    ax.plot(th, [100 * r["recall"] for r in rows], "r:", label="recall")
-    ax.plot(th, [100 * r["f1"] for r in rows], "b-", label="F1")
-    best = max(rows, key=lambda r: r["f1"])
-    ax.axvline(best["reflectance_min_pct"], color="k", lw=0.8, ls="-.",
-               label=f"best R_th {best['reflectance_min_pct']:g} % (F1 {100 * best['f1']:.1f} %)")
-    ax.set_xlabel("reflectance threshold R_th [%]")
-    ax.set_ylabel("%")
     ax.legend(fontsize=8)
     return save_png(fig, path)

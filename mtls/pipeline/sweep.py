@@ -40,10 +40,9 @@ from mtls.pipeline.batch import map_tasks
 from mtls.pipeline.inputs import output_stem
 from mtls.report.collect import SWEEP_FORMAT
 
-__all__ = ["SweepTask", "SweepResult", "run_sweep", "write_best_toml", "read_results_csv", "RESULTS_FORMAT"]
+__all__ = ["SweepTask", "SweepResult", "run_sweep", "write_best_toml"]
 
 log = logging.getLogger(__name__)
-RESULTS_FORMAT = SWEEP_FORMAT  #: sweep.json's "format"; a report refuses results of another format
 
 
 @dataclass(frozen=True)
@@ -58,7 +57,7 @@ class SweepTask:
     assignment: str = "paper"
 
 
-_CLOUD: dict[tuple, Any] = {}  # the last cloud this process read (a task's successor usually reads it again)
+_LOADED: dict[tuple, Any] = {}  # the last cloud and truth this process read (a task's successor usually reads them again)
 
 
 def _read_labelled(task: SweepTask):
@@ -67,15 +66,16 @@ def _read_labelled(task: SweepTask):
     from mtls.pipeline.inputs import map_reflectance
 
     st = os.stat(task.input)
-    key = (task.input, st.st_mtime_ns, st.st_size, task.reflectance)
-    if key not in _CLOUD:
-        _CLOUD.clear()
+    key = (task.input, st.st_mtime_ns, st.st_size, task.reflectance, task.truth)
+    if key not in _LOADED:
+        _LOADED.clear()
         opts = dict(task.reflectance)
-        _CLOUD[key] = map_reflectance(read(task.input), column=opts.get("from"), scale=opts.get("scale"),
-                                      max_pct=opts.get("max"), path=task.input)
-    truth_path = Path(task.truth)
-    truth = read_lfuji_boxes(truth_path) if truth_path.is_dir() else read_boxes_csv(truth_path)
-    return _CLOUD[key], truth
+        cloud = map_reflectance(read(task.input), column=opts.get("from"), scale=opts.get("scale"),
+                                max_pct=opts.get("max"), path=task.input)
+        truth_path = Path(task.truth)
+        truth = read_lfuji_boxes(truth_path) if truth_path.is_dir() else read_boxes_csv(truth_path)
+        _LOADED[key] = (cloud, truth)
+    return _LOADED[key]
 
 
 def run_sweep_task(task: SweepTask) -> dict[str, Any]:
@@ -115,13 +115,10 @@ def plan_tasks(inputs: Sequence[str | os.PathLike[str]], truths: Sequence[str | 
     """One task per input and distinct first-stage setting, in input order then first appearance."""
     from mtls.cluster.detect import stage_key
 
-    tasks = []
-    for inp, tr in zip(inputs, truths):
-        groups: dict[tuple, list[Combination]] = {}
-        for c in combos:
-            groups.setdefault(stage_key(c.params, "points"), []).append(c)
-        tasks += [SweepTask(str(inp), str(tr), tuple(g), **opts) for g in groups.values()]
-    return tasks
+    groups: dict[tuple, list[Combination]] = {}
+    for c in combos:
+        groups.setdefault(stage_key(c.params, "points"), []).append(c)
+    return [SweepTask(str(inp), str(tr), tuple(g), **opts) for inp, tr in zip(inputs, truths) for g in groups.values()]
 
 
 def run_sweep(inputs: Sequence[str | os.PathLike[str]], truths: Sequence[str | os.PathLike[str]],
@@ -208,12 +205,6 @@ def _write_results_csv(result: SweepResult, path: Path) -> None:
         tmp.write_text(buf.getvalue(), encoding="utf-8")
 
 
-def read_results_csv(path: str | os.PathLike[str]) -> list[dict[str, str]]:
-    """The rows of a sweep's results.csv (values as text)."""
-    with open(path, newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
-
-
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -250,7 +241,7 @@ def _write_sweep_json(result: SweepResult, grid: dict[str, Any], inputs, truths,
     named = {f"input_{k}": p for k, p in enumerate(inputs)}
     named.update({f"truth_{k}": p for k, p in enumerate(truths) if Path(p).is_file()})
     doc = provenance(inputs=named, params={"grid": {k: plain(v) for k, v in grid.items()}},
-                     format=RESULTS_FORMAT, where=result.where,
+                     format=SWEEP_FORMAT, where=result.where,
                      combinations=[dict(index=c.index, label=c.label(), values=dict(c.values), **c.settings())
                                    for c in result.combos],
                      best=None if result.best is None else result.best.index,

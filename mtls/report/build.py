@@ -25,9 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from mtls.evaluate.sweep import format_value
 from mtls.report.collect import Results, collect, resolve
 from mtls.report.figure import Figure, Trace
-from mtls.report.html import HtmlPage
+from mtls.report.html import HtmlPage, format_cell
 
 __all__ = ["build_report", "write_report", "MAX_VIEW_POINTS"]
 
@@ -64,19 +65,12 @@ class _Report:
 
     def table(self, cols: list[str], rows: list[list[Any]], **kw: Any) -> None:
         self.page.table(cols, rows, **kw)
-        from mtls.report.html import _fmt
-
         self.md.append("| " + " | ".join(cols) + " |")
         self.md.append("|" + "---|" * len(cols))
-        self.md += ["| " + " | ".join(_fmt(v) for v in r) + " |" for r in rows]
+        self.md += ["| " + " | ".join(format_cell(v) for v in r) + " |" for r in rows]
 
     def labels_clouds(self) -> list[Path]:
-        out = []
-        for run_path, doc in self.res.runs:
-            p = resolve(doc["outputs"].get("labels", ""), run_path.parent) if doc["outputs"].get("labels") else None
-            if p is not None and p.is_file():
-                out.append(p)
-        return out
+        return [p for run_path, doc in self.res.runs if (p := _output(run_path, doc, "labels")) and p.is_file()]
 
     # -- sections -------------------------------------------------------------------------------------------
     def provenance(self) -> None:
@@ -105,9 +99,7 @@ class _Report:
         from mtls.orchard.trees import find_trees
 
         for run_path, doc in self.res.runs:
-            out = doc["outputs"]
-            csv_path = resolve(out["csv"], run_path.parent) if out.get("csv") else None
-            labels_path = resolve(out["labels"], run_path.parent) if out.get("labels") else None
+            csv_path, labels_path = _output(run_path, doc, "csv"), _output(run_path, doc, "labels")
             if csv_path is None or labels_path is None:
                 continue
             name = labels_path.name
@@ -225,14 +217,13 @@ class _Report:
         self.md.append(f"\n{len(combos)} combinations on {n_inputs} input(s); {len(failed)} failed.\n")
         ok = [r for r in pooled if r["status"] == "ok"]
         ranked = sorted(ok, key=lambda r: (-float(r["f1"]), int(r["combination"])))
-        keys = sorted({k for c in combos.values() for k in c["values"]}, key=lambda k: list(
-            next(iter(combos.values()))["values"]).index(k) if k in next(iter(combos.values()))["values"] else 99)
+        keys = list(dict.fromkeys(k for c in combos.values() for k in c["values"]))  # the grid's order
         rows, classes = [], []
         best = doc.get("best")
         shown = ranked[:25] + [r for r in pooled if r["status"] != "ok"]
         for r in shown:
             c = combos[int(r["combination"])]
-            rows.append([r["combination"], *[_fmt_value(c["values"].get(k)) for k in keys], r["status"],
+            rows.append([r["combination"], *[format_value(c["values"].get(k)) for k in keys], r["status"],
                          _f(r.get("f1")), _f(r.get("precision")), _f(r.get("recall")), r.get("n_detections", ""),
                          r.get("error", "")])
             classes.append("failed" if r["status"] != "ok" else ("best" if int(r["combination"]) == best else ""))
@@ -263,11 +254,11 @@ class _Report:
             return
         values = sorted(by_value, key=lambda v: (isinstance(v, str), v))
         numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
-        xs = values if numeric else [_fmt_value(v) for v in values]
+        xs = values if numeric else [format_value(v) for v in values]
         traces = [Trace("line" if numeric else "bar", xs, [float(by_value[v][m]) for v in values], name=label, dash=dash)
                   for m, label, dash in _METRICS]
         best = max(values, key=lambda v: float(by_value[v]["f1"]))
-        vl = [(best, f"best {key.split('.')[-1]} = {_fmt_value(best)}")] if numeric else []
+        vl = [(best, f"best {key.split('.')[-1]} = {format_value(best)}")] if numeric else []
         self.page.figure(Figure(f"Metrics against {key} (best over the other keys)", key, "score", traces=traces,
                                 vlines=vl))
 
@@ -311,14 +302,14 @@ class _Report:
         truth_path = self.res.truth_path()
         self.section("Cluster features (Fig. A1/A2)", "features")
         for run_path, doc in self.res.runs:
-            csv_path = resolve(doc["outputs"].get("csv", ""), run_path.parent) if doc["outputs"].get("csv") else None
+            csv_path = _output(run_path, doc, "csv")
             if csv_path is None:
                 continue
             det = read_detections_csv(csv_path)
             if not len(det):
                 continue
             n_fruit, label = None, "fruit in the cluster"
-            labels_path = resolve(doc["outputs"].get("labels", ""), run_path.parent)
+            labels_path = _output(run_path, doc, "labels")
             if truth_path is not None and labels_path is not None:
                 n_fruit = _fruit_per_detection(self.cloud(labels_path), truth_path, det["id"])
             if n_fruit is None:
@@ -354,8 +345,7 @@ class _Report:
                         "dropped outside track", "dropped GNSS gap", "dropped packets", "heading"], rows,
                        ident="qc-table")
             traces = []
-            cloud_path = resolve(doc.get("outputs", {}).get("cloud", ""), path.parent) if \
-                doc.get("outputs", {}).get("cloud") else _cloud_beside(path)
+            cloud_path = _output(path, doc, "cloud") or _cloud_beside(path)
             if cloud_path is not None:
                 pc = self.cloud(cloud_path)
                 idx = _every(pc.n_points, MAX_VIEW_POINTS)
@@ -385,7 +375,7 @@ class _Report:
                         f"{max(1, -(-pc.n_points // MAX_VIEW_POINTS))}th point)", size=1.5,
                         colour=np.asarray(pc["reflectance"])[idx].round(1).tolist() if "reflectance" in pc else "#999",
                         colour_label="R %", opacity=0.6)]
-        csv_path = resolve(doc["outputs"].get("csv", ""), run_path.parent) if doc["outputs"].get("csv") else None
+        csv_path = _output(run_path, doc, "csv")
         if csv_path is not None:
             det = read_detections_csv(csv_path)
             c = np.column_stack([det["x_m"], det["y_m"], det["z_m"]]) - origin
@@ -395,6 +385,12 @@ class _Report:
                        css="note")
         self.page.figure(Figure(f"Detections over the cloud: {clouds[0].name}", "E [m]", "N [m]", z_label="h [m]",
                                 traces=traces, height_px=640), ident="view3d")
+
+
+def _output(results_file: Path, doc: dict[str, Any], key: str) -> Path | None:
+    """An output a results file names (``doc["outputs"][key]``), found as written or beside the file."""
+    name = doc.get("outputs", {}).get(key)
+    return resolve(name, results_file.parent) if name else None
 
 
 def _cloud_beside(qc_path: Path) -> Path | None:
@@ -439,14 +435,6 @@ def _num(v: str) -> Any:
         return float(v)
     except ValueError:
         return v
-
-
-def _fmt_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return f"{v:g}"
-    return "" if v is None else str(v)
 
 
 def build_report(folder: str | os.PathLike[str], *, title: str | None = None) -> tuple[str, str]:

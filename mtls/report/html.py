@@ -17,7 +17,7 @@ from typing import Any, Sequence
 
 from mtls.report.figure import Figure, to_plotly, to_png
 
-__all__ = ["HtmlPage", "plotly_script"]
+__all__ = ["HtmlPage", "plotly_script", "format_cell"]
 
 _STYLE = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0 auto;max-width:1300px;padding:0 24px 60px;
@@ -95,7 +95,7 @@ class HtmlPage:
         body = []
         for k, r in enumerate(rows):
             cls = f' class="{row_classes[k]}"' if row_classes and row_classes[k] else ""
-            cells = "".join(f'<td class="{"l" if i < left else ""}">{html.escape(_fmt(v))}</td>' for i, v in enumerate(r))
+            cells = "".join(f'<td class="{"l" if i < left else ""}">{html.escape(format_cell(v))}</td>' for i, v in enumerate(r))
             body.append(f"<tr{cls}>{cells}</tr>")
         self.parts.append(f"<table{tid}><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>")
 
@@ -133,7 +133,8 @@ class HtmlPage:
                 f"<script>{_DRAW}</script></body></html>\n")
 
 
-def _fmt(v: Any) -> str:
+def format_cell(v: Any) -> str:
+    """A table cell as text: floats to 4 significant digits, UTM-sized ones to the centimetre."""
     if isinstance(v, float):
         return f"{v:.4g}" if abs(v) < 1e4 else f"{v:.2f}"  # UTM coordinates to the centimetre
     return "" if v is None else str(v)

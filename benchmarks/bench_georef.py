@@ -3,6 +3,8 @@
 Prints points/s for decoding (pcap -> sensor-frame cloud), for georeferencing alone
 (time resolution, crop, trajectory, rig transform) and for both, with the ratio of the
 whole chain to the decoder alone. Target: georeferencing >= 2 M points/s on 2 cores.
+Then georeferencing with LiDAR odometry (``odometry="icp"``: registration of every rotation,
+fusion with the GNSS) beside GNSS only, in decoded points per second. Target: >= 1 M points/s.
 Run: ``python benchmarks/bench_georef.py [--repeat N]`` (needs ../shared/realdata or $MTLS_REALDATA).
 """
 
@@ -55,6 +57,17 @@ def main() -> None:
           f"  target >= 2,000,000: {'OK' if n / t_geo >= 2e6 else 'BELOW TARGET'}")
     print(f"decode + georef  {n / (t_dec + t_geo):>12,.0f} points/s  ratio to the decoder alone "
           f"{(t_dec + t_geo) / t_dec:.2f}")
+    import open3d  # noqa: F401  (imported once, outside the timing)
+
+    t_odo, (_, qc) = best(lambda: georeference(rec, track, traj, rig, odometry="icp"), args.repeat)
+    tracemalloc.start()
+    georeference(rec, track, traj, rig, odometry="icp")
+    peak_odo = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    o = qc["odometry"]
+    print(f"georef + odometry{n / t_odo:>12,.0f} points/s  ({t_odo * 1e3:.1f} ms, peak {peak_odo:.0f} MB; "
+          f"{o['registered']} of {o['rotations'] - 1} rotations registered)  target >= 1,000,000: "
+          f"{'OK' if n / t_odo >= 1e6 else 'BELOW TARGET'}; {t_odo / t_geo:.1f}x GNSS only")
 
 
 if __name__ == "__main__":

@@ -46,6 +46,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--imu", default=None, metavar="CSV", help="attitude CSV (time, roll_deg, pitch_deg, yaw_deg)")
     p.add_argument("--rtk-only", action="store_true", help="keep only RTK fixed/float fixes")
     p.add_argument("--vertical-offsets", action="store_true", help="apply the VLP-16 per-laser vertical offsets")
+    p.add_argument("--odometry", choices=("none", "icp"), default="none",
+                   help="'icp': register consecutive rotations (LiDAR odometry) and fuse them with the GNSS fixes "
+                        "(and --imu): roll, pitch and motion the track misses; GNSS alone, with a warning, where it "
+                        "cannot be trusted (default none)")
+    p.add_argument("--odometry-config", metavar="TOML", default=None,
+                   help="registration and fusion settings: an [odometry] table of mtls.georef.odometry.OdometryParams "
+                        "fields")
     return p
 
 
@@ -66,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
                    time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
                    heading_deg=args.heading_deg, imu=args.imu,
                    fix_filter=("rtk_fixed", "rtk_float") if args.rtk_only else None,
-                   vertical_offsets=args.vertical_offsets)
+                   vertical_offsets=args.vertical_offsets,
+                   odometry=None if args.odometry == "none" else args.odometry,
+                   odometry_params=_odometry_params(args.odometry_config))
     if len(args.gnss) not in (1, len(args.lidar)):
         raise UsageError(f"{len(args.lidar)} recording(s) but {len(args.gnss)} GNSS log(s): give one per recording "
                          f"or one for all")
@@ -86,3 +95,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out} and {qc_path}")
         print(qc_summary(qc))
     return 0
+
+
+def _odometry_params(path: str | None):
+    if path is None:
+        return None
+    from mtls.errors import ConfigError
+    from mtls.georef.odometry import OdometryParams
+    from mtls.params import load_toml, params_from_mapping
+
+    doc = load_toml(path)
+    unknown = sorted(set(doc) - {"odometry"})
+    if unknown:
+        raise ConfigError(f"unknown table(s) {unknown}; an odometry file has [odometry]", path=path)
+    table = {k: tuple(v) if isinstance(v, list) else v for k, v in doc.get("odometry", {}).items()}
+    return params_from_mapping(OdometryParams, table, path=path, table="odometry")

@@ -14,6 +14,13 @@ Points are first cropped in the LiDAR frame (range, platform box, floor), then t
 whose time falls in a GNSS gap longer than ``max_gap_s`` or outside the track are
 dropped and counted. The QC report records every count, the time QC of
 :mod:`mtls.io.clock`, the heading source and the measured clock offset.
+
+With ``odometry="icp"`` the consecutive rotations are registered (:mod:`mtls.georef.odometry`)
+and fused with the GNSS fixes into one pose per rotation (:mod:`mtls.georef.fusion`): roll and
+pitch become visible, and motion the 5-20 Hz track misses. Where that cannot be trusted (a
+recording too short or too sparse, too many failed registrations, poses farther than
+``max_disagreement_m`` from the GNSS) the GNSS trajectory is used alone, with a warning and the
+reason in the QC report (``odometry.status = "fallback"``).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import numpy as np
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.errors import DataFormatError
+from mtls.georef.odometry import OdometryParams
 from mtls.georef.rig import Rig
 from mtls.georef.trajectory import Trajectory
 from mtls.io.clock import packet_times, point_times
@@ -32,7 +40,7 @@ from mtls.io.gnss import GnssTrack
 from mtls.io.velodyne import Vlp16Recording
 from mtls.time import gps_to_utc
 
-__all__ = ["georeference", "measure_clock_offset", "transform_points", "OUTPUT_COLUMNS"]
+__all__ = ["georeference", "measure_clock_offset", "transform_points", "odometry_trajectory", "OUTPUT_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +59,50 @@ def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig
     cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
     x, y = cy * x - sy * y, sy * x + cy * y
     return traj.position(t) + np.column_stack([x, y, z])
+
+
+def odometry_trajectory(xyz_lidar: np.ndarray, t_gnss: np.ndarray, frame: np.ndarray, track: GnssTrack,
+                        traj: Trajectory, rig: Rig, params: OdometryParams) -> tuple[Trajectory, dict[str, Any]]:
+    """The GNSS + LiDAR odometry trajectory of the cropped returns, or ``traj`` itself where it cannot be trusted.
+
+    Returns the trajectory to georeference with and the ``odometry`` QC section (per rotation:
+    points, fitness, residual, motion, failures, disagreement with the GNSS; and the summary).
+    """
+    from mtls.georef.fusion import fuse_odometry, odometry_qc
+    from mtls.georef.odometry import register_rotations, split_rotations
+
+    rotations = split_rotations(xyz_lidar, t_gnss, frame)
+    if len(rotations) < params.min_rotations + 1:
+        return _fallback(traj, odometry_qc(rotations, [], None, "fallback", None),
+                         f"too short for odometry: {len(rotations)} rotation(s), at least "
+                         f"{params.min_rotations + 1} needed")
+    regs = register_rotations(rotations, params)
+    n_ok = sum(r.ok for r in regs)
+    failed_share = 1.0 - n_ok / len(regs)
+    if n_ok < params.min_rotations or failed_share > params.max_failed_share:
+        why = (f"too sparse for odometry: {len(regs) - n_ok} of {len(regs)} registrations failed "
+               f"(at most {params.max_failed_share:.0%} allowed, {params.min_rotations} must succeed)")
+        return _fallback(traj, odometry_qc(rotations, regs, None, "fallback", None), why)
+    from mtls.georef.fusion import FusedPoses
+
+    fused: FusedPoses = fuse_odometry(np.array([r.mid_time_s for r in rotations]), regs, track, traj, rig, params)
+    worst = float(fused.gnss_disagreement_m.max())
+    if worst > params.max_disagreement_m:
+        k = int(fused.gnss_disagreement_m.argmax())
+        return _fallback(traj, odometry_qc(rotations, regs, fused, "fallback", None),
+                         f"odometry diverges from the GNSS: {worst:.3f} m at rotation {rotations[k].frame} "
+                         f"(limit {params.max_disagreement_m} m)")
+    qc = odometry_qc(rotations, regs, fused, "fused", None)
+    if qc["failed"]:
+        log.warning("odometry: %d of %d registrations failed (%s); GNSS alone holds those rotations",
+                    qc["failed"], len(regs), ", ".join(f"{k} {v}" for k, v in qc["failures"].items()))
+    return fused.trajectory(traj, rotations, rig), qc
+
+
+def _fallback(traj: Trajectory, qc: dict[str, Any], why: str) -> tuple[Trajectory, dict[str, Any]]:
+    log.warning("%s: georeferencing with the GNSS alone", why)
+    qc["status"], qc["fallback_reason"] = "fallback", why
+    return traj, qc
 
 
 def measure_clock_offset(rec: Vlp16Recording, lidar_unix: np.ndarray, track: GnssTrack) -> dict[str, Any] | None:
@@ -88,6 +140,8 @@ def georeference(
     *,
     time_offset_s: float | str = 0.0,
     crs: Any = None,
+    odometry: str | None = None,
+    odometry_params: OdometryParams | None = None,
 ) -> tuple[PointCloud, dict[str, Any]]:
     """Georeference a decoded recording.
 
@@ -105,6 +159,11 @@ def georeference(
         δ in seconds, or ``"auto"`` for the measured offset (0 when it cannot be measured).
     crs
         Output CRS; default the trajectory's.
+    odometry
+        ``None`` (GNSS, and the IMU when the trajectory has one) or ``"icp"``: LiDAR odometry fused with
+        the GNSS (:func:`odometry_trajectory`).
+    odometry_params
+        Registration and fusion settings (default :class:`~mtls.georef.odometry.OdometryParams`).
 
     Returns
     -------
@@ -148,7 +207,16 @@ def georeference(
                               f"{qc_time['start_gps_s']:.3f}..{qc_time['end_gps_s']:.3f} GPS s, track "
                               f"{traj.time_s[0]:.3f}..{traj.time_s[-1]:.3f}")
     sel = np.flatnonzero(keep)
-    xyz = transform_points(pc.xyz[sel], t_gnss[sel], traj, rig)
+    odometry_report = None
+    motion = traj
+    if odometry is not None:
+        if odometry != "icp":
+            from mtls.errors import ConfigError
+
+            raise ConfigError(f"odometry must be None or 'icp'; got {odometry!r}", key="odometry")
+        motion, odometry_report = odometry_trajectory(pc.xyz[sel], t_gnss[sel], pc["frame"][sel], track, traj, rig,
+                                                      odometry_params or OdometryParams())
+    xyz = transform_points(pc.xyz[sel], t_gnss[sel], motion, rig)
     out_crs = traj.crs
     if crs is not None:
         import pyproj
@@ -171,11 +239,13 @@ def georeference(
         "decoder": dict(rec.counts, return_mode=rec.return_mode, model_byte=hex(rec.model_byte),
                         frames=rec.n_frames, gaps=rec.gaps[:50]),
         "trajectory": traj.report,
-        "heading_source": traj.heading_source,
+        "heading_source": motion.heading_source,
         "crs": out_crs.to_string(),
         "gnss_track": {"fixes": len(track), "source": track.source,
                        "start_gps_s": float(track.time_s[0]), "end_gps_s": float(track.time_s[-1])},
     }
+    if odometry_report is not None:
+        qc["odometry"] = odometry_report
     if track.stats is not None:
         s = track.stats
         qc["gnss_track"]["nmea"] = {"sentences": s.sentences, "bad_checksum": s.bad_checksum,

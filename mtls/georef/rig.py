@@ -42,7 +42,7 @@ import numpy as np
 from mtls.errors import ConfigError
 from mtls.params import load_toml
 
-__all__ = ["Rig", "Crop", "load_rig", "rotation_rpy", "MOUNTS"]
+__all__ = ["Rig", "Crop", "load_rig", "rotation_rpy", "rpy_matrices", "MOUNTS"]
 
 MOUNTS: dict[str, np.ndarray] = {
     # columns: the LiDAR's X, Y, Z axes expressed in the platform frame
@@ -59,6 +59,19 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
     return rz @ ry @ rx
+
+
+def rpy_matrices(rpy: np.ndarray) -> np.ndarray:
+    """:func:`rotation_rpy` for each row of ``rpy`` (N, 3) (roll, pitch, yaw; rad) -> (N, 3, 3)."""
+    rpy = np.asarray(rpy, np.float64)
+    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    r = np.empty((rpy.shape[0], 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = -sp, cp * sr, cp * cr
+    return r
 
 
 @dataclass(frozen=True, kw_only=True)

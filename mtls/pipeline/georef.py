@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mtls.georef.georeference import georeference
+from mtls.georef.odometry import OdometryParams
 from mtls.georef.rig import Rig, load_rig
 from mtls.georef.trajectory import build_trajectory, read_imu_csv
 from mtls.io._files import atomic_path
@@ -20,7 +21,7 @@ from mtls.io.las import write_las
 from mtls.io.velodyne import read_velodyne
 from mtls.provenance import provenance
 
-__all__ = ["georeference_files", "georeference_recordings", "qc_summary"]
+__all__ = ["georeference_files", "georeference_recordings", "qc_summary", "odometry_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -42,10 +43,13 @@ def georeference_files(
     imu: str | os.PathLike[str] | None = None,
     fix_filter: tuple[str, ...] | None = None,
     vertical_offsets: bool = False,
+    odometry: str | None = None,
+    odometry_params: OdometryParams | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[Path, Path, dict[str, Any]]:
     """Decode, georeference and write a UTM LAS plus its QC report (``<out stem>.qc.json``); ``progress``
-    is called with the name of each step.
+    is called with the name of each step. ``odometry="icp"`` fuses LiDAR odometry with the GNSS
+    (:func:`mtls.georef.georeference.georeference`).
 
     Returns
     -------
@@ -55,7 +59,7 @@ def georeference_files(
                                           date=date, time_offset_s=time_offset_s, max_gap_s=max_gap_s,
                                           smooth_window=smooth_window, heading_deg=heading_deg, imu=imu,
                                           fix_filter=fix_filter, vertical_offsets=vertical_offsets,
-                                          progress=progress)
+                                          odometry=odometry, odometry_params=odometry_params, progress=progress)
     if progress is not None:
         progress(f"writing {Path(out).name}")
     return _write(cloud, qc, record, Path(out))
@@ -82,8 +86,8 @@ def antenna_track(traj: Any, max_points: int = 600) -> dict[str, Any]:
 
 
 def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, time_offset_s, max_gap_s, smooth_window,
-                      heading_deg, imu, fix_filter, vertical_offsets, progress=None
-                      ) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+                      heading_deg, imu, fix_filter, vertical_offsets, odometry=None, odometry_params=None,
+                      progress=None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
     say(f"decoding {Path(lidar).name}")
@@ -97,8 +101,9 @@ def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, tim
     traj = build_trajectory(track, smooth_window=smooth_window, max_gap_s=max_gap_s, heading_deg=heading_deg,
                             attitude=attitude)
     rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
-    say(f"georeferencing {rec.cloud.n_points:,} returns")
-    cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs)
+    say(f"georeferencing {rec.cloud.n_points:,} returns" + (" with LiDAR odometry" if odometry else ""))
+    cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs, odometry=odometry,
+                             odometry_params=odometry_params)
     qc["antenna_track"] = antenna_track(traj)
     inputs = {"lidar": lidar, "gnss": gnss}
     if not isinstance(rig, Rig):
@@ -108,7 +113,11 @@ def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, tim
     params = {"crs": None if crs is None else str(crs), "gnss_format": gnss_format, "date": str(day),
               "time_offset_s": time_offset_s, "max_gap_s": max_gap_s, "smooth_window": smooth_window,
               "heading_deg": heading_deg, "fix_filter": fix_filter, "vertical_offsets": vertical_offsets,
-              "rig": rig_obj.as_dict()}
+              "rig": rig_obj.as_dict(), "odometry": odometry}
+    if odometry:
+        import dataclasses
+
+        params["odometry_params"] = dataclasses.asdict(odometry_params or OdometryParams())
     return cloud, qc, provenance(inputs=inputs, params=params, command="georef")
 
 
@@ -198,7 +207,23 @@ def qc_summary(qc: dict[str, Any]) -> str:
         lines.append(f"measured LiDAR-to-GNSS offset {co['offset_s']:+.6f} s ({co['method']}; assumes one computer)")
     else:
         lines.append("LiDAR-to-GNSS offset: not measurable (no common logging clock)")
+    if qc.get("odometry"):
+        lines.append(odometry_summary(qc["odometry"]))
     d = qc["decoder"]
     lines.append(f"decoder: {d['data_packets']} data packets, {d['dropped_packets']} dropped, "
                  f"{d['position_packets']} position packets ({d['position_packets_truncated']} truncated)")
     return "\n".join(lines)
+
+
+def odometry_summary(o: dict[str, Any]) -> str:
+    """One line on the LiDAR odometry: fused or GNSS alone (and why), registrations, agreement with the GNSS."""
+    head = f"odometry ({o['method']}): "
+    regs = f"{o['registered']} of {max(o['rotations'] - 1, 0)} rotations registered"
+    if o["failed"]:
+        regs += " (" + ", ".join(f"{k} {v}" for k, v in o["failures"].items()) + ")"
+    if o["status"] != "fused":
+        return head + f"GNSS ALONE: {o['fallback_reason']}; {regs}"
+    return (head + f"fused with the GNSS; {regs}; median fitness {o['median_fitness']:.3f}, residual "
+            f"{o['median_rmse_m'] * 1e3:.1f} mm, motion {o['median_motion_m'] * 1e3:.1f} mm per rotation; antenna vs "
+            f"GNSS median {o['median_gnss_disagreement_m'] * 1e3:.1f} mm, max {o['max_gnss_disagreement_m'] * 1e3:.1f} mm;"
+            f" tilt up to {o['max_tilt_deg']:.2f} deg")

@@ -38,11 +38,10 @@ _SUN = np.array([0.3, -0.5, 0.81]) / np.linalg.norm([0.3, -0.5, 0.81])
 
 
 def camera_pose(p: Pass, t: float, cam: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(centre (3,), rotation camera -> local (3, 3)) at recording time ``t``."""
-    yaw = p.yaw_local_rad
-    fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    left = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-    up = np.array([0.0, 0.0, 1.0])
+    """(centre (3,), rotation camera -> local (3, 3)) at recording time ``t``; the camera rocks with the
+    platform (:meth:`Pass.attitude`)."""
+    att = p.attitude(np.array([t]))[0]  # platform -> local
+    fwd, left, up = att[:, 0], att[:, 1], att[:, 2]
     centre = p.position([t])[0] + up * cam.height_m + fwd * cam.forward_offset_m
     # camera z = left (toward the row), y = down, x = z × y... right-handed: x = y × z
     z, y = left, -up

@@ -7,7 +7,7 @@ both sides, RTK-GNSS at 20 Hz with about 20 mm precision on a 3.5 m mast.
 
 A TOML file has the tables ``[scene]``, ``[scanner]``, ``[motion]``, ``[gnss]``,
 ``[camera]`` and ``[site]`` whose keys are the fields below; ``preset = "tiny"`` (or
-``"paper"``, ``"green"``, ``"dense"``, ``"row"``) at the top level starts from a preset.
+``"paper"``, ``"green"``, ``"dense"``, ``"row"``, ``"rocking"``) at the top level starts from a preset.
 """
 
 from __future__ import annotations
@@ -89,6 +89,11 @@ class MotionConfig:
     sides: int = 2
     heading_deg: float = 20.0  # direction of the row (+x of the scene), CCW from east
     clock_offset_s: float = 0.0  # LiDAR clock minus GNSS clock
+    # rough ground: the platform rocks about the point on the ground below the LiDAR (mtls.sim.gnss.Pass.rpy)
+    roll_amplitude_deg: float = 0.0
+    pitch_amplitude_deg: float = 0.0
+    yaw_amplitude_deg: float = 0.0  # a yaw wobble about the pass's heading
+    rocking_frequency_hz: float = 0.7
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -149,7 +154,8 @@ def _replace(cfg: TwinConfig, **tables: dict[str, Any]) -> TwinConfig:
 def preset(name: str) -> TwinConfig:
     """A named configuration: ``paper`` (default), ``tiny`` (a few seconds), ``green`` (green apples,
     54 mm), ``dense`` (another orchard: denser foliage, smaller fruit, more fruit per cluster), ``row`` (the
-    paper's trees, 30 of them: a 33 m row, about 280 s of driving per side)."""
+    paper's trees, 30 of them: a 33 m row, about 280 s of driving per side), ``rocking`` (the paper's run on
+rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz)."""
     base = TwinConfig()
     if name == "paper":
         return base
@@ -168,10 +174,13 @@ def preset(name: str) -> TwinConfig:
                                    cluster_share=0.25, leaf_radius_m=0.024))
     if name == "row":
         return _replace(dataclasses.replace(base, name="row"), scene=dict(n_trees=30))
+    if name == "rocking":
+        return _replace(dataclasses.replace(base, name="rocking"),
+                        motion=dict(roll_amplitude_deg=0.5, pitch_amplitude_deg=0.5, yaw_amplitude_deg=0.2))
     raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}", key="preset")
 
 
-PRESETS = ("paper", "tiny", "green", "dense", "row")
+PRESETS = ("paper", "tiny", "green", "dense", "row", "rocking")
 
 
 def load_twin_config(path: str | os.PathLike[str] | None = None, *, preset_name: str | None = None) -> TwinConfig:

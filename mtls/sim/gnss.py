@@ -3,7 +3,7 @@
 The platform stands for ``standstill_s`` and then drives at ``speed_mps`` parallel to
 the row (row on its left). The RTK error is a first-order Gauss-Markov process per
 axis (σ ``sigma_h_m`` / ``sigma_v_m``, correlation time ``tau_s``): successive fixes
-are correlated, as RTK errors are. The log holds GGA and RMC sentences with real
+are correlated, as RTK errors are. The log holds GGA, RMC and GST (the configured σ) sentences with real
 checksums, each line prefixed with the logging PC's clock (UTC + ``pc_clock_offset_s``
 + ``latency_s``), the way loggers record them.
 """
@@ -17,9 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mtls.georef.rig import rpy_matrices
 from mtls.io._files import atomic_path
 from mtls.sim.config import GnssConfig, MotionConfig
-from mtls.sim.packets import gga_sentence, rmc_sentence
+from mtls.sim.packets import gga_sentence, gst_sentence, rmc_sentence
 
 __all__ = ["Pass", "plan_pass", "gauss_markov", "write_nmea_log"]
 
@@ -35,6 +36,8 @@ class Pass:
     direction: float  #: +1 drives toward +x, -1 toward -x
     speed_mps: float
     standstill_s: float
+    rocking_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  #: roll, pitch, yaw-wobble amplitudes
+    rocking_hz: float = 0.7
 
     def position(self, t: np.ndarray) -> np.ndarray:
         """Platform origin (on the ground below the LiDAR) at recording times ``t``, (N, 3)."""
@@ -47,6 +50,25 @@ class Pass:
     def yaw_local_rad(self) -> float:
         return 0.0 if self.direction > 0 else np.pi
 
+    def rpy(self, t: np.ndarray) -> np.ndarray:
+        """The platform's rocking (roll, pitch, yaw wobble; rad) at recording times ``t``, (N, 3):
+        roll A_r·sin(ωt), pitch A_p·sin(ωt + π/2), yaw A_y·sin(ωt/2 + 1), ω = 2π·``rocking_hz``."""
+        t = np.asarray(t, np.float64)
+        w = 2 * np.pi * self.rocking_hz * t
+        a = np.deg2rad(self.rocking_deg)
+        return np.column_stack([a[0] * np.sin(w), a[1] * np.sin(w + np.pi / 2), a[2] * np.sin(w / 2 + 1.0)])
+
+    @property
+    def rocks(self) -> bool:
+        return any(self.rocking_deg)
+
+    def attitude(self, t: np.ndarray) -> np.ndarray:
+        """Platform -> local frame rotations at times ``t``, (N, 3, 3): Rz(heading + wobble)·Ry(pitch)·Rx(roll),
+        about the point on the ground below the LiDAR."""
+        rpy = self.rpy(t)
+        rpy[:, 2] += self.yaw_local_rad
+        return rpy_matrices(rpy)
+
 
 def plan_pass(side: int, row_half_length_m: float, motion: MotionConfig) -> Pass:
     """The drive of one side: from before the first canopy to after the last, at the configured speed."""
@@ -54,9 +76,11 @@ def plan_pass(side: int, row_half_length_m: float, motion: MotionConfig) -> Pass
     half = row_half_length_m + motion.run_in_m + fan_half
     length = 2 * half
     duration = motion.standstill_s + length / motion.speed_mps
+    rock = dict(rocking_deg=(motion.roll_amplitude_deg, motion.pitch_amplitude_deg, motion.yaw_amplitude_deg),
+                rocking_hz=motion.rocking_frequency_hz)
     if side == 1:
-        return Pass(1, duration, -half, -motion.row_distance_m, 1.0, motion.speed_mps, motion.standstill_s)
-    return Pass(2, duration, half, motion.row_distance_m, -1.0, motion.speed_mps, motion.standstill_s)
+        return Pass(1, duration, -half, -motion.row_distance_m, 1.0, motion.speed_mps, motion.standstill_s, **rock)
+    return Pass(2, duration, half, motion.row_distance_m, -1.0, motion.speed_mps, motion.standstill_s, **rock)
 
 
 def gauss_markov(n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random.Generator) -> np.ndarray:
@@ -72,7 +96,7 @@ def gauss_markov(n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random
 
 def write_nmea_log(path: str | os.PathLike[str], utc_unix: np.ndarray, lat: np.ndarray, lon: np.ndarray,
                    h: np.ndarray, speed_mps: np.ndarray, course_deg: np.ndarray, cfg: GnssConfig) -> Path:
-    """Write GGA + RMC per epoch, each line prefixed with the logging PC's clock (Unix s)."""
+    """Write GGA + RMC + GST per epoch, each line prefixed with the logging PC's clock (Unix s)."""
     out = Path(path)
     lines = []
     for t, la, lo, hh, v, c in zip(utc_unix, lat, lon, h, speed_mps, course_deg):
@@ -81,6 +105,7 @@ def write_nmea_log(path: str | os.PathLike[str], utc_unix: np.ndarray, lat: np.n
         pc = t + cfg.pc_clock_offset_s + cfg.latency_s
         lines.append(f"{pc:.6f} {gga_sentence(sod, la, lo, hh)}")
         lines.append(f"{pc:.6f} {rmc_sentence(sod, d.strftime('%d%m%y'), la, lo, v, c)}")
+        lines.append(f"{pc:.6f} {gst_sentence(sod, cfg.sigma_h_m, cfg.sigma_h_m, cfg.sigma_v_m)}")
     with atomic_path(out) as tmp:
         tmp.write_text("\n".join(lines) + "\n", encoding="ascii")
     return out

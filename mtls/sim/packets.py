@@ -79,6 +79,14 @@ def gga_sentence(sod: float, lat: float, lon: float, h: float, quality: int = 4,
     return f"${body}*{nmea_checksum(body)}"
 
 
+def gst_sentence(sod: float, sigma_lat_m: float, sigma_lon_m: float, sigma_alt_m: float) -> str:
+    """$GPGST: the receiver's position error statistics (RMS, ellipse, then σ lat, lon, alt in m)."""
+    rms = float(np.sqrt((sigma_lat_m ** 2 + sigma_lon_m ** 2 + sigma_alt_m ** 2) / 3))
+    body = (f"GPGST,{_hms(sod)},{rms:.4f},{max(sigma_lat_m, sigma_lon_m):.4f},{min(sigma_lat_m, sigma_lon_m):.4f},0.0,"
+            f"{sigma_lat_m:.4f},{sigma_lon_m:.4f},{sigma_alt_m:.4f}")
+    return f"${body}*{nmea_checksum(body)}"
+
+
 def position_packet(timestamp_us: int, nmea: str, pps_status: int = 2) -> bytes:
     """A 512-byte VLP-16 position packet."""
     out = bytearray(512)

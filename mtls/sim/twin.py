@@ -3,7 +3,7 @@
 Outputs in the output folder:
 
 - ``side_<k>.pcap``: the VLP-16 recording of each side (data and position packets);
-- ``side_<k>.nmea``: the RTK-GNSS log of each side (GGA + RMC, PC-clock prefixed);
+- ``side_<k>.nmea``: the RTK-GNSS log of each side (GGA + RMC + GST, PC-clock prefixed);
 - ``rig.toml``: the rig geometry (the paper's, :mod:`mtls.georef.rig` format);
 - ``truth_boxes.csv``: one axis-aligned box per apple (the boxes contract, UTM);
 - ``truth_apples.csv``: apple id, tree, centre, diameter, touching group;
@@ -104,8 +104,13 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
         az = np.deg2rad(sched.firing_azimuth_deg.ravel()[sel])
         om = np.deg2rad(ELEVATION_DEG[chan.ravel()[sel]])
         d_l = np.column_stack([np.cos(om) * np.sin(az), np.cos(om) * np.cos(az), np.sin(om)])
-        d = d_l @ to_local.T
-        origin = p.position(t) + [0.0, 0.0, mo.lidar_height_m]
+        if p.rocks:  # the platform's attitude at each firing
+            att = p.attitude(t)
+            d = np.einsum("nij,nj->ni", att @ mount, d_l)
+            origin = p.position(t) + att[:, :, 2] * mo.lidar_height_m
+        else:
+            d = d_l @ to_local.T
+            origin = p.position(t) + [0.0, 0.0, mo.lidar_height_m]
         rng_hit, tri, fn = caster.cast(origin, d)
         ok = np.isfinite(rng_hit) & (rng_hit >= sc.min_range_m) & (rng_hit <= sc.max_range_m)
         r_meas = rng_hit[ok] + sc.range_noise_m * rng.standard_normal(int(ok.sum()))
@@ -156,7 +161,8 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     last = np.floor((utc0 + p.duration_s + 1.0) * gn.rate_hz)
     t_g = np.arange(first, last + 1) / gn.rate_hz - utc0
     grng = np.random.default_rng([seed, p.side, 2])
-    ant_local = p.position(t_g) + [0.0, 0.0, mo.antenna_height_m]
+    up = p.attitude(t_g)[:, :, 2] if p.rocks else np.array([0.0, 0.0, 1.0])
+    ant_local = p.position(t_g) + up * mo.antenna_height_m
     ant = ant_local @ rot.T + trans
     noise = np.column_stack([gauss_markov(t_g.size, dt_g, gn.sigma_h_m, gn.tau_s, grng),
                              gauss_markov(t_g.size, dt_g, gn.sigma_h_m, gn.tau_s, grng),
@@ -171,12 +177,13 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     nmea = write_nmea_log(out_dir / f"side_{p.side}.nmea", utc0 + t_g, np.asarray(lat), np.asarray(lon),
                           meas[:, 2], speed, np.full(t_g.size, course), gn)
     files = {f"pcap_{p.side}": pcap, f"nmea_{p.side}": nmea, f"gnss_error_rms_m_{p.side}": gnss_rms}
-    if gn.imu:  # attitude at 100 Hz: level platform, heading of the pass, 0.05° noise
+    if gn.imu:  # attitude at 100 Hz: the platform's (heading of the pass and any rocking), 0.05° noise
         t_i = np.arange(-1.0, p.duration_s + 1.0, 0.01)
         irng = np.random.default_rng([seed, p.side, 3])
-        yaw_deg = cfg.motion.heading_deg + np.rad2deg(p.yaw_local_rad)
-        att = np.column_stack([utc_to_gps(utc0 + t_i), irng.normal(0, 0.05, t_i.size), irng.normal(0, 0.05, t_i.size),
-                               yaw_deg + irng.normal(0, 0.05, t_i.size)])
+        rock = np.rad2deg(p.rpy(t_i))
+        yaw_deg = cfg.motion.heading_deg + np.rad2deg(p.yaw_local_rad) + rock[:, 2]
+        att = np.column_stack([utc_to_gps(utc0 + t_i), rock[:, 0] + irng.normal(0, 0.05, t_i.size),
+                               rock[:, 1] + irng.normal(0, 0.05, t_i.size), yaw_deg + irng.normal(0, 0.05, t_i.size)])
         with atomic_path(out_dir / f"side_{p.side}.imu.csv") as tmp:
             tmp.write_text("time,roll_deg,pitch_deg,yaw_deg\n" + "\n".join(
                 f"{a!r},{b!r},{c!r},{d!r}" for a, b, c, d in att.tolist()) + "\n")

@@ -51,7 +51,7 @@ class OdometryParams:
 
     voxel_m: float = 0.06  #: voxel size of the downsampled rotation
     normal_neighbours: int = 10  #: neighbours a normal is fitted to
-    source_voxel_m: float = 0.06  #: voxel size of the points registered (the map keeps ``voxel_m``)
+    source_points_per_voxel: float = 1.0  #: returns registered per map voxel (every k-th return)
     max_correspondence_m: tuple[float, ...] = (0.1,)  #: ICP stages (coarse to fine when several)
     max_iterations: int = 30  #: per ICP stage
     convergence: float = 1e-6  #: ICP stops when fitness and residual change less than this (relative)
@@ -82,7 +82,7 @@ class OdometryParams:
                               f"{self.estimation!r}", key="estimation")
         check_range(self, "axial_sigma_m", low=0.0)
         check_range(self, "out_of_plane_sigma_deg", low=0.0)
-        for name in ("voxel_m", "source_voxel_m", "decorrelation", "tilt_sigma_deg", "yaw_sigma_deg",
+        for name in ("voxel_m", "source_points_per_voxel", "decorrelation", "tilt_sigma_deg", "yaw_sigma_deg",
                      "imu_sigma_deg", "smooth_sigma_m", "smooth_sigma_deg", "max_disagreement_m"):
             check_range(self, name, low=0.0, low_open=True)
         check_range(self, "min_fitness", low=0.0, high=1.0)
@@ -195,13 +195,19 @@ def deskew(xyz: np.ndarray, time_s: np.ndarray, mid_time_s: float, motion: np.nd
 
 
 def _prepare(xyz: np.ndarray, p: OdometryParams):
+    """(map cloud: voxel centroids with normals, points to register: every k-th return).
+
+    The registered points are returns, not voxel centroids: centroids of two scans on one voxel grid
+    fixed to the sensor coincide when the sensor has not moved, and ICP then sticks to no motion (on the
+    GRAP sample a known 12 mm shift came back as 10.6 mm from centroids, 11.8-12 mm from returns).
+    """
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(xyz, np.float64)))
     down = pc.voxel_down_sample(p.voxel_m)
     down.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(p.normal_neighbours))
-    source = down.voxel_down_sample(p.source_voxel_m) if p.source_voxel_m > p.voxel_m else down
-    return down, source
+    every = max(1, int(round(len(pc.points) / max(p.source_points_per_voxel * len(down.points), 1))))
+    return down, pc.uniform_down_sample(every) if every > 1 else pc
 
 
 def _normal_equations(source, target, transform: np.ndarray, corr: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

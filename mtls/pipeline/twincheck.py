@@ -139,8 +139,10 @@ def reflectance_table(truth: PointCloud, meta: dict, spacing: float) -> dict[str
     return out
 
 
-def georeference_twin(twin_dir: str | Path, *, time_offset_s: float | str = "auto") -> tuple[PointCloud, list]:
-    """Georeference every side of a twin output folder and merge them; returns (cloud, QC reports)."""
+def georeference_twin(twin_dir: str | Path, *, time_offset_s: float | str = "auto", odometry: str | None = None,
+                      suffix: str = "") -> tuple[PointCloud, list]:
+    """Georeference every side of a twin output folder and merge them; returns (cloud, QC reports).
+    The sides are written as ``georef_side_<k><suffix>.las``."""
     from mtls.pipeline.georef import georeference_files
 
     d = Path(twin_dir)
@@ -149,8 +151,8 @@ def georeference_twin(twin_dir: str | Path, *, time_offset_s: float | str = "aut
     clouds, qcs = [], []
     for k in range(1, meta["config"]["motion"]["sides"] + 1):
         out, _, qc = georeference_files(d / f"side_{k}.pcap", d / f"side_{k}.nmea", d / "rig.toml",
-                                        d / f"georef_side_{k}.las", gnss_crs=f"EPSG:{epsg}",
-                                        time_offset_s=time_offset_s)
+                                        d / f"georef_side_{k}{suffix}.las", gnss_crs=f"EPSG:{epsg}",
+                                        time_offset_s=time_offset_s, odometry=odometry)
         clouds.append(read(out))
         qcs.append(qc)
     return PointCloud.concatenate(clouds), qcs

@@ -5,6 +5,8 @@ Prints points/s for decoding (pcap -> sensor-frame cloud), for georeferencing al
 whole chain to the decoder alone. Target: georeferencing >= 2 M points/s on 2 cores.
 Then georeferencing with LiDAR odometry (``odometry="icp"``: registration of every rotation,
 fusion with the GNSS) beside GNSS only, in decoded points per second. Target: >= 1 M points/s.
+The odometry's cost is per rotation (about 10 ms), so the rate follows the returns per rotation: the
+last line is one side of the paper twin (150° field of view: a third of the GRAP rotations' returns).
 Run: ``python benchmarks/bench_georef.py [--repeat N]`` (needs ../shared/realdata or $MTLS_REALDATA).
 """
 
@@ -68,6 +70,23 @@ def main() -> None:
     print(f"georef + odometry{n / t_odo:>12,.0f} points/s  ({t_odo * 1e3:.1f} ms, peak {peak_odo:.0f} MB; "
           f"{o['registered']} of {o['rotations'] - 1} rotations registered)  target >= 1,000,000: "
           f"{'OK' if n / t_odo >= 1e6 else 'BELOW TARGET'}; {t_odo / t_geo:.1f}x GNSS only")
+    import dataclasses
+    import tempfile
+
+    from mtls.sim.config import preset
+    from mtls.sim.twin import simulate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = preset("paper")
+        simulate(dataclasses.replace(cfg, motion=dataclasses.replace(cfg.motion, sides=1)), 1, tmp)
+        twin = read_velodyne(Path(tmp) / "side_1.pcap")
+        t_track = read_gnss(Path(tmp) / "side_1.nmea", date=recording_date(twin))
+        t_traj, t_rig = build_trajectory(t_track), load_rig(Path(tmp) / "rig.toml")
+        m = twin.cloud.n_points
+        g = best(lambda: georeference(twin, t_track, t_traj, t_rig), 2)[0]
+        t_tw, (_, q) = best(lambda: georeference(twin, t_track, t_traj, t_rig, odometry="icp"), 2)
+    print(f"twin side: {m:,} decoded points, {q['odometry']['rotations']} rotations; GNSS only {m / g:,.0f} points/s, "
+          f"with odometry {m / t_tw:,.0f} points/s ({t_tw / q['odometry']['rotations'] * 1e3:.1f} ms per rotation)")
 
 
 if __name__ == "__main__":

@@ -2,9 +2,10 @@
 
 Each rotation (the decoder's ``frame``) is cropped as for georeferencing, motion-compensated
 (*deskewed*) to its mid-time with the VLP-16's per-firing times and the last estimated
-motion, voxel-downsampled and given normals; rotation k+1 is then registered by
-point-to-plane ICP (Chen & Medioni 1992, as implemented in Open3D), coarse to fine, onto a
-local map of the last few rotations expressed in rotation k's frame, starting from the
+motion, voxel-downsampled and given normals (the map's copy); its returns, every k-th, are then
+registered by point-to-plane ICP (Chen & Medioni 1992, as implemented in Open3D; several
+correspondence distances run coarse to fine) onto a local map of the last few rotations
+expressed in rotation k's frame, starting from the
 previous relative motion (the constant-velocity model and local map of KISS-ICP, Vizzo et
 al. 2023, which also deskews with that motion).
 
@@ -12,7 +13,8 @@ Every registration reports its fitness (share of source points with a correspond
 point-to-plane residual and an information matrix: the point-to-plane normal equations
 H = Σ JᵢᵀJᵢ, Jᵢ = [(pᵢ × nᵢ)ᵀ, nᵢᵀ], divided by σ² · ``decorrelation`` (σ the residual's RMS;
 neighbouring returns' errors are not independent, so ``decorrelation`` returns count as
-one observation). A registration fails, and is reported with its reason, when a rotation
+one observation), with the motion out of the scan plane given extra variance
+(:func:`_out_of_plane`). A registration fails, and is reported with its reason, when a rotation
 has fewer than ``min_points`` cropped returns, when the fitness is below ``min_fitness``,
 or when the scene constrains the translation in only one or two directions (a wall, the
 open ground: the smallest eigenvalue of H's translation block under ``min_conditioning``
@@ -53,8 +55,8 @@ class OdometryParams:
     normal_neighbours: int = 10  #: neighbours a normal is fitted to
     source_points_per_voxel: float = 1.0  #: returns registered per map voxel (every k-th return)
     max_correspondence_m: tuple[float, ...] = (0.1,)  #: ICP stages (coarse to fine when several)
-    max_iterations: int = 30  #: per ICP stage
-    convergence: float = 1e-6  #: ICP stops when fitness and residual change less than this (relative)
+    max_iterations: int = 10  #: per ICP stage
+    convergence: float = 1e-5  #: ICP stops when fitness and residual change less than this (relative)
     min_points: int = 300  #: cropped returns a rotation needs to be registered
     min_fitness: float = 0.5  #: least share of source points with a correspondence
     min_conditioning: float = 1e-3  #: least eigenvalue ratio of the translation normal equations
@@ -273,9 +275,10 @@ def _out_of_plane(info: np.ndarray, axial_sigma_m: float, tilt_sigma_rad: float)
     the scan plane (``tilt_sigma_rad``).
 
     A VLP-16 samples the direction of its axis with only 16 rings 2° apart, and foliage looks alike from
-    one rotation to the next: scan matching sees the in-plane motion (on the paper twin, roll about the axis
-    is recovered with slope 0.95) but barely the out-of-plane one (slope 0.21 for a rotation about X) and
-    holds it near zero. The GNSS, through the lever arm, and the smooth motion of the platform carry it.
+    one rotation to the next: scan matching sees the in-plane motion (on the rocking twin, the rotation about
+    the axis, the platform's roll, comes back with slope 0.995 and 0.045° scatter per rotation) but not the
+    out-of-plane one (about X, the pitch: slope 0.68 and 0.08° scatter; about Y, the yaw: 0.6° scatter).
+    The GNSS, through the lever arm, and the smooth motion of the platform carry it.
     """
     if not np.any(info) or (axial_sigma_m <= 0 and tilt_sigma_rad <= 0):
         return info

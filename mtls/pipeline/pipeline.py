@@ -13,6 +13,7 @@ dashes as underscores::
     truth = "boxes.csv"                           # optional: evaluate and the per-step table
     [georef]                                      # mtls georef's options
     time_offset_s = "auto"
+    odometry = "icp"                              # LiDAR odometry fused with the GNSS (default "none")
     [detect]                                      # mtls detect's options and any Table A1 key
     split = "m2"
     fp_filter = true
@@ -50,7 +51,7 @@ log = logging.getLogger(__name__)
 
 #: [georef] keys: mtls georef's options
 GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "max_gap_s", "smooth_window",
-                  "heading_deg", "imu")
+                  "heading_deg", "imu", "odometry")
 #: [detect] keys besides the Table A1 parameters: mtls detect's options
 DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points")
 #: [evaluate] keys: mtls evaluate's options
@@ -176,6 +177,10 @@ class Pipeline:
         from mtls.pipeline.georef import georeference_files, georeference_recordings
 
         opts = dict(self.georef)
+        if opts.get("odometry") in ("none", ""):
+            opts["odometry"] = None
+        elif opts.get("odometry") not in (None, "icp"):
+            raise ConfigError(f"[georef] odometry must be 'none' or 'icp'; got {opts['odometry']!r}", key="odometry")
         if "date" in opts and isinstance(opts["date"], str):
             import datetime as dt
 

@@ -9,6 +9,8 @@ Sections, each present when the folder holds what it needs (:func:`mtls.report.c
 - reflectance per class like Fig. 7b (a cloud with ``classification``, or detections against the rest);
 - the cluster features of Fig. A1/A2 (V, P, R̄, Ψ) coloured by the number of true fruit in the cluster;
 - georeferencing QC: the antenna track over a top view of the cloud, time offset, PPS, dropped counts;
+  with LiDAR odometry, its summary and per rotation the motion, the disagreement with the GNSS and
+  the fused roll and pitch;
 - a 3D view of the detections over a subsampled cloud;
 - inputs and provenance (every results file's inputs with their SHA-256, parameters, versions).
 
@@ -358,6 +360,43 @@ class _Report:
             if traces:
                 self.page.figure(Figure(f"Trajectory over the cloud: {path.name}", "E [m]", "N [m]", traces=traces,
                                         equal_axes=True, height_px=480))
+            for k, q in enumerate(recs):
+                if q.get("odometry"):
+                    self.odometry(q["odometry"], f"{path.name}, recording {k + 1}" if len(recs) > 1 else path.name)
+
+    def odometry(self, o: dict, name: str) -> None:
+        """LiDAR odometry QC: the summary line, and per rotation the motion, the disagreement with the GNSS
+        and the fused roll and pitch."""
+        from mtls.pipeline.georef import odometry_summary
+
+        line = odometry_summary(o)
+        self.page.text(line, css="note")
+        self.md.append(f"\n{line}\n")
+        per = o.get("per_rotation", [])
+        reg = [e for e in per if "motion_m" in e]
+        if not reg:
+            return
+        t0 = per[0]["time_gps_s"]
+        tt = [round(e["time_gps_s"] - t0, 4) for e in reg]
+        traces = [Trace("line", tt, [round(float(np.linalg.norm(e["motion_m"])) * 1e3, 3) for e in reg],
+                        name="motion per rotation (registration)", size=2)]
+        fused = [e for e in per if "gnss_disagreement_m" in e]
+        if fused:
+            traces.append(Trace("line", [round(e["time_gps_s"] - t0, 4) for e in fused],
+                                [round(e["gnss_disagreement_m"] * 1e3, 3) for e in fused],
+                                name="fused antenna - GNSS only", size=2))
+        failed = [e for e in reg if not e.get("registered")]
+        if failed:
+            traces.append(Trace("scatter", [round(e["time_gps_s"] - t0, 4) for e in failed], [0.0] * len(failed),
+                                name="registration failed (GNSS alone)", colour="#c33", size=7))
+        self.page.figure(Figure(f"Odometry per rotation: {name}", "time from the first rotation [s]", "mm",
+                                traces=traces))
+        if fused:
+            tf = [round(e["time_gps_s"] - t0, 4) for e in fused]
+            self.page.figure(Figure(f"Fused roll and pitch: {name}", "time from the first rotation [s]", "degrees",
+                                    traces=[Trace("line", tf, [e["rpy_deg"][0] for e in fused], name="roll", size=2),
+                                            Trace("line", tf, [e["rpy_deg"][1] for e in fused], name="pitch",
+                                                  size=2)]))
 
     def view3d(self) -> None:
         clouds = self.labels_clouds()

@@ -242,6 +242,10 @@ def test_cli_odometry(realdata, tmp_path):
     qc = json.loads((tmp_path / "g.qc.json").read_text())
     assert qc["qc"]["odometry"]["registered"] == 19 and qc["params"]["odometry"] == "icp"
     assert qc["params"]["odometry_params"]["voxel_m"] == OdometryParams().voxel_m
+    r = cli("-q", "report", tmp_path, "-o", tmp_path / "report.html")
+    page = (tmp_path / "report.html").read_text()
+    assert r.returncode == 0 and "Odometry per rotation: g.qc.json" in page and "Fused roll and pitch" in page
+    assert "19 of 19 rotations registered" in page
     bad = tmp_path / "o.toml"
     bad.write_text("[odometry]\nvoxel = 0.1\n")
     r = cli(*base, "--odometry-config", bad)

@@ -178,3 +178,15 @@ def test_imu_attitude_output_and_use(tmp_path):
     assert qc["heading_source"] == "imu"
     err = georef_errors(mio.read(out), res.truth)
     assert err["rms_3d_m"] < np.hypot(res.counts["gnss_error_rms_m"]["1"], 0.01) + 0.01
+
+
+def test_cli_presets_are_the_configs():
+    import argparse
+
+    from mtls.cli.simulate import add_parser
+    from mtls.sim.config import PRESETS
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    p = add_parser(sub)
+    (action,) = [a for a in p._actions if "--preset" in a.option_strings]
+    assert tuple(action.choices) == PRESETS

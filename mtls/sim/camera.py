@@ -4,19 +4,27 @@ The camera looks at the row from the platform (its optical axis along the platfo
 left, the LiDAR's +X), ``height_m`` above the ground and ``forward_offset_m`` ahead of
 the LiDAR. Pixel (u, v) sees along K⁻¹ (u + ½, v + ½, 1) with K = [[fx, 0, cx],
 [0, fy, cy], [0, 0, 1]], cx = W/2, cy = H/2 (camera frame: x right, y down, z forward).
-Colours are per class (leaf green, wood brown, apple red with a per-apple tint,
-ground grey-brown, sky blue) under Lambert shading from a fixed sun plus ambient light.
+Colours are per class (leaf green, wood brown, apple ``apple_rgb`` with a per-apple tint,
+ground grey-brown, sky blue) under Lambert shading from the sun plus ambient light; each
+frame draws its own light (:class:`Lighting`: the sun turned by up to ``sun_jitter_deg``, an
+exposure gain), the brightness varies across the frame (a ramp of ``illumination_gradient``
+in a random direction, ``vignetting`` toward the corners), apples carry a Phong highlight
+(``specular``, ``shininess``), and the sensor adds Gaussian noise (``noise_sd``, 8-bit
+levels); every draw comes from the twin's seed, the side and the frame number.
 
 Per frame the outputs are ``frame_NNNN.png`` (RGB) and ``frame_NNNN.npz`` with
 ``depth_m`` (float32, z along the optical axis, NaN for sky), ``modal`` (int32 apple id
 per pixel, -1 elsewhere: what is visible), and for every apple whose sphere projects into
-the image ``amodal_ids`` (int32) and ``amodal`` (bool, one full silhouette per apple,
-occlusion ignored), so visibility = modal area / amodal area, as in the amodal-sizing
-seed. ``camera.toml`` records intrinsics, mount and frame times.
+the image its whole silhouette (occlusion ignored) in its bounding box, stored as
+:func:`mtls.sizing.masks.pack_masks` writes them (``amodal_ids``, ``amodal_boxes``,
+``amodal_crops``, ``amodal_offsets``; :func:`mtls.sizing.masks.unpack_masks` reads them), so
+visibility = modal area / amodal area, as in the amodal-sizing seed. ``camera.toml``
+records intrinsics, mount and frame times.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,9 +35,10 @@ from mtls.sim.config import CameraConfig
 from mtls.sim.gnss import Pass
 from mtls.sim.scanner import Raycaster, object_normals
 from mtls.sim.scene import CLASS_APPLE, CLASS_GROUND, CLASS_LEAF, CLASS_WOOD, Scene
+from mtls.sizing.masks import pack_masks
 from mtls.time import utc_to_gps
 
-__all__ = ["camera_pose", "render_frame", "render_pass"]
+__all__ = ["camera_pose", "render_frame", "render_pass", "Lighting"]
 
 _COLOURS = {CLASS_LEAF: (60, 130, 45), CLASS_WOOD: (110, 80, 55), CLASS_APPLE: (190, 40, 35), CLASS_GROUND: (120, 105,
                                                                                                               85)}
@@ -49,8 +58,80 @@ def camera_pose(p: Pass, t: float, cam: CameraConfig) -> tuple[np.ndarray, np.nd
     return centre, np.column_stack([x, y, z])
 
 
-def render_frame(scene: Scene, caster: Raycaster, centre: np.ndarray, rot: np.ndarray, cam: CameraConfig):
-    """RGB (H, W, 3) uint8, depth (H, W) float32, modal ids (H, W) int32, amodal (ids, masks)."""
+@dataclass(frozen=True)
+class Lighting:
+    """One frame's light: the sun's direction, the exposure gain, and the direction of the brightness ramp
+    across the frame (radians in the image plane)."""
+
+    sun: np.ndarray
+    gain: float
+    ramp_angle_rad: float
+
+    @classmethod
+    def draw(cls, cam: CameraConfig, rng: np.random.Generator) -> "Lighting":
+        """The lighting of a frame: the configured sun turned by up to ``sun_jitter_deg``, an exposure gain of
+        log-normal spread ``exposure_sd`` and a ramp in a random direction."""
+        sun = _SUN
+        if cam.sun_jitter_deg > 0:
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            ang = np.deg2rad(rng.uniform(-cam.sun_jitter_deg, cam.sun_jitter_deg))
+            sun = (sun * np.cos(ang) + np.cross(axis, sun) * np.sin(ang)
+                   + axis * (axis @ sun) * (1 - np.cos(ang)))
+        gain = float(np.exp(rng.normal(0.0, cam.exposure_sd))) if cam.exposure_sd > 0 else 1.0
+        return cls(sun / np.linalg.norm(sun), gain, float(rng.uniform(0, 2 * np.pi)))
+
+
+def _gain_field(cam: CameraConfig, light: Lighting) -> np.ndarray:
+    """Brightness across the frame (H·W,): exposure × (1 + ramp) × (1 - vignetting · r²), r = 1 at the corners."""
+    w, h = cam.width_px, cam.height_px
+    u, v = np.meshgrid((np.arange(w) + 0.5) / w * 2 - 1, (np.arange(h) + 0.5) / h * 2 - 1)
+    ramp = 1 + cam.illumination_gradient * (u * np.cos(light.ramp_angle_rad) + v * np.sin(light.ramp_angle_rad))
+    vig = 1 - cam.vignetting * (u * u + v * v) / 2
+    return (light.gain * ramp * vig).ravel()
+
+
+def _sphere_mask(cc: np.ndarray, r: float, cam: CameraConfig) -> tuple[int, int, np.ndarray] | None:
+    """The pixels whose rays meet a sphere of radius ``r`` centred at ``cc`` (camera frame): the whole
+    (amodal) silhouette, inside the image, as (row0, col0, crop); None when none."""
+    w, h = cam.width_px, cam.height_px
+    dist = float(np.linalg.norm(cc))
+    if cc[2] <= r or dist <= r:
+        return None
+    # a box around the projected centre: the silhouette's rays lie within α = asin(r/|c|) of the centre's,
+    # whose angle off the axis is θ; on the image that is at most f·(tan(θ + α) - tan θ) pixels away
+    alpha = np.arcsin(r / dist)
+    zc = cc[2]
+    theta = np.arctan2(np.hypot(cc[0], cc[1]), zc)
+    u0, v0 = cam.fx_px * cc[0] / zc + w / 2, cam.fy_px * cc[1] / zc + h / 2
+    rad = max(cam.fx_px, cam.fy_px) * (np.tan(min(theta + alpha, np.deg2rad(89.0))) - np.tan(theta)) + 2
+    c0, c1 = int(max(0, np.floor(u0 - rad))), int(min(w, np.ceil(u0 + rad)))
+    r0, r1 = int(max(0, np.floor(v0 - rad))), int(min(h, np.ceil(v0 + rad)))
+    if c0 >= c1 or r0 >= r1:
+        return None
+    uu, vv = np.meshgrid(np.arange(c0, c1) + 0.5, np.arange(r0, r1) + 0.5)
+    d = np.stack([(uu - w / 2) / cam.fx_px, (vv - h / 2) / cam.fy_px, np.ones_like(uu)], axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    # ray-sphere: |t d - c|^2 = r^2 has a root when (d·c)^2 - |c|^2 + r^2 >= 0 (d unit)
+    b = d @ cc
+    m = (b * b - cc @ cc + r * r >= 0) & (b > 0)
+    if not m.any():
+        return None
+    return r0, c0, m
+
+
+def render_frame(scene: Scene, caster: Raycaster, centre: np.ndarray, rot: np.ndarray, cam: CameraConfig,
+                 light: Lighting | None = None, rng: np.random.Generator | None = None):
+    """RGB (H, W, 3) uint8, depth (H, W) float32, modal ids (H, W) int32, amodal masks (list of
+    :class:`~mtls.sizing.masks.CropMask`, occlusion ignored).
+
+    Colour: the class's albedo (the apple's ``apple_rgb`` with a per-apple tint) × (ambient + Lambert from
+    the sun) × the frame's gain field, plus a Phong highlight on apples (``specular``, ``shininess``),
+    plus sensor noise (``noise_sd``, from ``rng``).
+    """
+    from mtls.sizing.masks import CropMask
+
+    light = light or Lighting(_SUN, 1.0, 0.0)
     w, h = cam.width_px, cam.height_px
     u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     d_cam = np.stack([(u - w / 2) / cam.fx_px, (v - h / 2) / cam.fy_px, np.ones_like(u)], axis=-1).reshape(-1, 3)
@@ -67,38 +148,39 @@ def render_frame(scene: Scene, caster: Raycaster, centre: np.ndarray, rot: np.nd
         cls = scene.tri_class[tri[hit]]
         n = object_normals(scene, tri[hit], pts, fn[hit])
         n = np.where((np.sum(n * d[hit], axis=1) > 0)[:, None], -n, n)  # face the camera
-        shade = 0.35 + 0.65 * np.clip(n @ _SUN, 0.0, 1.0)
+        shade = 0.35 + 0.65 * np.clip(n @ light.sun, 0.0, 1.0)
         base = np.zeros((cls.size, 3))
         for c, col in _COLOURS.items():
             base[cls == c] = col
         apple = cls == CLASS_APPLE
+        base[apple] = cam.apple_rgb
         obj = scene.tri_object[tri[hit]]
         tint = ((obj[apple] * 2654435761) % 97) / 97.0
         base[apple] = base[apple] * (0.8 + 0.4 * tint[:, None])
-        rgb[hit] = np.clip(base * shade[:, None], 0, 255)
+        col = base * shade[:, None]
+        if cam.specular > 0 and apple.any():  # Phong: the sun mirrored about the normal, seen along -d
+            na, da = n[apple], d[hit][apple]
+            refl = 2 * (na @ light.sun)[:, None] * na - light.sun
+            col[apple] += 255 * cam.specular * np.clip(np.sum(refl * -da, axis=1), 0, 1)[:, None] ** cam.shininess
+        rgb[hit] = col
         depth[hit] = (dist[hit] * (d[hit] @ rot[:, 2])).astype(np.float32)
         modal[np.flatnonzero(hit)[apple]] = obj[apple]
+    rgb *= _gain_field(cam, light)[:, None]
+    if cam.noise_sd > 0:
+        rgb += (rng or np.random.default_rng(0)).normal(0.0, cam.noise_sd, rgb.shape)
     # amodal: every sphere in front of the camera whose silhouette reaches the image
     c_cam = (scene.apple_centre - centre) @ rot
-    front = c_cam[:, 2] > scene.apple_radius
-    ids, masks = [], []
-    for a in np.flatnonzero(front):
-        cc, r = c_cam[a], scene.apple_radius[a]
-        # ray-sphere: |t d - c|^2 = r^2 has a root when (d·c)^2 - |c|^2 + r^2 >= 0 (d unit, camera frame)
-        dc = d_cam / np.linalg.norm(d_cam, axis=1, keepdims=True)
-        b = dc @ cc
-        disc = b * b - cc @ cc + r * r
-        m = (disc >= 0) & (b > 0)
-        if m.any():
-            ids.append(a)
-            masks.append(m.reshape(h, w))
-    amodal_ids = np.array(ids, np.int32)
-    amodal = np.array(masks, bool).reshape(-1, h, w)
-    return rgb.reshape(h, w, 3).astype(np.uint8), depth.reshape(h, w), modal.reshape(h, w), (amodal_ids, amodal)
+    masks = []
+    for a in np.flatnonzero(c_cam[:, 2] > scene.apple_radius):
+        got = _sphere_mask(c_cam[a], float(scene.apple_radius[a]), cam)
+        if got is not None:
+            masks.append(CropMask(int(a), got[0], got[1], got[2]))
+    rgb = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+    return rgb.reshape(h, w, 3), depth.reshape(h, w), modal.reshape(h, w), masks
 
 
 def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out_dir: Path,
-                utc0: float, *, antenna_height_m: float | None = None) -> list[Path]:
+                utc0: float, *, antenna_height_m: float | None = None, seed: int = 0) -> list[Path]:
     """Render the frames of one pass into ``out_dir/camera_<side>/``; returns the files written.
 
     ``camera.toml`` holds ``[intrinsics]`` and, with ``antenna_height_m``, ``[mount]`` as
@@ -112,11 +194,12 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
     files = []
     for k, t in enumerate(times):
         centre, rot = camera_pose(p, float(t), cam)
-        rgb, depth, modal, (ids, amodal) = render_frame(scene, caster, centre, rot, cam)
+        rng = np.random.default_rng([seed, p.side, k, 11])
+        rgb, depth, modal, amodal = render_frame(scene, caster, centre, rot, cam, Lighting.draw(cam, rng), rng)
         files.append(write_png(folder / f"frame_{k:04d}.png", rgb))
         with atomic_path(folder / f"frame_{k:04d}.npz") as tmp:
             with tmp.open("wb") as fh:
-                np.savez_compressed(fh, depth_m=depth, modal=modal, amodal_ids=ids, amodal=amodal,
+                np.savez_compressed(fh, depth_m=depth, modal=modal, **pack_masks(amodal),
                                     camera_centre_local_m=centre, camera_rotation_local=rot, time_s=np.float64(t))
         files.append(folder / f"frame_{k:04d}.npz")
     toml = (

@@ -118,6 +118,14 @@ class CameraConfig:
     frame_rate_hz: float = 2.0
     height_m: float = 1.6
     forward_offset_m: float = 0.3
+    apple_rgb: tuple[float, float, float] = (190.0, 40.0, 35.0)  # Fuji red; the green preset's: green
+    illumination_gradient: float = 0.0  # brightness ramp across the frame: ±this share at the edges
+    vignetting: float = 0.0  # brightness lost at the corners
+    exposure_sd: float = 0.0  # frame-to-frame exposure (log-normal spread)
+    sun_jitter_deg: float = 0.0  # frame-to-frame turn of the sun's direction
+    specular: float = 0.0  # Phong highlight on apples (0: none; 1: white at its peak)
+    shininess: float = 40.0
+    noise_sd: float = 0.0  # sensor noise, 8-bit levels
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,7 +163,8 @@ def preset(name: str) -> TwinConfig:
     """A named configuration: ``paper`` (default), ``tiny`` (a few seconds), ``green`` (green apples,
     54 mm), ``dense`` (another orchard: denser foliage, smaller fruit, more fruit per cluster), ``row`` (the
     paper's trees, 30 of them: a 33 m row, about 280 s of driving per side), ``rocking`` (the paper's run on
-rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz)."""
+rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz), ``paper-camera`` (the paper's twin with
+:data:`PAPER_CAMERA` on)."""
     base = TwinConfig()
     if name == "paper":
         return base
@@ -167,7 +176,9 @@ rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz)."""
     if name == "green":
         return _replace(dataclasses.replace(base, name="green"),
                         scene=dict(apple_diameter_m=0.054, apple_diameter_sd_m=0.005),
-                        scanner=dict(apple_albedo_pct=58.0))
+                        scanner=dict(apple_albedo_pct=58.0), camera=dict(apple_rgb=(120.0, 165.0, 55.0)))
+    if name == "paper-camera":
+        return _replace(dataclasses.replace(base, name="paper-camera"), camera=PAPER_CAMERA)
     if name == "dense":
         return _replace(dataclasses.replace(base, name="dense"),
                         scene=dict(leaf_area_density_m2_m3=5.5, apple_diameter_m=0.066, apples_per_tree=170,
@@ -180,7 +191,17 @@ rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz)."""
     raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}", key="preset")
 
 
-PRESETS = ("paper", "tiny", "green", "dense", "row", "rocking")
+PRESETS = ("paper", "tiny", "green", "dense", "row", "rocking", "paper-camera")
+
+#: the camera of ``paper-camera``: a 1.2 Mpx colour camera held upright (960 × 1280 px, a 1/3" sensor behind a
+#: 2.6 mm lens: fx = fy = 700 px) 2.15 m above the ground, looking at the row from the platform: one camera
+#: must see apples from 0.4 m to 3.7 m high as near as 1.7 m (85° vertically; at 1100 px the top and bottom
+#: of the canopy stay out of view); a 77 mm apple at 2.4 m spans 22 px. At 0.4 frames/s and 0.125 m/s every
+#: apple's centre is in 7 or more frames of each side. Light changes across and between frames, highlights,
+#: noise.
+PAPER_CAMERA = dict(enabled=True, width_px=960, height_px=1280, fx_px=700.0, fy_px=700.0, frame_rate_hz=0.4,
+                    height_m=2.15, illumination_gradient=0.25, vignetting=0.35, exposure_sd=0.15, sun_jitter_deg=12.0,
+                    specular=0.6, shininess=40.0, noise_sd=3.0)
 
 
 def load_twin_config(path: str | os.PathLike[str] | None = None, *, preset_name: str | None = None) -> TwinConfig:

@@ -226,7 +226,7 @@ def simulate(cfg: TwinConfig, seed: int, out_dir: str | os.PathLike[str], *,
         if cfg.camera.enabled:
             from mtls.sim.camera import render_pass
 
-            cam_files = render_pass(scene, caster, p, cfg.camera, out, utc0,
+            cam_files = render_pass(scene, caster, p, cfg.camera, out, utc0, seed=seed,
                                     antenna_height_m=cfg.motion.antenna_height_m)
             f[f"camera_{side}"] = cam_files[-1].parent
         files.update(f)

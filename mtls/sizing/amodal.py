@@ -15,9 +15,12 @@ robust on-tree apple fruit size estimation. Computers and Electronics in Agricul
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from mtls.sizing.masks import CropMask
 
 __all__ = ["FruitSize", "diameter_from_masks", "size_frame"]
 
@@ -50,13 +53,14 @@ def diameter_from_masks(depth_m: np.ndarray, modal: np.ndarray, amodal: np.ndarr
     return zm * d_px / focal_px, zm, vis
 
 
-def size_frame(depth_m: np.ndarray, modal_ids: np.ndarray, amodal_ids: np.ndarray, amodal: np.ndarray,
-               focal_px: float, *, min_visibility: float = 0.0) -> list[FruitSize]:
-    """Sizes of every fruit of a frame (``modal_ids``: id per pixel, -1 none; ``amodal``: one mask per id)."""
+def size_frame(depth_m: np.ndarray, modal_ids: np.ndarray, amodal: Sequence[CropMask], focal_px: float, *,
+               min_visibility: float = 0.0) -> list[FruitSize]:
+    """Sizes of every fruit of a frame (``modal_ids``: id per pixel, -1 none; ``amodal``: the whole silhouette
+    of each fruit, :class:`~mtls.sizing.masks.CropMask`)."""
     out = []
-    for fid, mask in zip(amodal_ids, amodal):
-        modal = modal_ids == fid
-        d, z, vis = diameter_from_masks(depth_m, modal, mask, focal_px)
+    for m in amodal:
+        modal = m.window(modal_ids) == m.fruit_id  # the visible part lies inside the whole silhouette
+        d, z, vis = diameter_from_masks(m.window(depth_m), modal, m.mask, focal_px)
         if vis > min_visibility and np.isfinite(d):
-            out.append(FruitSize(int(fid), d, z, vis, int(modal.sum()), int(mask.sum())))
+            out.append(FruitSize(m.fruit_id, d, z, vis, int(modal.sum()), m.area_px))
     return out

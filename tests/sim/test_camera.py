@@ -7,6 +7,7 @@ from mtls.io.png import read_png, write_png
 from mtls.sim.config import preset
 from mtls.sim.twin import simulate
 from mtls.sizing.amodal import diameter_from_masks, size_frame
+from mtls.sizing.masks import unpack_masks
 
 
 @pytest.fixture(scope="module")
@@ -26,10 +27,10 @@ def test_frames_masks_and_depth(twin):
     rgb = read_png(folder / frames[0].name.replace(".npz", ".png"))
     assert rgb.shape == (360, 480, 3) and rgb.dtype == np.uint8
     z = np.load(frames[len(frames) // 2])
-    modal, amodal, ids = z["modal"], z["amodal"], z["amodal_ids"]
+    modal, amodal = z["modal"], unpack_masks(z)
     assert (modal >= 0).any()
-    for fid, mask in zip(ids, amodal):
-        assert not ((modal == fid) & ~mask).any()  # the visible part lies inside the whole silhouette
+    for m in amodal:
+        assert not ((modal == m.fruit_id) & ~m.full(modal.shape)).any()  # the visible part lies inside the whole
     # depth on an apple ~ the distance to its centre along the optical axis minus its radius
     fid = np.bincount(modal[modal >= 0]).argmax()
     rot, centre = z["camera_rotation_local"], z["camera_centre_local_m"]
@@ -42,8 +43,7 @@ def test_amodal_sizing_on_twin_frames(twin):
     errors = []
     for f in sorted((res.out_dir / "camera_1").glob("frame_*.npz")):
         z = np.load(f)
-        for s in size_frame(z["depth_m"], z["modal"], z["amodal_ids"], z["amodal"], cfg.camera.fx_px,
-                            min_visibility=0.6):
+        for s in size_frame(z["depth_m"], z["modal"], unpack_masks(z), cfg.camera.fx_px, min_visibility=0.6):
             errors.append(s.diameter_m - 2 * res.scene.apple_radius[s.fruit_id])
     errors = np.array(errors)
     assert errors.size > 10
@@ -91,7 +91,8 @@ def test_the_twin_camera_folder_with_the_camera_model_and_the_georeferenced_trac
     for path, pose in zip(frames, poses_at(traj, mount, times)):
         z = np.load(path)
         u, v = intr.project_camera(pose.to_camera(centres[z["amodal_ids"]]))
-        for k, mask in enumerate(z["amodal"]):
+        for k, crop in enumerate(unpack_masks(z)):
+            mask = crop.full((intr.height, intr.width))
             if mask.sum() < 20 or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
                 continue  # whole silhouettes only
             jj, ii = np.nonzero(mask)

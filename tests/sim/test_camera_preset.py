@@ -117,3 +117,23 @@ def test_green_preset_renders_green_apples():
     px = rgb[modal >= 0].astype(float)
     assert px.shape[0] > 50 and px[:, 1].mean() > 1.2 * px[:, 0].mean()
     assert "paper-camera" in PRESETS and CLASS_APPLE in scene.tri_class
+
+
+def test_camera_frames_are_deterministic(tmp_path):
+    """Same configuration and seed: byte-identical frames, light and noise included; another seed: other frames."""
+    import dataclasses
+
+    from mtls.sim.config import PAPER_CAMERA
+    from mtls.sim.twin import simulate
+
+    cfg = preset("tiny")
+    cam = dict(PAPER_CAMERA, width_px=160, height_px=200, fx_px=120.0, fy_px=120.0, frame_rate_hz=1.0)
+    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, **cam))
+    runs = [simulate(cfg, seed, tmp_path / f"r{k}") for k, seed in enumerate((7, 7, 8))]
+    names = sorted(p.name for p in (runs[0].out_dir / "camera_1").iterdir())
+    assert len(names) > 4
+    for name in names:
+        a, b = ((r.out_dir / "camera_1" / name).read_bytes() for r in runs[:2])
+        assert a == b, name
+    png = next(n for n in names if n.endswith(".png"))
+    assert (runs[0].out_dir / "camera_1" / png).read_bytes() != (runs[2].out_dir / "camera_1" / png).read_bytes()

@@ -27,7 +27,7 @@ from mtls.errors import describe_error
 
 #: command name -> module in mtls.cli
 COMMANDS = ("run", "info", "convert", "merge", "georef", "simulate", "detect", "evaluate", "steps", "reflectance",
-            "sweep", "train", "orchard", "report")
+            "sweep", "train", "orchard", "report", "size")
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141
 #: commands whose first run compiles the detector's kernels

@@ -1,0 +1,58 @@
+"""``mtls size --detections DIR --frames DIR --gnss TRACK -o sizes.csv``: fruit diameters from camera masks,
+each mask matched to a LiDAR fruit, its depth from the LiDAR.
+
+Several camera folders (one per side) go together with one GNSS log each: ``--frames camera_1 camera_2
+--gnss side_1.nmea side_2.nmea``. Each folder holds ``frame_NNNN.png`` and ``camera.toml``
+(``[intrinsics]``, ``[mount]``, ``[frames] time_gps_s``); masks are the twin's ``frame_NNNN.npz`` in it,
+or label images (``--masks DIR``: ``frame_NNNN.npy`` / ``.png``, ids > 0). One row per LiDAR fruit:
+``id, x_m, y_m, z_m, diameter_mask_m, diameter_chromaticity_m, diameter_scanline_m, diameter_sphere_m,
+n_frames, visibility, depth_m`` (NaN where a method gave none; the sphere column is the detections'
+RANSAC fit, ``mtls detect --sphere-fit``); provenance in ``sizes.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "measure fruit diameters from camera masks matched to the LiDAR fruit"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("size", help=HELP, description=__doc__)
+    p.add_argument("--detections", nargs="+", required=True, metavar="DIR",
+                   help="mtls detect output folders or *.detections.csv (UTM)")
+    p.add_argument("--frames", nargs="+", required=True, metavar="DIR", help="camera folders (one per side)")
+    p.add_argument("--gnss", nargs="+", required=True, metavar="TRACK",
+                   help="the GNSS log of each camera folder (or one for all): the camera poses")
+    p.add_argument("--camera", nargs="+", default=None, metavar="TOML",
+                   help="camera files (default: camera.toml in each frames folder)")
+    p.add_argument("--masks", nargs="+", default=None, metavar="DIR",
+                   help="mask folders, one per frames folder (default: the frames folders' .npz)")
+    p.add_argument("--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
+    p.add_argument("--model", choices=("sphere", "pinhole"), default="sphere",
+                   help="diameter from the silhouette: the exact sphere (default) or the seed's D = z*d/f")
+    p.add_argument("--depth", choices=("lidar", "image"), default="lidar",
+                   help="z from the LiDAR centre (default) or the trimmed mean depth over the modal mask")
+    p.add_argument("--min-visibility", type=float, default=0.6, metavar="V",
+                   help="modal/amodal area below which a fruit is not sized in a frame (default 0.6)")
+    p.add_argument("--max-match-px", type=float, default=20.0, metavar="PX",
+                   help="farthest mask centroid from a projected LiDAR centre (default 20)")
+    p.add_argument("--aggregate", choices=("median", "mean"), default="median", help="over the frames")
+    p.add_argument("--correction", type=float, default=1.0, metavar="F",
+                   help="per-cultivar factor on the diameters (default 1; see mtls.sizing.size.fit_correction)")
+    p.add_argument("-o", "--out", required=True, metavar="CSV", help="sizes.csv (provenance beside it, .json)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from mtls.pipeline.size import size_files
+    from mtls.sizing.size import SizingParams
+
+    params = SizingParams(min_visibility=args.min_visibility, max_match_px=args.max_match_px, model=args.model,
+                          depth=args.depth, aggregate=args.aggregate, correction=args.correction)
+    out, s = size_files(args.detections, args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
+                        params=params, gnss_crs=args.gnss_crs)
+    if args.quiet == 0:
+        print(f"wrote {out}: {s['sized']} of {s['fruit']} fruit sized from {s['sized_views']} views in "
+              f"{s['frames']} frames (median {s['median_views_per_sized_fruit']:.0f} views per sized fruit)")
+    return 0

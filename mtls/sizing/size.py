@@ -1,0 +1,225 @@
+"""Fruit diameters from camera masks, with the depth and the identity of every fruit from the LiDAR.
+
+For each frame (its pose from the georeferenced trajectory and the camera mount):
+
+1. every LiDAR fruit centre in front of the camera is projected into the image;
+2. each mask (the whole, amodal, silhouette of one fruit) is matched to a LiDAR fruit by Hungarian
+   assignment (SciPy's ``linear_sum_assignment``) on the distance between the mask's centroid and the
+   projected centres, matches farther than ``max_match_px`` refused;
+3. visibility = modal area / amodal area (the visible pixels of the fruit inside its silhouette);
+   fruit under ``min_visibility`` (0.6, the amodal-sizing seed's) are not sized in that frame;
+4. the diameter: ``model="sphere"`` inverts the silhouette's area for the sphere centred on the
+   LiDAR centre (:func:`~mtls.sizing.silhouette.diameter_from_silhouette`, exact for a sphere, on or
+   off the axis); ``model="pinhole"`` is the seed's D = z·d/f with z the distance to the LiDAR centre
+   minus the radius; ``depth="image"`` takes z as the 2σ-trimmed mean depth over the modal mask (the
+   seed's RGB-D way, :func:`~mtls.sizing.amodal.diameter_from_masks`) where a depth image exists.
+
+Per fruit the frames are aggregated (median by default, as the laser-line webcam seed), then
+multiplied by a per-cultivar ``correction`` factor (:func:`fit_correction` from a few measured fruit).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mtls.errors import ConfigError, DataFormatError
+from mtls.params import check_range
+from mtls.sizing.camera import Intrinsics, Pose
+from mtls.sizing.masks import CropMask, unpack_masks
+
+__all__ = ["SizingParams", "FrameMasks", "FruitSizes", "load_frames", "size_from_masks", "fit_correction"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SizingParams:
+    min_visibility: float = 0.6  #: the seed's threshold: fruit less visible are not sized
+    max_match_px: float = 20.0  #: farthest mask centroid from a projected LiDAR centre to match
+    model: str = "sphere"  #: "sphere" (exact silhouette) or "pinhole" (D = z·d/f)
+    depth: str = "lidar"  #: "lidar" (the detection's centre) or "image" (trimmed mean over the modal mask)
+    aggregate: str = "median"  #: over the frames: "median" or "mean"
+    correction: float = 1.0  #: per-cultivar factor on the aggregated diameter
+
+    def __post_init__(self) -> None:
+        check_range(self, "min_visibility", low=0.0, high=1.0)
+        check_range(self, "max_match_px", low=0.0, low_open=True)
+        check_range(self, "correction", low=0.0, low_open=True)
+        for name, allowed in (("model", ("sphere", "pinhole")), ("depth", ("lidar", "image")),
+                              ("aggregate", ("median", "mean"))):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"The '{name}' parameter must be one of {list(allowed)}; got "
+                                  f"{getattr(self, name)!r}", key=name)
+
+
+@dataclass
+class FrameMasks:
+    """One frame: its time, the fruit masks and, when known, the modal ids per pixel and the depth."""
+
+    index: int
+    time_gps_s: float
+    amodal: list[CropMask]
+    modal: np.ndarray | None = None  #: (H, W) int, fruit id per visible pixel, -1 (or 0) none
+    depth_m: np.ndarray | None = None  #: (H, W) float, z along the optical axis, NaN none
+    source: str = ""
+
+
+@dataclass
+class FruitSizes:
+    """Per LiDAR fruit (in the order given): aggregated diameter, frames used, visibility, depth."""
+
+    diameter_m: np.ndarray
+    n_frames: np.ndarray
+    visibility: np.ndarray
+    depth_m: np.ndarray
+    per_frame: list[dict[str, Any]] = field(default_factory=list)  #: every sized (fruit, frame)
+
+
+def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], intr: Intrinsics, *,
+                masks_dir: str | os.PathLike[str] | None = None) -> list[FrameMasks]:
+    """The frames of a camera folder with their masks.
+
+    Masks come from ``masks_dir`` (default ``frames_dir``), one file per frame named like the frame
+    (``frame_0007.png`` -> ``frame_0007.npz`` / ``.npy`` / ``.png``):
+
+    - ``.npz`` as the twin writes it: ``modal`` (ids per pixel, -1 none), the amodal silhouettes
+      (:func:`~mtls.sizing.masks.pack_masks`) and ``depth_m``;
+    - ``.npy`` or a 16-bit/8-bit ``.png`` label image: ids > 0 are fruit, 0 none; without amodal
+      silhouettes the visible mask is the whole one (visibility 1).
+
+    Raises
+    ------
+    DataFormatError
+        When the frames and the times differ in number, or a mask is not the camera's size.
+    """
+    frames = sorted(Path(frames_dir).glob("frame_*.png"))
+    if len(frames) != len(times_gps_s):
+        raise DataFormatError(f"{len(frames)} frames (frame_*.png) but {len(times_gps_s)} frame times in the camera "
+                              f"file", path=frames_dir)
+    mdir = Path(masks_dir) if masks_dir is not None else Path(frames_dir)
+    out = []
+    for k, (png, t) in enumerate(zip(frames, times_gps_s)):
+        stem = png.stem
+        npz, npy, label_png = mdir / f"{stem}.npz", mdir / f"{stem}.npy", mdir / f"{stem}.png"
+        modal = depth = None
+        if npz.is_file():
+            z = np.load(npz)
+            modal = np.asarray(z["modal"])
+            depth = np.asarray(z["depth_m"]) if "depth_m" in z else None
+            amodal = unpack_masks(z) if "amodal_ids" in z else _label_masks(modal)
+            src = npz
+        elif npy.is_file():
+            modal, src = np.load(npy), npy
+            amodal = _label_masks(modal)
+        elif masks_dir is not None and label_png.is_file():
+            from PIL import Image
+
+            modal, src = np.asarray(Image.open(label_png)).astype(np.int64), label_png
+            amodal = _label_masks(modal)
+        else:
+            raise DataFormatError(f"no masks for {png.name} (expected {stem}.npz, {stem}.npy or {stem}.png)",
+                                  path=mdir)
+        if modal.shape != (intr.height, intr.width):
+            raise DataFormatError(f"mask image is {modal.shape[1]} x {modal.shape[0]} px; the camera's is "
+                                  f"{intr.width} x {intr.height}", path=src)
+        out.append(FrameMasks(k, float(t), amodal, modal, depth, str(src)))
+    return out
+
+
+def _label_masks(labels: np.ndarray) -> list[CropMask]:
+    """Each id > 0 of a label image (or >= 0 with -1 as none) as a crop mask of its visible pixels."""
+    lab = np.asarray(labels)
+    none = -1 if (lab < 0).any() else 0
+    out = []
+    ids = np.unique(lab[lab != none])
+    for fid in ids:
+        rr, cc = np.nonzero(lab == fid)
+        r0, r1, c0, c1 = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1
+        out.append(CropMask(int(fid), int(r0), int(c0), lab[r0:r1, c0:c1] == fid))
+    return out
+
+
+def _centroid(m: CropMask) -> tuple[float, float]:
+    rr, cc = np.nonzero(m.mask)
+    return float(cc.mean() + m.col0 + 0.5), float(rr.mean() + m.row0 + 0.5)
+
+
+def size_from_masks(fruit_xyz: np.ndarray, frames: list[FrameMasks], poses: list[Pose], intr: Intrinsics,
+                    params: SizingParams = SizingParams()) -> FruitSizes:
+    """Diameters of the LiDAR fruit ``fruit_xyz`` (N, 3, world) from the frames' masks (see the module doc)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from mtls.sizing.amodal import diameter_from_masks
+    from mtls.sizing.silhouette import diameter_from_silhouette, diameter_pinhole
+
+    p = params
+    xyz = np.asarray(fruit_xyz, np.float64).reshape(-1, 3)
+    rows: list[dict[str, Any]] = []
+    for frame, pose in zip(frames, poses):
+        if not frame.amodal or not xyz.size:
+            continue
+        c = pose.to_camera(xyz)
+        front = np.flatnonzero(c[:, 2] > 0.05)
+        if not front.size:
+            continue
+        u, v = intr.project_camera(c[front])
+        cand = front[intr.inside(u, v)]
+        u, v = u[intr.inside(u, v)], v[intr.inside(u, v)]
+        if not cand.size:
+            continue
+        cen = np.array([_centroid(m) for m in frame.amodal])
+        cost = np.hypot(cen[:, 0, None] - u[None, :], cen[:, 1, None] - v[None, :])
+        big = 1e6
+        mi, fi = linear_sum_assignment(np.where(cost <= p.max_match_px, cost, big))
+        for a, b in zip(mi, fi):
+            if cost[a, b] > p.max_match_px:
+                continue
+            m, fruit = frame.amodal[a], int(cand[b])
+            area = m.area_px
+            if frame.modal is not None:
+                vis = float((m.window(frame.modal) == m.fruit_id)[m.mask].sum() / max(area, 1))
+            else:
+                vis = 1.0
+            if vis < p.min_visibility:
+                continue
+            cc = c[fruit]
+            dist = float(np.linalg.norm(cc))
+            if p.depth == "image" and frame.depth_m is not None and frame.modal is not None:
+                d, z, _ = diameter_from_masks(m.window(frame.depth_m), m.window(frame.modal) == m.fruit_id, m.mask,
+                                              float(np.sqrt(intr.fx * intr.fy)))
+            elif p.model == "pinhole":
+                d, z = float(diameter_pinhole(area, dist, float(np.sqrt(intr.fx * intr.fy)))), dist
+            else:
+                d, z = float(diameter_from_silhouette(area, cc, intr.fx, intr.fy)), dist
+            if np.isfinite(d):
+                rows.append({"fruit": fruit, "frame": frame.index, "diameter_m": d, "visibility": vis,
+                             "depth_m": float(z), "area_px": area, "match_px": float(cost[a, b])})
+    n = xyz.shape[0]
+    diam, nfr, vis_m, dep = np.full(n, np.nan), np.zeros(n, np.int64), np.full(n, np.nan), np.full(n, np.nan)
+    agg = np.median if p.aggregate == "median" else np.mean
+    by: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        by.setdefault(r["fruit"], []).append(r)
+    for fruit, rs in by.items():
+        diam[fruit] = float(agg([r["diameter_m"] for r in rs])) * p.correction
+        nfr[fruit] = len(rs)
+        vis_m[fruit] = float(np.median([r["visibility"] for r in rs]))
+        dep[fruit] = float(np.median([r["depth_m"] for r in rs]))
+    return FruitSizes(diam, nfr, vis_m, dep, rows)
+
+
+def fit_correction(estimated_m: np.ndarray, measured_m: np.ndarray) -> float:
+    """The per-cultivar factor that makes the estimates match a few measured fruit: the median of
+    measured / estimated over the pairs where both are known (robust to one bad fruit)."""
+    e, m = np.asarray(estimated_m, np.float64), np.asarray(measured_m, np.float64)
+    ok = np.isfinite(e) & np.isfinite(m) & (e > 0)
+    if not ok.any():
+        raise ConfigError("no fruit with both an estimate and a measurement to fit the correction factor",
+                          key="correction")
+    return float(np.median(m[ok] / e[ok]))

@@ -1,0 +1,134 @@
+"""Issue 15, items 3 and 8: fruit diameters from masks matched to the LiDAR fruit, ``mtls size``.
+
+The twin is the paper's first side with the ``paper-camera`` camera (960 x 1280, fx 700 px): georeferenced,
+detected (S+M2+FPr) and sized with the true masks, then compared with the true diameters of the apples the
+detections sit on (nearest true centre within 5 cm). Measured (seed 2): 213 fruit, MAE 1.37 mm, MBE -0.99 mm
+(the seed paper: 2.93 mm with RGB-D at visibility > 60 %).
+"""
+
+import dataclasses
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from mtls.errors import DataFormatError
+from mtls.sim.camera import _sphere_mask
+from mtls.sim.config import PAPER_CAMERA, preset
+from mtls.sizing.silhouette import diameter_from_silhouette, diameter_pinhole, silhouette_area
+from mtls.sizing.size import fit_correction
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+
+
+def test_silhouette_area_is_the_rendered_one():
+    """The ellipse's area against the renderer's ray-sphere pixel count, on the axis and 40 degrees off it;
+    inverted, the diameter comes back within the pixels' quantisation."""
+    cam = preset("paper-camera").camera
+    for cc in ([0.0, 0.0, 2.4], [0.8, 0.5, 2.0], [1.2, -1.2, 2.0], [0.2, 0.1, 3.1]):
+        cc = np.array(cc)
+        r0, c0, mask = _sphere_mask(cc, 0.0385, cam)
+        assert 0 < r0 and 0 < c0 and r0 + mask.shape[0] < cam.height_px and c0 + mask.shape[1] < cam.width_px
+        area = silhouette_area(0.0385, cc) * cam.fx_px * cam.fy_px
+        assert mask.sum() == pytest.approx(area, rel=0.02)
+        assert diameter_from_silhouette(mask.sum(), cc, cam.fx_px, cam.fy_px) == pytest.approx(0.077, abs=0.0015)
+    # the pinhole formula on the axis: the seed's, within 2 %; 40 degrees off it: 20 % large
+    on, off = np.array([0.0, 0.0, 2.4]), np.array([1.3, -1.3, 2.2])
+    a_on, a_off = (silhouette_area(0.0385, c) * 700 * 700 for c in (on, off))
+    assert diameter_pinhole(a_on, 2.4, 700) == pytest.approx(0.077, rel=0.02)
+    assert diameter_pinhole(a_off, np.linalg.norm(off), 700) > 1.2 * 0.077
+
+
+def test_correction_factor():
+    est = np.array([0.070, 0.072, np.nan, 0.069, 0.075])
+    meas = est * 1.05
+    meas[4] = 0.2  # one bad measurement does not move the median
+    assert fit_correction(est, meas) == pytest.approx(1.05)
+
+
+@pytest.fixture(scope="module")
+def sized(tmp_path_factory):
+    from mtls.pipeline.twincheck import georeference_twin
+    from mtls.sim.twin import simulate
+
+    cfg = preset("paper")
+    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, **PAPER_CAMERA),
+                              motion=dataclasses.replace(cfg.motion, sides=1))
+    d = tmp_path_factory.mktemp("size")
+    simulate(cfg, 2, d)
+    georeference_twin(d)
+    assert cli("-q", "detect", d / "georef_side_1.las", "-o", d / "det", "--sphere-fit").returncode == 0
+    r = cli("size", "--detections", d / "det", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "-o",
+            d / "sizes.csv")
+    assert r.returncode == 0, r.stderr
+    return d, r.stdout
+
+
+def _errors(d, csv, column="diameter_mask_m"):
+    sz = np.genfromtxt(csv, delimiter=",", names=True)
+    tr = np.genfromtxt(d / "truth_apples.csv", delimiter=",", names=True)
+    dist, idx = cKDTree(np.column_stack([tr["x_m"], tr["y_m"], tr["z_m"]])).query(
+        np.column_stack([sz["x_m"], sz["y_m"], sz["z_m"]]))
+    e = (sz[column] - tr["diameter_m"][idx])[dist < 0.05]
+    return e[np.isfinite(e)], sz
+
+
+def test_true_masks_with_lidar_depth(sized):
+    d, out = sized
+    e, sz = _errors(d, d / "sizes.csv")
+    assert e.size > 150
+    assert np.abs(e).mean() <= 0.0025, (np.abs(e).mean(), e.mean())
+    assert (sz["visibility"][np.isfinite(sz["diameter_mask_m"])] >= 0.6).all()
+    assert (sz["n_frames"][np.isfinite(sz["diameter_mask_m"])] >= 1).all()
+    assert np.isnan(sz["diameter_chromaticity_m"]).all() and np.isnan(sz["diameter_scanline_m"]).all()
+    assert "fruit sized from" in out
+    prov = (d / "sizes.json").read_text()
+    assert '"command": "size"' in prov and "sha256" in prov and '"min_visibility": 0.6' in prov
+
+
+def test_pinhole_model_is_worse_on_a_wide_camera(sized):
+    d, _ = sized
+    r = cli("-q", "size", "--detections", d / "det", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea",
+            "--model", "pinhole", "-o", d / "pinhole.csv")
+    assert r.returncode == 0, r.stderr
+    sphere, _ = _errors(d, d / "sizes.csv")
+    pinhole, _ = _errors(d, d / "pinhole.csv")
+    assert np.abs(pinhole).mean() > 1.5 * np.abs(sphere).mean() and pinhole.mean() > 0.002
+
+
+def test_label_images_and_bad_inputs(sized, tmp_path):
+    d, _ = sized
+    cam = d / "camera_1"
+    # label images (ids > 0) in a folder of their own: visible masks only
+    masks = tmp_path / "labels"
+    masks.mkdir()
+    frames = sorted(cam.glob("frame_*.npz"))
+    for f in frames:
+        np.save(masks / f.name.replace(".npz", ".npy"), np.load(f)["modal"].astype(np.int64) + 1)
+    r = cli("-q", "size", "--detections", d / "det", "--frames", cam, "--gnss", d / "side_1.nmea", "--masks", masks,
+            "-o", tmp_path / "labels.csv")
+    assert r.returncode == 0, r.stderr
+    sz = np.genfromtxt(tmp_path / "labels.csv", delimiter=",", names=True)
+    ok = np.isfinite(sz["diameter_mask_m"])
+    assert ok.sum() > 100 and (sz["visibility"][ok] == 1).all()
+    # a mask of the wrong size names its file
+    np.save(masks / frames[0].name.replace(".npz", ".npy"), np.zeros((10, 10), np.int64))
+    r = cli("-q", "size", "--detections", d / "det", "--frames", cam, "--gnss", d / "side_1.nmea", "--masks", masks,
+            "-o", tmp_path / "bad.csv")
+    assert r.returncode == 2 and frames[0].name.replace(".npz", ".npy") in r.stderr and "960 x 1280" in r.stderr
+    # a camera file without frame times
+    bad = tmp_path / "camera.toml"
+    bad.write_text("\n".join(line for line in (cam / "camera.toml").read_text().splitlines()
+                             if not line.startswith(("[frames]", "time_gps_s"))) + "\n")
+    r = cli("-q", "size", "--detections", d / "det", "--frames", cam, "--gnss", d / "side_1.nmea", "--camera", bad,
+            "-o", tmp_path / "bad.csv")
+    assert r.returncode == 2 and "camera.toml" in r.stderr and "frame times" in r.stderr
+    with pytest.raises(DataFormatError, match="frames"):
+        from mtls.sizing.camera import load_camera_toml
+        from mtls.sizing.size import load_frames
+
+        load_frames(cam, [0.0], load_camera_toml(cam / "camera.toml")[0])

@@ -7,7 +7,8 @@ Several camera folders (one per side) go together with one GNSS log each: ``--fr
 or label images (``--masks DIR``: ``frame_NNNN.npy`` / ``.png``, ids > 0). One row per LiDAR fruit:
 ``id, x_m, y_m, z_m, diameter_mask_m, diameter_chromaticity_m, diameter_scanline_m, diameter_sphere_m,
 n_frames, visibility, depth_m`` (NaN where a method gave none; the sphere column is the detections'
-RANSAC fit, ``mtls detect --sphere-fit``); provenance in ``sizes.json``.
+RANSAC fit, ``mtls detect --sphere-fit``; the scan-line one needs ``--cloud``, the detections' labelled
+clouds); provenance in ``sizes.json``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--aggregate", choices=("median", "mean"), default="median", help="over the frames")
     p.add_argument("--correction", type=float, default=1.0, metavar="F",
                    help="per-cultivar factor on the diameters (default 1; see mtls.sizing.size.fit_correction)")
+    p.add_argument("--cloud", nargs="+", default=None, metavar="LAS",
+                   help="the detections' labelled clouds (mtls detect's *.labels.las, one per detections file): "
+                        "the scan-line diameter")
+    p.add_argument("--scanline-correction", type=float, default=1.0, metavar="F",
+                   help="per-cultivar factor on the scan-line diameters (default 1)")
     p.add_argument("-o", "--out", required=True, metavar="CSV", help="sizes.csv (provenance beside it, .json)")
     return p
 
@@ -51,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     params = SizingParams(min_visibility=args.min_visibility, max_match_px=args.max_match_px, model=args.model,
                           depth=args.depth, aggregate=args.aggregate, correction=args.correction)
     out, s = size_files(args.detections, args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
-                        params=params, gnss_crs=args.gnss_crs)
+                        params=params, gnss_crs=args.gnss_crs, clouds=args.cloud,
+                        scanline_correction=args.scanline_correction)
     if args.quiet == 0:
         print(f"wrote {out}: {s['sized']} of {s['fruit']} fruit sized from {s['sized_views']} views in "
               f"{s['frames']} frames (median {s['median_views_per_sized_fruit']:.0f} views per sized fruit)")

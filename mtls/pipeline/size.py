@@ -39,11 +39,15 @@ def detection_files(paths: list[str | os.PathLike[str]]) -> list[Path]:
 def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.PathLike[str]],
                gnss: list[str | os.PathLike[str]], out: str | os.PathLike[str], *,
                cameras: list[str | os.PathLike[str]] | None = None, masks: list[str | os.PathLike[str]] | None = None,
-               params: SizingParams = SizingParams(), gnss_crs: Any = None) -> tuple[Path, dict[str, Any]]:
+               params: SizingParams = SizingParams(), gnss_crs: Any = None,
+               clouds: list[str | os.PathLike[str]] | None = None,
+               scanline_correction: float = 1.0) -> tuple[Path, dict[str, Any]]:
     """Size every LiDAR fruit from the masks of one or more camera folders (a side each, with its GNSS log).
 
-    ``cameras`` default to ``<frames>/camera.toml``, ``masks`` to the frames' folders. Returns the CSV's path
-    and a summary (fruit, sized fruit, frames, matches).
+    ``cameras`` default to ``<frames>/camera.toml``, ``masks`` to the frames' folders. ``clouds``: the
+    labelled clouds of the detections (``mtls detect``'s ``*.labels.las``, one per detections file, in
+    order) for the scan-line diameter (:mod:`mtls.sizing.scanline`, times ``scanline_correction``).
+    Returns the CSV's path and a summary (fruit, sized fruit, frames, matches).
     """
     from mtls.georef.trajectory import build_trajectory
     from mtls.io.detections import read_detections_csv
@@ -81,26 +85,55 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
         all_frames += fr
         all_poses += poses_at(traj, mount, [f.time_gps_s for f in fr])
     res = size_from_masks(centre, all_frames, all_poses, intr0, params)
+    scan = np.full(xyz.shape[0], np.nan)
+    if clouds:
+        scan = _scanline_column(det_paths, tables, clouds) * scanline_correction
     out_path = Path(out)
     ids = cols.get("id", np.arange(xyz.shape[0]))
     with atomic_path(out_path) as tmp:
         lines = [",".join(SIZE_COLUMNS)]
         for k in range(xyz.shape[0]):
-            vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float("nan"), float("nan"), float(sphere_d[k]),
+            vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float("nan"), float(scan[k]), float(sphere_d[k]),
                     int(res.n_frames[k]), res.visibility[k], res.depth_m[k]]
             lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in vals))
         tmp.write_text("\n".join(lines) + "\n")
     inputs = {f"detections_{k}": p for k, p in enumerate(det_paths, 1)}
     inputs.update({f"camera_{k}": p for k, p in enumerate(cameras, 1)})
     inputs.update({f"gnss_{k}": p for k, p in enumerate(gnss, 1)})
+    inputs.update({f"cloud_{k}": p for k, p in enumerate(clouds or [], 1)})
     import dataclasses
 
     summary = {"fruit": int(xyz.shape[0]), "sized": int(np.isfinite(res.diameter_m).sum()),
+               "sized_scanline": int(np.isfinite(scan).sum()),
                "frames": len(all_frames), "sized_views": len(res.per_frame),
                "median_views_per_sized_fruit": float(np.median(res.n_frames[res.n_frames > 0]))
                if (res.n_frames > 0).any() else 0.0}
-    record = provenance(inputs=inputs, params=dataclasses.asdict(params), command="size", summary=summary,
+    record = provenance(inputs=inputs, params=dict(dataclasses.asdict(params), scanline_correction=scanline_correction),
+                        command="size", summary=summary,
                         outputs={"csv": out_path.name})
     with atomic_path(out_path.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps(record, indent=2, default=str) + "\n")
     return out_path, summary
+
+
+def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
+                     clouds: list[str | os.PathLike[str]]) -> np.ndarray:
+    """The scan-line diameter of every detection row, from each detections file's labelled cloud."""
+    from mtls.io import read
+    from mtls.sizing.scanline import scanline_diameters
+
+    if len(clouds) != len(det_paths):
+        raise InputError(f"{len(det_paths)} detections file(s) but {len(clouds)} labelled cloud(s): give the "
+                         "*.labels.las of each, in order")
+    out = []
+    for path, table, cloud_path in zip(det_paths, tables, clouds):
+        pc = read(cloud_path)
+        missing = [c for c in ("detection_id", "laser_id", "frame", "azimuth_deg", "range_m") if c not in pc]
+        if missing:
+            raise DataFormatError(f"the labelled cloud has no {missing} (mtls detect's *.labels.las of a cloud from "
+                                  "mtls georef keeps them)", path=cloud_path)
+        side = pc["point_source_id"] if "point_source_id" in pc else None
+        got = scanline_diameters(pc.xyz, pc["detection_id"], pc["laser_id"], pc["frame"], pc["azimuth_deg"],
+                                 pc["range_m"], side=side)
+        out.append(np.array([got.get(int(i), (np.nan, 0))[0] for i in table["id"]]))
+    return np.concatenate(out) if out else np.zeros(0)

@@ -62,8 +62,8 @@ def sized(tmp_path_factory):
     simulate(cfg, 2, d)
     georeference_twin(d)
     assert cli("-q", "detect", d / "georef_side_1.las", "-o", d / "det", "--sphere-fit").returncode == 0
-    r = cli("size", "--detections", d / "det", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "-o",
-            d / "sizes.csv")
+    r = cli("size", "--detections", d / "det", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--cloud",
+            d / "det" / "georef_side_1.labels.las", "-o", d / "sizes.csv")
     assert r.returncode == 0, r.stderr
     return d, r.stdout
 
@@ -84,10 +84,28 @@ def test_true_masks_with_lidar_depth(sized):
     assert np.abs(e).mean() <= 0.0025, (np.abs(e).mean(), e.mean())
     assert (sz["visibility"][np.isfinite(sz["diameter_mask_m"])] >= 0.6).all()
     assert (sz["n_frames"][np.isfinite(sz["diameter_mask_m"])] >= 1).all()
-    assert np.isnan(sz["diameter_chromaticity_m"]).all() and np.isnan(sz["diameter_scanline_m"]).all()
+    assert np.isnan(sz["diameter_chromaticity_m"]).all()
     assert "fruit sized from" in out
     prov = (d / "sizes.json").read_text()
     assert '"command": "size"' in prov and "sha256" in prov and '"min_visibility": 0.6' in prov
+
+
+def test_scanline_sizing_against_the_sphere_fit(sized):
+    """Item 5: the scan-line chords' 0.9 quantile (measured MAE 9.8 mm, MBE -8.8 mm) beats the RANSAC sphere fit
+    of the same fruit (32.7 mm); a correction factor fitted on 10 measured fruit takes most of the bias away."""
+    d, _ = sized
+    scan, sz = _errors(d, d / "sizes.csv", "diameter_scanline_m")
+    sphere, _ = _errors(d, d / "sizes.csv", "diameter_sphere_m")
+    assert scan.size > 150 and np.abs(scan).mean() < 0.5 * np.abs(sphere).mean() and np.abs(scan).mean() < 0.015
+    tr = np.genfromtxt(d / "truth_apples.csv", delimiter=",", names=True)
+    dist, idx = cKDTree(np.column_stack([tr["x_m"], tr["y_m"], tr["z_m"]])).query(
+        np.column_stack([sz["x_m"], sz["y_m"], sz["z_m"]]))
+    est, true = sz["diameter_scanline_m"], np.where(dist < 0.05, tr["diameter_m"][idx], np.nan)
+    known = np.flatnonzero(np.isfinite(est) & np.isfinite(true))
+    factor = fit_correction(est[known[:10]], true[known[:10]])
+    rest = known[10:]
+    assert 1.02 < factor < 1.3
+    assert np.abs(est[rest] * factor - true[rest]).mean() < np.abs(est[rest] - true[rest]).mean() - 0.002
 
 
 def test_pinhole_model_is_worse_on_a_wide_camera(sized):

@@ -46,6 +46,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "the scan-line diameter")
     p.add_argument("--scanline-correction", type=float, default=1.0, metavar="F",
                    help="per-cultivar factor on the scan-line diameters (default 1)")
+    p.add_argument("--segment", choices=("chromaticity",), default=None,
+                   help="also size from masks segmented without a network: r-g chromaticity (the end-effector "
+                        "seed), single unoccluded fruit only (shape area factor > 0.75)")
+    p.add_argument("--calibration-frame", type=int, default=None, metavar="N",
+                   help="the labelled frame the chromaticity thresholds are fitted on (default the middle one)")
     p.add_argument("-o", "--out", required=True, metavar="CSV", help="sizes.csv (provenance beside it, .json)")
     return p
 
@@ -58,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
                           depth=args.depth, aggregate=args.aggregate, correction=args.correction)
     out, s = size_files(args.detections, args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
                         params=params, gnss_crs=args.gnss_crs, clouds=args.cloud,
-                        scanline_correction=args.scanline_correction)
+                        scanline_correction=args.scanline_correction, segment=args.segment,
+                        calibration_frame=args.calibration_frame)
     if args.quiet == 0:
         print(f"wrote {out}: {s['sized']} of {s['fruit']} fruit sized from {s['sized_views']} views in "
               f"{s['frames']} frames (median {s['median_views_per_sized_fruit']:.0f} views per sized fruit)")

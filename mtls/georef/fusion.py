@@ -38,7 +38,7 @@ from mtls.georef.rig import Rig, rpy_matrices
 from mtls.georef.trajectory import Attitude, Trajectory
 from mtls.io.gnss import FIX_QUALITY, GnssTrack
 
-__all__ = ["fuse_odometry", "FusedPoses", "FIX_SIGMA_M", "odometry_qc"]
+__all__ = ["fuse_odometry", "FusedPoses", "FIX_SIGMA_M", "odometry_qc", "odometry_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -290,3 +290,17 @@ def odometry_qc(rotations: list[Any], registrations: list[Registration], fused: 
         summary["solver_iterations"] = fused.iterations
     summary["per_rotation"] = per
     return summary
+
+
+def odometry_summary(o: dict[str, Any]) -> str:
+    """One line on the LiDAR odometry: fused or GNSS alone (and why), registrations, agreement with the GNSS."""
+    head = f"odometry ({o['method']}): "
+    regs = f"{o['registered']} of {max(o['rotations'] - 1, 0)} rotations registered"
+    if o["failed"]:
+        regs += " (" + ", ".join(f"{k} {v}" for k, v in o["failures"].items()) + ")"
+    if o["status"] != "fused":
+        return head + f"GNSS ALONE: {o['fallback_reason']}; {regs}"
+    return (head + f"fused with the GNSS; {regs}; median fitness {o['median_fitness']:.3f}, residual "
+            f"{o['median_rmse_m'] * 1e3:.1f} mm, motion {o['median_motion_m'] * 1e3:.1f} mm per rotation; antenna vs "
+            f"GNSS median {o['median_gnss_disagreement_m'] * 1e3:.1f} mm, max {o['max_gnss_disagreement_m'] * 1e3:.1f} mm;"
+            f" tilt up to {o['max_tilt_deg']:.2f} deg")

@@ -21,7 +21,7 @@ from mtls.io.las import write_las
 from mtls.io.velodyne import read_velodyne
 from mtls.provenance import provenance
 
-__all__ = ["georeference_files", "georeference_recordings", "qc_summary", "odometry_summary"]
+__all__ = ["georeference_files", "georeference_recordings", "qc_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -208,22 +208,11 @@ def qc_summary(qc: dict[str, Any]) -> str:
     else:
         lines.append("LiDAR-to-GNSS offset: not measurable (no common logging clock)")
     if qc.get("odometry"):
+        from mtls.georef.fusion import odometry_summary
+
         lines.append(odometry_summary(qc["odometry"]))
     d = qc["decoder"]
     lines.append(f"decoder: {d['data_packets']} data packets, {d['dropped_packets']} dropped, "
                  f"{d['position_packets']} position packets ({d['position_packets_truncated']} truncated)")
     return "\n".join(lines)
 
-
-def odometry_summary(o: dict[str, Any]) -> str:
-    """One line on the LiDAR odometry: fused or GNSS alone (and why), registrations, agreement with the GNSS."""
-    head = f"odometry ({o['method']}): "
-    regs = f"{o['registered']} of {max(o['rotations'] - 1, 0)} rotations registered"
-    if o["failed"]:
-        regs += " (" + ", ".join(f"{k} {v}" for k, v in o["failures"].items()) + ")"
-    if o["status"] != "fused":
-        return head + f"GNSS ALONE: {o['fallback_reason']}; {regs}"
-    return (head + f"fused with the GNSS; {regs}; median fitness {o['median_fitness']:.3f}, residual "
-            f"{o['median_rmse_m'] * 1e3:.1f} mm, motion {o['median_motion_m'] * 1e3:.1f} mm per rotation; antenna vs "
-            f"GNSS median {o['median_gnss_disagreement_m'] * 1e3:.1f} mm, max {o['max_gnss_disagreement_m'] * 1e3:.1f} mm;"
-            f" tilt up to {o['max_tilt_deg']:.2f} deg")

@@ -41,12 +41,16 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
                cameras: list[str | os.PathLike[str]] | None = None, masks: list[str | os.PathLike[str]] | None = None,
                params: SizingParams = SizingParams(), gnss_crs: Any = None,
                clouds: list[str | os.PathLike[str]] | None = None,
-               scanline_correction: float = 1.0) -> tuple[Path, dict[str, Any]]:
+               scanline_correction: float = 1.0, segment: str | None = None,
+               calibration_frame: int | None = None) -> tuple[Path, dict[str, Any]]:
     """Size every LiDAR fruit from the masks of one or more camera folders (a side each, with its GNSS log).
 
     ``cameras`` default to ``<frames>/camera.toml``, ``masks`` to the frames' folders. ``clouds``: the
     labelled clouds of the detections (``mtls detect``'s ``*.labels.las``, one per detections file, in
     order) for the scan-line diameter (:mod:`mtls.sizing.scanline`, times ``scanline_correction``).
+    ``segment="chromaticity"`` adds the diameters from :mod:`mtls.sizing.chromaticity`'s masks, its
+    thresholds calibrated on frame ``calibration_frame`` (default the middle one) of the first folder
+    against that frame's masks.
     Returns the CSV's path and a summary (fruit, sized fruit, frames, matches).
     """
     from mtls.georef.trajectory import build_trajectory
@@ -69,7 +73,7 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
     xyz = np.column_stack([cols["x_m"], cols["y_m"], cols["z_m"]]) if cols else np.zeros((0, 3))
     sphere_d = cols.get("sphere_diameter_m", np.full(xyz.shape[0], np.nan))
     centre = xyz  # the cluster's centroid: on the near cap, 1-2 cm short of the centre (0.5 mm of diameter at 2.4 m)
-    all_frames, all_poses, intr0 = [], [], None
+    all_frames, all_poses, intr0, folders = [], [], None, []
     for fdir, cam, track_path, mdir in zip(frames, cameras, gnss, masks):
         intr, mount = load_camera_toml(cam)
         times = load_toml(cam).get("frames", {}).get("time_gps_s")
@@ -83,8 +87,16 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
         traj = build_trajectory(read_gnss(track_path, crs=gnss_crs))
         fr = load_frames(fdir, times, intr, masks_dir=mdir)
         all_frames += fr
-        all_poses += poses_at(traj, mount, [f.time_gps_s for f in fr])
+        poses = poses_at(traj, mount, [f.time_gps_s for f in fr])
+        all_poses += poses
+        folders.append((fdir, times, intr, fr, poses))
     res = size_from_masks(centre, all_frames, all_poses, intr0, params)
+    chroma = np.full(xyz.shape[0], np.nan)
+    calibration = None
+    if segment == "chromaticity":
+        chroma, calibration = _chromaticity_column(centre, folders, params, calibration_frame)
+    elif segment is not None:
+        raise InputError(f"segment must be 'chromaticity' or none; got {segment!r}")
     scan = np.full(xyz.shape[0], np.nan)
     if clouds:
         scan = _scanline_column(det_paths, tables, clouds) * scanline_correction
@@ -93,7 +105,7 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
     with atomic_path(out_path) as tmp:
         lines = [",".join(SIZE_COLUMNS)]
         for k in range(xyz.shape[0]):
-            vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float("nan"), float(scan[k]), float(sphere_d[k]),
+            vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float(chroma[k]), float(scan[k]), float(sphere_d[k]),
                     int(res.n_frames[k]), res.visibility[k], res.depth_m[k]]
             lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in vals))
         tmp.write_text("\n".join(lines) + "\n")
@@ -104,7 +116,8 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
     import dataclasses
 
     summary = {"fruit": int(xyz.shape[0]), "sized": int(np.isfinite(res.diameter_m).sum()),
-               "sized_scanline": int(np.isfinite(scan).sum()),
+               "sized_scanline": int(np.isfinite(scan).sum()), "sized_chromaticity": int(np.isfinite(chroma).sum()),
+               "chromaticity_calibration": calibration,
                "frames": len(all_frames), "sized_views": len(res.per_frame),
                "median_views_per_sized_fruit": float(np.median(res.n_frames[res.n_frames > 0]))
                if (res.n_frames > 0).any() else 0.0}
@@ -137,3 +150,36 @@ def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
                                  pc["range_m"], side=side)
         out.append(np.array([got.get(int(i), (np.nan, 0))[0] for i in table["id"]]))
     return np.concatenate(out) if out else np.zeros(0)
+
+
+def _chromaticity_column(centre: np.ndarray, folders: list, params: SizingParams,
+                         calibration_frame: int | None) -> tuple[np.ndarray, dict[str, Any]]:
+    """Diameters from chromaticity masks, and the calibration (frame, thresholds, pixel F1)."""
+    from mtls.sizing.chromaticity import calibrate_thresholds
+    from mtls.sizing.size import chromaticity_frames, read_rgb
+
+    fdir, _, _, frames, _ = folders[0]
+    k = len(frames) // 2 if calibration_frame is None else int(calibration_frame)
+    if not 0 <= k < len(frames) or frames[k].modal is None:
+        raise InputError(f"calibration frame {k}: the first camera folder has {len(frames)} frames with masks")
+    png = sorted(Path(fdir).glob("frame_*.png"))[k]
+    lab = frames[k].modal
+    fruit = lab > (0 if (lab >= 0).all() else -1)
+    t1, t2, f1 = calibrate_thresholds(read_rgb(png), fruit)
+    seg_frames, seg_poses = [], []
+    for fdir, times, intr, _, poses in folders:
+        seg_frames += chromaticity_frames(fdir, times, intr, (t1, t2))
+        seg_poses += poses
+    res = size_from_masks(centre, seg_frames, seg_poses, folders[0][2], params)
+    d = res.diameter_m.copy()
+    # segmentation failures (a round piece of a hidden fruit, two fruit taken as one) give sizes far from the
+    # row's: beyond 3 scaled MADs of the median they are dropped (NaN) and counted
+    ok = np.isfinite(d)
+    dropped = 0
+    if ok.sum() >= 5:
+        med = float(np.median(d[ok]))
+        mad = 1.4826 * float(np.median(np.abs(d[ok] - med)))
+        far = ok & (np.abs(d - med) > 3 * max(mad, 1e-4))
+        dropped = int(far.sum())
+        d[far] = np.nan
+    return d, {"frame": png.name, "t1": t1, "t2": t2, "pixel_f1": round(f1, 4), "outliers_dropped": dropped}

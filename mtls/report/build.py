@@ -367,7 +367,7 @@ class _Report:
     def odometry(self, o: dict, name: str) -> None:
         """LiDAR odometry QC: the summary line, and per rotation the motion, the disagreement with the GNSS
         and the fused roll and pitch."""
-        from mtls.pipeline.georef import odometry_summary
+        from mtls.georef.fusion import odometry_summary
 
         line = odometry_summary(o)
         self.page.text(line, css="note")

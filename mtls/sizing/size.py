@@ -7,7 +7,8 @@ For each frame (its pose from the georeferenced trajectory and the camera mount)
    assignment (SciPy's ``linear_sum_assignment``) on the distance between the mask's centroid and the
    projected centres, matches farther than ``max_match_px`` refused;
 3. visibility = modal area / amodal area (the visible pixels of the fruit inside its silhouette);
-   fruit under ``min_visibility`` (0.6, the amodal-sizing seed's) are not sized in that frame;
+   fruit under ``min_visibility`` (0.6, the amodal-sizing seed's), and silhouettes that touch the
+   frame's edge, are not sized in that frame;
 4. the diameter: ``model="sphere"`` inverts the silhouette's area for the sphere centred on the
    LiDAR centre (:func:`~mtls.sizing.silhouette.diameter_from_silhouette`, exact for a sphere, on or
    off the axis); ``model="pinhole"`` is the seed's D = z·d/f with z the distance to the LiDAR centre
@@ -33,7 +34,8 @@ from mtls.params import check_range
 from mtls.sizing.camera import Intrinsics, Pose
 from mtls.sizing.masks import CropMask, unpack_masks
 
-__all__ = ["SizingParams", "FrameMasks", "FruitSizes", "load_frames", "size_from_masks", "fit_correction"]
+__all__ = ["SizingParams", "FrameMasks", "FruitSizes", "load_frames", "size_from_masks", "fit_correction",
+           "chromaticity_frames", "read_rgb"]
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +134,58 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
     return out
 
 
+def read_rgb(path: str | os.PathLike[str]) -> np.ndarray:
+    """An RGB frame (H, W, 3) uint8, read with Pillow."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"))
+    except (OSError, ValueError) as exc:
+        raise DataFormatError(f"not a readable image ({exc})", path=path) from None
+
+
+def chromaticity_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], intr: Intrinsics,
+                        thresholds: tuple[float, float], *, filter_px: int = 5,
+                        min_area_px: int = 30) -> list[FrameMasks]:
+    """Masks of every frame by :func:`mtls.sizing.chromaticity.segment`: the single, unoccluded fruit only
+    (shape area factor > 0.75); the whole fruit is the disc of the segment's major axis (the circle the
+    shape area factor compares the segment with: up to a quarter hidden by a leaf or lost to a highlight),
+    the segment its visible part."""
+    from mtls.sizing.chromaticity import segment
+
+    frames = sorted(Path(frames_dir).glob("frame_*.png"))
+    if len(frames) != len(times_gps_s):
+        raise DataFormatError(f"{len(frames)} frames (frame_*.png) but {len(times_gps_s)} frame times in the camera "
+                              f"file", path=frames_dir)
+    out = []
+    for k, (png, t) in enumerate(zip(frames, times_gps_s)):
+        rgb = read_rgb(png)
+        if rgb.shape[:2] != (intr.height, intr.width):
+            raise DataFormatError(f"image is {rgb.shape[1]} x {rgb.shape[0]} px; the camera's is {intr.width} x "
+                                  f"{intr.height}", path=png)
+        modal = np.full(rgb.shape[:2], -1, np.int64)
+        whole = []
+        for r in segment(rgb, *thresholds, filter_px=filter_px, min_area_px=min_area_px):
+            if not r.single:
+                continue
+            m = r.mask
+            r0, c0, r1, c1 = m.box
+            modal[r0:r1, c0:c1][m.mask] = m.fruit_id
+            whole.append(_disc(m.fruit_id, r.centroid_px, r.major_px / 2, rgb.shape[:2]))
+        out.append(FrameMasks(k, float(t), whole, modal, None, str(png)))
+    return out
+
+
+def _disc(fid: int, centre_px: tuple[float, float], radius_px: float, shape: tuple[int, int]) -> CropMask:
+    """The pixels whose centres lie within ``radius_px`` of ``centre_px`` (column, row), inside the image."""
+    u, v = centre_px
+    r0, r1 = max(0, int(np.floor(v - radius_px))), min(shape[0], int(np.ceil(v + radius_px)) + 1)
+    c0, c1 = max(0, int(np.floor(u - radius_px))), min(shape[1], int(np.ceil(u + radius_px)) + 1)
+    yy, xx = np.mgrid[r0:r1, c0:c1]
+    return CropMask(fid, r0, c0, (xx + 0.5 - u) ** 2 + (yy + 0.5 - v) ** 2 <= radius_px ** 2)
+
+
 def _label_masks(labels: np.ndarray) -> list[CropMask]:
     """Each id > 0 of a label image (or >= 0 with -1 as none) as a crop mask of its visible pixels."""
     lab = np.asarray(labels)
@@ -181,6 +235,9 @@ def size_from_masks(fruit_xyz: np.ndarray, frames: list[FrameMasks], poses: list
             if cost[a, b] > p.max_match_px:
                 continue
             m, fruit = frame.amodal[a], int(cand[b])
+            r0, c0, r1, c1 = m.box
+            if r0 <= 0 or c0 <= 0 or r1 >= intr.height or c1 >= intr.width:
+                continue  # cut by the frame's edge: not the whole silhouette
             area = m.area_px
             if frame.modal is not None:
                 vis = float((m.window(frame.modal) == m.fruit_id)[m.mask].sum() / max(area, 1))

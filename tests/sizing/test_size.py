@@ -2,8 +2,8 @@
 
 The twin is the paper's first side with the ``paper-camera`` camera (960 x 1280, fx 700 px): georeferenced,
 detected (S+M2+FPr) and sized with the true masks, then compared with the true diameters of the apples the
-detections sit on (nearest true centre within 5 cm). Measured (seed 2): 213 fruit, MAE 1.37 mm, MBE -0.99 mm
-(the seed paper: 2.93 mm with RGB-D at visibility > 60 %).
+detections sit on (nearest true centre within 5 cm). Measured (seed 2): 212 fruit, MAE 1.27 mm, MBE -0.89 mm
+(the seed paper: 2.93 mm with RGB-D at visibility > 60 %); chromaticity masks 104 fruit, MAE 4.08 mm.
 """
 
 import dataclasses
@@ -63,7 +63,7 @@ def sized(tmp_path_factory):
     georeference_twin(d)
     assert cli("-q", "detect", d / "georef_side_1.las", "-o", d / "det", "--sphere-fit").returncode == 0
     r = cli("size", "--detections", d / "det", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--cloud",
-            d / "det" / "georef_side_1.labels.las", "-o", d / "sizes.csv")
+            d / "det" / "georef_side_1.labels.las", "--segment", "chromaticity", "-o", d / "sizes.csv")
     assert r.returncode == 0, r.stderr
     return d, r.stdout
 
@@ -84,10 +84,42 @@ def test_true_masks_with_lidar_depth(sized):
     assert np.abs(e).mean() <= 0.0025, (np.abs(e).mean(), e.mean())
     assert (sz["visibility"][np.isfinite(sz["diameter_mask_m"])] >= 0.6).all()
     assert (sz["n_frames"][np.isfinite(sz["diameter_mask_m"])] >= 1).all()
-    assert np.isnan(sz["diameter_chromaticity_m"]).all()
     assert "fruit sized from" in out
     prov = (d / "sizes.json").read_text()
     assert '"command": "size"' in prov and "sha256" in prov and '"min_visibility": 0.6' in prov
+
+
+def test_chromaticity_masks(sized):
+    """Item 4: r-g chromaticity masks, thresholds calibrated on the middle frame's true masks, single fruit by
+    the shape area factor; sized as the true masks are. MAE <= 5 mm (measured 4.08 mm, 104 fruit)."""
+    import json
+
+    d, _ = sized
+    e, _ = _errors(d, d / "sizes.csv", "diameter_chromaticity_m")
+    assert e.size > 80 and np.abs(e).mean() <= 0.005, (e.size, np.abs(e).mean())
+    cal = json.loads((d / "sizes.json").read_text())["summary"]["chromaticity_calibration"]
+    assert cal["pixel_f1"] > 0.9 and cal["frame"] == "frame_0010.png"
+
+
+def test_segmentation_by_hand():
+    """Two red discs on green: one whole (SAF ~1, single), one cut by a green bar into a bite (SAF < 0.75);
+    the thresholds fitted on the image's own truth."""
+    from mtls.sizing.chromaticity import calibrate_thresholds, segment
+
+    img = np.zeros((120, 200, 3), np.uint8)
+    img[:] = (50, 140, 40)
+    yy, xx = np.mgrid[:120, :200]
+    a = (xx - 50) ** 2 + (yy - 60) ** 2 <= 20 ** 2
+    b = ((xx - 140) ** 2 + (yy - 60) ** 2 <= 20 ** 2) & ~((xx > 128) & (xx < 152) & (yy < 62))
+    img[a | b] = (190, 40, 35)
+    t1, t2, f1 = calibrate_thresholds(img, a | b)
+    assert f1 == 1.0
+    regions = sorted(segment(img, t1, t2), key=lambda r: r.centroid_px[0])
+    assert len(regions) == 2
+    whole, bitten = regions
+    assert whole.single and whole.major_px == pytest.approx(40, abs=1.5) and whole.area_px == pytest.approx(a.sum(),
+                                                                                                            rel=0.03)
+    assert not bitten.single
 
 
 def test_scanline_sizing_against_the_sphere_fit(sized):

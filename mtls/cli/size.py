@@ -51,7 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "seed), single unoccluded fruit only (shape area factor > 0.75)")
     p.add_argument("--calibration-frame", type=int, default=None, metavar="N",
                    help="the labelled frame the chromaticity thresholds are fitted on (default the middle one)")
-    p.add_argument("-o", "--out", required=True, metavar="CSV", help="sizes.csv (provenance beside it, .json)")
+    p.add_argument("-o", "--out", required=True, metavar="FILE", help="sizes.csv (provenance beside it, .json)")
     return p
 
 

@@ -75,10 +75,46 @@ class _Report:
         return [p for run_path, doc in self.res.runs if (p := _output(run_path, doc, "labels")) and p.is_file()]
 
     # -- sections -------------------------------------------------------------------------------------------
+    def sizes(self) -> None:
+        """mtls size: per method the fruit it sized and their diameters, and each method against the masks'."""
+        if not self.res.sizes:
+            return
+        self.section("Fruit sizes", "sizes")
+        methods = ("mask", "chromaticity", "scanline", "sphere")
+        for csv_path, doc, rows in self.res.sizes:
+            d = {m: np.array([_float(r.get(f"diameter_{m}_m")) for r in rows]) * 1e3 for m in methods}
+            table = []
+            for m in methods:
+                v = d[m][np.isfinite(d[m])]
+                both = np.isfinite(d[m]) & np.isfinite(d["mask"])
+                diff = (d[m] - d["mask"])[both] if m != "mask" else np.zeros(0)
+                table.append([m, int(v.size), round(float(v.mean()), 1) if v.size else "",
+                              round(float(v.std()), 1) if v.size > 1 else "",
+                              round(float(np.abs(diff).mean()), 2) if diff.size else "",
+                              round(float(diff.mean()), 2) if diff.size else ""])
+            self.page.heading(csv_path.name, level=3)
+            self.md.append(f"\n### {csv_path.name}\n")
+            s = doc.get("summary", {})
+            line = (f"{s.get('sized', 0)} of {s.get('fruit', 0)} LiDAR fruit sized from masks, from "
+                    f"{s.get('sized_views', 0)} views in {s.get('frames', 0)} frames.")
+            self.page.text(line, css="note")
+            self.md.append(line)
+            self.table(["method", "fruit", "mean diameter mm", "sd mm", "mean absolute difference from mask mm",
+                        "difference from mask mm"], table, ident="sizes-table")
+            traces = [Trace("scatter", d["mask"][ok].round(2).tolist(), d[m][ok].round(2).tolist(), name=m, size=5)
+                      for m in methods[1:] if (ok := np.isfinite(d["mask"]) & np.isfinite(d[m])).any()]
+            if traces:
+                lo = float(np.nanmin(d["mask"])) if np.isfinite(d["mask"]).any() else 0.0
+                hi = float(np.nanmax(d["mask"])) if np.isfinite(d["mask"]).any() else 1.0
+                traces.append(Trace("line", [lo, hi], [lo, hi], name="equal", colour="#999", size=1))
+                self.page.figure(Figure(f"Diameters by method against the masks': {csv_path.name}",
+                                        "mask diameter [mm]", "diameter [mm]", traces=traces))
+
     def provenance(self) -> None:
         self.section("Inputs and provenance", "provenance")
         rows, docs = [], []
-        for path, doc in self.res.qc + self.res.runs + ([self.res.sweep] if self.res.sweep else []):
+        sized = [(p.with_suffix(".json"), doc) for p, doc, _ in self.res.sizes]
+        for path, doc in self.res.qc + self.res.runs + ([self.res.sweep] if self.res.sweep else []) + sized:
             for name, inp in doc["inputs"].items():
                 if isinstance(inp, dict):
                     rows.append([path.name, name, inp.get("path", ""), str(inp.get("sha256", ""))[:16]])
@@ -490,8 +526,8 @@ def build_report(folder: str | os.PathLike[str], *, title: str | None = None) ->
     rep = _Report(res, name, md)
     rep.page.text(f"Results found: {', '.join(res.kinds)}; the inputs and their provenance are at the end.",
                   css="note")
-    for section in (rep.sweep, rep.scores, rep.counts, rep.block_map, rep.georef, rep.reflectance, rep.features, rep.view3d,
-                    rep.provenance):
+    for section in (rep.sweep, rep.scores, rep.counts, rep.block_map, rep.sizes, rep.georef, rep.reflectance,
+                    rep.features, rep.view3d, rep.provenance):
         section()
     return rep.page.render(), "\n".join(md) + "\n"
 
@@ -510,3 +546,10 @@ def write_report(folder: str | os.PathLike[str], out: str | os.PathLike[str] | N
             tmp.write_text(md, encoding="utf-8")
     log.info("report: %s (%.1f MB)", dst, dst.stat().st_size / 1e6)
     return dst
+
+
+def _float(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")

@@ -45,11 +45,13 @@ class Results:
     fruit: dict[Path, list[dict[str, str]]] = field(default_factory=dict)  #: <stem>.fruit.csv by its trees.csv
     orchard_records: dict[Path, dict[str, Any]] = field(default_factory=dict)  #: <stem>.orchard.json by trees.csv
     stages: dict[str, dict[str, Any]] = field(default_factory=dict)  #: a pipeline's stage.json by stage
+    sizes: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)  #: mtls size
 
     @property
     def kinds(self) -> list[str]:
         out = [k for k, v in (("sweep", self.sweep), ("georef", self.qc), ("detect", self.runs),
-                              ("evaluate", self.scores), ("steps", self.steps), ("orchard", self.trees)) if v]
+                              ("evaluate", self.scores), ("steps", self.steps), ("orchard", self.trees),
+                              ("size", self.sizes)) if v]
         return (["pipeline"] if self.stages else []) + out
 
     def truth_path(self) -> Path | None:
@@ -168,6 +170,17 @@ def collect(folder: str | os.PathLike[str]) -> Results:
                 key = next(k for k in need if k not in rows[0])
                 raise ConfigError(f"no {key!r} column: not the results of this mtls version", path=csv_path, key=key)
             res.sweep, res.sweep_rows = (p, doc), rows
+        for p in sorted(d.glob("*.json")):  # mtls size: <out>.json beside <out>.csv
+            if p.name.endswith((".run.json", ".qc.json", ".orchard.json")) or p.name in (
+                    "scores.json", "steps.json", "sweep.json", "stage.json", "batch.json") or \
+                    not p.with_suffix(".csv").is_file():
+                continue
+            doc = _load_json(p)
+            if isinstance(doc, dict) and doc.get("command") == "size":
+                csv_path = p.with_name(str(doc.get("outputs", {}).get("csv", p.with_suffix(".csv").name)))
+                if not csv_path.is_file():
+                    raise ConfigError("mtls size's record without its CSV", path=csv_path)
+                res.sizes.append((csv_path, doc, _read_csv(csv_path)))
         for p in sorted(d.glob("*trees.csv")):
             rows = _read_csv(p)
             if rows and not {"tree_id", "fruit"} <= set(rows[0]):

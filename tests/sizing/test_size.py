@@ -182,3 +182,20 @@ def test_label_images_and_bad_inputs(sized, tmp_path):
         from mtls.sizing.size import load_frames
 
         load_frames(cam, [0.0], load_camera_toml(cam / "camera.toml")[0])
+
+
+def test_sizes_in_the_report(sized):
+    """Item 5 and 7's report: a table per sizes file (fruit, mean and spread per method, each against the masks')
+    and the plot of every method against the masks."""
+    d, _ = sized
+    r = cli("-q", "report", d, "-o", d / "report.html", "--markdown", d / "report.md")
+    assert r.returncode == 0, r.stderr
+    md = (d / "report.md").read_text()
+    assert "## Fruit sizes" in md and "| scanline |" in md and "| chromaticity |" in md
+    assert "Diameters by method against the masks'" in (d / "report.html").read_text()
+    part = md.split("### sizes.csv", 1)[1]
+    row = next(line for line in part.splitlines() if line.startswith("| mask |"))
+    assert float(row.split("|")[3]) == pytest.approx(76.0, abs=3.0)  # the paper's 77 mm Fuji
+    if "### pinhole.csv" in md:  # the pinhole model's run of the test above reads large on this camera
+        row = next(line for line in md.split("### pinhole.csv", 1)[1].splitlines() if line.startswith("| mask |"))
+        assert float(row.split("|")[3]) > 80

@@ -27,7 +27,7 @@ from mtls.errors import describe_error
 
 #: command name -> module in mtls.cli
 COMMANDS = ("run", "info", "convert", "merge", "georef", "simulate", "detect", "evaluate", "steps", "reflectance",
-            "sweep", "train", "orchard", "report", "size")
+            "sweep", "train", "orchard", "report", "size", "count-views")
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141
 #: commands whose first run compiles the detector's kernels
@@ -109,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_verbosity(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        module = importlib.import_module(f"mtls.cli.{name}")
+        module = importlib.import_module(f"mtls.cli.{name.replace('-', '_')}")
         p = module.add_parser(sub)
         p.formatter_class = _Formatter
         p.description = plain(p.description)

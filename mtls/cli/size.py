@@ -4,7 +4,8 @@ each mask matched to a LiDAR fruit, its depth from the LiDAR.
 Several camera folders (one per side) go together with one GNSS log each: ``--frames camera_1 camera_2
 --gnss side_1.nmea side_2.nmea``. Each folder holds ``frame_NNNN.png`` and ``camera.toml``
 (``[intrinsics]``, ``[mount]``, ``[frames] time_gps_s``); masks are the twin's ``frame_NNNN.npz`` in it,
-or label images (``--masks DIR``: ``frame_NNNN.npy`` / ``.png``, ids > 0). One row per LiDAR fruit:
+or label images (``--masks DIR``: ``frame_NNNN.npy`` / ``.png``, ids > 0), or a COCO file (``--masks
+FILE.json``: RLE or polygons, an optional ``amodal_segmentation``). One row per LiDAR fruit:
 ``id, x_m, y_m, z_m, diameter_mask_m, diameter_chromaticity_m, diameter_scanline_m, diameter_sphere_m,
 n_frames, visibility, depth_m`` (NaN where a method gave none; the sphere column is the detections'
 RANSAC fit, ``mtls detect --sphere-fit``; the scan-line one needs ``--cloud``, the detections' labelled
@@ -27,8 +28,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="the GNSS log of each camera folder (or one for all): the camera poses")
     p.add_argument("--camera", nargs="+", default=None, metavar="TOML",
                    help="camera files (default: camera.toml in each frames folder)")
-    p.add_argument("--masks", nargs="+", default=None, metavar="DIR",
-                   help="mask folders, one per frames folder (default: the frames folders' .npz)")
+    p.add_argument("--masks", nargs="+", default=None, metavar="DIR|JSON",
+                   help="mask folders (label images) or COCO JSON files (RLE or polygons), one per frames folder "
+                        "(default: the frames folders' .npz)")
+    p.add_argument("--time-offset", type=float, default=None, metavar="S",
+                   help="camera clock minus GNSS clock, instead of camera.toml's (mtls count-views estimates it)")
     p.add_argument("--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
     p.add_argument("--model", choices=("sphere", "pinhole"), default="sphere",
                    help="diameter from the silhouette: the exact sphere (default) or the seed's D = z*d/f")
@@ -64,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     out, s = size_files(args.detections, args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
                         params=params, gnss_crs=args.gnss_crs, clouds=args.cloud,
                         scanline_correction=args.scanline_correction, segment=args.segment,
-                        calibration_frame=args.calibration_frame)
+                        calibration_frame=args.calibration_frame, time_offset_s=args.time_offset)
     if args.quiet == 0:
         print(f"wrote {out}: {s['sized']} of {s['fruit']} fruit sized from {s['sized_views']} views in "
               f"{s['frames']} frames (median {s['median_views_per_sized_fruit']:.0f} views per sized fruit)")

@@ -12,6 +12,7 @@ import numpy as np
 
 from mtls.errors import DataFormatError, InputError
 from mtls.io._files import atomic_path
+from mtls.pipeline.camera_inputs import detection_files
 from mtls.provenance import provenance
 from mtls.sizing.size import SizingParams, size_from_masks
 
@@ -22,27 +23,14 @@ SIZE_COLUMNS = ("id", "x_m", "y_m", "z_m", "diameter_mask_m", "diameter_chromati
                 "diameter_sphere_m", "n_frames", "visibility", "depth_m")
 
 
-def detection_files(paths: list[str | os.PathLike[str]]) -> list[Path]:
-    """Detection CSVs: files as given, folders for their ``*.detections.csv``."""
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(p.glob("*.detections.csv"))
-            if not found:
-                raise InputError(f"{p}: no *.detections.csv in the folder")
-            out += found
-        else:
-            out.append(p)
-    return out
-
-
 def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.PathLike[str]],
                gnss: list[str | os.PathLike[str]], out: str | os.PathLike[str], *,
                cameras: list[str | os.PathLike[str]] | None = None, masks: list[str | os.PathLike[str]] | None = None,
                params: SizingParams = SizingParams(), gnss_crs: Any = None,
                clouds: list[str | os.PathLike[str]] | None = None,
                scanline_correction: float = 1.0, segment: str | None = None,
-               calibration_frame: int | None = None) -> tuple[Path, dict[str, Any]]:
+               calibration_frame: int | None = None,
+               time_offset_s: float | None = None) -> tuple[Path, dict[str, Any]]:
     """Size every LiDAR fruit from the masks of one or more camera folders (a side each, with its GNSS log).
 
     ``cameras`` default to ``<frames>/camera.toml``, ``masks`` to the frames' folders. ``clouds``: the
@@ -51,45 +39,25 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
     ``segment="chromaticity"`` adds the diameters from :mod:`mtls.sizing.chromaticity`'s masks, its
     thresholds calibrated on frame ``calibration_frame`` (default the middle one) of the first folder
     against that frame's masks.
+    ``time_offset_s`` replaces the camera files' ``[mount] time_offset_s`` (as ``mtls count-views`` estimates it).
     Returns the CSV's path and a summary (fruit, sized fruit, frames, matches).
     """
-    from mtls.georef.trajectory import build_trajectory
-    from mtls.io.detections import read_detections_csv
-    from mtls.io.gnss import read_gnss
-    from mtls.params import load_toml
-    from mtls.sizing.camera import load_camera_toml, poses_at
-    from mtls.sizing.size import load_frames
+    from mtls.pipeline.camera_inputs import lidar_fruit, load_camera_folders
 
-    if len(gnss) not in (1, len(frames)):
-        raise InputError(f"{len(frames)} camera folder(s) but {len(gnss)} GNSS log(s): give one per folder or one")
+    folders_ = load_camera_folders(frames, gnss, cameras=cameras, masks=masks, gnss_crs=gnss_crs)
+    cameras = [f.camera_file for f in folders_]
     gnss = list(gnss) * len(frames) if len(gnss) == 1 else list(gnss)
-    cameras = list(cameras) if cameras else [Path(f) / "camera.toml" for f in frames]
-    if len(cameras) != len(frames):
-        raise InputError(f"{len(frames)} camera folder(s) but {len(cameras)} camera file(s)")
-    masks = list(masks) if masks else [None] * len(frames)
-    det_paths = detection_files(detections)
-    tables = [read_detections_csv(p) for p in det_paths]
-    cols = {k: np.concatenate([t[k] for t in tables]) for k in tables[0]} if tables else {}
+    det_paths, tables, cols = lidar_fruit(detections)
     xyz = np.column_stack([cols["x_m"], cols["y_m"], cols["z_m"]]) if cols else np.zeros((0, 3))
     sphere_d = cols.get("sphere_diameter_m", np.full(xyz.shape[0], np.nan))
     centre = xyz  # the cluster's centroid: on the near cap, 1-2 cm short of the centre (0.5 mm of diameter at 2.4 m)
-    all_frames, all_poses, intr0, folders = [], [], None, []
-    for fdir, cam, track_path, mdir in zip(frames, cameras, gnss, masks):
-        intr, mount = load_camera_toml(cam)
-        times = load_toml(cam).get("frames", {}).get("time_gps_s")
-        if not isinstance(times, list) or not times:
-            raise DataFormatError("no frame times: a camera file for sizing needs [frames] time_gps_s = [...] (GPS s)",
-                                  path=cam)
-        if intr0 is not None and (intr.width, intr.height, intr.fx, intr.fy) != (intr0.width, intr0.height,
-                                                                                   intr0.fx, intr0.fy):
-            raise InputError(f"{cam}: the camera folders must share one camera (intrinsics differ)")
-        intr0 = intr
-        traj = build_trajectory(read_gnss(track_path, crs=gnss_crs))
-        fr = load_frames(fdir, times, intr, masks_dir=mdir)
-        all_frames += fr
-        poses = poses_at(traj, mount, [f.time_gps_s for f in fr])
+    all_frames, all_poses, folders = [], [], []
+    for f in folders_:
+        poses = f.poses(time_offset_s)
+        all_frames += f.frames
         all_poses += poses
-        folders.append((fdir, times, intr, fr, poses))
+        folders.append((f.frames_dir, f.times, f.intr, f.frames, poses))
+    intr0 = folders_[0].intr
     res = size_from_masks(centre, all_frames, all_poses, intr0, params)
     chroma = np.full(xyz.shape[0], np.nan)
     calibration = None
@@ -121,7 +89,8 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
                "frames": len(all_frames), "sized_views": len(res.per_frame),
                "median_views_per_sized_fruit": float(np.median(res.n_frames[res.n_frames > 0]))
                if (res.n_frames > 0).any() else 0.0}
-    record = provenance(inputs=inputs, params=dict(dataclasses.asdict(params), scanline_correction=scanline_correction),
+    record = provenance(inputs=inputs, params=dict(dataclasses.asdict(params), scanline_correction=scanline_correction,
+                                                   time_offset_s=time_offset_s),
                         command="size", summary=summary,
                         outputs={"csv": out_path.name})
     with atomic_path(out_path.with_suffix(".json")) as tmp:

@@ -19,7 +19,8 @@ the image its whole silhouette (occlusion ignored) in its bounding box, stored a
 :func:`mtls.sizing.masks.pack_masks` writes them (``amodal_ids``, ``amodal_boxes``,
 ``amodal_crops``, ``amodal_offsets``; :func:`mtls.sizing.masks.unpack_masks` reads them), so
 visibility = modal area / amodal area, as in the amodal-sizing seed. ``camera.toml``
-records intrinsics, mount and frame times.
+records intrinsics, mount and frame times; the times are the camera clock's, late by
+``time_offset_s`` (truth in ``twin.json``; the npz's ``time_s`` is the true recording time).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mtls.io._files import atomic_path
-from mtls.io.png import write_png
+from mtls.io.image import write_image
 from mtls.sim.config import CameraConfig
 from mtls.sim.gnss import Pass
 from mtls.sim.scanner import Raycaster, object_normals
@@ -191,12 +192,13 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
     folder = out_dir / f"camera_{p.side}"
     folder.mkdir(parents=True, exist_ok=True)
     times = np.arange(p.standstill_s, p.duration_s, 1.0 / cam.frame_rate_hz)
+    stamps = times + cam.time_offset_s  # the camera clock's (late by time_offset_s)
     files = []
     for k, t in enumerate(times):
         centre, rot = camera_pose(p, float(t), cam)
         rng = np.random.default_rng([seed, p.side, k, 11])
         rgb, depth, modal, amodal = render_frame(scene, caster, centre, rot, cam, Lighting.draw(cam, rng), rng)
-        files.append(write_png(folder / f"frame_{k:04d}.png", rgb))
+        files.append(write_image(folder / f"frame_{k:04d}.png", rgb))
         with atomic_path(folder / f"frame_{k:04d}.npz") as tmp:
             with tmp.open("wb") as fh:
                 np.savez_compressed(fh, depth_m=depth, modal=modal, **pack_masks(amodal),
@@ -208,7 +210,7 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
         f"cx_px = {cam.width_px / 2!r}\ncy_px = {cam.height_px / 2!r}\nframe_rate_hz = {cam.frame_rate_hz!r}\n"
         f"height_m = {cam.height_m!r}\nforward_offset_m = {cam.forward_offset_m!r}\n"
         'optical_axis = "platform left (toward the row)"\n'
-        f"frame_utc_unix_s = [{', '.join(repr(float(utc0 + t)) for t in times)}]\n"
+        f"frame_utc_unix_s = [{', '.join(repr(float(utc0 + t)) for t in stamps)}]\n"
         "\n[intrinsics]  # mtls.sizing.camera: pixel (i, j) spans [i, i + 1) x [j, j + 1); no distortion\n"
         f"fx = {float(cam.fx_px)!r}\nfy = {float(cam.fy_px)!r}\ncx = {cam.width_px / 2!r}\ncy = {cam.height_px / 2!r}\n"
         f"width = {cam.width_px}\nheight = {cam.height_px}\n"
@@ -217,7 +219,7 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
         toml += ("\n[mount]  # camera minus GNSS antenna, platform frame (x forward, y left, z up); camera -> platform\n"
                  f"lever_arm_m = [{float(cam.forward_offset_m)!r}, 0.0, {float(cam.height_m - antenna_height_m)!r}]\n"
                  "rpy_deg = [-90.0, 0.0, 0.0]\ntime_offset_s = 0.0\n")
-    toml += f"\n[frames]\ntime_gps_s = [{', '.join(repr(float(utc_to_gps(utc0 + t))) for t in times)}]\n"
+    toml += f"\n[frames]\ntime_gps_s = [{', '.join(repr(float(utc_to_gps(utc0 + t))) for t in stamps)}]\n"
     with atomic_path(folder / "camera.toml") as tmp:
         tmp.write_text(toml)
     files.append(folder / "camera.toml")

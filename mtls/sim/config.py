@@ -126,6 +126,9 @@ class CameraConfig:
     specular: float = 0.0  # Phong highlight on apples (0: none; 1: white at its peak)
     shininess: float = 40.0
     noise_sd: float = 0.0  # sensor noise, 8-bit levels
+    # camera clock minus GNSS clock: each frame is stamped this much late (the mango seed found 0.111 s); the
+    # camera.toml's [mount] time_offset_s stays 0, for mtls count-views to estimate
+    time_offset_s: float = 0.0
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -93,7 +93,10 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
     - ``.npz`` as the twin writes it: ``modal`` (ids per pixel, -1 none), the amodal silhouettes
       (:func:`~mtls.sizing.masks.pack_masks`) and ``depth_m``;
     - ``.npy`` or a 16-bit/8-bit ``.png`` label image: ids > 0 are fruit, 0 none; without amodal
-      silhouettes the visible mask is the whole one (visibility 1).
+      silhouettes the visible mask is the whole one (visibility 1);
+
+    or, when ``masks_dir`` is a ``.json`` file, from COCO annotations (:mod:`mtls.sizing.coco`: RLE or
+    polygons, an optional ``amodal_segmentation``), an image to a frame by its file name's stem.
 
     Raises
     ------
@@ -105,12 +108,20 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
         raise DataFormatError(f"{len(frames)} frames (frame_*.png) but {len(times_gps_s)} frame times in the camera "
                               f"file", path=frames_dir)
     mdir = Path(masks_dir) if masks_dir is not None else Path(frames_dir)
+    coco = None
+    if mdir.suffix.lower() == ".json":
+        from mtls.sizing.coco import coco_masks
+
+        coco = coco_masks(mdir, intr.width, intr.height)
     out = []
     for k, (png, t) in enumerate(zip(frames, times_gps_s)):
         stem = png.stem
         npz, npy, label_png = mdir / f"{stem}.npz", mdir / f"{stem}.npy", mdir / f"{stem}.png"
         modal = depth = None
-        if npz.is_file():
+        if coco is not None:
+            modal, amodal = coco.get(stem, (np.full((intr.height, intr.width), -1, np.int64), []))
+            src = mdir
+        elif npz.is_file():
             z = np.load(npz)
             modal = np.asarray(z["modal"])
             depth = np.asarray(z["depth_m"]) if "depth_m" in z else None
@@ -120,9 +131,12 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
             modal, src = np.load(npy), npy
             amodal = _label_masks(modal)
         elif masks_dir is not None and label_png.is_file():
-            from PIL import Image
+            from mtls.io.image import read_image
 
-            modal, src = np.asarray(Image.open(label_png)).astype(np.int64), label_png
+            modal, src = read_image(label_png).astype(np.int64), label_png
+            if modal.ndim != 2:
+                raise DataFormatError(f"a label image must be one channel (8 or 16-bit grey); got {modal.shape}",
+                                      path=label_png)
             amodal = _label_masks(modal)
         else:
             raise DataFormatError(f"no masks for {png.name} (expected {stem}.npz, {stem}.npy or {stem}.png)",
@@ -135,14 +149,10 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
 
 
 def read_rgb(path: str | os.PathLike[str]) -> np.ndarray:
-    """An RGB frame (H, W, 3) uint8, read with Pillow."""
-    from PIL import Image
+    """An RGB frame (H, W, 3) uint8, read with Pillow (:func:`mtls.io.image.read_image`)."""
+    from mtls.io.image import read_image
 
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB"))
-    except (OSError, ValueError) as exc:
-        raise DataFormatError(f"not a readable image ({exc})", path=path) from None
+    return read_image(path, rgb=True)
 
 
 def chromaticity_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], intr: Intrinsics,

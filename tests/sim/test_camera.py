@@ -3,7 +3,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mtls.io.png import read_png, write_png
+from mtls.io.image import read_image, write_image
 from mtls.sim.config import preset
 from mtls.sim.twin import simulate
 from mtls.sizing.amodal import diameter_from_masks, size_frame
@@ -24,7 +24,7 @@ def test_frames_masks_and_depth(twin):
     folder = res.out_dir / "camera_1"
     frames = sorted(folder.glob("frame_*.npz"))
     assert frames and (folder / "camera.toml").is_file()
-    rgb = read_png(folder / frames[0].name.replace(".npz", ".png"))
+    rgb = read_image(folder / frames[0].name.replace(".npz", ".png"))
     assert rgb.shape == (360, 480, 3) and rgb.dtype == np.uint8
     z = np.load(frames[len(frames) // 2])
     modal, amodal = z["modal"], unpack_masks(z)
@@ -61,10 +61,26 @@ def test_diameter_formula_known_answer():
 
 
 def test_png_round_trip(tmp_path):
+    """Pillow's PNGs: the pixels back, and the header (the PNG specification's IHDR: bit depth, colour type)
+    of an RGB frame (8, 2), a grey image (8, 0) and a 16-bit label image (16, 0)."""
+    import struct
+
     img = (np.arange(5 * 7 * 3) % 256).astype(np.uint8).reshape(5, 7, 3)
-    np.testing.assert_array_equal(read_png(write_png(tmp_path / "a.png", img)), img)
-    grey = img[..., 0]
-    np.testing.assert_array_equal(read_png(write_png(tmp_path / "g.png", grey)), grey)
+    labels = (np.arange(5 * 7) * 1000).astype(np.uint16).reshape(5, 7)
+    for name, a, depth_colour in (("a", img, (8, 2)), ("g", img[..., 0], (8, 0)), ("l", labels, (16, 0))):
+        path = write_image(tmp_path / f"{name}.png", a)
+        np.testing.assert_array_equal(read_image(path), a)
+        head = path.read_bytes()[:33]
+        assert head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR"
+        assert struct.unpack(">IIBB", head[16:26]) == (7, 5, *depth_colour)
+    np.testing.assert_array_equal(read_image(tmp_path / "g.png", rgb=True), np.repeat(img[..., :1], 3, axis=2))
+    with pytest.raises(ValueError):
+        write_image(tmp_path / "f.png", img.astype(np.float32))
+    (tmp_path / "bad.png").write_bytes(b"not a png")
+    from mtls.errors import DataFormatError
+
+    with pytest.raises(DataFormatError, match="bad.png"):
+        read_image(tmp_path / "bad.png")
 
 
 def test_the_twin_camera_folder_with_the_camera_model_and_the_georeferenced_track(twin):

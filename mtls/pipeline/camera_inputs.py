@@ -1,0 +1,115 @@
+"""The camera folders of ``mtls size`` and ``mtls count-views``: each folder with its camera file, GNSS log and
+masks, loaded into frames, the trajectory and the mount."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mtls.errors import DataFormatError, InputError
+from mtls.sizing.camera import Intrinsics, Mount, Pose
+
+__all__ = ["CameraFolder", "load_camera_folders", "lidar_fruit", "detection_files"]
+
+
+def detection_files(paths: list[str | os.PathLike[str]]) -> list[Path]:
+    """Detection CSVs: files as given, folders for their ``*.detections.csv``."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.glob("*.detections.csv"))
+            if not found:
+                raise InputError(f"{p}: no *.detections.csv in the folder")
+            out += found
+        else:
+            out.append(p)
+    return out
+
+
+@dataclass
+class CameraFolder:
+    """One camera sequence (a side): its frames with masks, the camera and the platform's trajectory."""
+
+    frames_dir: Path
+    camera_file: Path
+    times: list[float]  #: the frames' times, camera clock
+    intr: Intrinsics
+    mount: Mount
+    trajectory: Any
+    frames: list  #: :class:`mtls.sizing.size.FrameMasks`
+
+    def poses(self, time_offset_s: float | None = None) -> list[Pose]:
+        """The frames' poses, with the camera file's time offset or ``time_offset_s`` instead."""
+        from mtls.sizing.camera import poses_at
+
+        mount = self.mount if time_offset_s is None else dataclasses.replace(self.mount, time_offset_s=time_offset_s)
+        return poses_at(self.trajectory, mount, [f.time_gps_s for f in self.frames])
+
+
+def load_camera_folders(frames: list[str | os.PathLike[str]], gnss: list[str | os.PathLike[str]], *,
+                        cameras: list[str | os.PathLike[str]] | None = None,
+                        masks: list[str | os.PathLike[str] | None] | None = None, gnss_crs: Any = None,
+                        need_masks: bool = True) -> list[CameraFolder]:
+    """The folders, one GNSS log each (or one for all), ``cameras`` defaulting to ``<frames>/camera.toml`` and
+    ``masks`` to the frames' folders (mask folders, or COCO JSON files). All must share one camera.
+
+    Raises
+    ------
+    InputError
+        When the numbers of folders, logs, camera files and masks do not agree, or the intrinsics differ.
+    DataFormatError
+        Naming the camera file when it has no ``[frames] time_gps_s``; the masks' errors of
+        :func:`mtls.sizing.size.load_frames`.
+    """
+    from mtls.georef.trajectory import build_trajectory
+    from mtls.io.gnss import read_gnss
+    from mtls.params import load_toml
+    from mtls.sizing.camera import load_camera_toml
+    from mtls.sizing.size import FrameMasks, load_frames
+
+    if not frames:
+        raise InputError("no camera folder given")
+    if len(gnss) not in (1, len(frames)):
+        raise InputError(f"{len(frames)} camera folder(s) but {len(gnss)} GNSS log(s): give one per folder or one")
+    gnss = list(gnss) * len(frames) if len(gnss) == 1 else list(gnss)
+    cams = [Path(c) for c in cameras] if cameras else [Path(f) / "camera.toml" for f in frames]
+    if len(cams) != len(frames):
+        raise InputError(f"{len(frames)} camera folder(s) but {len(cams)} camera file(s)")
+    mlist = list(masks) if masks else [None] * len(frames)
+    if len(mlist) != len(frames):
+        raise InputError(f"{len(frames)} camera folder(s) but {len(mlist)} mask source(s)")
+    out: list[CameraFolder] = []
+    for fdir, cam, track_path, mdir in zip(frames, cams, gnss, mlist):
+        intr, mount = load_camera_toml(cam)
+        times = load_toml(cam).get("frames", {}).get("time_gps_s")
+        if not isinstance(times, list) or not times or not all(isinstance(t, (int, float)) for t in times):
+            raise DataFormatError("no frame times: the camera file needs [frames] time_gps_s = [...] (GPS s, one per "
+                                  "frame)", path=cam)
+        if out and (intr.width, intr.height, intr.fx, intr.fy) != (out[0].intr.width, out[0].intr.height,
+                                                                    out[0].intr.fx, out[0].intr.fy):
+            raise InputError(f"{cam}: the camera folders must share one camera (intrinsics differ)")
+        traj = build_trajectory(read_gnss(track_path, crs=gnss_crs))
+        if need_masks:
+            fr = load_frames(fdir, times, intr, masks_dir=mdir)
+        else:
+            fr = [FrameMasks(k, float(t), []) for k, t in enumerate(times)]
+        out.append(CameraFolder(Path(fdir), cam, [float(t) for t in times], intr, mount, traj, fr))
+    return out
+
+
+def lidar_fruit(detections: list[str | os.PathLike[str]] | None) -> tuple[list[Path], list[dict[str, np.ndarray]],
+                                                                         dict[str, np.ndarray]]:
+    """The detections files (folders give their ``*.detections.csv``), their tables and the columns joined."""
+    from mtls.io.detections import read_detections_csv
+
+    if not detections:
+        return [], [], {}
+    paths = detection_files(detections)
+    tables = [read_detections_csv(p) for p in paths]
+    cols = {k: np.concatenate([t[k] for t in tables]) for k in tables[0]} if tables else {}
+    return paths, tables, cols

@@ -1,0 +1,113 @@
+"""Fruit masks from a COCO annotation file (pycocotools' RLE and polygons), in the frames' mask interface.
+
+The file is a COCO ``instances`` JSON: ``images`` (``id``, ``file_name``, ``width``, ``height``) and
+``annotations`` (``image_id``, ``segmentation``: an RLE, compressed or not, or polygons). Each annotation
+is one fruit in one image; ``segmentation`` is its visible (modal) mask and an optional
+``amodal_segmentation`` (same encodings) its whole silhouette, as amodal datasets add one; without it the
+visible mask is taken as the whole (visibility 1). An image is matched to a frame by the stem of its
+``file_name`` (``frame_0007.png`` -> ``frame_0007``); frames that no image names have no masks.
+:func:`coco_masks` gives, per frame stem, the modal label image (the annotation's index in its image per
+pixel, -1 none; later annotations over earlier ones) and the amodal crops (:class:`~mtls.sizing.masks.CropMask`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import numpy as np
+
+from mtls.errors import DataFormatError
+from mtls.sizing.masks import CropMask
+
+__all__ = ["coco_masks", "encode_rle"]
+
+
+def _decode(seg: Any, h: int, w: int, path: str | os.PathLike[str], where: str) -> np.ndarray:
+    from pycocotools import mask as cm
+
+    try:
+        if isinstance(seg, list):  # polygons [[x0, y0, x1, y1, ...], ...]
+            rle = cm.merge(cm.frPyObjects(seg, h, w))
+        elif isinstance(seg, dict) and isinstance(seg.get("counts"), list):  # uncompressed RLE
+            rle = cm.frPyObjects(seg, h, w)
+        elif isinstance(seg, dict) and isinstance(seg.get("counts"), (str, bytes)):
+            rle = dict(seg)
+            if isinstance(rle["counts"], str):
+                rle["counts"] = rle["counts"].encode("ascii")
+        else:
+            raise TypeError("not an RLE (size, counts) or a list of polygons")
+        m = cm.decode(rle)
+    except (TypeError, ValueError, KeyError, IndexError) as exc:
+        raise DataFormatError(f"{where}: undecodable segmentation ({exc})", path=path) from None
+    if m.shape[:2] != (h, w):
+        raise DataFormatError(f"{where}: the mask is {m.shape[1]} x {m.shape[0]} px; the image's is {w} x {h}",
+                              path=path)
+    return m.astype(bool) if m.ndim == 2 else m[..., 0].astype(bool)
+
+
+def _crop(fid: int, full: np.ndarray) -> CropMask | None:
+    rr, cc = np.nonzero(full)
+    if not rr.size:
+        return None
+    r0, r1, c0, c1 = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1
+    return CropMask(fid, int(r0), int(c0), full[r0:r1, c0:c1].copy())
+
+
+def coco_masks(path: str | os.PathLike[str], width: int, height: int) -> dict[str, tuple[np.ndarray, list[CropMask]]]:
+    """Per frame stem: (modal label image (height, width) int64, amodal crops); see the module docstring.
+
+    Raises
+    ------
+    DataFormatError
+        Naming the file: not JSON, no ``images``/``annotations``, an image not ``width`` x ``height`` px, an
+        annotation of an unknown image, an undecodable segmentation.
+    """
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataFormatError(f"not a COCO JSON file ({exc})", path=path) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("images"), list) or not isinstance(
+            doc.get("annotations"), list):
+        raise DataFormatError("a COCO file needs 'images' and 'annotations' lists", path=path)
+    images: dict[Any, dict[str, Any]] = {}
+    for k, im in enumerate(doc["images"]):
+        try:
+            iid, name, w, h = im["id"], str(im["file_name"]), int(im["width"]), int(im["height"])
+        except (KeyError, TypeError, ValueError):
+            raise DataFormatError(f"images[{k}]: needs id, file_name, width and height", path=path) from None
+        if (w, h) != (width, height):
+            raise DataFormatError(f"images[{k}] ({name}) is {w} x {h} px; the camera's is {width} x {height}",
+                                  path=path)
+        images[iid] = {"stem": PurePosixPath(name.replace("\\", "/")).stem, "anns": []}
+    for k, ann in enumerate(doc["annotations"]):
+        if not isinstance(ann, dict) or ann.get("image_id") not in images:
+            raise DataFormatError(f"annotations[{k}]: image_id {ann.get('image_id') if isinstance(ann, dict) else ann!r}"
+                                  " names no image", path=path)
+        if "segmentation" not in ann:
+            raise DataFormatError(f"annotations[{k}]: no segmentation", path=path)
+        images[ann["image_id"]]["anns"].append((k, ann))
+    out: dict[str, tuple[np.ndarray, list[CropMask]]] = {}
+    for im in images.values():
+        modal = np.full((height, width), -1, np.int64)
+        whole: list[CropMask] = []
+        for fid, (k, ann) in enumerate(im["anns"]):
+            vis = _decode(ann["segmentation"], height, width, path, f"annotations[{k}]")
+            modal[vis] = fid
+            full = (_decode(ann["amodal_segmentation"], height, width, path, f"annotations[{k}] amodal")
+                    if "amodal_segmentation" in ann else vis)
+            c = _crop(fid, full | vis)
+            if c is not None:
+                whole.append(c)
+        out[im["stem"]] = (modal, whole)
+    return out
+
+
+def encode_rle(mask: np.ndarray) -> dict[str, Any]:
+    """A boolean (H, W) mask as a compressed COCO RLE (``size``, ``counts`` as text), by pycocotools."""
+    from pycocotools import mask as cm
+
+    rle = cm.encode(np.asfortranarray(np.asarray(mask, np.uint8)))
+    return {"size": [int(v) for v in rle["size"]], "counts": rle["counts"].decode("ascii")}

@@ -8,7 +8,7 @@ the LiDAR fruit's range, or ``--near-m``/``--far-m``), a perpendicular-distance 
 association error (to the projected LiDAR fruit with ``--detections``, else to the epipolar segments).
 With ``--detections`` every track is matched to the LiDAR fruit and the counts are fused (a fruit both
 see counts once); with ``--trees`` (trunks CSV, x_m, y_m) or ``--cloud`` (trees found in it) the counts
-are per tree (``<stem>.trees.csv``: lidar, camera, fused). Provenance and the offset in ``<stem>.json``.
+are per tree (``<stem>.tree_counts.csv``: lidar, camera, fused). Provenance and the offset in ``<stem>.json``.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--merge-m", type=float, default=0.06, metavar="M",
                    help="camera-only tracks of two sides this close are one fruit (default 0.06)")
     p.add_argument("-o", "--out", required=True, metavar="FILE",
-                   help="tracks.csv (per-tree counts in <stem>.trees.csv, provenance in <stem>.json)")
+                   help="tracks.csv (per-tree counts in <stem>.tree_counts.csv, provenance in <stem>.json)")
     return p
 
 

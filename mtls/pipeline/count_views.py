@@ -13,14 +13,16 @@ provenance record, as ``mtls count-views`` runs it.
    and a track is that fruit when most of its matched views agree (at least two, or all when it has fewer
    matched views than two). Counts: **LiDAR** = the detections; **camera** = the tracks, those of different
    folders merged when their triangulated positions lie within ``merge_m`` (closest pairs first);
-   **fused** = every LiDAR fruit once, plus the tracks that are no LiDAR fruit, merged across folders the
-   same way (a fruit both see counts once).
+   **fused** = the LiDAR fruit, those the camera sees as one fruit merged (closer than one fruit diameter,
+   ``fruit_diameter_m``, and projecting into the same visible mask in two or more frames:
+   :func:`lidar_groups`, which undoes the LiDAR clustering's over-splitting), plus the tracks that are no
+   LiDAR fruit, merged across folders the same way as the camera's (a fruit both see counts once).
 5. Per tree (``trees``: a CSV of trunks ``x_m, y_m``, or the trees found in ``cloud``): each fruit's tree is
    the tree of its position (LiDAR centre or triangulated track), counted for the three systems.
 
 ``tracks.csv``: ``track_id, sequence, n_views, x_m, y_m, z_m, first_frame, last_frame, mean_cost_px, lidar_id,
-fruit_id`` (the fused fruit it counts as), ``tree_id``; ``<stem>.trees.csv``: ``tree_id, x_m, y_m, lidar,
-camera, fused``; ``<stem>.json``: provenance, the offset with its error curve, the totals.
+fruit_id`` (the fused fruit it counts as), ``tree_id``; ``<stem>.tree_counts.csv``: ``tree_id, x_m, y_m,
+lidar, camera, fused``; ``<stem>.json``: provenance, the offset with its error curve, the totals.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from mtls.io._files import atomic_path
 from mtls.provenance import provenance
 from mtls.sizing.multiview import FrameDetections, TrackingParams, Tracks
 
-__all__ = ["count_views_files", "TRACK_COLUMNS", "read_boxes_csv", "merge_across", "fuse_counts"]
+__all__ = ["count_views_files", "TRACK_COLUMNS", "read_boxes_csv", "merge_across", "fuse_counts", "lidar_groups"]
 
 log = logging.getLogger(__name__)
 
@@ -77,14 +79,21 @@ def read_boxes_csv(path: str | os.PathLike[str], n_frames: int, sequence: int,
     return out
 
 
-def merge_across(xyz: np.ndarray, sequence: np.ndarray, radius_m: float) -> np.ndarray:
-    """A group id for each position: positions of different sequences within ``radius_m`` join, closest pairs
-    first, each group holding at most one position per sequence (a fruit is tracked once per side)."""
+def merge_across(xyz: np.ndarray, sequence: np.ndarray, radius_m: float,
+                 frames: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """A group id for each position: positions within ``radius_m`` join, closest pairs first. Without
+    ``frames`` a group holds at most one position per sequence (a fruit tracked once per side); with
+    ``frames`` (each track's first and last frame) tracks of one sequence may join too when their frames do
+    not overlap (a fruit lost behind a leaf and tracked again: the seed's re-identification in 3D)."""
     from scipy.spatial import cKDTree
 
     n = xyz.shape[0]
     group = np.arange(n)
-    members: dict[int, set[int]] = {k: {int(sequence[k])} for k in range(n)}
+    if frames is None:
+        members: dict[int, set] = {k: {int(sequence[k])} for k in range(n)}
+    else:  # a member is (sequence, frame): a group holds each frame of each sequence once
+        first, last = frames
+        members = {k: {(int(sequence[k]), f) for f in range(int(first[k]), int(last[k]) + 1)} for k in range(n)}
     ok = np.isfinite(xyz).all(axis=1)
     idx = np.flatnonzero(ok)
     if idx.size < 2 or radius_m <= 0:
@@ -120,26 +129,77 @@ def _track_lidar_ids(tracks: Tracks, matches: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def fuse_counts(tracks: Tracks, track_lidar: np.ndarray, lidar_xyz: np.ndarray,
-                merge_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(camera group per track, fused fruit per track, fused fruit positions, fused fruit's LiDAR id or -1).
+def lidar_groups(frames: list, poses: list, intr: Any, lidar_xyz: np.ndarray, *, diameter_m: float,
+                 min_area_px: int, min_frames: int = 2) -> np.ndarray:
+    """One group id per LiDAR fruit: fruit closer than one ``diameter_m`` whose centres project into the same
+    visible mask (of ``min_area_px`` or more) in ``min_frames`` or more frames are one fruit the LiDAR's
+    clustering split; fruit one behind the other (a mask in front, a fruit hidden behind it) are farther
+    apart than a diameter and stay apart. Frames without a modal image (boxes) add nothing."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
-    The fused fruit are the LiDAR fruit (ids 0..N-1, at their centres) and then the tracks that are no LiDAR
-    fruit, merged across sequences (:func:`merge_across`), at their triangulated positions."""
-    camera = merge_across(tracks.xyz, tracks.track_sequence, merge_m)
+    n = lidar_xyz.shape[0]
+    if n < 2:
+        return np.arange(n)
+    counts: dict[tuple[int, int], int] = {}
+    for fm, pose in zip(frames, poses):
+        if fm.modal is None:
+            continue
+        modal = np.asarray(fm.modal)
+        u, v = intr.project_camera(pose.to_camera(lidar_xyz))
+        ok = np.isfinite(u) & np.isfinite(v)
+        ok[ok] = intr.inside(u[ok], v[ok])
+        idx = np.flatnonzero(ok)
+        if idx.size < 2:
+            continue
+        lab = modal[np.floor(v[idx]).astype(np.int64), np.floor(u[idx]).astype(np.int64)].astype(np.int64)
+        none = -1 if (modal < 0).any() else 0
+        sel = lab != none
+        idx, lab = idx[sel], lab[sel]
+        if idx.size < 2:
+            continue
+        ids, inv, n_lab = np.unique(lab, return_inverse=True, return_counts=True)
+        for g in np.flatnonzero(n_lab >= 2):
+            members = idx[inv == g]
+            if int((modal == ids[g]).sum()) < min_area_px:
+                continue
+            for a_i, a in enumerate(members):
+                for b in members[a_i + 1:]:
+                    if np.linalg.norm(lidar_xyz[a] - lidar_xyz[b]) < diameter_m:
+                        key = (int(min(a, b)), int(max(a, b)))
+                        counts[key] = counts.get(key, 0) + 1
+    pairs = np.array([k for k, c in counts.items() if c >= min_frames], np.int64).reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+def fuse_counts(tracks: Tracks, track_lidar: np.ndarray, lidar_xyz: np.ndarray, merge_m: float,
+                groups: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(camera group per track, fused fruit per track, fused fruit positions, the fused fruit of each LiDAR
+    fruit).
+
+    The fused fruit are the LiDAR fruit, one per group of ``groups`` (:func:`lidar_groups`; default each
+    fruit its own) at the group's mean centre, then the tracks that are no LiDAR fruit, merged across
+    sequences (:func:`merge_across`), at their triangulated positions."""
     n_lidar = lidar_xyz.shape[0]
-    fused = np.where(track_lidar >= 0, track_lidar, -1)
+    groups = np.arange(n_lidar) if groups is None else np.asarray(groups, np.int64)
+    n_groups = int(groups.max()) + 1 if n_lidar else 0
+    camera = merge_across(tracks.xyz, tracks.track_sequence, merge_m, (tracks.first_frame, tracks.last_frame))
+    fused = np.where(track_lidar >= 0, groups[np.maximum(track_lidar, 0)], -1) if n_lidar else \
+        np.full(tracks.n_tracks, -1, np.int64)
     alone = np.flatnonzero(track_lidar < 0)
-    g = merge_across(tracks.xyz[alone], tracks.track_sequence[alone], merge_m) if alone.size else np.zeros(0, np.int64)
-    fused[alone] = n_lidar + g
+    g = merge_across(tracks.xyz[alone], tracks.track_sequence[alone], merge_m,
+                     (tracks.first_frame[alone], tracks.last_frame[alone])) if alone.size else np.zeros(0, np.int64)
+    fused[alone] = n_groups + g
     n_alone = int(g.max()) + 1 if g.size else 0
+    group_xyz = np.array([lidar_xyz[groups == k].mean(axis=0) for k in range(n_groups)]).reshape(-1, 3)
     pos = np.full((n_alone, 3), np.nan)
     for k in range(n_alone):
-        pos[k] = np.nanmean(tracks.xyz[alone[g == k]], axis=0) if np.isfinite(tracks.xyz[alone[g == k]]).any() \
-            else np.nan
-    fused_xyz = np.concatenate([lidar_xyz.reshape(-1, 3), pos])
-    fused_lidar = np.concatenate([np.arange(n_lidar), np.full(n_alone, -1)])
-    return camera, fused, fused_xyz, fused_lidar
+        member = tracks.xyz[alone[g == k]]
+        good = np.isfinite(member).all(axis=1)
+        if good.any():
+            pos[k] = member[good].mean(axis=0)
+    return camera, fused, np.concatenate([group_xyz, pos]), groups
 
 
 def _tree_assigner(trees_csv: str | os.PathLike[str] | None, cloud: str | os.PathLike[str] | None):
@@ -257,15 +317,22 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
         track_lidar = _track_lidar_ids(tracks, matches)
     else:
         track_lidar = np.full(tracks.n_tracks, -1, np.int64)
-    camera_group, fused, fused_xyz, fused_lidar = fuse_counts(tracks, track_lidar, lidar_xyz, params.merge_m)
+    groups = None
+    if lidar_xyz.shape[0] > 1 and not boxes:
+        all_frames = [fm for f in folders for fm in f.frames]
+        groups = lidar_groups(all_frames, poses, intr, lidar_xyz, diameter_m=params.fruit_diameter_m,
+                              min_area_px=params.min_area_px)
+    camera_group, fused, fused_xyz, groups = fuse_counts(tracks, track_lidar, lidar_xyz, params.merge_m, groups)
     n_lidar = lidar_xyz.shape[0]
+    n_groups = int(groups.max()) + 1 if n_lidar else 0
     summary: dict[str, Any] = {
         "frames": len(dets), "detections": int(sum(len(d.uv) for d in dets)), "tracks": tracks.n_tracks,
         "rays_near_m": tracks.near_m, "rays_far_m": tracks.far_m,
         "time_offset_s": offset if offset is not None else (configured[0] if len(set(configured)) == 1 else configured),
         "time_offset_source": "estimate" if curve else ("given" if offset is not None else "camera file"),
         "lidar": int(n_lidar), "camera": int(np.unique(camera_group).size) if tracks.n_tracks else 0,
-        "fused": int(n_lidar + np.unique(fused[fused >= n_lidar]).size),
+        "fused": int(n_groups + np.unique(fused[fused >= n_groups]).size),
+        "lidar_fruit_merged": int(n_lidar - n_groups),
         "tracks_on_lidar_fruit": int((track_lidar >= 0).sum()),
         "lidar_fruit_seen_by_camera": int(np.unique(track_lidar[track_lidar >= 0]).size),
         "mean_link_cost_px": float(tracks.link_costs_px.mean()) if tracks.link_costs_px.size else float("nan"),
@@ -275,13 +342,13 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     tree_of, trunk_xy = _tree_assigner(trees, cloud)
     track_tree = np.full(tracks.n_tracks, -1, np.int64)
     out_path = Path(out)
-    trees_path = out_path.with_name(out_path.stem + ".trees.csv")
+    trees_path = out_path.with_name(out_path.stem + ".tree_counts.csv")
     if tree_of is not None:
         fruit_tree = tree_of(fused_xyz) if fused_xyz.size else np.zeros(0, np.int64)
         ok = np.isfinite(tracks.xyz).all(axis=1)
         track_tree[ok] = tree_of(tracks.xyz[ok]) if ok.any() else track_tree[ok]
         n_trees = len(trunk_xy)
-        lidar_t = fruit_tree[:n_lidar]
+        lidar_t = tree_of(lidar_xyz) if n_lidar else np.zeros(0, np.int64)
         lidar_count = np.bincount(lidar_t[lidar_t >= 0], minlength=n_trees)[:n_trees]
         # camera: a group's tree is the tree of its first track's position
         cam_tree = np.full(int(camera_group.max(initial=-1)) + 1, -1, np.int64)
@@ -289,7 +356,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
             cam_tree[camera_group[t]] = track_tree[t]
         camera_count = np.bincount(cam_tree[cam_tree >= 0], minlength=n_trees)[:n_trees]
         seen = np.unique(fused)
-        fused_kept = np.concatenate([np.arange(n_lidar), seen[seen >= n_lidar]]).astype(np.int64)
+        fused_kept = np.concatenate([np.arange(n_groups), seen[seen >= n_groups]]).astype(np.int64)
         ft = fruit_tree[fused_kept]
         fused_count = np.bincount(ft[ft >= 0], minlength=n_trees)[:n_trees]
         summary["per_tree"] = {"lidar": lidar_count.tolist(), "camera": camera_count.tolist(),

@@ -110,10 +110,40 @@ class _Report:
                 self.page.figure(Figure(f"Diameters by method against the masks': {csv_path.name}",
                                         "mask diameter [mm]", "diameter [mm]", traces=traces))
 
+    def views(self) -> None:
+        """mtls count-views: the camera clock's offset, the tracks, and the fruit per tree of the LiDAR, the
+        camera and the two fused."""
+        if not self.res.views:
+            return
+        self.section("Counts across camera views", "views")
+        for csv_path, doc, trees in self.res.views:
+            s = doc.get("summary", {})
+            self.page.heading(csv_path.name, level=3)
+            self.md.append(f"\n### {csv_path.name}\n")
+            off = s.get("time_offset_s")
+            off_txt = f"{off:.4f} s" if isinstance(off, (int, float)) else str(off)
+            line = (f"{s.get('tracks', 0)} tracks from {s.get('detections', 0)} detections in {s.get('frames', 0)} "
+                    f"frames; camera clock offset {off_txt} ({s.get('time_offset_source', '')}); fruit: LiDAR "
+                    f"{s.get('lidar', 0)}, camera {s.get('camera', 0)}, fused {s.get('fused', 0)}.")
+            curve = s.get("time_offset_curve")
+            if curve:
+                line += (f" Mean {curve.get('error')} association error {curve.get('at_estimate_px', 0):.2f} px at "
+                         f"the estimate, {curve.get('at_zero_px', 0):.2f} px at 0.")
+            self.page.text(line, css="note")
+            self.md.append(line)
+            if curve:
+                self.page.figure(Figure(f"Mean association error against the time offset: {csv_path.name}",
+                                        "time offset [s]", "mean error [px]",
+                                        traces=[Trace("line", curve["offset_s"], curve["mean_error_px"],
+                                                      name=str(curve.get("error")))]))
+            if trees:
+                rows = [[r["tree_id"], r["lidar"], r["camera"], r["fused"]] for r in trees]
+                self.table(["tree", "LiDAR", "camera", "fused"], rows, ident="views-table")
+
     def provenance(self) -> None:
         self.section("Inputs and provenance", "provenance")
         rows, docs = [], []
-        sized = [(p.with_suffix(".json"), doc) for p, doc, _ in self.res.sizes]
+        sized = [(p.with_suffix(".json"), doc) for p, doc, _ in self.res.sizes + self.res.views]
         for path, doc in self.res.qc + self.res.runs + ([self.res.sweep] if self.res.sweep else []) + sized:
             for name, inp in doc["inputs"].items():
                 if isinstance(inp, dict):
@@ -526,8 +556,8 @@ def build_report(folder: str | os.PathLike[str], *, title: str | None = None) ->
     rep = _Report(res, name, md)
     rep.page.text(f"Results found: {', '.join(res.kinds)}; the inputs and their provenance are at the end.",
                   css="note")
-    for section in (rep.sweep, rep.scores, rep.counts, rep.block_map, rep.sizes, rep.georef, rep.reflectance,
-                    rep.features, rep.view3d, rep.provenance):
+    for section in (rep.sweep, rep.scores, rep.counts, rep.block_map, rep.sizes, rep.views, rep.georef,
+                    rep.reflectance, rep.features, rep.view3d, rep.provenance):
         section()
     return rep.page.render(), "\n".join(md) + "\n"
 

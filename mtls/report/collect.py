@@ -46,12 +46,13 @@ class Results:
     orchard_records: dict[Path, dict[str, Any]] = field(default_factory=dict)  #: <stem>.orchard.json by trees.csv
     stages: dict[str, dict[str, Any]] = field(default_factory=dict)  #: a pipeline's stage.json by stage
     sizes: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)  #: mtls size
+    views: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)  #: count-views
 
     @property
     def kinds(self) -> list[str]:
         out = [k for k, v in (("sweep", self.sweep), ("georef", self.qc), ("detect", self.runs),
                               ("evaluate", self.scores), ("steps", self.steps), ("orchard", self.trees),
-                              ("size", self.sizes)) if v]
+                              ("size", self.sizes), ("count-views", self.views)) if v]
         return (["pipeline"] if self.stages else []) + out
 
     def truth_path(self) -> Path | None:
@@ -181,6 +182,11 @@ def collect(folder: str | os.PathLike[str]) -> Results:
                 if not csv_path.is_file():
                     raise ConfigError("mtls size's record without its CSV", path=csv_path)
                 res.sizes.append((csv_path, doc, _read_csv(csv_path)))
+            elif isinstance(doc, dict) and doc.get("command") == "count-views":
+                trees_name = doc.get("outputs", {}).get("trees")
+                trees_path = p.with_name(str(trees_name)) if trees_name else None
+                res.views.append((p.with_suffix(".csv"), doc,
+                                  _read_csv(trees_path) if trees_path and trees_path.is_file() else []))
         for p in sorted(d.glob("*trees.csv")):
             rows = _read_csv(p)
             if rows and not {"tree_id", "fruit"} <= set(rows[0]):

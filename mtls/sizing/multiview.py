@@ -58,12 +58,14 @@ class TrackingParams:
     lidar_match_px: float = 20.0  #: farthest detection from a projected LiDAR centre to be that fruit
     merge_m: float = 0.06  #: camera-only tracks of two sequences closer than this are one fruit
     range_margin_m: float = 0.5  #: a ray's clip around a detection's known range (0: the seed's fixed clip)
+    fruit_diameter_m: float = 0.077  #: LiDAR fruit closer than this in one visible mask are one (the paper's Fuji)
 
     def __post_init__(self) -> None:
         check_range(self, "max_distance_px", low=0.0, low_open=True)
         check_range(self, "lidar_match_px", low=0.0, low_open=True)
         check_range(self, "merge_m", low=0.0)
         check_range(self, "range_margin_m", low=0.0)
+        check_range(self, "fruit_diameter_m", low=0.0)
         for name in ("min_views", "min_area_px", "segment_samples"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name != "min_area_px" else 1):

@@ -209,6 +209,15 @@ def _label_masks(labels: np.ndarray) -> list[CropMask]:
     return out
 
 
+def _touches_edge(m: CropMask, height: int, width: int) -> bool:
+    """True when the mask's pixels (not its box, which may be looser) reach the frame's border."""
+    rows, cols = np.flatnonzero(m.mask.any(axis=1)), np.flatnonzero(m.mask.any(axis=0))
+    if not rows.size:
+        return True
+    return bool(m.row0 + rows[0] <= 0 or m.col0 + cols[0] <= 0 or m.row0 + rows[-1] >= height - 1
+                or m.col0 + cols[-1] >= width - 1)
+
+
 def _centroid(m: CropMask) -> tuple[float, float]:
     rr, cc = np.nonzero(m.mask)
     return float(cc.mean() + m.col0 + 0.5), float(rr.mean() + m.row0 + 0.5)
@@ -245,8 +254,7 @@ def size_from_masks(fruit_xyz: np.ndarray, frames: list[FrameMasks], poses: list
             if cost[a, b] > p.max_match_px:
                 continue
             m, fruit = frame.amodal[a], int(cand[b])
-            r0, c0, r1, c1 = m.box
-            if r0 <= 0 or c0 <= 0 or r1 >= intr.height or c1 >= intr.width:
+            if _touches_edge(m, intr.height, intr.width):
                 continue  # cut by the frame's edge: not the whole silhouette
             area = m.area_px
             if frame.modal is not None:

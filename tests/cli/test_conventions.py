@@ -71,6 +71,7 @@ def single_bad_input_args(command, tmp_path):
         "orchard": [bad, "--detections", tmp_path, "-o", tmp_path / "o"],
         "report": [bad],  # a file, not an output folder
         "size": ["--detections", bad, "--frames", tmp_path, "--gnss", tmp_path / "none.nmea", "-o", tmp_path / "s.csv"],
+        "count-views": ["--frames", tmp_path, "--gnss", tmp_path / "none.nmea", "-o", tmp_path / "t.csv"],
     }[command]
 
 

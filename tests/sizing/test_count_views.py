@@ -99,9 +99,9 @@ def counted(tmp_path_factory):
     rot, trans = np.array(meta["local_to_utm"]["rotation"]), np.array(meta["local_to_utm"]["translation"])
     tx = np.array(meta["tree_x_local_m"])
     trunks = np.column_stack([tx, np.zeros_like(tx), np.zeros_like(tx)]) @ rot.T + trans
-    (d / "trees.csv").write_text("x_m,y_m\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in trunks[:, :2]))
+    (d / "trunks.csv").write_text("x_m,y_m\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in trunks[:, :2]))
     r = cli("count-views", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--detections", d / "det",
-            "--time-offset", "estimate", "--trees", d / "trees.csv", "-o", d / "tracks.csv")
+            "--time-offset", "estimate", "--trees", d / "trunks.csv", "-o", d / "tracks.csv")
     assert r.returncode == 0, r.stderr
     return d, res, r.stdout
 
@@ -140,7 +140,7 @@ def test_tracks_count_the_apples_the_camera_sees(counted):
     ok = np.isfinite(xyz).all(axis=1)
     dist, _ = cKDTree(centres).query(xyz[ok])
     assert np.median(dist) < 0.03
-    trees = np.genfromtxt(d / "tracks.trees.csv", delimiter=",", names=True)
+    trees = np.genfromtxt(d / "tracks.tree_counts.csv", delimiter=",", names=True)
     assert trees["fused"].sum() >= trees["lidar"].sum()
 
 
@@ -156,3 +156,64 @@ def test_count_views_bad_inputs(counted, tmp_path):
     r = cli("count-views", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--camera", notimes,
             "-o", tmp_path / "t.csv")
     assert r.returncode == 2 and "no frame times" in r.stderr and "c2.toml" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def paper_counts(camera_twin):
+    d = camera_twin
+    r = cli("count-views", "--frames", d / "camera_1", d / "camera_2", "--gnss", d / "side_1.nmea",
+            d / "side_2.nmea", "--detections", d / "detm", "--trees", d / "trunks.csv", "--time-offset", "estimate",
+            "-o", d / "tracks.csv")
+    assert r.returncode == 0, r.stderr
+    return d, json.loads((d / "tracks.json").read_text())["summary"]
+
+
+def test_per_tree_counts_on_the_paper_twin(paper_counts):
+    """Item 7: per-tree counts of the LiDAR (both sides merged, S+M2+FPr), the camera multi-view tracks and the
+    two fused, against the twin's true apples per tree (zero-intercept slope, as the mango seed reports).
+    Measured (seed 2, the offset estimated): LiDAR 164/141/122 (slope 0.99: its misses and its split
+    apples cancel), camera 280/220/231 (1.69: occlusion breaks tracks, and both sides see nearly every apple,
+    triangulated too loosely, 5 cm median, to merge), fused 169/130/139 (1.01; the issue's target 1.00 ± 0.05).
+    R² is low for all three: the three trees hold 149, 145 and 139 apples, too alike for a line to explain."""
+    from mtls.orchard.tally import count_regression
+
+    d, s = paper_counts
+    truth = np.genfromtxt(d / "truth_apples.csv", delimiter=",", names=True)
+    true = np.bincount(truth["tree"].astype(int), minlength=3)
+    per = s["per_tree"]
+    slopes = {k: count_regression(true, np.array(per[k]))[0] for k in ("lidar", "camera", "fused")}
+    assert slopes["fused"] == pytest.approx(1.0, abs=0.05), slopes
+    assert slopes["camera"] > 1.2  # each side's tracks alone count many apples twice
+    assert s["lidar_fruit_merged"] > 20  # the camera joins the LiDAR's split apples
+    trees = np.genfromtxt(d / "tracks.tree_counts.csv", delimiter=",", names=True)
+    assert trees["fused"].tolist() == per["fused"] and trees.size == 3
+
+
+def test_time_offset_on_the_paper_twin_with_rtk_noise(paper_counts):
+    """Item 7's offset on the paper twin: 0.11 s simulated, 0.14 s estimated (measured 0.1439 s). The estimate
+    compares each detection with the LiDAR fruit, which the scanner saw about 2.4 s before or after the camera
+    did (the camera sits 0.3 m ahead of it, at 0.125 m/s); over 2.4 s the RTK error (σ 14 mm, 30 s correlated)
+    drifts about 5 mm, which is 40 ms of travel: the offset is observable to a few tens of milliseconds here,
+    to 1 ms with noise-free GNSS (the tiny twin above). It still beats no estimate: the mean association error
+    is lower at the estimate than at 0."""
+    _, s = paper_counts
+    assert s["time_offset_s"] == pytest.approx(0.11, abs=0.05)
+    c = s["time_offset_curve"]
+    assert c["at_estimate_px"] < c["at_zero_px"]
+
+
+def test_counts_in_the_report(paper_counts, tmp_path):
+    """The report's section: the offset and its error curve, and the per-tree table as tracks.tree_counts.csv
+    has it."""
+    import shutil
+
+    d, s = paper_counts
+    for name in ("tracks.csv", "tracks.json", "tracks.tree_counts.csv"):
+        shutil.copy(d / name, tmp_path / name)
+    r = cli("-q", "report", tmp_path, "-o", tmp_path / "report.html", "--markdown", tmp_path / "report.md")
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "report.md").read_text()
+    assert "## Counts across camera views" in md and f"fused {s['fused']}" in md
+    rows = [line for line in md.split("| tree | LiDAR | camera | fused |", 1)[1].splitlines() if line.startswith("| ")]
+    assert [int(r.split("|")[4]) for r in rows[:3]] == s["per_tree"]["fused"]
+    assert "Mean association error against the time offset" in (tmp_path / "report.html").read_text()

@@ -6,7 +6,6 @@ detections sit on (nearest true centre within 5 cm). Measured (seed 2): 212 frui
 (the seed paper: 2.93 mm with RGB-D at visibility > 60 %); chromaticity masks 104 fruit, MAE 4.08 mm.
 """
 
-import dataclasses
 import subprocess
 import sys
 
@@ -16,13 +15,20 @@ from scipy.spatial import cKDTree
 
 from mtls.errors import DataFormatError
 from mtls.sim.camera import _sphere_mask
-from mtls.sim.config import PAPER_CAMERA, preset
+from mtls.sim.config import preset
 from mtls.sizing.silhouette import diameter_from_silhouette, diameter_pinhole, silhouette_area
 from mtls.sizing.size import fit_correction
+from tests.sizing.conftest import CAMERA_OFFSET_S as OFFSET
 
 
 def cli(*args):
     return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+
+
+def first_side(d, frames):
+    """mtls size's inputs for the first side: its detections, camera folder and track, the clock offset."""
+    return ["--detections", d / "det" / "georef_side_1.detections.csv", "--frames", frames, "--gnss",
+            d / "side_1.nmea", "--time-offset", OFFSET]
 
 
 def test_silhouette_area_is_the_rendered_one():
@@ -51,19 +57,11 @@ def test_correction_factor():
 
 
 @pytest.fixture(scope="module")
-def sized(tmp_path_factory):
-    from mtls.pipeline.twincheck import georeference_twin
-    from mtls.sim.twin import simulate
-
-    cfg = preset("paper")
-    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, **PAPER_CAMERA),
-                              motion=dataclasses.replace(cfg.motion, sides=1))
-    d = tmp_path_factory.mktemp("size")
-    simulate(cfg, 2, d)
-    georeference_twin(d)
-    assert cli("-q", "detect", d / "georef_side_1.las", "-o", d / "det", "--sphere-fit").returncode == 0
-    r = cli("size", "--detections", d / "det", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--cloud",
-            d / "det" / "georef_side_1.labels.las", "--segment", "chromaticity", "-o", d / "sizes.csv")
+def sized(camera_twin):
+    d = camera_twin
+    r = cli("size", "--detections", d / "det" / "georef_side_1.detections.csv", "--frames", d / "camera_1", "--gnss",
+            d / "side_1.nmea", "--cloud", d / "det" / "georef_side_1.labels.las", "--segment", "chromaticity",
+            "--time-offset", OFFSET, "-o", d / "sizes.csv")
     assert r.returncode == 0, r.stderr
     return d, r.stdout
 
@@ -142,7 +140,7 @@ def test_scanline_sizing_against_the_sphere_fit(sized):
 
 def test_pinhole_model_is_worse_on_a_wide_camera(sized):
     d, _ = sized
-    r = cli("-q", "size", "--detections", d / "det", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea",
+    r = cli("-q", "size", *first_side(d, d / "camera_1"),
             "--model", "pinhole", "-o", d / "pinhole.csv")
     assert r.returncode == 0, r.stderr
     sphere, _ = _errors(d, d / "sizes.csv")
@@ -159,7 +157,7 @@ def test_label_images_and_bad_inputs(sized, tmp_path):
     frames = sorted(cam.glob("frame_*.npz"))
     for f in frames:
         np.save(masks / f.name.replace(".npz", ".npy"), np.load(f)["modal"].astype(np.int64) + 1)
-    r = cli("-q", "size", "--detections", d / "det", "--frames", cam, "--gnss", d / "side_1.nmea", "--masks", masks,
+    r = cli("-q", "size", *first_side(d, cam), "--masks", masks,
             "-o", tmp_path / "labels.csv")
     assert r.returncode == 0, r.stderr
     sz = np.genfromtxt(tmp_path / "labels.csv", delimiter=",", names=True)
@@ -167,14 +165,14 @@ def test_label_images_and_bad_inputs(sized, tmp_path):
     assert ok.sum() > 100 and (sz["visibility"][ok] == 1).all()
     # a mask of the wrong size names its file
     np.save(masks / frames[0].name.replace(".npz", ".npy"), np.zeros((10, 10), np.int64))
-    r = cli("-q", "size", "--detections", d / "det", "--frames", cam, "--gnss", d / "side_1.nmea", "--masks", masks,
+    r = cli("-q", "size", *first_side(d, cam), "--masks", masks,
             "-o", tmp_path / "bad.csv")
     assert r.returncode == 2 and frames[0].name.replace(".npz", ".npy") in r.stderr and "960 x 1280" in r.stderr
     # a camera file without frame times
     bad = tmp_path / "camera.toml"
     bad.write_text("\n".join(line for line in (cam / "camera.toml").read_text().splitlines()
                              if not line.startswith(("[frames]", "time_gps_s"))) + "\n")
-    r = cli("-q", "size", "--detections", d / "det", "--frames", cam, "--gnss", d / "side_1.nmea", "--camera", bad,
+    r = cli("-q", "size", *first_side(d, cam), "--camera", bad,
             "-o", tmp_path / "bad.csv")
     assert r.returncode == 2 and "camera.toml" in r.stderr and "frame times" in r.stderr
     with pytest.raises(DataFormatError, match="frames"):
@@ -199,3 +197,42 @@ def test_sizes_in_the_report(sized):
     if "### pinhole.csv" in md:  # the pinhole model's run of the test above reads large on this camera
         row = next(line for line in md.split("### pinhole.csv", 1)[1].splitlines() if line.startswith("| mask |"))
         assert float(row.split("|")[3]) > 80
+
+
+def test_coco_rle_masks_size_as_the_twin_masks(sized, tmp_path):
+    """Item 3: the twin's masks written as COCO annotations (pycocotools' compressed RLE, the visible mask as
+    ``segmentation``, the whole as ``amodal_segmentation``) give the same diameters as the npz masks; a polygon
+    decodes to its area; a mask of another size names the file."""
+    import json
+
+    from mtls.sizing.coco import coco_masks, encode_rle
+    from mtls.sizing.masks import unpack_masks
+
+    d, _ = sized
+    cam = d / "camera_1"
+    images, anns = [], []
+    for k, f in enumerate(sorted(cam.glob("frame_*.npz"))):
+        z = np.load(f)
+        modal = z["modal"]
+        images.append({"id": k, "file_name": f"images/{f.stem}.png", "width": 960, "height": 1280})
+        for m in unpack_masks(z):
+            vis = modal == m.fruit_id
+            anns.append({"id": len(anns), "image_id": k, "category_id": 1, "segmentation": encode_rle(vis),
+                         "amodal_segmentation": encode_rle(m.full(modal.shape))})
+    coco = tmp_path / "masks.json"
+    coco.write_text(json.dumps({"images": images, "annotations": anns, "categories": [{"id": 1, "name": "apple"}]}))
+    r = cli("-q", "size", *first_side(d, cam), "--masks", coco,
+            "-o", tmp_path / "coco.csv")
+    assert r.returncode == 0, r.stderr
+    a = np.genfromtxt(d / "sizes.csv", delimiter=",", names=True)
+    b = np.genfromtxt(tmp_path / "coco.csv", delimiter=",", names=True)
+    np.testing.assert_array_equal(a["diameter_mask_m"], b["diameter_mask_m"])
+    np.testing.assert_array_equal(a["n_frames"], b["n_frames"])
+    # a polygon: the 10 x 20 px rectangle covers 200 pixels
+    poly = tmp_path / "poly.json"
+    poly.write_text(json.dumps({"images": [{"id": 1, "file_name": "frame_0000.png", "width": 64, "height": 48}],
+                                "annotations": [{"image_id": 1, "segmentation": [[10, 5, 30, 5, 30, 15, 10, 15]]}]}))
+    modal, whole = coco_masks(poly, 64, 48)["frame_0000"]
+    assert (modal == 0).sum() == 200 and whole[0].area_px == 200
+    with pytest.raises(DataFormatError, match="poly.json.*64 x 48 px; the camera's is 960 x 1280"):
+        coco_masks(poly, 960, 1280)

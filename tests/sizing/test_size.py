@@ -49,6 +49,17 @@ def test_silhouette_area_is_the_rendered_one():
     assert diameter_pinhole(a_off, np.linalg.norm(off), 700) > 1.2 * 0.077
 
 
+def test_diameter_metrics_by_hand():
+    """Estimates 72, 80, 75 mm of fruit 70, 80, 78 mm: errors +2, 0, -3 mm."""
+    from mtls.sizing.metrics import diameter_metrics
+
+    m = diameter_metrics([0.072, 0.080, 0.075, np.nan], [0.070, 0.080, 0.078, 0.077])
+    assert m["n"] == 3 and m["mae_mm"] == pytest.approx(5 / 3) and m["mbe_mm"] == pytest.approx(-1 / 3)
+    assert m["mape_pct"] == pytest.approx(100 * (2 / 70 + 3 / 78) / 3)
+    assert m["rmse_mm"] == pytest.approx(np.sqrt(13 / 3))
+    assert m["r2"] == pytest.approx(1 - 13e-6 / (0.070 ** 2 + 0.080 ** 2 + 0.078 ** 2 - 3 * (0.228 / 3) ** 2))
+
+
 def test_correction_factor():
     est = np.array([0.070, 0.072, np.nan, 0.069, 0.075])
     meas = est * 1.05
@@ -80,6 +91,15 @@ def test_true_masks_with_lidar_depth(sized):
     e, sz = _errors(d, d / "sizes.csv")
     assert e.size > 150
     assert np.abs(e).mean() <= 0.0025, (np.abs(e).mean(), e.mean())
+    from mtls.sizing.metrics import diameter_metrics
+
+    tr = np.genfromtxt(d / "truth_apples.csv", delimiter=",", names=True)
+    dist, idx = cKDTree(np.column_stack([tr["x_m"], tr["y_m"], tr["z_m"]])).query(
+        np.column_stack([sz["x_m"], sz["y_m"], sz["z_m"]]))
+    m = diameter_metrics(sz["diameter_mask_m"], np.where(dist < 0.05, tr["diameter_m"][idx], np.nan))
+    # measured: MAE 1.27 mm, MBE -0.89, MAPE 1.6 %, RMSE 1.78 mm, R² 0.91 (212 fruit)
+    assert m["n"] == e.size and m["mae_mm"] == pytest.approx(np.abs(e).mean() * 1e3)
+    assert m["rmse_mm"] < 2.5 and m["mape_pct"] < 3.5 and m["r2"] > 0.8
     assert (sz["visibility"][np.isfinite(sz["diameter_mask_m"])] >= 0.6).all()
     assert (sz["n_frames"][np.isfinite(sz["diameter_mask_m"])] >= 1).all()
     assert "fruit sized from" in out

@@ -38,9 +38,15 @@ def camera_twin(tmp_path_factory):
         assert r.returncode == 0, r.stderr
     assert cli("-q", "merge", d / "georef_side_1.las", d / "georef_side_2.las", "-o", d / "merged.las").returncode == 0
     assert cli("-q", "detect", d / "merged.las", "-o", d / "detm").returncode == 0
+    write_trunks(d)
+    return d
+
+
+def write_trunks(d):
+    """``d/trunks.csv``: the twin's trunks (x_m, y_m in UTM) from its layout in ``twin.json``."""
     meta = json.loads((d / "twin.json").read_text())
     rot, trans = np.array(meta["local_to_utm"]["rotation"]), np.array(meta["local_to_utm"]["translation"])
     tx = np.array(meta["tree_x_local_m"])
     trunks = np.column_stack([tx, np.zeros_like(tx), np.zeros_like(tx)]) @ rot.T + trans
     (d / "trunks.csv").write_text("x_m,y_m\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in trunks[:, :2]))
-    return d
+    return d / "trunks.csv"

@@ -95,11 +95,9 @@ def counted(tmp_path_factory):
     res = simulate(cfg, 4, d)
     georeference_twin(d)
     assert cli("-q", "detect", d / "georef_side_1.las", "-o", d / "det").returncode == 0
-    meta = json.loads((d / "twin.json").read_text())
-    rot, trans = np.array(meta["local_to_utm"]["rotation"]), np.array(meta["local_to_utm"]["translation"])
-    tx = np.array(meta["tree_x_local_m"])
-    trunks = np.column_stack([tx, np.zeros_like(tx), np.zeros_like(tx)]) @ rot.T + trans
-    (d / "trunks.csv").write_text("x_m,y_m\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in trunks[:, :2]))
+    from tests.sizing.conftest import write_trunks
+
+    write_trunks(d)
     r = cli("count-views", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--detections", d / "det",
             "--time-offset", "estimate", "--trees", d / "trunks.csv", "-o", d / "tracks.csv")
     assert r.returncode == 0, r.stderr

@@ -17,8 +17,10 @@ provenance record, as ``mtls count-views`` runs it.
    ``fruit_diameter_m``, and projecting into the same visible mask in two or more frames:
    :func:`lidar_groups`, which undoes the LiDAR clustering's over-splitting), plus the tracks that are no
    LiDAR fruit, merged across folders the same way as the camera's (a fruit both see counts once).
-5. Per tree (``trees``: a CSV of trunks ``x_m, y_m``, or the trees found in ``cloud``): each fruit's tree is
-   the tree of its position (LiDAR centre or triangulated track), counted for the three systems.
+5. Per tree (``trees``: a CSV of trunks ``x_m, y_m``, or the trees found in ``cloud``): a LiDAR fruit's tree
+   is the tree of its centre; with ``cloud``, a camera track's is the tree its detections land on in the
+   cloud's tree masks projected into its frames (the mango seed's way, :func:`_track_trees_from_masks`),
+   otherwise the tree of its triangulated position; counted for the three systems.
 
 ``tracks.csv``: ``track_id, sequence, n_views, x_m, y_m, z_m, first_frame, last_frame, mean_cost_px, lidar_id,
 fruit_id`` (the fused fruit it counts as), ``tree_id``; ``<stem>.tree_counts.csv``: ``tree_id, x_m, y_m,
@@ -203,12 +205,12 @@ def fuse_counts(tracks: Tracks, track_lidar: np.ndarray, lidar_xyz: np.ndarray, 
 
 
 def _tree_assigner(trees_csv: str | os.PathLike[str] | None, cloud: str | os.PathLike[str] | None):
-    """A function xyz -> tree id, and the trunks (x, y), from a trunks CSV (with the cloud for the canopy
-    boundaries when given) or the trees found in the cloud; (None, None) without either."""
+    """A function xyz -> tree id, the trunks (x, y) and the cloud's points (or None), from a trunks CSV (with
+    the cloud for the canopy boundaries when given) or the trees found in the cloud; Nones without either."""
     from mtls.orchard.trees import assign_trees, find_trees, row_from_points, trees_from_positions
 
     if trees_csv is None and cloud is None:
-        return None, None
+        return None, None, None
     pts = None
     if cloud is not None:
         from mtls.io import read
@@ -221,15 +223,40 @@ def _tree_assigner(trees_csv: str | os.PathLike[str] | None, cloud: str | os.Pat
         trunk = np.column_stack([t["x_m"], t["y_m"]])
         if pts is not None:
             tr = trees_from_positions(pts, trunk)
-            return tr.tree_of, tr.trunk_xy
+            return tr.tree_of, tr.trunk_xy, pts
         t3 = np.column_stack([trunk, np.zeros(len(trunk))])
         row = row_from_points(t3)
         s = row.along(t3)
         order = np.argsort(s)
         row = dataclasses.replace(row, tree_positions_m=tuple(float(v) for v in s[order]))
-        return (lambda xyz: assign_trees(row, xyz)), trunk[order]
+        return (lambda xyz: assign_trees(row, xyz)), trunk[order], None
     tr = find_trees(pts)
-    return tr.tree_of, tr.trunk_xy
+    return tr.tree_of, tr.trunk_xy, pts
+
+
+def _track_trees_from_masks(tracks: Tracks, dets: list[FrameDetections], poses: list, intr: Any, pts: np.ndarray,
+                            tree_of: Any, *, max_points: int = 2_000_000, block_px: int = 4) -> np.ndarray:
+    """Each track's tree through the cloud's tree masks projected into its frames (the mango seed's way): the
+    tree of the front surface at each of its detections (:func:`mtls.sizing.camera.label_image`), the most
+    frequent over its views; -1 where no view lands on a tree."""
+    from mtls.sizing.camera import label_image, labels_at
+
+    step = max(1, -(-pts.shape[0] // max_points))
+    sub = pts[::step]
+    tree = tree_of(sub)
+    votes: dict[int, list[int]] = {}
+    for d, pose, tr in zip(dets, poses, tracks.det_track):
+        if not tr.size or not (tr >= 0).any():
+            continue
+        got = labels_at(label_image(pose, intr, sub, tree, block_px=block_px), d.uv, block_px=block_px)
+        for t, g in zip(tr, got):
+            if t >= 0 and g >= 0:
+                votes.setdefault(int(t), []).append(int(g))
+    out = np.full(tracks.n_tracks, -1, np.int64)
+    for t, v in votes.items():
+        ids, n = np.unique(v, return_counts=True)
+        out[t] = ids[int(np.argmax(n))]
+    return out
 
 
 def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.PathLike[str]],
@@ -339,7 +366,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     }
     if curve:
         summary["time_offset_curve"] = curve
-    tree_of, trunk_xy = _tree_assigner(trees, cloud)
+    tree_of, trunk_xy, cloud_xyz = _tree_assigner(trees, cloud)
     track_tree = np.full(tracks.n_tracks, -1, np.int64)
     out_path = Path(out)
     trees_path = out_path.with_name(out_path.stem + ".tree_counts.csv")
@@ -347,6 +374,17 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
         fruit_tree = tree_of(fused_xyz) if fused_xyz.size else np.zeros(0, np.int64)
         ok = np.isfinite(tracks.xyz).all(axis=1)
         track_tree[ok] = tree_of(tracks.xyz[ok]) if ok.any() else track_tree[ok]
+        if cloud_xyz is not None and tracks.n_tracks:  # camera tracks through the tree masks in their images
+            masked = _track_trees_from_masks(tracks, dets, poses, intr, cloud_xyz, tree_of)
+            track_tree = np.where(masked >= 0, masked, track_tree)
+            alone = track_lidar < 0
+            for f in np.unique(fused[alone]):  # a camera-only fruit: its tracks' most frequent tree
+                v = track_tree[alone & (fused == f)]
+                v = v[v >= 0]
+                if v.size:
+                    ids, n = np.unique(v, return_counts=True)
+                    fruit_tree[f] = ids[int(np.argmax(n))]
+        summary["trees_by"] = "tree masks in the images" if cloud_xyz is not None else "positions"
         n_trees = len(trunk_xy)
         lidar_t = tree_of(lidar_xyz) if n_lidar else np.zeros(0, np.int64)
         lidar_count = np.bincount(lidar_t[lidar_t >= 0], minlength=n_trees)[:n_trees]

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from mtls.evaluate.sweep import format_value
-from mtls.report.collect import Results, collect, resolve
+from mtls.report.collect import Results, _read_csv, collect, resolve
 from mtls.report.figure import Figure, Trace
 from mtls.report.html import HtmlPage, format_cell
 
@@ -46,6 +46,27 @@ def _pct(v: Any) -> str:
 
 def _every(n: int, k: int) -> np.ndarray:
     return np.arange(0, n, max(1, -(-n // k))) if n else np.zeros(0, np.int64)
+
+
+def _true_diameters(csv_path: Path, rows: list[dict[str, str]]) -> np.ndarray | None:
+    """The twin's true diameter of each sized fruit (``truth_apples.csv`` beside the sizes or one folder up:
+    the nearest true centre within 5 cm, NaN beyond), or None without that file."""
+    from scipy.spatial import cKDTree
+
+    for folder in (csv_path.parent, csv_path.parent.parent):
+        path = folder / "truth_apples.csv"
+        if path.is_file():
+            truth = _read_csv(path)
+            if not truth or not {"x_m", "y_m", "z_m", "diameter_m"} <= set(truth[0]):
+                return None
+            c = np.array([[_float(t["x_m"]), _float(t["y_m"]), _float(t["z_m"])] for t in truth])
+            xyz = np.array([[_float(r.get("x_m")), _float(r.get("y_m")), _float(r.get("z_m"))] for r in rows])
+            if not len(xyz):
+                return None
+            dist, idx = cKDTree(c).query(xyz)
+            diam = np.array([_float(t["diameter_m"]) for t in truth])
+            return np.where(dist < 0.05, diam[idx], np.nan)
+    return None
 
 
 class _Report:
@@ -101,6 +122,22 @@ class _Report:
             self.md.append(line)
             self.table(["method", "fruit", "mean diameter mm", "sd mm", "mean absolute difference from mask mm",
                         "difference from mask mm"], table, ident="sizes-table")
+            true = _true_diameters(csv_path, rows)
+            if true is not None:
+                from mtls.sizing.metrics import diameter_metrics
+
+                mt = []
+                for m in methods:
+                    g = diameter_metrics(d[m] / 1e3, true)
+                    if g["n"]:
+                        mt.append([m, g["n"], round(g["mae_mm"], 2), round(g["mbe_mm"], 2), round(g["mape_pct"], 1),
+                                   round(g["rmse_mm"], 2), round(g["r2"], 2)])
+                line = ("Against the true diameters of truth_apples.csv (each fruit's nearest true centre within "
+                        "5 cm):")
+                self.page.text(line, css="note")
+                self.md.append(line)
+                self.table(["method", "fruit", "MAE mm", "MBE mm", "MAPE %", "RMSE mm", "R²"], mt,
+                           ident="sizes-truth-table")
             traces = [Trace("scatter", d["mask"][ok].round(2).tolist(), d[m][ok].round(2).tolist(), name=m, size=5)
                       for m in methods[1:] if (ok := np.isfinite(d["mask"]) & np.isfinite(d[m])).any()]
             if traces:

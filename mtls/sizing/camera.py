@@ -27,7 +27,8 @@ import numpy.typing as npt
 
 from mtls.errors import ConfigError
 
-__all__ = ["Intrinsics", "Mount", "Pose", "load_camera_toml", "poses_at", "rotation_rpy", "visible"]
+__all__ = ["Intrinsics", "Mount", "Pose", "load_camera_toml", "poses_at", "rotation_rpy", "visible", "label_image",
+           "labels_at"]
 
 
 @dataclass(frozen=True)
@@ -250,4 +251,38 @@ def visible(points_world: npt.ArrayLike, pose: Pose, intr: Intrinsics, occluders
     out = np.zeros(q.shape[0], bool)
     pc = (np.floor(v[ok]).astype(np.int64) // b) * nbx + np.floor(u[ok]).astype(np.int64) // b
     out[ok] = q[ok, 2] <= zbuf[pc] + tolerance_m
+    return out
+
+
+def label_image(pose: Pose, intr: Intrinsics, points_world: npt.ArrayLike, labels: npt.ArrayLike, *,
+                block_px: int = 4) -> np.ndarray:
+    """The label of the nearest point in each block of ``block_px`` pixels: a cloud's labels (a tree id per
+    point, say) projected into the frame as a mask, the front surface winning (a z-buffer); -1 where no point
+    falls. int64 (ceil(H / block), ceil(W / block))."""
+    b = max(1, int(block_px))
+    nbx, nby = -(-intr.width // b), -(-intr.height // b)
+    q = pose.to_camera(points_world)
+    lab = np.asarray(labels).ravel()
+    u, v = intr.project_camera(q)
+    ok = np.isfinite(u) & np.isfinite(v)
+    ok[ok] = intr.inside(u[ok], v[ok])
+    idx = np.flatnonzero(ok)
+    out = np.full(nbx * nby, -1, np.int64)
+    if idx.size:
+        cell = (np.floor(v[idx]).astype(np.int64) // b) * nbx + np.floor(u[idx]).astype(np.int64) // b
+        order = np.lexsort((q[idx, 2], cell))  # by cell, nearest first
+        cell, idx = cell[order], idx[order]
+        first = np.r_[True, cell[1:] != cell[:-1]]
+        out[cell[first]] = lab[idx[first]]
+    return out.reshape(nby, nbx)
+
+
+def labels_at(image: np.ndarray, uv: npt.ArrayLike, *, block_px: int = 4) -> np.ndarray:
+    """The labels of :func:`label_image` at pixels ``uv`` (N, 2); -1 outside the image."""
+    p = np.asarray(uv, np.float64).reshape(-1, 2)
+    b = max(1, int(block_px))
+    col, row = np.floor(p[:, 0] / b).astype(np.int64), np.floor(p[:, 1] / b).astype(np.int64)
+    ok = (row >= 0) & (row < image.shape[0]) & (col >= 0) & (col < image.shape[1])
+    out = np.full(p.shape[0], -1, np.int64)
+    out[ok] = image[row[ok], col[ok]]
     return out

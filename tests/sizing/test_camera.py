@@ -120,3 +120,16 @@ def test_poses_from_the_trajectory_and_the_mount():
     p_cam = np.array([[0.1, -0.2, 2.0]])
     want = transform_points(p_cam, np.array([10.0]), Track(), rig)[0]
     np.testing.assert_allclose(pose.to_world(p_cam)[0], want, atol=1e-9)
+
+
+def test_label_image_keeps_the_front_surface():
+    """Two points on the optical axis, 2 m (tree 3) and 4 m (tree 7) away, and one 1 m to the right at 2 m
+    (tree 5): the axis's block shows tree 3; the other lands f·0.5 = 250 px right of the centre."""
+    from mtls.sizing.camera import Intrinsics, Pose, label_image, labels_at
+
+    intr = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    pose = Pose(np.zeros(3), np.eye(3))
+    img = label_image(pose, intr, [[0.0, 0, 4.0], [0.0, 0, 2.0], [1.0, 0, 2.0]], [7, 3, 5], block_px=4)
+    assert img.shape == (120, 160)
+    assert labels_at(img, [[320.0, 240.0], [570.5, 240.0], [100.0, 100.0], [-5.0, 0.0]]).tolist() == [3, 5, -1, -1]
+    assert (img >= 0).sum() == 2

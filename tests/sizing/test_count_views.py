@@ -160,19 +160,21 @@ def test_count_views_bad_inputs(counted, tmp_path):
 def paper_counts(camera_twin):
     d = camera_twin
     r = cli("count-views", "--frames", d / "camera_1", d / "camera_2", "--gnss", d / "side_1.nmea",
-            d / "side_2.nmea", "--detections", d / "detm", "--trees", d / "trunks.csv", "--time-offset", "estimate",
-            "-o", d / "tracks.csv")
+            d / "side_2.nmea", "--detections", d / "detm", "--trees", d / "trunks.csv", "--cloud", d / "merged.las",
+            "--time-offset", "estimate", "-o", d / "tracks.csv")
     assert r.returncode == 0, r.stderr
     return d, json.loads((d / "tracks.json").read_text())["summary"]
 
 
 def test_per_tree_counts_on_the_paper_twin(paper_counts):
     """Item 7: per-tree counts of the LiDAR (both sides merged, S+M2+FPr), the camera multi-view tracks and the
-    two fused, against the twin's true apples per tree (zero-intercept slope, as the mango seed reports).
-    Measured (seed 2, the offset estimated): LiDAR 164/141/122 (slope 0.99: its misses and its split
-    apples cancel), camera 280/220/231 (1.69: occlusion breaks tracks, and both sides see nearly every apple,
-    triangulated too loosely, 5 cm median, to merge), fused 169/130/139 (1.01; the issue's target 1.00 ± 0.05).
-    R² is low for all three: the three trees hold 149, 145 and 139 apples, too alike for a line to explain."""
+    two fused, against the twin's true apples per tree (zero-intercept slope, as the mango seed reports); the
+    trees' canopy boundaries from the cloud and the known trunks, the camera tracks' trees through the tree
+    masks projected into their frames. Measured (seed 2, the offset estimated): LiDAR 170/141/126 (slope
+    1.01: its misses and its split apples cancel), camera 295/210/239 (1.72: occlusion breaks tracks, and
+    both sides see nearly every apple, triangulated too loosely, 5 cm median, to merge), fused 176/127/143
+    (1.03; the issue's target 1.00 ± 0.05). R² is low for all three: the three trees hold 149, 145 and 139
+    apples, too alike for a line to explain."""
     from mtls.orchard.tally import count_regression
 
     d, s = paper_counts
@@ -185,6 +187,7 @@ def test_per_tree_counts_on_the_paper_twin(paper_counts):
     assert s["lidar_fruit_merged"] > 20  # the camera joins the LiDAR's split apples
     trees = np.genfromtxt(d / "tracks.tree_counts.csv", delimiter=",", names=True)
     assert trees["fused"].tolist() == per["fused"] and trees.size == 3
+    assert s["trees_by"] == "tree masks in the images"
 
 
 def test_time_offset_on_the_paper_twin_with_rtk_noise(paper_counts):

@@ -210,6 +210,11 @@ def test_sizes_in_the_report(sized):
     assert r.returncode == 0, r.stderr
     md = (d / "report.md").read_text()
     assert "## Fruit sizes" in md and "| scanline |" in md and "| chromaticity |" in md
+    # the twin's truth beside the sizes: the metrics table, the masks' MAE as test_true_masks_with_lidar_depth's
+    truth_part = md.split("### sizes.csv", 1)[1].split("Against the true diameters", 1)[1]
+    row = next(line for line in truth_part.splitlines() if line.startswith("| mask |"))
+    e, _ = _errors(d, d / "sizes.csv")
+    assert float(row.split("|")[3]) == pytest.approx(np.abs(e).mean() * 1e3, abs=0.01)
     assert "Diameters by method against the masks'" in (d / "report.html").read_text()
     part = md.split("### sizes.csv", 1)[1]
     row = next(line for line in part.splitlines() if line.startswith("| mask |"))

@@ -235,7 +235,7 @@ def _tree_assigner(trees_csv: str | os.PathLike[str] | None, cloud: str | os.Pat
 
 
 def _track_trees_from_masks(tracks: Tracks, dets: list[FrameDetections], poses: list, intr: Any, pts: np.ndarray,
-                            tree_of: Any, *, max_points: int = 2_000_000, block_px: int = 4) -> np.ndarray:
+                            tree_of: Any, *, max_points: int = 500_000, block_px: int = 4) -> np.ndarray:
     """Each track's tree through the cloud's tree masks projected into its frames (the mango seed's way): the
     tree of the front surface at each of its detections (:func:`mtls.sizing.camera.label_image`), the most
     frequent over its views; -1 where no view lands on a tree."""

@@ -25,7 +25,8 @@ from mtls.sizing.masks import CropMask
 __all__ = ["coco_masks", "encode_rle"]
 
 
-def _decode(seg: Any, h: int, w: int, path: str | os.PathLike[str], where: str) -> np.ndarray:
+def _decode(seg: Any, h: int, w: int, path: str | os.PathLike[str], where: str) -> tuple[int, int, np.ndarray]:
+    """The mask's bounding box's top-left pixel (row, column) and the boolean crop under it."""
     from pycocotools import mask as cm
 
     try:
@@ -39,21 +40,16 @@ def _decode(seg: Any, h: int, w: int, path: str | os.PathLike[str], where: str) 
                 rle["counts"] = rle["counts"].encode("ascii")
         else:
             raise TypeError("not an RLE (size, counts) or a list of polygons")
+        size = [int(v) for v in rle["size"]]
+        if size != [h, w]:
+            raise DataFormatError(f"{where}: the mask is {size[1]} x {size[0]} px; the image's is {w} x {h}",
+                                  path=path)
+        x0, y0, bw, bh = (int(round(v)) for v in cm.toBbox(rle))
         m = cm.decode(rle)
     except (TypeError, ValueError, KeyError, IndexError) as exc:
         raise DataFormatError(f"{where}: undecodable segmentation ({exc})", path=path) from None
-    if m.shape[:2] != (h, w):
-        raise DataFormatError(f"{where}: the mask is {m.shape[1]} x {m.shape[0]} px; the image's is {w} x {h}",
-                              path=path)
-    return m.astype(bool) if m.ndim == 2 else m[..., 0].astype(bool)
-
-
-def _crop(fid: int, full: np.ndarray) -> CropMask | None:
-    rr, cc = np.nonzero(full)
-    if not rr.size:
-        return None
-    r0, r1, c0, c1 = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1
-    return CropMask(fid, int(r0), int(c0), full[r0:r1, c0:c1].copy())
+    m = m if m.ndim == 2 else m[..., 0]
+    return y0, x0, m[y0:y0 + bh, x0:x0 + bw].astype(bool)
 
 
 def coco_masks(path: str | os.PathLike[str], width: int, height: int) -> dict[str, tuple[np.ndarray, list[CropMask]]]:
@@ -94,13 +90,20 @@ def coco_masks(path: str | os.PathLike[str], width: int, height: int) -> dict[st
         modal = np.full((height, width), -1, np.int64)
         whole: list[CropMask] = []
         for fid, (k, ann) in enumerate(im["anns"]):
-            vis = _decode(ann["segmentation"], height, width, path, f"annotations[{k}]")
-            modal[vis] = fid
-            full = (_decode(ann["amodal_segmentation"], height, width, path, f"annotations[{k}] amodal")
-                    if "amodal_segmentation" in ann else vis)
-            c = _crop(fid, full | vis)
-            if c is not None:
-                whole.append(c)
+            r0, c0, vis = _decode(ann["segmentation"], height, width, path, f"annotations[{k}]")
+            modal[r0:r0 + vis.shape[0], c0:c0 + vis.shape[1]][vis] = fid
+            if "amodal_segmentation" in ann:
+                a0, b0, full = _decode(ann["amodal_segmentation"], height, width, path, f"annotations[{k}] amodal")
+                # the whole fruit holds its visible part: their union, in the box around both
+                top, left = min(r0, a0), min(c0, b0)
+                bottom = max(r0 + vis.shape[0], a0 + full.shape[0])
+                right = max(c0 + vis.shape[1], b0 + full.shape[1])
+                u = np.zeros((bottom - top, right - left), bool)
+                u[a0 - top:a0 - top + full.shape[0], b0 - left:b0 - left + full.shape[1]] |= full
+                u[r0 - top:r0 - top + vis.shape[0], c0 - left:c0 - left + vis.shape[1]] |= vis
+                r0, c0, vis = top, left, u
+            if vis.any():
+                whole.append(CropMask(fid, r0, c0, vis))
         out[im["stem"]] = (modal, whole)
     return out
 

@@ -142,6 +142,26 @@ def test_tracks_count_the_apples_the_camera_sees(counted):
     assert trees["fused"].sum() >= trees["lidar"].sum()
 
 
+def test_boxes_track_as_the_masks_do(counted, tmp_path):
+    """Boxes instead of masks (each visible mask's bounding box, as a detector gives them): about as many
+    tracks as from the masks' centroids (within 20 %)."""
+    d, _, _ = counted
+    lines = ["frame,x_min,y_min,x_max,y_max"]
+    for k, f in enumerate(sorted((d / "camera_1").glob("frame_*.npz"))):
+        m = np.load(f)["modal"]
+        for i in np.unique(m[m >= 0]):
+            rr, cc = np.nonzero(m == i)
+            if rr.size >= 40:
+                lines.append(f"{k},{cc.min()},{rr.min()},{cc.max() + 1},{rr.max() + 1}")
+    (tmp_path / "boxes.csv").write_text("\n".join(lines) + "\n")
+    r = cli("count-views", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--boxes", tmp_path / "boxes.csv",
+            "--detections", d / "det", "--time-offset", "0.11", "-o", tmp_path / "tracks.csv")
+    assert r.returncode == 0, r.stderr
+    n_boxes = np.genfromtxt(tmp_path / "tracks.csv", delimiter=",", names=True).size
+    n_masks = np.genfromtxt(d / "tracks.csv", delimiter=",", names=True).size
+    assert abs(n_boxes - n_masks) <= 0.2 * n_masks
+
+
 def test_count_views_bad_inputs(counted, tmp_path):
     d, _, _ = counted
     bad = tmp_path / "camera.toml"
@@ -171,8 +191,8 @@ def test_per_tree_counts_on_the_paper_twin(paper_counts):
     two fused, against the twin's true apples per tree (zero-intercept slope, as the mango seed reports); the
     trees' canopy boundaries from the cloud and the known trunks, the camera tracks' trees through the tree
     masks projected into their frames. Measured (seed 2, the offset estimated): LiDAR 170/141/126 (slope
-    1.01: its misses and its split apples cancel), camera 295/210/239 (1.72: occlusion breaks tracks, and
-    both sides see nearly every apple, triangulated too loosely, 5 cm median, to merge), fused 176/127/143
+    1.01: its misses and its split apples cancel), camera 295/212/237 (1.72: occlusion breaks tracks, and
+    both sides see nearly every apple, triangulated too loosely, 5 cm median, to merge), fused 177/126/143
     (1.03; the issue's target 1.00 ± 0.05). R² is low for all three: the three trees hold 149, 145 and 139
     apples, too alike for a line to explain."""
     from mtls.orchard.tally import count_regression

@@ -64,6 +64,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="smallest visible mask area that is a detection (default 40)")
     p.add_argument("--merge-m", type=float, default=0.06, metavar="M",
                    help="camera-only tracks of two sides this close are one fruit (default 0.06)")
+    p.add_argument("--fruit-diameter-m", type=float, default=0.077, metavar="M",
+                   help="LiDAR fruit closer than this in one visible mask are one fruit (default 0.077)")
     p.add_argument("-o", "--out", required=True, metavar="FILE",
                    help="tracks.csv (per-tree counts in <stem>.tree_counts.csv, provenance in <stem>.json)")
     return p
@@ -74,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     from mtls.sizing.multiview import TrackingParams
 
     params = TrackingParams(max_distance_px=args.max_distance_px, near_m=args.near_m, far_m=args.far_m,
-                            min_views=args.min_views, min_area_px=args.min_area_px, merge_m=args.merge_m)
+                            min_views=args.min_views, min_area_px=args.min_area_px, merge_m=args.merge_m,
+                            fruit_diameter_m=args.fruit_diameter_m)
     out, s = count_views_files(args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
                                boxes=args.boxes, detections=args.detections, params=params, gnss_crs=args.gnss_crs,
                                time_offset=args.time_offset, offset_error=args.offset_error,

@@ -11,7 +11,7 @@ from typing import Any
 
 __all__ = ["file_sha256", "software_versions", "provenance"]
 
-_PACKAGES = ("mtls", "numpy", "scipy", "scikit-learn", "numba", "laspy", "lazrs", "pyproj")
+_PACKAGES = ("mtls", "numpy", "scipy", "scikit-learn", "numba", "laspy", "lazrs", "pyproj", "pillow", "pycocotools")
 
 
 def file_sha256(path: str | os.PathLike[str], *, chunk: int = 1 << 20) -> str:

@@ -43,6 +43,20 @@ class CameraFolder:
     trajectory: Any
     frames: list  #: :class:`mtls.sizing.size.FrameMasks`
 
+    def masks_digest(self) -> dict[str, Any]:
+        """The mask files the frames were read from: their folder (or file), count, and one SHA-256 over each
+        file's name and SHA-256 in order, for the provenance record."""
+        import hashlib
+
+        from mtls.provenance import file_sha256
+
+        sources = sorted({f.source for f in self.frames if f.source})
+        h = hashlib.sha256()
+        for src in sources:
+            h.update(f"{Path(src).name}\0{file_sha256(src)}\n".encode())
+        where = sorted({str(Path(src).parent) if Path(src).suffix != ".json" else src for src in sources})
+        return {"path": where[0] if len(where) == 1 else where, "files": len(sources), "sha256": h.hexdigest()}
+
     def poses(self, time_offset_s: float | None = None) -> list[Pose]:
         """The frames' poses, with the camera file's time offset or ``time_offset_s`` instead."""
         from mtls.sizing.camera import poses_at

@@ -420,7 +420,8 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
         inputs["trees"] = trees
     if cloud is not None:
         inputs["cloud"] = cloud
-    record = provenance(inputs=inputs, command="count-views", summary=summary,
+    masks_record = {f"masks_{k}": f.masks_digest() for k, f in enumerate(folders, 1)} if not boxes else {}
+    record = provenance(inputs=inputs, command="count-views", summary=summary, masks=masks_record,
                         params=dict(dataclasses.asdict(params), time_offset=time_offset, offset_error=offset_error,
                                     offset_bounds_s=list(offset_bounds_s), offset_step_s=offset_step_s,
                                     offset_central=offset_central),

@@ -92,6 +92,7 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
     record = provenance(inputs=inputs, params=dict(dataclasses.asdict(params), scanline_correction=scanline_correction,
                                                    time_offset_s=time_offset_s),
                         command="size", summary=summary,
+                        masks={f"masks_{k}": f.masks_digest() for k, f in enumerate(folders_, 1)},
                         outputs={"csv": out_path.name})
     with atomic_path(out_path.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps(record, indent=2, default=str) + "\n")

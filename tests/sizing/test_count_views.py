@@ -115,6 +115,10 @@ def test_the_camera_clock_offset_is_recovered(counted):
     curve = s["time_offset_curve"]
     assert curve["error"] == "lidar" and curve["at_estimate_px"] < curve["at_zero_px"]
     assert "time offset 0.1" in out
+    # provenance: the masks' files hashed together, as the frames' count
+    n_frames = len(list((d / "camera_1").glob("frame_*.npz")))
+    assert rec["masks"]["masks_1"]["files"] == n_frames and len(rec["masks"]["masks_1"]["sha256"]) == 64
+    assert rec["inputs"]["camera_1"]["sha256"] and rec["software"]["pycocotools"] != "not installed"
 
 
 def test_tracks_count_the_apples_the_camera_sees(counted):

@@ -37,6 +37,7 @@ class CameraFolder:
 
     frames_dir: Path
     camera_file: Path
+    gnss_file: Path
     times: list[float]  #: the frames' times, camera clock
     intr: Intrinsics
     mount: Mount
@@ -112,7 +113,7 @@ def load_camera_folders(frames: list[str | os.PathLike[str]], gnss: list[str | o
             fr = load_frames(fdir, times, intr, masks_dir=mdir)
         else:
             fr = [FrameMasks(k, float(t), []) for k, t in enumerate(times)]
-        out.append(CameraFolder(Path(fdir), cam, [float(t) for t in times], intr, mount, traj, fr))
+        out.append(CameraFolder(Path(fdir), cam, Path(track_path), [float(t) for t in times], intr, mount, traj, fr))
     return out
 
 

@@ -7,7 +7,7 @@ provenance record, as ``mtls count-views`` runs it.
    minimised over ``offset_bounds_s`` with the LiDAR association error when LiDAR detections are given,
    the seed's epipolar error otherwise (``offset_error`` chooses; :mod:`mtls.sizing.multiview`); the LiDAR
    error counts the detections in the middle ``offset_central`` share of the image's width
-   (:func:`~mtls.sizing.multiview.lidar_error` says why).
+   (:func:`~mtls.sizing.offset.lidar_error` says why).
 3. Tracks per folder (epipolar segments, Hungarian, ``min_views``), triangulated.
 4. With LiDAR detections, every detection is matched to a projected LiDAR fruit (Hungarian, ``lidar_match_px``)
    and a track is that fruit when most of its matched views agree (at least two, or all when it has fewer
@@ -161,9 +161,10 @@ def lidar_groups(frames: list, poses: list, intr: Any, lidar_xyz: np.ndarray, *,
         if idx.size < 2:
             continue
         ids, inv, n_lab = np.unique(lab, return_inverse=True, return_counts=True)
+        area = np.bincount((modal[modal != none] - none).ravel())  # label + 1 (or label) -> visible pixels
         for g in np.flatnonzero(n_lab >= 2):
             members = idx[inv == g]
-            if int((modal == ids[g]).sum()) < min_area_px:
+            if area[ids[g] - none] < min_area_px:
                 continue
             for a_i, a in enumerate(members):
                 for b in members[a_i + 1:]:
@@ -275,15 +276,8 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     Returns the tracks CSV's path and the summary (the offset, tracks, counts and, with trees, per tree).
     """
     from mtls.pipeline.camera_inputs import lidar_fruit, load_camera_folders
-    from mtls.sizing.multiview import (
-        _clip,
-        detections_from_masks,
-        epipolar_error,
-        estimate_time_offset,
-        lidar_error,
-        lidar_matches,
-        track,
-    )
+    from mtls.sizing.multiview import detections_from_masks, lidar_matches, ray_clip, track
+    from mtls.sizing.offset import epipolar_error, estimate_time_offset, lidar_error
 
     if boxes and masks:
         raise InputError("give --masks or --boxes, not both")
@@ -325,7 +319,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
                 return lidar_error(dets, poses_for(t), intr, lidar_xyz, max_distance_px=params.max_distance_px,
                                    central=offset_central)
         else:
-            near, far = _clip(params, poses_for(None), intr, lidar_xyz if lidar_xyz.size else None)
+            near, far = ray_clip(params, poses_for(None), intr, lidar_xyz if lidar_xyz.size else None)
 
             def err(t: float) -> float:
                 return epipolar_error(dets, poses_for(t), intr, near, far, max_distance_px=params.max_distance_px,
@@ -338,11 +332,12 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     else:
         offset = None if time_offset is None else float(time_offset)
     poses = poses_for(offset)
-    tracks = track(dets, poses, intr, params, fruit_xyz=lidar_xyz if lidar_xyz.size else None)
     if lidar_xyz.size:
         matches = lidar_matches(dets, poses, intr, lidar_xyz, max_px=params.lidar_match_px)
+        tracks = track(dets, poses, intr, params, fruit_xyz=lidar_xyz, matches=matches)
         track_lidar = _track_lidar_ids(tracks, matches)
     else:
+        tracks = track(dets, poses, intr, params)
         track_lidar = np.full(tracks.n_tracks, -1, np.int64)
     groups = None
     if lidar_xyz.shape[0] > 1 and not boxes:
@@ -413,7 +408,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
             lines.append(",".join(str(v) if isinstance(v, int) else repr(v) for v in vals))
         tmp.write_text("\n".join(lines) + "\n")
     inputs = {f"camera_{k}": f.camera_file for k, f in enumerate(folders, 1)}
-    inputs.update({f"gnss_{k}": p for k, p in enumerate(gnss, 1)})
+    inputs.update({f"gnss_{k}": f.gnss_file for k, f in enumerate(folders, 1)})
     inputs.update({f"detections_{k}": p for k, p in enumerate(det_paths, 1)})
     inputs.update({f"boxes_{k}": p for k, p in enumerate(boxes or [], 1)})
     if trees is not None:

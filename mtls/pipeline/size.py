@@ -46,7 +46,6 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
 
     folders_ = load_camera_folders(frames, gnss, cameras=cameras, masks=masks, gnss_crs=gnss_crs)
     cameras = [f.camera_file for f in folders_]
-    gnss = list(gnss) * len(frames) if len(gnss) == 1 else list(gnss)
     det_paths, tables, cols = lidar_fruit(detections)
     xyz = np.column_stack([cols["x_m"], cols["y_m"], cols["z_m"]]) if cols else np.zeros((0, 3))
     sphere_d = cols.get("sphere_diameter_m", np.full(xyz.shape[0], np.nan))
@@ -79,7 +78,7 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
         tmp.write_text("\n".join(lines) + "\n")
     inputs = {f"detections_{k}": p for k, p in enumerate(det_paths, 1)}
     inputs.update({f"camera_{k}": p for k, p in enumerate(cameras, 1)})
-    inputs.update({f"gnss_{k}": p for k, p in enumerate(gnss, 1)})
+    inputs.update({f"gnss_{k}": f.gnss_file for k, f in enumerate(folders_, 1)})
     inputs.update({f"cloud_{k}": p for k, p in enumerate(clouds or [], 1)})
     import dataclasses
 

@@ -17,20 +17,13 @@ For each pair of consecutive frames of one camera sequence (one side of the row)
 4. a track is located by triangulation: for every pair of its rays the shortest segment between them,
    and the mean of those segments' midpoints (pairs closer to parallel than 0.5° are skipped).
 
-The time offset (camera clock minus navigation clock) is found by minimising a mean association error
-over candidate offsets (:func:`estimate_time_offset`: a grid, then Brent's method between the grid's
-neighbours of its minimum). Two errors are offered: the seed's, the mean distance from each detection
-to its nearest epipolar segment (:func:`epipolar_error`), which only sees the offset where the motion
-between frames changes (starts, stops, rocking: on a steady drive consecutive poses shift together);
-and, with LiDAR fruit, the mean distance from each detection to the nearest projected LiDAR centre
-(:func:`lidar_error`), which sees an along-track shift of v·δ in every frame. Both truncate each
-distance at ``max_distance_px`` so the error is continuous in the offset.
+The camera-navigation time offset is estimated in :mod:`mtls.sizing.offset`.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,8 +34,8 @@ from mtls.params import check_range
 from mtls.sizing.camera import Intrinsics, Pose
 
 __all__ = ["TrackingParams", "FrameDetections", "Tracks", "detections_from_masks", "epipolar_cost", "associate",
-           "triangulate", "track", "epipolar_error", "lidar_error", "lidar_matches", "estimate_time_offset",
-           "range_from_lidar"]
+           "triangulate", "track", "lidar_matches", "lidar_distances", "range_from_lidar", "ray_clip",
+           "consecutive_pairs"]
 
 log = logging.getLogger(__name__)
 
@@ -171,9 +164,6 @@ def epipolar_cost(uv_a: npt.ArrayLike, pose_a: Pose, uv_b: npt.ArrayLike, pose_b
         t = np.einsum("nmsk,msk->nms", p - a[None], ab) / L2[None]
         foot = a[None] + t[..., None] * ab[None]
         dist = np.linalg.norm(p - foot, axis=-1)  # (Mb, Ma, S-1)
-    first = np.zeros(samples - 1, bool)
-    last = np.zeros(samples - 1, bool)
-    first[0], last[-1] = True, True
     inside = (t >= 0) & (t <= 1)
     # interior joints: a point past one piece's end and before the next's start is nearest the joint
     dseg = np.where(inside, dist, np.inf)
@@ -182,13 +172,13 @@ def epipolar_cost(uv_a: npt.ArrayLike, pose_a: Pose, uv_b: npt.ArrayLike, pose_b
         near_joint = (t[..., :-1] > 1) & (t[..., 1:] < 0)
         dseg = np.minimum(dseg, np.concatenate([np.where(near_joint, joints, np.inf),
                                                 np.full(dseg.shape[:2] + (1,), np.inf)], axis=-1))
-    out = np.nanmin(np.where(np.isfinite(dseg), dseg, np.inf), axis=-1)
+    out = np.where(np.isfinite(dseg), dseg, np.inf).min(axis=-1)  # NaN (a point behind camera b) as inf
     bad = ~np.isfinite(poly).all(axis=(1, 2))  # the segment reaches behind camera b
     out[:, bad] = np.inf
     return out
 
 
-def _pairs(dets: Sequence[FrameDetections]) -> list[tuple[int, int]]:
+def consecutive_pairs(dets: Sequence[FrameDetections]) -> list[tuple[int, int]]:
     """Indices (k, k') of consecutive frames of one sequence, in frame order."""
     by: dict[int, list[int]] = {}
     for k, d in enumerate(dets):
@@ -218,7 +208,7 @@ def range_from_lidar(poses: Sequence[Pose], intr: Intrinsics, fruit_xyz: npt.Arr
     return max(0.05, float(np.percentile(d, 2)) - margin_m), float(np.percentile(d, 98)) + margin_m
 
 
-def _clip(params: TrackingParams, poses: Sequence[Pose], intr: Intrinsics,
+def ray_clip(params: TrackingParams, poses: Sequence[Pose], intr: Intrinsics,
           fruit_xyz: npt.ArrayLike | None) -> tuple[float, float]:
     near, far = params.near_m, params.far_m
     if near is None or far is None:
@@ -260,7 +250,7 @@ def associate(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: Intr
            for d, r in zip(dets, ranges if ranges is not None else [None] * len(dets))]
     margin = params.range_margin_m
     nxt = 0
-    pairs = _pairs(dets)
+    pairs = consecutive_pairs(dets)
     starts = {k for k in range(len(dets))} - {b for _, b in pairs}
     for k in sorted(starts):
         chain[k] = np.arange(nxt, nxt + len(dets[k].uv))
@@ -316,13 +306,16 @@ def triangulate(origins: npt.ArrayLike, directions: npt.ArrayLike, *, min_angle_
 
 
 def track(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: Intrinsics,
-          params: TrackingParams = TrackingParams(), *, fruit_xyz: npt.ArrayLike | None = None) -> Tracks:
-    """Tracks of the detections (association, chains of ``min_views`` or more, triangulation)."""
-    near, far = _clip(params, poses, intr, fruit_xyz)
+          params: TrackingParams = TrackingParams(), *, fruit_xyz: npt.ArrayLike | None = None,
+          matches: Sequence[np.ndarray] | None = None) -> Tracks:
+    """Tracks of the detections (association, chains of ``min_views`` or more, triangulation). With LiDAR
+    fruit, ``matches`` (:func:`lidar_matches` of the same detections and poses; computed when not given)
+    range the detections they match."""
+    near, far = ray_clip(params, poses, intr, fruit_xyz)
     ranges = None
     if fruit_xyz is not None and params.range_margin_m > 0:
         xyz = np.asarray(fruit_xyz, np.float64).reshape(-1, 3)
-        m = lidar_matches(dets, poses, intr, xyz, max_px=params.lidar_match_px)
+        m = matches if matches is not None else lidar_matches(dets, poses, intr, xyz, max_px=params.lidar_match_px)
         ranges = [np.where(mk >= 0, np.linalg.norm(xyz[np.maximum(mk, 0)] - np.asarray(pose.centre), axis=1), np.nan)
                   if mk.size else np.zeros(0) for mk, pose in zip(m, poses)]
     chain, link = associate(dets, poses, intr, near, far, params, ranges=ranges)
@@ -361,25 +354,7 @@ def track(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: Intrinsi
                   lk_all[np.isfinite(lk_all)], near, far)
 
 
-def epipolar_error(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: Intrinsics, near_m: float,
-                   far_m: float, *, max_distance_px: float = 30.0, samples: int = 8) -> float:
-    """The mean, over the detections of every frame that follows another, of the distance to the nearest
-    epipolar segment of the previous frame, each truncated at ``max_distance_px``."""
-    tot, n = 0.0, 0
-    for a, b in _pairs(dets):
-        if not len(dets[b].uv):
-            continue
-        if len(dets[a].uv):
-            c = epipolar_cost(dets[a].uv, poses[a], dets[b].uv, poses[b], intr, near_m, far_m, samples=samples)
-            best = np.minimum(c.min(axis=1), max_distance_px)
-        else:
-            best = np.full(len(dets[b].uv), max_distance_px)
-        tot += float(best.sum())
-        n += best.size
-    return tot / n if n else float("nan")
-
-
-def _lidar_distances(d: FrameDetections, pose: Pose, intr: Intrinsics, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def lidar_distances(d: FrameDetections, pose: Pose, intr: Intrinsics, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(M, F) pixel distances from the detections to the projected LiDAR centres in view, and those fruit."""
     c = pose.to_camera(xyz)
     front = np.flatnonzero(c[:, 2] > 0.05)
@@ -387,32 +362,6 @@ def _lidar_distances(d: FrameDetections, pose: Pose, intr: Intrinsics, xyz: np.n
     ins = intr.inside(u, v)
     cand = front[ins]
     return np.hypot(d.uv[:, 0, None] - u[ins][None, :], d.uv[:, 1, None] - v[ins][None, :]), cand
-
-
-def lidar_error(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: Intrinsics, fruit_xyz: npt.ArrayLike,
-                *, max_distance_px: float = 30.0, central: float = 1.0) -> float:
-    """The mean, over every detection, of the distance to the nearest projected LiDAR fruit centre, each
-    truncated at ``max_distance_px``. With ``central`` < 1 only the detections in the middle ``central``
-    share of the image's width count: a LiDAR centroid sits on the fruit's near cap, a few centimetres
-    toward the scanner, which moves its projection outward from the principal point in proportion to the
-    distance from it; frames that see fruit on one side only (the row's ends) would turn that into an
-    apparent offset."""
-    xyz = np.asarray(fruit_xyz, np.float64).reshape(-1, 3)
-    tot, n = 0.0, 0
-    half = central * intr.width / 2
-    for d, pose in zip(dets, poses):
-        if not len(d.uv):
-            continue
-        if central < 1:
-            d = FrameDetections(d.sequence, d.frame, d.time_s, d.uv[np.abs(d.uv[:, 0] - intr.cx) <= half],
-                                d.area_px, d.label)
-            if not len(d.uv):
-                continue
-        dist, cand = _lidar_distances(d, pose, intr, xyz)
-        best = np.minimum(dist.min(axis=1), max_distance_px) if cand.size else np.full(len(d.uv), max_distance_px)
-        tot += float(best.sum())
-        n += best.size
-    return tot / n if n else float("nan")
 
 
 def lidar_matches(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: Intrinsics, fruit_xyz: npt.ArrayLike,
@@ -426,7 +375,7 @@ def lidar_matches(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: 
     for d, pose in zip(dets, poses):
         m = np.full(len(d.uv), -1, np.int64)
         if len(d.uv) and xyz.size:
-            dist, cand = _lidar_distances(d, pose, intr, xyz)
+            dist, cand = lidar_distances(d, pose, intr, xyz)
             if cand.size:
                 ok = dist <= max_px
                 rows, cols = linear_sum_assignment(np.where(ok, dist, 1e9))
@@ -435,27 +384,3 @@ def lidar_matches(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: 
                         m[i] = cand[j]
         out.append(m)
     return out
-
-
-def estimate_time_offset(error: Callable[[float], float], *, bounds_s: tuple[float, float] = (-0.3, 0.3),
-                         step_s: float = 0.01, tol_s: float = 1e-4) -> tuple[float, np.ndarray, np.ndarray]:
-    """The offset that minimises ``error(offset)``: on a grid of ``step_s`` over ``bounds_s``, then Brent's
-    method (SciPy's bounded ``minimize_scalar``) between the grid's neighbours of its minimum, to ``tol_s``.
-    Returns (offset, the grid's offsets, their errors)."""
-    from scipy.optimize import minimize_scalar
-
-    lo, hi = bounds_s
-    if not lo < hi or step_s <= 0:
-        raise ConfigError(f"need bounds low < high and a positive step; got {bounds_s}, {step_s}", key="time_offset")
-    grid = np.arange(lo, hi + step_s / 2, step_s)
-    errs = np.array([error(float(t)) for t in grid])
-    if not np.isfinite(errs).any():
-        raise ConfigError("no detections to estimate the time offset from", key="time_offset")
-    k = int(np.nanargmin(errs))
-    a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-    best = float(grid[k])
-    if b > a:
-        r = minimize_scalar(error, bounds=(float(a), float(b)), method="bounded", options={"xatol": tol_s})
-        if np.isfinite(r.fun) and r.fun <= errs[k]:
-            best = float(r.x)
-    return best, grid, errs

@@ -17,7 +17,8 @@ import pytest
 from mtls.errors import DataFormatError
 from mtls.pipeline.count_views import merge_across, read_boxes_csv
 from mtls.sizing.camera import Intrinsics, Pose, rotation_rpy
-from mtls.sizing.multiview import epipolar_cost, estimate_time_offset, triangulate
+from mtls.sizing.multiview import epipolar_cost, triangulate
+from mtls.sizing.offset import estimate_time_offset
 
 
 def cli(*args):

@@ -35,6 +35,7 @@ from mtls.errors import DataFormatError
 from mtls.georef.odometry import OdometryParams
 from mtls.georef.rig import Rig
 from mtls.georef.trajectory import Trajectory
+from mtls.georef.transform import transform_points, valid_times
 from mtls.io.clock import packet_times, point_times
 from mtls.io.gnss import GnssTrack
 from mtls.io.velodyne import Vlp16Recording
@@ -45,20 +46,6 @@ __all__ = ["georeference", "measure_clock_offset", "transform_points", "odometry
 log = logging.getLogger(__name__)
 
 OUTPUT_COLUMNS = ("time", "reflectance", "laser_id", "ring", "azimuth_deg", "range_m", "return_type", "frame")
-
-
-def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig: Rig) -> np.ndarray:
-    """World coordinates of LiDAR-frame points taken at times ``t`` (GNSS time scale)."""
-    p = xyz_lidar @ rig.lidar_to_platform.T + rig.lever_arm_m
-    rpy = traj.rpy(t)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    y, z = cr * y - sr * z, sr * y + cr * z
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    x, z = cp * x + sp * z, -sp * x + cp * z
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    x, y = cy * x - sy * y, sy * x + cy * y
-    return traj.position(t) + np.column_stack([x, y, z])
 
 
 def odometry_trajectory(xyz_lidar: np.ndarray, t_gnss: np.ndarray, frame: np.ndarray, track: GnssTrack,
@@ -198,7 +185,7 @@ def georeference(
     inside = (t_gnss >= traj.time_s[0]) & (t_gnss <= traj.time_s[-1])
     counts["dropped_outside_track"] = int((keep & ~inside).sum())
     keep &= inside
-    valid = traj.valid(t_gnss)
+    valid = valid_times(traj, t_gnss)
     counts["dropped_gnss_gap"] = int((keep & ~valid).sum())
     keep &= valid
     counts["output_points"] = int(keep.sum())

@@ -62,6 +62,8 @@ _STANDARD_DIMS: dict[str, tuple[str, int, int]] = {
     "blue": ("u2", 0, 65535),
     "nir": ("u2", 0, 65535),
 }
+_BIT_DIMS = frozenset({"return_number", "number_of_returns", "scanner_channel"})  #: standard dims inside a byte
+_PACK_POINTS = 1 << 18  #: records packed per slice while writing (a buffer of a few MB, reused)
 _FLAGS = ("synthetic", "key_point", "withheld", "overlap", "scan_direction_flag", "edge_of_flight_line")
 _FOREIGN_DIMS = (
     "intensity",
@@ -442,26 +444,41 @@ def write_las_chunks(
     if layout.crs is not None:
         header.add_crs(layout.crs)
 
-    def packed(cloud: PointCloud) -> Any:
+    fmt = header.point_format
+    dtype = fmt.dtype()
+    scales, offsets = np.asarray(header.scales, np.float64), np.asarray(header.offsets, np.float64)
+    bit_dims = [n for n in standard if n in _BIT_DIMS]
+    ones = [d for d in ("return_number", "number_of_returns") if d not in standard]
+
+    def write_cloud(writer: Any, cloud: PointCloud) -> None:
+        """The records of ``cloud``, packed slice by slice into one reused buffer (laspy's own values:
+        ``round((x - offset) / scale)``, the columns cast to their dimension's type) and written."""
         cols = cloud.columns
-        # records allocated at their final size: assigning the first array to an empty LasData grows it by
-        # np.append, a copy of every record (a fifth of the write)
-        las = laspy.LasData(header, points=laspy.ScaleAwarePointRecord.zeros(cloud.n_points, header=header))
-        las.x = np.ascontiguousarray(cloud.xyz[:, 0])  # laspy scales contiguous input 2x faster
-        las.y = np.ascontiguousarray(cloud.xyz[:, 1])
-        las.z = np.ascontiguousarray(cloud.xyz[:, 2])
-        for name, dtype in standard.items():
-            las[name] = cols[name].astype(dtype)
-        for dim, name in extra.items():
-            values = cols[name]
-            las[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
-        if "time" in cols:
-            t = cols["time"].astype(np.float64)
-            las.gps_time = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
-        for dim in ("return_number", "number_of_returns"):  # LAS requires return numbers >= 1
-            if dim not in standard and cloud.n_points:
-                las[dim] = np.ones(cloud.n_points, np.uint8)
-        return las
+        n = cloud.n_points
+        buf = np.zeros(min(n, _PACK_POINTS), dtype)
+        for a in range(0, n, _PACK_POINTS):
+            b = min(n, a + _PACK_POINTS)
+            rec = buf[: b - a]
+            for k, dim in enumerate(("X", "Y", "Z")):
+                rec[dim] = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])
+            for name, dt in standard.items():
+                if name not in _BIT_DIMS:
+                    rec[name] = cols[name][a:b].astype(dt)
+            for dim, name in extra.items():
+                values = cols[name][a:b]
+                rec[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
+            if "time" in cols:
+                t = cols["time"][a:b].astype(np.float64)
+                rec["gps_time"] = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
+            points = laspy.PackedPointRecord(rec, fmt)
+            if bit_dims or not ones:
+                for name in bit_dims:
+                    points[name] = cols[name][a:b].astype(standard[name])
+                for dim in ones:  # LAS requires return numbers >= 1
+                    points[dim] = np.ones(b - a, np.uint8)
+            else:
+                rec["bit_fields"] = 0x11  # return 1 of 1
+            writer.write_points(points)
 
     with atomic_path(out) as tmp:
         if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
@@ -471,12 +488,16 @@ def write_las_chunks(
         with tmp.open("wb") as fh, laspy.LasWriter(fh, header, do_compress=bool(compress), closefd=False) as writer:
             for chunk in chunks():
                 if chunk.n_points:
-                    writer.write_points(packed(chunk).points)
+                    write_cloud(writer, chunk)
         _set_extra_bytes_ranges(tmp, {dim: layout.ranges[name] for dim, name in extra.items()})
     return out
 
 
 def _finite_range(values: np.ndarray) -> tuple[float, float]:
+    if values.size and values.dtype.kind == "f":
+        lo, hi = values.min(), values.max()  # NaN or an infinity reaches one of them: then filter
+        if np.isfinite(lo) and np.isfinite(hi):
+            return float(lo), float(hi)
     v = values if values.dtype.kind != "f" else values[np.isfinite(values)]
     if v.size == 0:
         return float("nan"), float("nan")

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from mtls.errors import DataFormatError
 from mtls.io._files import check_readable
@@ -92,12 +93,11 @@ def read_udp_packets(path: str | os.PathLike[str]) -> UdpPackets:
     p = check_readable(path)
     raw = p.read_bytes()
     magic = raw[:4]
-    if magic == _PCAPNG_SHB:
-        frames = _pcapng_frames(raw, p)
-    elif magic in _PCAP_MAGICS:
-        frames = _pcap_frames(raw, p)
-    else:
+    if magic in _PCAP_MAGICS:
+        return _indexed_pcap(raw, p)
+    if magic != _PCAPNG_SHB:
         raise DataFormatError(f"not a pcap/pcapng file: starts with {magic!r}", path=p, offset=0)
+    frames = _pcapng_frames(raw, p)
     times, ports, pls, lens, offs = [], [], [], [], []
     skipped: dict[str, int] = {}
     n = 0
@@ -105,8 +105,7 @@ def read_udp_packets(path: str | os.PathLike[str]) -> UdpPackets:
     for t, link, frame, off in frames:
         if t is None:  # the file ends inside this record
             cut = off
-            log.warning("%s: the file ends inside the record at byte %d (a cut capture); its frame is kept as "
-                        "truncated", p, off)
+            _warn_cut(p, off)
             if frame is None:
                 break
             t = float("nan")
@@ -128,26 +127,135 @@ def read_udp_packets(path: str | os.PathLike[str]) -> UdpPackets:
                       np.array(offs, np.int64), n, sum(skipped.values()), skipped, cut)
 
 
-def _pcap_frames(raw: bytes, path: Path):
+def _warn_cut(path: Path, off: int) -> None:
+    log.warning("%s: the file ends inside the record at byte %d (a cut capture); its frame is kept as truncated",
+                path, off)
+
+
+def _indexed_pcap(raw: bytes, path: Path) -> UdpPackets:
+    """:func:`read_udp_packets` of a libpcap file, its record and protocol headers parsed in one compiled pass
+    (:func:`_pcap_index`, the rules pcapng frames go through in :func:`_link_payload` and :func:`_udp`)."""
     endian, tick = _PCAP_MAGICS[raw[:4]]
     if len(raw) < 24:
         raise DataFormatError("truncated pcap global header", path=path, offset=len(raw))
     link = struct.unpack_from(endian + "I", raw, 20)[0] & 0x0FFFFFFF
-    off = 24
-    rec = struct.Struct(endian + "IIII")
-    while off < len(raw):
-        if off + 16 > len(raw):
-            yield None, link, None, off  # cut inside a record header
-            return
-        ts, frac, incl, _orig = rec.unpack_from(raw, off)
+    buf = np.frombuffer(raw, np.uint8)
+    off, t, status, port, length, start, stop, cut, bad = _pcap_index(buf, endian == ">", tick, link)
+    if bad >= 0:
+        incl = struct.unpack_from(endian + "I", raw, bad + 8)[0]
+        raise DataFormatError(f"pcap record of {incl} bytes: corrupt header", path=path, offset=int(bad))
+    if cut >= 0:
+        _warn_cut(path, int(cut))
+    skipped = {k: int(c) for k, c in (("non-IPv4", np.count_nonzero(status == 1)),
+                                      ("non-UDP", np.count_nonzero(status == 2))) if c}
+    if skipped:
+        log.info("%s: skipped %s", path, skipped)
+    ok = np.flatnonzero(status == 0)
+    payloads = [raw[a:b] for a, b in zip(start[ok].tolist(), stop[ok].tolist())]
+    return UdpPackets(t[ok], port[ok].astype(np.int32), payloads, length[ok].astype(np.int32), off[ok], int(off.size),
+                      int(off.size - ok.size), skipped, int(cut))
+
+
+@njit(cache=True)
+def _u32(buf, i, big):
+    if big:
+        return (np.int64(buf[i]) << 24) | (np.int64(buf[i + 1]) << 16) | (np.int64(buf[i + 2]) << 8) | np.int64(buf[i + 3])
+    return (np.int64(buf[i + 3]) << 24) | (np.int64(buf[i + 2]) << 16) | (np.int64(buf[i + 1]) << 8) | np.int64(buf[i])
+
+
+@njit(cache=True)
+def _be16(buf, i):
+    return (np.int64(buf[i]) << 8) | np.int64(buf[i + 1])
+
+
+@njit(cache=True)
+def _pcap_index(buf, big, tick, link):  # pragma: no cover - compiled
+    """Per frame of a libpcap file: offset, time (NaN for a frame the file cuts), status (0 UDP over IPv4,
+    1 not IPv4, 2 IPv4 but not a whole-datagram UDP), destination port, announced payload length and the
+    captured payload's [start, stop) in the file; then the offset where the file ends inside a record
+    (-1: it does not) and that of a record whose length is corrupt (-1: none)."""
+    size = buf.size
+    n = 0
+    o = 24
+    while o < size:  # pass 1: the records
+        if o + 16 > size:
+            break
+        incl = _u32(buf, o + 8, big)
         if incl > 262144 * 4:
-            raise DataFormatError(f"pcap record of {incl} bytes: corrupt header", path=path, offset=off)
-        start = off + 16
-        if start + incl > len(raw):
-            yield None, link, raw[start:], off  # cut inside the frame: keep what there is
-            return
-        yield ts + frac * tick, link, raw[start:start + incl], off
-        off = start + incl
+            break
+        n += 1
+        o += 16 + incl
+    off = np.empty(n, np.int64)
+    t = np.empty(n, np.float64)
+    status = np.zeros(n, np.int8)
+    port = np.zeros(n, np.int64)
+    length = np.zeros(n, np.int64)
+    start = np.zeros(n, np.int64)
+    stop = np.zeros(n, np.int64)
+    cut = -1
+    bad = -1
+    o = 24
+    for k in range(n):
+        incl = _u32(buf, o + 8, big)
+        a = o + 16
+        b = a + incl
+        off[k] = o
+        if b > size:  # cut inside the frame: keep what there is
+            cut = o
+            b = size
+            t[k] = np.nan
+        else:
+            t[k] = _u32(buf, o, big) + _u32(buf, o + 4, big) * tick
+        o = a + incl
+        # the IPv4 packet inside the frame: [ip, b)
+        ip = -1
+        if link == 1:  # Ethernet, VLAN tags skipped
+            e = a + 12
+            etype = -1
+            while e + 2 <= b:
+                etype = _be16(buf, e)
+                if etype == 0x8100 or etype == 0x88A8:
+                    e += 4
+                    continue
+                break
+            if etype == 0x0800:
+                ip = e + 2
+        elif link == 113:  # Linux cooked
+            if a + 16 <= b and _be16(buf, a + 14) == 0x0800:
+                ip = a + 16
+        elif link == 101 or link == 12 or link == 228:  # raw IP
+            if b > a and buf[a] >> 4 == 4:
+                ip = a
+        elif link == 0:  # BSD loopback
+            if b - a > 4 and buf[a + 4] >> 4 == 4:
+                ip = a + 4
+        if ip < 0:
+            status[k] = 1
+            continue
+        if b - ip < 20 or buf[ip] >> 4 != 4 or buf[ip + 9] != 17:
+            status[k] = 2
+            continue
+        frag = _be16(buf, ip + 6)
+        if frag & 0x1FFF or frag & 0x2000:
+            status[k] = 2
+            continue
+        udp = ip + (buf[ip] & 0x0F) * 4
+        if b - udp < 8:
+            status[k] = 2
+            continue
+        port[k] = _be16(buf, udp + 2)
+        ulen = _be16(buf, udp + 4)
+        length[k] = max(ulen - 8, 0)
+        start[k] = udp + 8
+        stop[k] = min(udp + ulen, b) if ulen >= 8 else b
+        if stop[k] < start[k]:
+            stop[k] = start[k]
+    if o < size:
+        if o + 16 > size:
+            cut = o  # cut inside a record header
+        else:
+            bad = o
+    return off, t, status, port, length, start, stop, cut, bad
 
 
 def _pcapng_frames(raw: bytes, path: Path):

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.errors import DataFormatError
@@ -112,46 +112,63 @@ def _u16(arr, p, i):
     return np.int64(arr[p, i]) | (np.int64(arr[p, i + 1]) << 8)
 
 
-@njit(cache=True)
-def _gather_returns(arr, az, gap, ratio, offs_us, ts, frame_of_block, mode_code, keep_partial):
-    """Every kept return of the data packets, in (packet, block, slot) order, in one compiled pass.
+@njit(cache=True, inline="always")
+def _keep_count(arr, p, frame_of_block, mode_code, keep_partial):
+    """(returns kept, dual duplicates) of packet p: pass 1 of :func:`_gather_returns`."""
+    n = 0
+    n_dup = 0
+    for b in range(12):
+        skip = frame_of_block[p * 12 + b] < 0 and not keep_partial
+        base = b * 100 + 4
+        for s in range(32):
+            d = _u16(arr, p, base + 3 * s)
+            if mode_code == 1 and b % 2 == 1:
+                e = base - 100
+                if d == _u16(arr, p, e + 3 * s) and arr[p, base + 3 * s + 2] == arr[p, e + 3 * s + 2]:
+                    n_dup += d > 0  # counted in every frame, the partial one too
+                    continue
+            if d == 0 or skip:
+                continue
+            n += 1
+    return n, n_dup
+
+
+@njit(cache=True, parallel=True)
+def _gather_returns(arr, az, gap, ratio, offs_us, ts, frame_of_block, mode_code, keep_partial, cos_elev, sin_elev,
+                    z_offset_m, ring_of_chan):  # pragma: no cover - compiled
+    """Every kept return of the data packets, in (packet, block, slot) order, in one compiled pass per packet.
 
     ``mode_code``: 0 strongest, 1 dual, 2 last. A return is kept when its distance is > 0, it lies
     in a frame (unless ``keep_partial``) and, in dual mode, it is not the strongest return of a pair
     equal to the last one (that one becomes ``RETURN_BOTH``). The azimuth of slot s of block b is
     ``(az + floor(gap * ratio[b, s] + 0.5)) % 36000`` and its time ``ts + offs_us[b, s]`` (VeloView's
-    interpolation and rounding, as the NumPy decoder computed them). Returns the kept returns'
-    distance counts, channel, azimuth (0.01 deg), time past the hour (us) and its rounding, reflectivity,
-    return type, frame and packet, and the number of dual duplicates removed.
+    interpolation and rounding). The position is VeloView's: d = 0.002 m x count, X = d cos ω sin α,
+    Y = d cos ω cos α, Z = d sin ω (+ the channel's vertical offset), α the azimuth in radians.
+    Packets are counted (pass 1), then filled at their prefix-sum offsets (pass 2), both in parallel.
+    Returns xyz, range (m), channel, ring, azimuth (deg), time past the hour (s) and its rounding (µs),
+    reflectivity, return type, frame and packet of the kept returns, and the dual duplicates removed.
     """
     n_pkt = arr.shape[0]
-    n = 0
-    n_dup = 0
-    for p in range(n_pkt):  # pass 1: count (dual duplicates are counted in every frame, the partial one too)
-        for b in range(12):
-            skip = frame_of_block[p * 12 + b] < 0 and not keep_partial
-            base = b * 100 + 4
-            for s in range(32):
-                d = _u16(arr, p, base + 3 * s)
-                if mode_code == 1 and b % 2 == 1:
-                    e = base - 100
-                    if d == _u16(arr, p, e + 3 * s) and arr[p, base + 3 * s + 2] == arr[p, e + 3 * s + 2]:
-                        n_dup += d > 0
-                        continue
-                if d == 0 or skip:
-                    continue
-                n += 1
-    dist = np.empty(n, np.int64)
-    chan = np.empty(n, np.int64)
-    azimuth = np.empty(n, np.int64)
-    t_us = np.empty(n, np.float64)
+    per = np.zeros(n_pkt + 1, np.int64)
+    dups = np.zeros(n_pkt, np.int64)
+    for p in prange(n_pkt):
+        per[p + 1], dups[p] = _keep_count(arr, p, frame_of_block, mode_code, keep_partial)
+    start = np.cumsum(per)
+    n = start[n_pkt]
+    xyz = np.empty((n, 3), np.float64)
+    rng = np.empty(n, np.float64)
+    chan = np.empty(n, np.uint8)
+    ring = np.empty(n, np.uint8)
+    azimuth = np.empty(n, np.float64)
+    t_s = np.empty(n, np.float64)
     t_round = np.empty(n, np.int64)
-    refl = np.empty(n, np.uint8)
+    refl = np.empty(n, np.float32)
     rtype = np.empty(n, np.uint8)
     frame = np.empty(n, np.int32)
     packet = np.empty(n, np.int32)
-    k = 0
-    for p in range(n_pkt):  # pass 2: fill
+    deg = np.pi / 180.0
+    for p in prange(n_pkt):
+        k = start[p]
         tp = np.float64(ts[p])
         g = np.float64(gap[p])
         for b in range(12):
@@ -179,17 +196,26 @@ def _gather_returns(arr, az, gap, ratio, offs_us, ts, frame_of_block, mode_code,
                         if d == _u16(arr, p, e + 3 * s) and r == arr[p, e + 3 * s + 2]:
                             continue
                 t = tp + offs_us[b, s]
-                dist[k] = d
-                chan[k] = s % 16
-                azimuth[k] = (a0 + np.int64(np.floor(g * ratio[b, s] + 0.5))) % 36000
-                t_us[k] = t
+                c = s % 16
+                a100 = (a0 + np.int64(np.floor(g * ratio[b, s] + 0.5))) % 36000
+                d_m = d * 0.002
+                alpha = (a100 / 100.0) * deg
+                xy = d_m * cos_elev[c]
+                xyz[k, 0] = xy * np.sin(alpha)
+                xyz[k, 1] = xy * np.cos(alpha)
+                xyz[k, 2] = d_m * sin_elev[c] + z_offset_m[c]
+                rng[k] = d_m
+                chan[k] = c
+                ring[k] = ring_of_chan[c]
+                azimuth[k] = a100 / 100.0
+                t_s[k] = t * 1e-6
                 t_round[k] = np.int64(np.floor(t + 0.5))
                 refl[k] = r
                 rtype[k] = rt
                 frame[k] = fb
                 packet[k] = p
                 k += 1
-    return dist, chan, azimuth, t_us, t_round, refl, rtype, frame, packet, n_dup
+    return xyz, rng, chan, ring, azimuth, t_s, t_round, refl, rtype, frame, packet, dups.sum()
 
 
 def decode_vlp16(
@@ -293,31 +319,25 @@ def decode_vlp16(
     frame_of_block = np.cumsum(wrap) - 1
 
     mode_code = 1 if dual else 2 if mode == "last" else 0
-    dist, chan_pt, azimuth, t_us, t_round, refl, return_type, frame, pkt_index, n_dup = _gather_returns(
-        np.ascontiguousarray(arr), az, gap.astype(np.int64), np.ascontiguousarray(ratio), offs_us, ts,
-        frame_of_block.astype(np.int64), mode_code, bool(keep_partial_first_frame))
-    if dual:
-        counts["dual_duplicates_removed"] = int(n_dup)
-
-    d_m = dist * 0.002
-    omega = np.deg2rad(ELEVATION_DEG[chan_pt])
-    alpha = np.deg2rad(azimuth / 100.0)
-    xy = d_m * np.cos(omega)
-    z = d_m * np.sin(omega)
-    if vertical_offsets:
-        z = z + VERTICAL_OFFSET_MM[chan_pt] / 1000.0
-    xyz = np.column_stack([xy * np.sin(alpha), xy * np.cos(alpha), z])
+    omega = np.deg2rad(ELEVATION_DEG)
     order_elev = np.argsort(ELEVATION_DEG)
     ring_of_chan = np.empty(16, np.uint8)
     ring_of_chan[order_elev] = np.arange(16)
+    z_offset_m = VERTICAL_OFFSET_MM / 1000.0 if vertical_offsets else np.zeros(16)
+    xyz, range_m, chan_pt, ring, azimuth_deg, t_s, t_round, refl, return_type, frame, pkt_index, n_dup = \
+        _gather_returns(np.ascontiguousarray(arr), az, gap.astype(np.int64), np.ascontiguousarray(ratio), offs_us, ts,
+                        frame_of_block.astype(np.int64), mode_code, bool(keep_partial_first_frame), np.cos(omega),
+                        np.sin(omega), z_offset_m, ring_of_chan)
+    if dual:
+        counts["dual_duplicates_removed"] = int(n_dup)
     cols = {
         "timestamp_us": t_round,
-        "time_past_hour_s": t_us * 1e-6,
-        "laser_id": chan_pt.astype(np.uint8),
-        "ring": ring_of_chan[chan_pt],
-        "azimuth_deg": (azimuth / 100.0),
-        "range_m": d_m,
-        "reflectance": refl.astype(np.float32),
+        "time_past_hour_s": t_s,
+        "laser_id": chan_pt,
+        "ring": ring,
+        "azimuth_deg": azimuth_deg,
+        "range_m": range_m,
+        "reflectance": refl,
         "return_type": return_type,
         "frame": frame,
         "packet": pkt_index,

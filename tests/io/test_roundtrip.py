@@ -124,3 +124,39 @@ def test_values_a_las_bit_field_cannot_hold_become_extra_dimensions(tmp_path, sr
     assert not np.asarray(las.scan_direction_flag).any()  # the standard bit field is untouched
     extra = set(las.point_format.extra_dimension_names)
     assert any("scan_direction_flag" in d for d in extra) and any("classification" in d for d in extra)
+
+
+@pytest.mark.parametrize("bit_dims", [False, True])
+def test_packed_records_equal_laspys_own_setters(tmp_path, bit_dims, monkeypatch):
+    """write_las packs the records itself, slice by slice; laspy's LasData setters, given the file's own
+    header, must produce the same point bytes (across several slices, bit fields included)."""
+    import laspy
+
+    import mtls.io.las as las_mod
+    from mtls.cloud import TimeReference
+
+    monkeypatch.setattr(las_mod, "_PACK_POINTS", 1000)
+    rng = np.random.default_rng(5)
+    n = 2500
+    cols = {"time": 1.3e9 + np.sort(rng.uniform(0, 100, n)), "reflectance": rng.uniform(0, 100, n).astype(np.float32),
+            "azimuth_deg": rng.uniform(0, 360, n), "frame": rng.integers(-1, 100, n).astype(np.int32),
+            "flag": rng.random(n) < 0.5, "intensity": rng.integers(0, 60000, n).astype(np.uint16)}
+    if bit_dims:
+        cols.update(return_number=rng.integers(1, 3, n).astype(np.uint8),
+                    scanner_channel=rng.integers(0, 3, n).astype(np.uint8))
+    xyz = rng.uniform(0, 100, (n, 3)) + [336000, 4623000, 200]
+    pc = PointCloud(xyz, cols, frame="utm", time_reference=TimeReference.GPS)
+    ours = las_mod.write_las(pc, tmp_path / "ours.las")
+    header = laspy.read(ours).header
+    ref = laspy.LasData(header, points=laspy.ScaleAwarePointRecord.zeros(n, header=header))
+    ref.x, ref.y, ref.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    ref.intensity = cols["intensity"]
+    for name in ("reflectance", "azimuth_deg", "frame"):
+        ref[name] = cols[name]
+    ref["flag"] = cols["flag"].astype(np.uint8)
+    ref.gps_time = cols["time"] - 1e9
+    ref.return_number = cols["return_number"] if bit_dims else np.ones(n, np.uint8)
+    ref.number_of_returns = np.ones(n, np.uint8)
+    if bit_dims:
+        ref.scanner_channel = cols["scanner_channel"]
+    assert laspy.read(ours).points.array.tobytes() == ref.points.array.tobytes()

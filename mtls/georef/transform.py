@@ -1,0 +1,159 @@
+"""LiDAR-frame points to world coordinates along a trajectory, in one compiled pass.
+
+For a point p (LiDAR frame) taken at time t (GNSS time scale):
+
+    x_world = a(t) + Rz(yaw) · Ry(pitch) · Rx(roll) · (B · p + l)
+
+with a(t) the antenna position and the angles interpolated linearly between the fixes exactly as
+``np.interp`` does (the same search, slope and NaN rules), B the boresight and l the lever arm.
+The kernel does per point what :func:`transform_points_numpy` does with whole-array NumPy
+operations (kept as the reference the tests compare with): one time search per grid instead of
+one per column and no temporaries, on every core (``numba.prange``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from mtls.georef.rig import Rig
+from mtls.georef.trajectory import Trajectory
+
+__all__ = ["transform_points", "transform_points_numpy", "valid_times"]
+
+
+@njit(cache=True, inline="always")
+def _search(xp: np.ndarray, x: float) -> int:
+    """j with xp[j] <= x < xp[j + 1] (numpy.interp's bracket), for xp[0] <= x < xp[-1]."""
+    lo, hi = 0, xp.size - 1
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, inline="always")
+def _interp(xp: np.ndarray, fp: np.ndarray, k: int, x: float, j: int) -> float:
+    """np.interp(x, xp, fp[:, k]) given the bracket j of x (-1 below the grid, xp.size - 1 at or above its end)."""
+    n = xp.size
+    if j < 0:
+        return fp[0, k]
+    if j >= n - 1:
+        return fp[n - 1, k]
+    slope = (fp[j + 1, k] - fp[j, k]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j, k]
+    if np.isnan(r):
+        r = slope * (x - xp[j + 1]) + fp[j + 1, k]
+        if np.isnan(r) and fp[j, k] == fp[j + 1, k]:
+            r = fp[j, k]
+    return r
+
+
+@njit(cache=True, inline="always")
+def _bracket(xp: np.ndarray, x: float) -> int:
+    if x < xp[0]:
+        return -1
+    if x >= xp[xp.size - 1]:
+        return xp.size - 1
+    return _search(xp, x)
+
+
+@njit(cache=True, parallel=True)
+def _transform(xyz, t, boresight, lever, pos_t, pos, ang_t, ang, out):  # pragma: no cover - compiled
+    for i in prange(xyz.shape[0]):
+        x0, y0, z0 = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+        x = boresight[0, 0] * x0 + boresight[0, 1] * y0 + boresight[0, 2] * z0 + lever[0]
+        y = boresight[1, 0] * x0 + boresight[1, 1] * y0 + boresight[1, 2] * z0 + lever[1]
+        z = boresight[2, 0] * x0 + boresight[2, 1] * y0 + boresight[2, 2] * z0 + lever[2]
+        ti = t[i]
+        ja = _bracket(ang_t, ti)
+        roll = _interp(ang_t, ang, 0, ti, ja)
+        pitch = _interp(ang_t, ang, 1, ti, ja)
+        yaw = _interp(ang_t, ang, 2, ti, ja)
+        cr, sr = np.cos(roll), np.sin(roll)
+        y, z = cr * y - sr * z, sr * y + cr * z
+        cp, sp = np.cos(pitch), np.sin(pitch)
+        x, z = cp * x + sp * z, -sp * x + cp * z
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        x, y = cy * x - sy * y, sy * x + cy * y
+        jp = _bracket(pos_t, ti)
+        out[i, 0] = _interp(pos_t, pos, 0, ti, jp) + x
+        out[i, 1] = _interp(pos_t, pos, 1, ti, jp) + y
+        out[i, 2] = _interp(pos_t, pos, 2, ti, jp) + z
+
+
+@njit(cache=True, parallel=True)
+def _valid(t, xp, max_gap, out):  # pragma: no cover - compiled
+    n = xp.size
+    for i in prange(t.size):
+        ti = t[i]
+        if not (ti >= xp[0] and ti <= xp[n - 1]):
+            out[i] = False
+            continue
+        # np.searchsorted(xp, ti, side="right") clipped to [1, n - 1]
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if xp[mid] <= ti:
+                lo = mid + 1
+            else:
+                hi = mid
+        j = min(max(lo, 1), n - 1)
+        out[i] = xp[j] - xp[j - 1] <= max_gap
+
+
+def _angle_grid(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """(times, roll/pitch/yaw (K, 3)) the attitude is interpolated on, yaw unwrapped as Trajectory.rpy does."""
+    if traj.attitude is not None:
+        a = traj.attitude
+        return np.ascontiguousarray(a.time_s, np.float64), np.ascontiguousarray(np.unwrap(a.rpy_rad, axis=0),
+                                                                                 np.float64)
+    ang = np.zeros((traj.time_s.size, 3))
+    ang[:, 2] = np.unwrap(traj.yaw_rad)
+    return np.ascontiguousarray(traj.time_s, np.float64), ang
+
+
+def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig: Rig) -> np.ndarray:
+    """World coordinates (N, 3) of LiDAR-frame points taken at times ``t`` (GNSS time scale).
+
+    The values of :func:`transform_points_numpy` (the tests check them to 1e-9 m); a ``traj``
+    that is not a :class:`Trajectory` but has its ``position(t)`` and ``rpy(t)`` goes through that one.
+    """
+    if not isinstance(traj, Trajectory):  # anything with position(t) and rpy(t)
+        return transform_points_numpy(xyz_lidar, t, traj, rig)
+    xyz = np.ascontiguousarray(xyz_lidar, np.float64)
+    out = np.empty((xyz.shape[0], 3))
+    if not xyz.shape[0]:
+        return out
+    ang_t, ang = _angle_grid(traj)
+    _transform(xyz, np.ascontiguousarray(t, np.float64), np.ascontiguousarray(rig.lidar_to_platform, np.float64),
+               np.asarray(rig.lever_arm_m, np.float64), np.ascontiguousarray(traj.time_s, np.float64),
+               np.ascontiguousarray(traj.xyz, np.float64), ang_t, ang, out)
+    return out
+
+
+def valid_times(traj: Trajectory, t: np.ndarray) -> np.ndarray:
+    """:meth:`Trajectory.valid` in one compiled pass: inside the track and between fixes at most
+    ``max_gap_s`` apart."""
+    t = np.ascontiguousarray(t, np.float64)
+    out = np.empty(t.size, bool)
+    if t.size:
+        _valid(t, np.ascontiguousarray(traj.time_s, np.float64), float(traj.max_gap_s), out)
+    return out
+
+
+def transform_points_numpy(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig: Rig) -> np.ndarray:
+    """The same transform with whole-array NumPy operations (the reference of :func:`transform_points`)."""
+    p = xyz_lidar @ rig.lidar_to_platform.T + rig.lever_arm_m
+    rpy = traj.rpy(t)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    y, z = cr * y - sr * z, sr * y + cr * z
+    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    x, z = cp * x + sp * z, -sp * x + cp * z
+    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    x, y = cy * x - sy * y, sy * x + cy * y
+    return traj.position(t) + np.column_stack([x, y, z])

@@ -211,6 +211,10 @@ class PointCloud:
                     idx = idx.astype(np.intp)
                 else:
                     raise IndexError(f"index must be a boolean mask, integers or a slice; got dtype {idx.dtype}")
+        if isinstance(idx, np.ndarray) and idx.dtype.kind in "iu":
+            from mtls.take import take
+
+            return self._like(take(self._xyz, idx), {k: take(v, idx) for k, v in self._columns.items()})
         return self._like(self._xyz[idx], {k: v[idx] for k, v in self._columns.items()})
 
     def with_columns(self, **columns: npt.ArrayLike) -> "PointCloud":
@@ -233,6 +237,22 @@ class PointCloud:
             time_reference=self.time_reference,
         )
 
+    @staticmethod
+    def check_joinable(clouds: Sequence["PointCloud"]) -> None:
+        """Raise :class:`~mtls.errors.InputError` unless the clouds can be joined end to end (the same column
+        names, CRS and frame; at least one cloud), as :meth:`concatenate` requires."""
+        if not clouds:
+            raise InputError("concatenate needs at least one cloud")
+        first = clouds[0]
+        names = first.column_names
+        for i, pc in enumerate(clouds[1:], start=1):
+            if set(pc.column_names) != set(names):
+                raise InputError(f"cloud {i} has columns {pc.column_names}; cloud 0 has {names}")
+            if not _crs_equal(pc.crs, first.crs):
+                raise InputError(f"cloud {i} has a different CRS from cloud 0")
+            if pc.frame != first.frame:
+                raise InputError(f"cloud {i} is in frame {pc.frame.value!r}; cloud 0 in {first.frame.value!r}")
+
     @classmethod
     def concatenate(cls, clouds: Sequence["PointCloud"]) -> "PointCloud":
         """Join clouds end to end.
@@ -246,17 +266,9 @@ class PointCloud:
             If the clouds disagree on columns, CRS or frame, or none is given.
         """
         clouds = list(clouds)
-        if not clouds:
-            raise InputError("concatenate needs at least one cloud")
+        cls.check_joinable(clouds)
         first = clouds[0]
         names = first.column_names
-        for i, pc in enumerate(clouds[1:], start=1):
-            if set(pc.column_names) != set(names):
-                raise InputError(f"cloud {i} has columns {pc.column_names}; cloud 0 has {names}")
-            if not _crs_equal(pc.crs, first.crs):
-                raise InputError(f"cloud {i} has a different CRS from cloud 0")
-            if pc.frame != first.frame:
-                raise InputError(f"cloud {i} is in frame {pc.frame.value!r}; cloud 0 in {first.frame.value!r}")
         xyz = np.concatenate([pc.xyz for pc in clouds], axis=0)
         cols = {k: np.concatenate([pc[k] for pc in clouds]) for k in names}
         refs = {pc.time_reference for pc in clouds}

@@ -47,13 +47,33 @@ def unix_from_datetime(value: dt.datetime) -> float:
 def leap_seconds(unix_utc_s: npt.ArrayLike) -> np.ndarray:
     """GPS - UTC (s) in force at each UTC instant (Unix seconds)."""
     t = np.asarray(unix_utc_s, dtype=np.float64)
+    one = _one_leap(t)
+    if one is not None:
+        return np.full(t.shape, one)
     idx = np.searchsorted(_LEAP_UNIX, t, side="right") - 1
     return np.where(idx >= 0, _LEAP_VALUES[np.clip(idx, 0, None)], 0.0)
+
+
+def _one_leap(t: np.ndarray) -> float | None:
+    """The GPS - UTC in force at every instant of ``t`` when one value holds over all of it (a recording,
+    nearly always), else None; found from the extremes, without a search per instant."""
+    if t.size < 64:
+        return None
+    lo, hi = t.min(), t.max()
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return None
+    i, j = np.searchsorted(_LEAP_UNIX, [lo, hi], side="right") - 1
+    if i != j:
+        return None
+    return float(_LEAP_VALUES[i]) if i >= 0 else 0.0
 
 
 def utc_to_gps(unix_utc_s: npt.ArrayLike) -> np.ndarray:
     """UTC (Unix seconds) to GPS seconds since the GPS epoch."""
     t = np.asarray(unix_utc_s, dtype=np.float64)
+    one = _one_leap(t)
+    if one is not None:
+        return (t - _GPS_EPOCH_UNIX) + one
     return (t - _GPS_EPOCH_UNIX) + leap_seconds(t)
 
 

@@ -115,3 +115,24 @@ def test_boxes_from_points():
     b = Boxes.from_points([(3, [[0, 0, 0], [1, 2, 3]]), (5, [[1, 1, 1]])])
     np.testing.assert_array_equal(b.ids, [3, 5])
     np.testing.assert_array_equal(b.max_xyz[0], [1, 2, 3])
+
+
+def test_select_by_index_gathers_in_parallel_as_numpy_does():
+    """mtls.take's compiled gather gives NumPy's fancy-indexing result (values, dtypes, shapes)."""
+    from mtls.take import take
+
+    rng = np.random.default_rng(7)
+    n = 200_000
+    for dtype in (np.float64, np.float32, np.uint8, np.int32, bool):
+        v = (rng.random(n) * 100).astype(dtype)
+        idx = np.flatnonzero(rng.random(n) < 0.6)
+        got = take(v, idx)
+        assert got.dtype == v.dtype and np.array_equal(got, v[idx])
+    xyz = rng.random((n, 3))
+    idx = rng.integers(0, n, 150_000)  # unsorted, repeated
+    np.testing.assert_array_equal(take(xyz, idx), xyz[idx])
+    idx[3] = -1  # NumPy's wrap-around, through NumPy
+    np.testing.assert_array_equal(take(xyz, idx), xyz[idx])
+    idx[3] = n
+    with pytest.raises(IndexError):
+        take(xyz, idx)

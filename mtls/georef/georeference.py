@@ -39,6 +39,7 @@ from mtls.georef.transform import transform_points, valid_times
 from mtls.io.clock import packet_times, point_times
 from mtls.io.gnss import GnssTrack
 from mtls.io.velodyne import Vlp16Recording
+from mtls.take import take
 from mtls.time import gps_to_utc
 
 __all__ = ["georeference", "measure_clock_offset", "transform_points", "odometry_trajectory", "OUTPUT_COLUMNS"]
@@ -203,7 +204,7 @@ def georeference(
             raise ConfigError(f"odometry must be None or 'icp'; got {odometry!r}", key="odometry")
         motion, odometry_report = odometry_trajectory(pc.xyz[sel], t_gnss[sel], pc["frame"][sel], track, traj, rig,
                                                       odometry_params or OdometryParams())
-    xyz = transform_points(pc.xyz[sel], t_gnss[sel], motion, rig)
+    xyz = transform_points(pc.xyz, t_gnss, motion, rig, index=sel)
     out_crs = traj.crs
     if crs is not None:
         import pyproj
@@ -214,9 +215,9 @@ def georeference(
             e, n, h = tr.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
             xyz = np.column_stack([e, n, h])
         out_crs = target
-    cols = {"time": t_gnss[sel]}  # on the GNSS clock: the best estimate of the true time
+    cols = {"time": take(t_gnss, sel)}  # on the GNSS clock: the best estimate of the true time
     for name in OUTPUT_COLUMNS[1:]:
-        cols[name] = pc[name][sel]
+        cols[name] = take(pc[name], sel)
     cloud = PointCloud(xyz, cols, crs=out_crs, frame="utm", time_reference=TimeReference.GPS)
     qc = {
         "time": qc_time,

@@ -62,13 +62,14 @@ def _bracket(xp: np.ndarray, x: float) -> int:
 
 
 @njit(cache=True, parallel=True)
-def _transform(xyz, t, boresight, lever, pos_t, pos, ang_t, ang, out):  # pragma: no cover - compiled
-    for i in prange(xyz.shape[0]):
-        x0, y0, z0 = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+def _transform(xyz, t, index, boresight, lever, pos_t, pos, ang_t, ang, out):  # pragma: no cover - compiled
+    for i in prange(out.shape[0]):
+        r = index[i] if index.size else np.int64(i)
+        x0, y0, z0 = xyz[r, 0], xyz[r, 1], xyz[r, 2]
         x = boresight[0, 0] * x0 + boresight[0, 1] * y0 + boresight[0, 2] * z0 + lever[0]
         y = boresight[1, 0] * x0 + boresight[1, 1] * y0 + boresight[1, 2] * z0 + lever[1]
         z = boresight[2, 0] * x0 + boresight[2, 1] * y0 + boresight[2, 2] * z0 + lever[2]
-        ti = t[i]
+        ti = t[r]
         ja = _bracket(ang_t, ti)
         roll = _interp(ang_t, ang, 0, ti, ja)
         pitch = _interp(ang_t, ang, 1, ti, ja)
@@ -116,20 +117,35 @@ def _angle_grid(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(traj.time_s, np.float64), ang
 
 
-def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig: Rig) -> np.ndarray:
-    """World coordinates (N, 3) of LiDAR-frame points taken at times ``t`` (GNSS time scale).
+def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig: Rig,
+                     index: np.ndarray | None = None) -> np.ndarray:
+    """World coordinates (N, 3) of LiDAR-frame points taken at times ``t`` (GNSS time scale); with
+    ``index``, of the points ``xyz_lidar[index]`` at ``t[index]`` (read in place, not gathered first).
 
     The values of :func:`transform_points_numpy` (the tests check them to 1e-9 m); a ``traj``
     that is not a :class:`Trajectory` but has its ``position(t)`` and ``rpy(t)`` goes through that one.
     """
     if not isinstance(traj, Trajectory):  # anything with position(t) and rpy(t)
+        if index is not None:
+            xyz_lidar, t = xyz_lidar[index], np.asarray(t)[index]
         return transform_points_numpy(xyz_lidar, t, traj, rig)
     xyz = np.ascontiguousarray(xyz_lidar, np.float64)
-    out = np.empty((xyz.shape[0], 3))
-    if not xyz.shape[0]:
+    t = np.ascontiguousarray(t, np.float64)
+    if index is None:
+        sel = np.zeros(0, np.int64)
+        n = xyz.shape[0]
+    else:
+        sel = np.ascontiguousarray(index, np.int64)
+        n = sel.size
+        if n and (sel.min() < 0 or sel.max() >= min(xyz.shape[0], t.size)):
+            raise IndexError(f"index outside the {xyz.shape[0]} points")
+    out = np.empty((n, 3))
+    if not n:
         return out
+    if index is None and t.size != n:
+        raise ValueError(f"{t.size} times for {n} points")
     ang_t, ang = _angle_grid(traj)
-    _transform(xyz, np.ascontiguousarray(t, np.float64), np.ascontiguousarray(rig.lidar_to_platform, np.float64),
+    _transform(xyz, t, sel, np.ascontiguousarray(rig.lidar_to_platform, np.float64),
                np.asarray(rig.lever_arm_m, np.float64), np.ascontiguousarray(traj.time_s, np.float64),
                np.ascontiguousarray(traj.xyz, np.float64), ang_t, ang, out)
     return out

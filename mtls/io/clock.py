@@ -35,33 +35,43 @@ PPS_NAMES = {0: "absent", 1: "synchronizing", 2: "locked", 3: "error"}
 
 def _position_references(rec: Vlp16Recording) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """(sequence index, UTC Unix s of the counter's hour reference) per usable position packet, and stats."""
-    seq, ref, lags = [], [], []
+    seq, ref, counters = [], [], []
     bad = 0
     pps: dict[str, int] = {}
-    for k, pos in enumerate(rec.positions):
+    seen: dict[str, float | None] = {}  # a position packet repeats the last sentence: each is parsed once
+    for pos in rec.positions:
         name = PPS_NAMES.get(pos.pps_status, "unknown") if pos.pps_status is not None else "missing"
         pps[name] = pps.get(name, 0) + 1
         if pos.timestamp_us is None or not pos.nmea.startswith("$") or "RMC" not in pos.nmea[:6]:
             continue
-        try:
-            rmc = parse_nmea_sentence(pos.nmea)
-        except (ValueError, KeyError, IndexError):
+        t_nmea = seen.get(pos.nmea, -1.0)
+        if t_nmea == -1.0:
+            t_nmea = seen[pos.nmea] = _rmc_unix(pos.nmea)
+        if t_nmea is None:
             bad += 1
             continue
-        if rmc["date"] is None or not rmc["valid"]:
-            bad += 1
-            continue
-        day = unix_from_datetime(dt.datetime(rmc["date"].year, rmc["date"].month, rmc["date"].day))
-        t_nmea = day + rmc["sod"]
-        hour_unix, _ = resolve_hours([pos.timestamp_us], [t_nmea])
         seq.append(pos.sequence)
         ref.append(t_nmea)
-        lags.append(float(hour_unix[0] - t_nmea))
+        counters.append(pos.timestamp_us)
     stats = {"position_packets": len(rec.positions), "rmc_used": len(ref), "rmc_bad": bad, "pps_status": pps}
-    if lags:
+    if ref:
+        hour_unix, _ = resolve_hours(np.array(counters, np.float64), np.array(ref, np.float64))
+        lags = hour_unix - np.array(ref, np.float64)
         stats["nmea_lag_s"] = {"median": float(np.median(lags)), "min": float(np.min(lags)),
                                "max": float(np.max(lags))}
     return np.array(seq, np.int64), np.array(ref, np.float64), stats
+
+
+def _rmc_unix(sentence: str) -> float | None:
+    """UTC (Unix s) of a valid, dated ``$GPRMC``; None for one that cannot give it."""
+    try:
+        rmc = parse_nmea_sentence(sentence)
+    except (ValueError, KeyError, IndexError):
+        return None
+    if rmc["date"] is None or not rmc["valid"]:
+        return None
+    day = unix_from_datetime(dt.datetime(rmc["date"].year, rmc["date"].month, rmc["date"].day))
+    return day + rmc["sod"]
 
 
 def recording_date(rec: Vlp16Recording) -> dt.date | None:

@@ -17,7 +17,7 @@ from mtls.georef.trajectory import build_trajectory, read_imu_csv
 from mtls.io._files import atomic_path
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
-from mtls.io.las import write_las
+from mtls.io.las import LasLayout, write_las, write_las_chunks
 from mtls.io.velodyne import read_velodyne
 from mtls.provenance import provenance
 
@@ -66,8 +66,15 @@ def georeference_files(
 
 
 def _write(cloud: Any, qc: dict[str, Any], record: dict[str, Any], out_path: Path) -> tuple[Path, Path, dict[str, Any]]:
-    """The cloud (LAS/LAZ, provenance in a VLR) and ``<stem>.qc.json`` beside it."""
-    write_las(cloud, out_path, provenance=record)
+    """The cloud (LAS/LAZ, provenance in a VLR) and ``<stem>.qc.json`` beside it; ``cloud`` may be a list of
+    clouds with the same columns, written one after another as one cloud (the bytes of their concatenation)."""
+    if isinstance(cloud, list):
+        layout = LasLayout.of(cloud[0])
+        for c in cloud[1:]:
+            layout = layout.merged(LasLayout.of(c))
+        write_las_chunks(lambda: iter(cloud), layout, out_path, provenance=record)
+    else:
+        write_las(cloud, out_path, provenance=record)
     qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
     with atomic_path(qc_path) as tmp:
         tmp.write_text(json.dumps(dict(record, qc=qc), indent=2, default=str) + "\n")
@@ -154,9 +161,15 @@ def georeference_recordings(
         qcs.append(qc)
         params = record["params"]
     try:
-        merged = PointCloud.concatenate(clouds)
+        PointCloud.check_joinable(clouds)
     except InputError as exc:
         raise InputError(f"the recordings cannot share one cloud: {exc}") from None
+    first = clouds[0]
+    if all(c.column_names == first.column_names and all(c[k].dtype == first[k].dtype for k in first.column_names)
+           for c in clouds[1:]):
+        merged: Any = clouds  # written one after another: no joined copy in memory
+    else:
+        merged = PointCloud.concatenate(clouds)  # columns to reorder or promote
     inputs = {}
     for k, (lidar, gnss) in enumerate(recordings, start=1):
         inputs[f"lidar_{k}"] = lidar

@@ -40,3 +40,16 @@ def test_kernel_on_no_point():
     traj = _trajectory(rng, False)
     assert transform_points(np.zeros((0, 3)), np.zeros(0), traj, Rig()).shape == (0, 3)
     assert valid_times(traj, np.zeros(0)).shape == (0,)
+
+
+def test_an_index_reads_the_points_in_place():
+    rng = np.random.default_rng(6)
+    traj = _trajectory(rng, True)
+    n = 5000
+    t = np.sort(rng.uniform(traj.time_s[0], traj.time_s[-1], n))
+    p = rng.normal(0, 3, (n, 3))
+    sel = np.flatnonzero(rng.random(n) < 0.7)
+    np.testing.assert_array_equal(transform_points(p, t, traj, Rig(), index=sel),
+                                  transform_points(p[sel], t[sel], traj, Rig()))
+    with pytest.raises(IndexError):
+        transform_points(p, t, traj, Rig(), index=np.array([n]))

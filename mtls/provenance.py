@@ -5,17 +5,64 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-__all__ = ["file_sha256", "software_versions", "provenance"]
+__all__ = ["file_sha256", "hash_in_background", "software_versions", "provenance"]
 
 _PACKAGES = ("mtls", "numpy", "scipy", "scikit-learn", "numba", "laspy", "lazrs", "pyproj", "pillow", "pycocotools")
 
 
+#: hashes, done or under way, by file identity (resolved path, size, modification time in ns): a file is read
+#: once per process however many outputs record it, and again as soon as it changes
+_PENDING: dict[tuple[str, int, int], Future[str]] = {}
+_LOCK = threading.Lock()
+
+
+def _identity(path: str | os.PathLike[str]) -> tuple[str, int, int]:
+    p = Path(path).resolve()
+    st = p.stat()
+    return str(p), st.st_size, st.st_mtime_ns
+
+
+def hash_in_background(*paths: str | os.PathLike[str]) -> None:
+    """Start hashing files on a thread of their own (hashlib releases the GIL), so that a later
+    :func:`file_sha256` of an unchanged file waits for that result instead of reading the file again."""
+    for path in paths:
+        try:
+            key = _identity(path)
+        except OSError:
+            continue  # the reader reports a missing file
+        with _LOCK:
+            if key not in _PENDING:
+                pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mtls-sha256")
+                _PENDING[key] = pool.submit(_sha256, key[0])
+                pool.shutdown(wait=False)
+
+
 def file_sha256(path: str | os.PathLike[str], *, chunk: int = 1 << 20) -> str:
-    """SHA-256 of a file's bytes, hex."""
+    """SHA-256 of a file's bytes, hex (computed once per process for a file as it is now, or by
+    :func:`hash_in_background`)."""
+    try:
+        key = _identity(path)
+    except OSError:
+        key = None
+    if key is None:
+        return _sha256(path, chunk)
+    with _LOCK:
+        pending = _PENDING.get(key)
+    if pending is None:
+        pending = Future()
+        pending.set_result(_sha256(path, chunk))
+        with _LOCK:
+            _PENDING[key] = pending
+    return pending.result()
+
+
+def _sha256(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
     h = hashlib.sha256()
     with Path(path).open("rb") as fh:
         while block := fh.read(chunk):

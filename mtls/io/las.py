@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit, prange
 
 from mtls.cloud import Frame, PointCloud, TimeReference
 from mtls.errors import DataFormatError
@@ -134,7 +135,7 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
         with laspy.open(p) as reader:
             header = reader.header
             check_parsed_header(p, header, size)
-            las = reader.read()
+            las = _read_uncompressed(p, header) if _plain_records(header) else reader.read()
     except DataFormatError:
         raise
     except (KeyboardInterrupt, SystemExit, MemoryError):
@@ -147,6 +148,23 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
             path=p,
         )
     return _las_to_cloud(las, p, nonfinite)
+
+
+def _plain_records(header: Any) -> bool:
+    """True for uncompressed point records laid out as the point format's NumPy dtype."""
+    return (not header.are_points_compressed
+            and header.point_format.dtype().itemsize == header.point_format.size)
+
+
+def _read_uncompressed(path: Path, header: Any) -> Any:
+    """The records of an uncompressed file read straight into their structured array (``np.fromfile``:
+    no zero-filled buffer first, as laspy's reader makes); a file cut short gives fewer records."""
+    import laspy
+
+    with path.open("rb") as fh:
+        fh.seek(header.offset_to_point_data)
+        arr = np.fromfile(fh, dtype=header.point_format.dtype(), count=int(header.point_count))
+    return laspy.LasData(header, points=laspy.PackedPointRecord(arr, header.point_format))
 
 
 def read_las_chunks(path: str | os.PathLike[str], chunk_points: int = 2_000_000, *,
@@ -217,8 +235,7 @@ def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
     import laspy
 
     header = las.header
-    with np.errstate(over="ignore", invalid="ignore"):  # a damaged scale gives inf: ensure_finite_xyz says so
-        xyz = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+    xyz = _scaled_xyz(las)
     dims = set(header.point_format.dimension_names)
     standard_time = header.global_encoding.gps_time_type == laspy.header.GpsTimeType.STANDARD
     try:
@@ -277,6 +294,25 @@ def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
         return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref, validate=False)
     xyz, columns = keep_rows(xyz, columns, ensure_finite_xyz(xyz, path, nonfinite=nonfinite))
     return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref)
+
+
+@njit(cache=True, parallel=True)
+def _scale_xyz(x, y, z, scales, offsets, out):  # pragma: no cover - compiled
+    for i in prange(out.shape[0]):
+        out[i, 0] = x[i] * scales[0] + offsets[0]
+        out[i, 1] = y[i] * scales[1] + offsets[1]
+        out[i, 2] = z[i] * scales[2] + offsets[2]
+
+
+def _scaled_xyz(las: Any) -> np.ndarray:
+    """(N, 3) metres from the records' X, Y, Z: laspy's ``X * scale + offset`` in one parallel pass."""
+    arr = las.points.array
+    scales = np.asarray(las.header.scales, np.float64)
+    offsets = np.asarray(las.header.offsets, np.float64)
+    out = np.empty((len(arr), 3))
+    if len(arr):
+        _scale_xyz(arr["X"], arr["Y"], arr["Z"], scales, offsets, out)
+    return out
 
 
 def _choose_scale(lo: np.ndarray, hi: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -48,7 +48,7 @@ from mtls.io.detections import write_detections_csv, write_detections_geojson
 from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.params import DetectionParams, params_to_dict
 from mtls.pipeline.inputs import map_reflectance, output_stem
-from mtls.provenance import provenance
+from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["detect_file", "stage_reporter", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes", "DEFAULT_TILE_M"]
 
@@ -229,6 +229,7 @@ def detect_file(
         if report is not None:
             report(f"{src.name}: {stage}")
 
+    hash_in_background(src)  # its SHA-256 goes into the provenance: computed while the file is read and detected
     refl = dict(reflectance or {})
     budget = memory_budget_bytes(memory_gb)
     shape = _las_shape(src) if cloud is None else None  # the header, read once

@@ -19,7 +19,7 @@ from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
 from mtls.io.las import LasLayout, write_las, write_las_chunks
 from mtls.io.velodyne import read_velodyne
-from mtls.provenance import provenance
+from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["georeference_files", "georeference_recordings", "qc_summary"]
 
@@ -97,6 +97,7 @@ def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, tim
                       progress=None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
+    hash_in_background(*[p for p in (lidar, gnss, imu, None if isinstance(rig, Rig) else rig) if p is not None])
     say(f"decoding {Path(lidar).name}")
     rec = read_velodyne(lidar, vertical_offsets=vertical_offsets)
     say(f"reading {Path(gnss).name}")

@@ -135,7 +135,13 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
         with laspy.open(p) as reader:
             header = reader.header
             check_parsed_header(p, header, size)
-            las = _read_uncompressed(p, header) if _plain_records(header) else reader.read()
+            if _plain_records(header):
+                cloud = _read_mtls_columns(p, header)
+                if cloud is not None:
+                    return cloud
+                las = _read_uncompressed(p, header)
+            else:
+                las = reader.read()
     except DataFormatError:
         raise
     except (KeyboardInterrupt, SystemExit, MemoryError):
@@ -151,7 +157,8 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
 
 
 def _plain_records(header: Any) -> bool:
-    """True for uncompressed point records laid out as the point format's NumPy dtype."""
+    """True for uncompressed point records laid out as the point format's NumPy dtype (read by
+    :func:`_read_uncompressed`; LAZ and other layouts through laspy's reader)."""
     return (not header.are_points_compressed
             and header.point_format.dtype().itemsize == header.point_format.size)
 
@@ -231,6 +238,60 @@ def _mtls_meta(header: Any) -> dict[str, Any] | None:
     return None
 
 
+def _mtls_specs(header: Any, path: Path) -> tuple[Frame, TimeReference, list[tuple[str, str, np.dtype]]] | None:
+    """(frame, time reference, [(column, dimension, dtype)]) from the mtls VLR, None without one."""
+    meta = _mtls_meta(header)
+    if meta is None:
+        return None
+    try:
+        frame = Frame.parse(meta.get("frame", "unknown"))
+        time_ref = TimeReference.parse(meta.get("time_reference", "unknown"))
+        specs = [(str(sp["name"]), str(sp["dim"]), np.dtype(str(sp["dtype"]))) for sp in meta.get("columns", [])]
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise DataFormatError(f"the mtls metadata VLR is damaged ({type(exc).__name__}: {exc})", path=path) from None
+    if any(dt.kind not in "biuf" or dt.shape for _, _, dt in specs):
+        raise DataFormatError(f"the mtls metadata VLR names non-numeric column types {specs}", path=path)
+    dims = set(header.point_format.dimension_names)
+    for _, dim, _ in specs:
+        if dim not in dims:
+            raise DataFormatError(f"the mtls VLR names dimension '{dim}' that the file lacks", path=path)
+    return frame, time_ref, specs
+
+
+def _read_mtls_columns(path: Path, header: Any) -> PointCloud | None:
+    """An uncompressed file written by mtls, read as contiguous columns in one pass (:mod:`mtls.io._las_columns`);
+    None when the file is not one (the general reader takes it)."""
+    import laspy
+
+    from mtls.io._las_columns import read_columns
+
+    parsed = _mtls_specs(header, path)
+    if parsed is None or not (np.isfinite(header.scales).all() and np.isfinite(header.offsets).all()):
+        return None
+    frame, time_ref, specs = parsed
+    got = read_columns(path, header, [dim for _, dim, _ in specs])
+    if got is None:
+        return None
+    xyz, raw, n = got
+    if n != header.point_count:
+        raise DataFormatError(f"truncated: the header announces {header.point_count} points, {n} could be read",
+                              path=path)
+    standard_time = header.global_encoding.gps_time_type == laspy.header.GpsTimeType.STANDARD
+    columns = {}
+    for name, dim, dtype in specs:
+        values = raw[dim]
+        if dim == "gps_time" and standard_time:
+            values = values + GPS_STANDARD_OFFSET_S
+        columns[name] = values.astype(dtype, copy=False)
+    try:
+        crs = header.parse_crs()
+    except Exception as exc:  # a broken CRS VLR should not hide the points
+        log.warning("%s: could not parse the CRS (%s); reading without one", path, exc)
+        crs = None
+    # scaled 32-bit integers with finite scale and offset: finite by construction (see _las_to_cloud)
+    return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref, validate=False)
+
+
 def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
     import laspy
 
@@ -244,22 +305,13 @@ def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
         log.warning("%s: could not parse the CRS (%s); reading without one", path, exc)
         crs = None
 
-    meta = _mtls_meta(header)
+    parsed = _mtls_specs(header, path)
     columns: dict[str, np.ndarray] = {}
     frame: Frame | str = Frame.UNKNOWN
     time_ref = TimeReference.UNKNOWN
-    if meta is not None:
-        try:
-            frame = Frame.parse(meta.get("frame", "unknown"))
-            time_ref = TimeReference.parse(meta.get("time_reference", "unknown"))
-            specs = [(str(sp["name"]), str(sp["dim"]), np.dtype(str(sp["dtype"]))) for sp in meta.get("columns", [])]
-        except (TypeError, ValueError, KeyError, AttributeError) as exc:
-            raise DataFormatError(f"the mtls metadata VLR is damaged ({type(exc).__name__}: {exc})", path=path) from None
-        if any(dt.kind not in "biuf" or dt.shape for _, _, dt in specs):
-            raise DataFormatError(f"the mtls metadata VLR names non-numeric column types {specs}", path=path)
+    if parsed is not None:
+        frame, time_ref, specs = parsed
         for name, dim, dtype in specs:
-            if dim not in dims:
-                raise DataFormatError(f"the mtls VLR names dimension '{dim}' that the file lacks", path=path)
             raw = np.asarray(las[dim])
             if dim == "gps_time" and standard_time:
                 raw = raw + GPS_STANDARD_OFFSET_S
@@ -486,9 +538,11 @@ def write_las_chunks(
     bit_dims = [n for n in standard if n in _BIT_DIMS]
     ones = [d for d in ("return_number", "number_of_returns") if d not in standard]
 
-    def write_cloud(writer: Any, cloud: PointCloud) -> None:
+    def write_cloud(writer: Any, fh: Any, cloud: PointCloud, stats: _RecordStats | None) -> None:
         """The records of ``cloud``, packed slice by slice into one reused buffer (laspy's own values:
-        ``round((x - offset) / scale)``, the columns cast to their dimension's type) and written."""
+        ``round((x - offset) / scale)``, the columns cast to their dimension's type) and written: through
+        laspy for LAZ, straight to the file otherwise, gathering into ``stats`` what laspy's writer
+        gathers for the header (its per-slice reductions run over the interleaved records)."""
         cols = cloud.columns
         n = cloud.n_points
         buf = np.zeros(min(n, _PACK_POINTS), dtype)
@@ -496,7 +550,10 @@ def write_las_chunks(
             b = min(n, a + _PACK_POINTS)
             rec = buf[: b - a]
             for k, dim in enumerate(("X", "Y", "Z")):
-                rec[dim] = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])
+                v = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])
+                rec[dim] = v
+                if stats is not None:
+                    stats.grow_xyz(k, v)
             for name, dt in standard.items():
                 if name not in _BIT_DIMS:
                     rec[name] = cols[name][a:b].astype(dt)
@@ -505,16 +562,26 @@ def write_las_chunks(
                 rec[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
             if "time" in cols:
                 t = cols["time"][a:b].astype(np.float64)
-                rec["gps_time"] = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
+                t = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
+                rec["gps_time"] = t
+                if stats is not None:
+                    stats.grow_time(t)
             points = laspy.PackedPointRecord(rec, fmt)
             if bit_dims or not ones:
                 for name in bit_dims:
                     points[name] = cols[name][a:b].astype(standard[name])
                 for dim in ones:  # LAS requires return numbers >= 1
                     points[dim] = np.ones(b - a, np.uint8)
+                returns = np.asarray(points.return_number) if stats is not None else None
             else:
                 rec["bit_fields"] = 0x11  # return 1 of 1
-            writer.write_points(points)
+                returns = None
+            if stats is None:
+                writer.write_points(points)
+            else:
+                stats.grow_returns(returns, b - a)
+                writer.header.point_count += b - a  # laspy's own limit check, on the header it writes
+                fh.write(memoryview(rec).cast("B"))
 
     with atomic_path(out) as tmp:
         if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
@@ -522,11 +589,48 @@ def write_las_chunks(
                 laspy.LasData(header).write(fh, do_compress=bool(compress))
             return out
         with tmp.open("wb") as fh, laspy.LasWriter(fh, header, do_compress=bool(compress), closefd=False) as writer:
+            stats = None if compress else _RecordStats()
             for chunk in chunks():
                 if chunk.n_points:
-                    write_cloud(writer, chunk)
+                    write_cloud(writer, fh, chunk, stats)
+            if stats is not None:
+                stats.apply(writer.header)
         _set_extra_bytes_ranges(tmp, {dim: layout.ranges[name] for dim, name in extra.items()})
     return out
+
+
+class _RecordStats:
+    """What laspy's ``LasHeader.grow`` gathers over written records (extremes of X, Y, Z and GPS time,
+    points per return number), from the packer's contiguous arrays instead of the interleaved records."""
+
+    def __init__(self) -> None:
+        self.lo = np.full(3, np.inf)
+        self.hi = np.full(3, -np.inf)
+        self.t_lo, self.t_hi = np.inf, -np.inf
+        self.by_return = np.zeros(15, np.uint64)
+
+    def grow_xyz(self, k: int, v: np.ndarray) -> None:
+        self.lo[k] = min(self.lo[k], v.min())
+        self.hi[k] = max(self.hi[k], v.max())
+
+    def grow_time(self, t: np.ndarray) -> None:
+        self.t_lo, self.t_hi = min(self.t_lo, t.min()), max(self.t_hi, t.max())
+
+    def grow_returns(self, returns: np.ndarray | None, n: int) -> None:
+        if returns is None:
+            self.by_return[0] += np.uint64(n)
+            return
+        counts = np.bincount(returns, minlength=16)
+        self.by_return += counts[1:16].astype(np.uint64)  # return number 0 is not counted, as in laspy
+
+    def apply(self, header: Any) -> None:
+        """Set the header's extremes as laspy computes them: ``X.max() * scale + offset``."""
+        header.maxs = np.maximum(header.maxs, self.hi * header.scales + header.offsets)
+        header.mins = np.minimum(header.mins, self.lo * header.scales + header.offsets)
+        if np.isfinite(self.t_hi):
+            header.max_gps_time = max(header.max_gps_time, float(self.t_hi))
+            header.min_gps_time = min(header.min_gps_time, float(self.t_lo))
+        header.number_of_points_by_return = header.number_of_points_by_return + self.by_return
 
 
 def _finite_range(values: np.ndarray) -> tuple[float, float]:

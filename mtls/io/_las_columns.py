@@ -1,0 +1,76 @@
+"""Uncompressed LAS point records to contiguous columns in one pass, chunk by chunk.
+
+A LAS record interleaves every dimension (57 bytes a point in a georeferenced mtls cloud); a
+column taken as a view of the record array is strided, and every later pass over it (a
+threshold, a minimum, the writer's packing) reads all the records again. Here the file is read
+in chunks into one reused buffer and a compiled loop copies each wanted field of each record
+into its own contiguous column (the bytes as stored) and scales X, Y, Z to metres exactly as
+laspy does (``X * scale + offset``): the records are never in memory whole.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["read_columns"]
+
+_CHUNK_BYTES = 32 << 20  #: the reused read buffer
+
+
+@njit(cache=True, parallel=True)
+def _unpack(rec, x, y, z, k0, offs, widths, bases, out, scales, offsets, xyz):  # pragma: no cover - compiled
+    for i in prange(rec.shape[0]):
+        k = k0 + i
+        xyz[k, 0] = x[i] * scales[0] + offsets[0]
+        xyz[k, 1] = y[i] * scales[1] + offsets[1]
+        xyz[k, 2] = z[i] * scales[2] + offsets[2]
+        for f in range(offs.size):
+            w = widths[f]
+            src = offs[f]
+            dst = bases[f] + k * w
+            for b in range(w):
+                out[dst + b] = rec[i, src + b]
+
+
+def read_columns(path: Path, header: Any, fields: list[str]) -> tuple[np.ndarray, dict[str, np.ndarray], int] | None:
+    """(xyz in metres (N, 3), the named record fields as contiguous arrays of their stored dtype, N read).
+
+    ``header`` is the file's laspy header; N is less than its point count when the file is cut short.
+    Returns None when a field is not a whole field of the record dtype (a bit field, an array-valued
+    extra dimension) or the records are not laid out as that dtype: the caller reads the file otherwise.
+    """
+    dtype = header.point_format.dtype()
+    if dtype.itemsize != header.point_format.size or dtype.names[:3] != ("X", "Y", "Z"):
+        return None
+    if any(f not in dtype.names or dtype[f].shape or dtype[f].itemsize not in (1, 2, 4, 8) for f in fields):
+        return None
+    start = int(header.offset_to_point_data)
+    n = max(0, min(int(header.point_count), (path.stat().st_size - start) // dtype.itemsize))
+    order = sorted(set(fields), key=lambda f: (-dtype[f].itemsize, dtype.names.index(f)))  # aligned blocks
+    widths = np.array([dtype[f].itemsize for f in order], np.int64)
+    offs = np.array([dtype.fields[f][1] for f in order], np.int64)
+    bases = n * np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(np.int64)
+    out = np.empty(int(n * widths.sum()), np.uint8)
+    xyz = np.empty((n, 3))
+    scales = np.asarray(header.scales, np.float64)
+    offsets = np.asarray(header.offsets, np.float64)
+    per = max(1, _CHUNK_BYTES // dtype.itemsize)
+    buf = np.empty(min(n, per), dtype)
+    k = 0
+    with path.open("rb") as fh:
+        fh.seek(start)
+        while k < n:
+            m = min(per, n - k)
+            got = fh.readinto(memoryview(buf[:m]).cast("B")) // dtype.itemsize
+            if got == 0:
+                break
+            part = buf[:got]
+            _unpack(part.view(np.uint8).reshape(got, dtype.itemsize), part["X"], part["Y"], part["Z"], k, offs, widths,
+                    bases, out, scales, offsets, xyz)
+            k += got
+    cols = {f: out[bases[j]: bases[j] + n * widths[j]].view(dtype[f])[:k] for j, f in enumerate(order)}
+    return xyz[:k], cols, k

@@ -112,7 +112,10 @@ class PointCloud:
             raise DataFormatError(
                 f"xyz holds {int((~finite).sum())} non-finite point(s), the first at index {bad}: {xyz[bad].tolist()}"
             )
-        n = xyz.shape[0]
+        PointCloud._validate_columns(xyz.shape[0], cols)
+
+    @staticmethod
+    def _validate_columns(n: int, cols: dict[str, np.ndarray]) -> None:
         for name, col in cols.items():
             if not name:
                 raise DataFormatError("column names must be non-empty strings")
@@ -218,10 +221,12 @@ class PointCloud:
         return self._like(self._xyz[idx], {k: v[idx] for k, v in self._columns.items()})
 
     def with_columns(self, **columns: npt.ArrayLike) -> "PointCloud":
-        """A new cloud with columns added or replaced (validated)."""
+        """A new cloud with columns added or replaced (the new columns validated; the rest are this cloud's)."""
+        new = {str(k): np.asarray(v) for k, v in columns.items()}
+        self._validate_columns(self.n_points, new)
         cols = dict(self._columns)
-        cols.update({k: np.asarray(v) for k, v in columns.items()})
-        return PointCloud(self._xyz, cols, crs=self.crs, frame=self.frame, time_reference=self.time_reference)
+        cols.update(new)
+        return self._like(self._xyz, cols)
 
     def without_columns(self, *names: str) -> "PointCloud":
         """A new cloud without the named columns (missing names are ignored)."""

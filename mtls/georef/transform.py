@@ -13,6 +13,7 @@ one per column and no temporaries, on every core (``numba.prange``).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -61,29 +62,55 @@ def _bracket(xp: np.ndarray, x: float) -> int:
     return _search(xp, x)
 
 
+@njit(cache=True, inline="always")
+def _walk(xp: np.ndarray, x: float, j: int) -> int:
+    """:func:`_bracket` of x, stepping on from the previous point's bracket j when x is a little later
+    (the returns of a recording come in time order) and searching otherwise."""
+    n = xp.size
+    if x < xp[0]:
+        return -1
+    if x >= xp[n - 1]:
+        return n - 1
+    if 0 <= j < n - 1 and xp[j] <= x:
+        for _ in range(8):
+            if x < xp[j + 1]:
+                return j
+            j += 1
+    return _search(xp, x)
+
+
+@njit(cache=True, inline="always")
+def _cos_sin(a: float) -> tuple[float, float]:
+    """(cos a, sin a); exactly (1, 0) at 0 without calling them (roll and pitch without an IMU)."""
+    if a == 0.0:
+        return 1.0, 0.0
+    return np.cos(a), np.sin(a)
+
+
 @njit(cache=True, parallel=True)
-def _transform(xyz, t, index, boresight, lever, pos_t, pos, ang_t, ang, out):  # pragma: no cover - compiled
-    for i in prange(out.shape[0]):
-        r = index[i] if index.size else np.int64(i)
-        x0, y0, z0 = xyz[r, 0], xyz[r, 1], xyz[r, 2]
-        x = boresight[0, 0] * x0 + boresight[0, 1] * y0 + boresight[0, 2] * z0 + lever[0]
-        y = boresight[1, 0] * x0 + boresight[1, 1] * y0 + boresight[1, 2] * z0 + lever[1]
-        z = boresight[2, 0] * x0 + boresight[2, 1] * y0 + boresight[2, 2] * z0 + lever[2]
-        ti = t[r]
-        ja = _bracket(ang_t, ti)
-        roll = _interp(ang_t, ang, 0, ti, ja)
-        pitch = _interp(ang_t, ang, 1, ti, ja)
-        yaw = _interp(ang_t, ang, 2, ti, ja)
-        cr, sr = np.cos(roll), np.sin(roll)
-        y, z = cr * y - sr * z, sr * y + cr * z
-        cp, sp = np.cos(pitch), np.sin(pitch)
-        x, z = cp * x + sp * z, -sp * x + cp * z
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        x, y = cy * x - sy * y, sy * x + cy * y
-        jp = _bracket(pos_t, ti)
-        out[i, 0] = _interp(pos_t, pos, 0, ti, jp) + x
-        out[i, 1] = _interp(pos_t, pos, 1, ti, jp) + y
-        out[i, 2] = _interp(pos_t, pos, 2, ti, jp) + z
+def _transform(xyz, t, index, boresight, lever, pos_t, pos, ang_t, ang, same_grid, n_blocks, out):  # pragma: no cover
+    n_out = out.shape[0]
+    for blk in prange(n_blocks):
+        ja = -2
+        jp = -2
+        for i in range(blk * n_out // n_blocks, (blk + 1) * n_out // n_blocks):
+            r = index[i] if index.size else np.int64(i)
+            x0, y0, z0 = xyz[r, 0], xyz[r, 1], xyz[r, 2]
+            x = boresight[0, 0] * x0 + boresight[0, 1] * y0 + boresight[0, 2] * z0 + lever[0]
+            y = boresight[1, 0] * x0 + boresight[1, 1] * y0 + boresight[1, 2] * z0 + lever[1]
+            z = boresight[2, 0] * x0 + boresight[2, 1] * y0 + boresight[2, 2] * z0 + lever[2]
+            ti = t[r]
+            jp = _walk(pos_t, ti, jp)
+            ja = jp if same_grid else _walk(ang_t, ti, ja)
+            cr, sr = _cos_sin(_interp(ang_t, ang, 0, ti, ja))
+            y, z = cr * y - sr * z, sr * y + cr * z
+            cp, sp = _cos_sin(_interp(ang_t, ang, 1, ti, ja))
+            x, z = cp * x + sp * z, -sp * x + cp * z
+            cy, sy = _cos_sin(_interp(ang_t, ang, 2, ti, ja))
+            x, y = cy * x - sy * y, sy * x + cy * y
+            out[i, 0] = _interp(pos_t, pos, 0, ti, jp) + x
+            out[i, 1] = _interp(pos_t, pos, 1, ti, jp) + y
+            out[i, 2] = _interp(pos_t, pos, 2, ti, jp) + z
 
 
 @njit(cache=True, parallel=True)
@@ -145,9 +172,10 @@ def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig
     if index is None and t.size != n:
         raise ValueError(f"{t.size} times for {n} points")
     ang_t, ang = _angle_grid(traj)
+    pos_t = np.ascontiguousarray(traj.time_s, np.float64)
     _transform(xyz, t, sel, np.ascontiguousarray(rig.lidar_to_platform, np.float64),
-               np.asarray(rig.lever_arm_m, np.float64), np.ascontiguousarray(traj.time_s, np.float64),
-               np.ascontiguousarray(traj.xyz, np.float64), ang_t, ang, out)
+               np.asarray(rig.lever_arm_m, np.float64), pos_t, np.ascontiguousarray(traj.xyz, np.float64), ang_t, ang,
+               traj.attitude is None, max(1, min(n // 4096, 8 * numba.get_num_threads())), out)
     return out
 
 

@@ -33,6 +33,8 @@ def test_kernel_equals_the_numpy_transform(attitude):
     want = transform_points_numpy(p, t, traj, rig)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-8)  # an ulp of UTM northing is 9e-10 m
     np.testing.assert_array_equal(valid_times(traj, t), traj.valid(t))
+    shuffled = rng.permutation(n)  # out of time order: the brackets are searched, not stepped
+    np.testing.assert_array_equal(transform_points(p[shuffled], t[shuffled], traj, rig), got[shuffled])
 
 
 def test_kernel_on_no_point():

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["read_columns"]
+__all__ = ["read_columns", "readable"]
 
 _CHUNK_BYTES = 32 << 20  #: the reused read buffer
 
@@ -36,20 +36,26 @@ def _unpack(rec, x, y, z, k0, offs, widths, bases, out, scales, offsets, xyz):  
                 out[dst + b] = rec[i, src + b]
 
 
-def read_columns(path: Path, header: Any, fields: list[str]) -> tuple[np.ndarray, dict[str, np.ndarray], int] | None:
-    """(xyz in metres (N, 3), the named record fields as contiguous arrays of their stored dtype, N read).
+def readable(header: Any, fields: list[str]) -> bool:
+    """True when :func:`read_columns` can read these fields of this file: records laid out as the point
+    format's dtype, uncompressed, and every field a whole field of it (not a bit field, not an array)."""
+    dtype = header.point_format.dtype()
+    if header.are_points_compressed or dtype.itemsize != header.point_format.size or dtype.names[:3] != ("X", "Y", "Z"):
+        return False
+    return all(f in dtype.names and not dtype[f].shape and dtype[f].itemsize in (1, 2, 4, 8) for f in fields)
 
-    ``header`` is the file's laspy header; N is less than its point count when the file is cut short.
-    Returns None when a field is not a whole field of the record dtype (a bit field, an array-valued
-    extra dimension) or the records are not laid out as that dtype: the caller reads the file otherwise.
+
+def read_columns(path: Path, header: Any, fields: list[str], first: int = 0,
+                 count: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], int]:
+    """(xyz in metres (N, 3), the named record fields as contiguous arrays of their stored dtype, N read)
+    for the records ``first`` .. ``first + count`` (default: to the end) of a file :func:`readable` accepts.
+
+    ``header`` is the file's laspy header; N is less than asked when the file is cut short.
     """
     dtype = header.point_format.dtype()
-    if dtype.itemsize != header.point_format.size or dtype.names[:3] != ("X", "Y", "Z"):
-        return None
-    if any(f not in dtype.names or dtype[f].shape or dtype[f].itemsize not in (1, 2, 4, 8) for f in fields):
-        return None
-    start = int(header.offset_to_point_data)
-    n = max(0, min(int(header.point_count), (path.stat().st_size - start) // dtype.itemsize))
+    start = int(header.offset_to_point_data) + first * dtype.itemsize
+    left = int(header.point_count) - first if count is None else min(count, int(header.point_count) - first)
+    n = max(0, min(left, (path.stat().st_size - start) // dtype.itemsize))
     order = sorted(set(fields), key=lambda f: (-dtype[f].itemsize, dtype.names.index(f)))  # aligned blocks
     widths = np.array([dtype[f].itemsize for f in order], np.int64)
     offs = np.array([dtype.fields[f][1] for f in order], np.int64)

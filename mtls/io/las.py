@@ -135,10 +135,14 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
         with laspy.open(p) as reader:
             header = reader.header
             check_parsed_header(p, header, size)
+            plan = _columnar(p, header)
+            if plan is not None:
+                cloud = _read_mtls_columns(p, header, plan)
+                if cloud.n_points != header.point_count:
+                    raise DataFormatError(f"truncated: the header announces {header.point_count} points, "
+                                          f"{cloud.n_points} could be read", path=p)
+                return cloud
             if _plain_records(header):
-                cloud = _read_mtls_columns(p, header)
-                if cloud is not None:
-                    return cloud
                 las = _read_uncompressed(p, header)
             else:
                 las = reader.read()
@@ -196,6 +200,19 @@ def read_las_chunks(path: str | os.PathLike[str], chunk_points: int = 2_000_000,
     with reader:
         header = reader.header
         check_parsed_header(p, header, size)
+        plan = _columnar(p, header)
+        if plan is not None:  # a file written by mtls: contiguous columns, one pass per chunk
+            total = 0
+            while total < header.point_count:
+                chunk = _read_mtls_columns(p, header, plan, total, int(chunk_points))
+                if chunk.n_points == 0:
+                    break
+                total += chunk.n_points
+                yield chunk
+            if total != header.point_count:
+                raise DataFormatError(
+                    f"truncated: the header announces {header.point_count} points, {total} could be read", path=p)
+            return
         total = 0
         chunks = reader.chunk_iterator(int(chunk_points))
         while True:
@@ -258,24 +275,34 @@ def _mtls_specs(header: Any, path: Path) -> tuple[Frame, TimeReference, list[tup
     return frame, time_ref, specs
 
 
-def _read_mtls_columns(path: Path, header: Any) -> PointCloud | None:
-    """An uncompressed file written by mtls, read as contiguous columns in one pass (:mod:`mtls.io._las_columns`);
-    None when the file is not one (the general reader takes it)."""
-    import laspy
-
-    from mtls.io._las_columns import read_columns
+def _columnar(path: Path, header: Any) -> tuple[Frame, TimeReference, list[tuple[str, str, np.dtype]], Any] | None:
+    """(frame, time reference, column specs, CRS) of a file written by mtls that :mod:`mtls.io._las_columns`
+    can read; None for any other file (the general reader takes it)."""
+    from mtls.io._las_columns import readable
 
     parsed = _mtls_specs(header, path)
     if parsed is None or not (np.isfinite(header.scales).all() and np.isfinite(header.offsets).all()):
         return None
-    frame, time_ref, specs = parsed
-    got = read_columns(path, header, [dim for _, dim, _ in specs])
-    if got is None:
+    if not readable(header, [dim for _, dim, _ in parsed[2]]):
         return None
-    xyz, raw, n = got
-    if n != header.point_count:
-        raise DataFormatError(f"truncated: the header announces {header.point_count} points, {n} could be read",
-                              path=path)
+    try:
+        crs = header.parse_crs()
+    except Exception as exc:  # a broken CRS VLR should not hide the points
+        log.warning("%s: could not parse the CRS (%s); reading without one", path, exc)
+        crs = None
+    return (*parsed, crs)
+
+
+def _read_mtls_columns(path: Path, header: Any, plan: tuple, first: int = 0,
+                       count: int | None = None) -> PointCloud:
+    """Records ``first`` .. ``first + count`` of a file :func:`_columnar` accepts, as a cloud of contiguous
+    columns read in one pass (:mod:`mtls.io._las_columns`); fewer points when the file is cut short."""
+    import laspy
+
+    from mtls.io._las_columns import read_columns
+
+    frame, time_ref, specs, crs = plan
+    xyz, raw, _ = read_columns(path, header, [dim for _, dim, _ in specs], first, count)
     standard_time = header.global_encoding.gps_time_type == laspy.header.GpsTimeType.STANDARD
     columns = {}
     for name, dim, dtype in specs:
@@ -283,11 +310,6 @@ def _read_mtls_columns(path: Path, header: Any) -> PointCloud | None:
         if dim == "gps_time" and standard_time:
             values = values + GPS_STANDARD_OFFSET_S
         columns[name] = values.astype(dtype, copy=False)
-    try:
-        crs = header.parse_crs()
-    except Exception as exc:  # a broken CRS VLR should not hide the points
-        log.warning("%s: could not parse the CRS (%s); reading without one", path, exc)
-        crs = None
     # scaled 32-bit integers with finite scale and offset: finite by construction (see _las_to_cloud)
     return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref, validate=False)
 

@@ -568,6 +568,10 @@ def write_las_chunks(
         cols = cloud.columns
         n = cloud.n_points
         buf = np.zeros(min(n, _PACK_POINTS), dtype)
+        if stats is not None and not bit_dims:
+            _write_compiled(fh, cloud, buf, stats)
+            writer.header.point_count += n
+            return
         for a in range(0, n, _PACK_POINTS):
             b = min(n, a + _PACK_POINTS)
             rec = buf[: b - a]
@@ -604,6 +608,34 @@ def write_las_chunks(
                 stats.grow_returns(returns, b - a)
                 writer.header.point_count += b - a  # laspy's own limit check, on the header it writes
                 fh.write(memoryview(rec).cast("B"))
+
+    def _write_compiled(fh: Any, cloud: PointCloud, buf: np.ndarray, stats: _RecordStats) -> None:
+        """The slices of ``cloud`` packed by :func:`mtls.io._las_pack.pack_records` (the values of the NumPy
+        packer above) and written; the header's statistics gathered from the packed records."""
+        from mtls.io._las_pack import pack_records
+
+        cols = cloud.columns
+        fields: dict[str, np.ndarray] = {}
+        for name, dt in standard.items():
+            fields[name] = np.ascontiguousarray(cols[name].astype(dt, copy=False))
+        for dim, name in extra.items():
+            values = cols[name]
+            values = values.view(np.uint8) if values.dtype.kind == "b" else values
+            fields[dim] = np.ascontiguousarray(values.astype(dtype[dim], copy=False))
+        t = cols["time"].astype(np.float64, copy=False) if "time" in cols else None
+        shift = GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else 0.0
+        xyz = np.ascontiguousarray(cloud.xyz, np.float64)
+        n = cloud.n_points
+        for a in range(0, n, _PACK_POINTS):
+            rec = buf[: min(n, a + _PACK_POINTS) - a]
+            lo, hi = pack_records(rec, xyz, a, scales, offsets, fields, None if t is None else np.ascontiguousarray(t),
+                                  shift, 0x11 if ones else None)
+            for k in range(3):
+                stats.grow_xyz(k, np.array([lo[k], hi[k]]))
+            if t is not None:
+                stats.grow_time(np.array([lo[3], hi[3]]))
+            stats.grow_returns(None, len(rec))
+            fh.write(memoryview(rec).cast("B"))
 
     with atomic_path(out) as tmp:
         if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it

@@ -45,12 +45,14 @@ def readable(header: Any, fields: list[str]) -> bool:
     return all(f in dtype.names and not dtype[f].shape and dtype[f].itemsize in (1, 2, 4, 8) for f in fields)
 
 
-def read_columns(path: Path, header: Any, fields: list[str], first: int = 0,
-                 count: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], int]:
+def read_columns(path: Path, header: Any, fields: list[str], first: int = 0, count: int | None = None,
+                 reuse: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], int]:
     """(xyz in metres (N, 3), the named record fields as contiguous arrays of their stored dtype, N read)
     for the records ``first`` .. ``first + count`` (default: to the end) of a file :func:`readable` accepts.
 
-    ``header`` is the file's laspy header; N is less than asked when the file is cut short.
+    ``header`` is the file's laspy header; N is less than asked when the file is cut short. With
+    ``reuse`` (a dict, empty at first) the arrays of one call are kept there and overwritten by the
+    next: a chunked reader then touches new memory once, not once per chunk.
     """
     dtype = header.point_format.dtype()
     start = int(header.offset_to_point_data) + first * dtype.itemsize
@@ -60,12 +62,12 @@ def read_columns(path: Path, header: Any, fields: list[str], first: int = 0,
     widths = np.array([dtype[f].itemsize for f in order], np.int64)
     offs = np.array([dtype.fields[f][1] for f in order], np.int64)
     bases = n * np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(np.int64)
-    out = np.empty(int(n * widths.sum()), np.uint8)
-    xyz = np.empty((n, 3))
+    out = _buffer(reuse, "out", (int(n * widths.sum()),), np.uint8)
+    xyz = _buffer(reuse, "xyz", (n, 3), np.float64)
     scales = np.asarray(header.scales, np.float64)
     offsets = np.asarray(header.offsets, np.float64)
     per = max(1, _CHUNK_BYTES // dtype.itemsize)
-    buf = np.empty(min(n, per), dtype)
+    buf = _buffer(reuse, "records", (min(n, per),), dtype)
     k = 0
     with path.open("rb") as fh:
         fh.seek(start)
@@ -80,3 +82,14 @@ def read_columns(path: Path, header: Any, fields: list[str], first: int = 0,
             k += got
     cols = {f: out[bases[j]: bases[j] + n * widths[j]].view(dtype[f])[:k] for j, f in enumerate(order)}
     return xyz[:k], cols, k
+
+
+def _buffer(reuse: dict[str, np.ndarray] | None, key: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+    """A new array, or the front of the one kept under ``key`` when it is large enough."""
+    size = int(np.prod(shape))
+    if reuse is None:
+        return np.empty(shape, dtype)
+    kept = reuse.get(key)
+    if kept is None or kept.dtype != np.dtype(dtype) or kept.size < size:
+        kept = reuse[key] = np.empty(size, dtype)
+    return kept[:size].reshape(shape)

@@ -179,12 +179,14 @@ def _read_uncompressed(path: Path, header: Any) -> Any:
 
 
 def read_las_chunks(path: str | os.PathLike[str], chunk_points: int = 2_000_000, *,
-                    nonfinite: str = "error") -> Iterator[PointCloud]:
+                    nonfinite: str = "error", reuse_buffers: bool = False) -> Iterator[PointCloud]:
     """Read a LAS or LAZ file as consecutive clouds of at most ``chunk_points`` points (laspy's chunk iterator).
 
     Each chunk holds the same values, columns, CRS, frame and time reference as the same rows of
     :func:`read_las`; the file is checked as :func:`read_las` checks it, and a file shorter than its
     header announces raises :class:`~mtls.errors.DataFormatError` at the chunk where it ends.
+    With ``reuse_buffers`` the arrays of a chunk of a file written by mtls are overwritten by the next
+    one (for a reader that is done with a chunk when it asks for the next: no new memory per chunk).
     """
     import laspy
 
@@ -203,8 +205,9 @@ def read_las_chunks(path: str | os.PathLike[str], chunk_points: int = 2_000_000,
         plan = _columnar(p, header)
         if plan is not None:  # a file written by mtls: contiguous columns, one pass per chunk
             total = 0
+            reuse: dict[str, np.ndarray] | None = {} if reuse_buffers else None
             while total < header.point_count:
-                chunk = _read_mtls_columns(p, header, plan, total, int(chunk_points))
+                chunk = _read_mtls_columns(p, header, plan, total, int(chunk_points), reuse)
                 if chunk.n_points == 0:
                     break
                 total += chunk.n_points
@@ -293,8 +296,8 @@ def _columnar(path: Path, header: Any) -> tuple[Frame, TimeReference, list[tuple
     return (*parsed, crs)
 
 
-def _read_mtls_columns(path: Path, header: Any, plan: tuple, first: int = 0,
-                       count: int | None = None) -> PointCloud:
+def _read_mtls_columns(path: Path, header: Any, plan: tuple, first: int = 0, count: int | None = None,
+                       reuse: dict[str, np.ndarray] | None = None) -> PointCloud:
     """Records ``first`` .. ``first + count`` of a file :func:`_columnar` accepts, as a cloud of contiguous
     columns read in one pass (:mod:`mtls.io._las_columns`); fewer points when the file is cut short."""
     import laspy
@@ -302,7 +305,7 @@ def _read_mtls_columns(path: Path, header: Any, plan: tuple, first: int = 0,
     from mtls.io._las_columns import read_columns
 
     frame, time_ref, specs, crs = plan
-    xyz, raw, _ = read_columns(path, header, [dim for _, dim, _ in specs], first, count)
+    xyz, raw, _ = read_columns(path, header, [dim for _, dim, _ in specs], first, count, reuse)
     standard_time = header.global_encoding.gps_time_type == laspy.header.GpsTimeType.STANDARD
     columns = {}
     for name, dim, dtype in specs:

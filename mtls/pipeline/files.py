@@ -158,7 +158,7 @@ def _read_candidates(path: Path, floor_pct: float, chunk_points: int, n_points: 
     layout: LasLayout | None = None
     offset = 0
     lo, hi, over, n_chunks = np.inf, -np.inf, 0, 0
-    for chunk in read_las_chunks(path, chunk_points):
+    for chunk in read_las_chunks(path, chunk_points, reuse_buffers=True):  # each chunk is done with here
         say(f"reading chunk {n_chunks + 1} of {-(-n_points // chunk_points)}")
         chunk = map_reflectance(chunk, column=reflectance.get("from"), scale=reflectance.get("scale"),
                                 max_pct=reflectance.get("max"), path=path)
@@ -317,7 +317,7 @@ def _write_labels_chunked(src: Path, dst: Path, layout: LasLayout, det: _Detecte
 
     def chunks():
         offset = 0
-        for chunk in read_las_chunks(src, chunk_points):
+        for chunk in read_las_chunks(src, chunk_points, reuse_buffers=True):  # packed before the next
             chunk = map_reflectance(chunk, column=refl.get("from"), scale=refl.get("scale"), max_pct=refl.get("max"),
                                     path=src)
             ids = np.full(chunk.n_points, -1, np.int32)

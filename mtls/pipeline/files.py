@@ -12,13 +12,13 @@ For an input ``<stem>.<ext>`` the outputs in the output folder are:
 The first three are byte-for-byte reproducible, and the same whether the run was tiled or not;
 ``run.json`` holds timings, which are not.
 
-**Streamed reading**: a LAS input (and a LAZ input in a tiled run) is read in chunks and only
-the points that can pass the reflectance threshold are kept (the detector drops every other point
-first); the labelled cloud is written chunk by chunk from a second pass over the file. The file is
-never loaded whole, tiled or not. **Tiled runs** (``tile_m``, or by themselves when
-:func:`estimate_whole_run_bytes` exceeds ``memory_gb``): the detector's neighbourhood stages run
-tile by tile along the row (:mod:`mtls.cluster.tiles`), everything else on whole merged clusters.
-Other formats are read whole (they have no chunked reader) and then detected whole or tile by tile.
+**Tiled runs** (``tile_m``, or by themselves when :func:`estimate_whole_run_bytes` exceeds
+``memory_gb``): a LAS/LAZ input is read in chunks (laspy's chunk iterator) and only the points
+that can pass the reflectance threshold are kept; the detector's neighbourhood stages run tile
+by tile along the row on them (:mod:`mtls.cluster.tiles`), everything else on whole merged
+clusters; the labelled cloud is written chunk by chunk from a second pass over the file. The
+file is never loaded whole. Other formats are read whole (they have no chunked reader) and
+then detected tile by tile.
 """
 
 from __future__ import annotations
@@ -241,9 +241,7 @@ def detect_file(
     else:
         log.info("%s: an untiled run needs about %.2f GB (budget %.2f GB)", src.name, estimate / 2**30,
                  budget / 2**30)
-    # a LAS file is always streamed (two passes, the points below the threshold never held); a LAZ file only when
-    # tiled, since each pass decompresses it
-    chunked = shape is not None and (tile_m is not None or src.suffix.lower() == ".las")
+    chunked = tile_m is not None and shape is not None
     execution: dict[str, Any] = {"tile_m": tile_m, "memory_estimate_bytes": estimate, "memory_budget_bytes": budget,
                                  "chunked_read": chunked}
     if chunked:

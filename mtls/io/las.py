@@ -37,7 +37,7 @@ from mtls.errors import DataFormatError
 from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_rows
 from mtls.io._las_checks import check_parsed_header, check_raw_header
 
-__all__ = ["read_las", "read_las_chunks", "write_las", "write_las_chunks", "LasLayout", "read_las_provenance",
+__all__ = ["read_las", "read_las_chunks", "write_las", "write_las_chunks", "LasLayout", "read_las_provenance", "reads_as_columns",
            "GPS_STANDARD_OFFSET_S"]
 
 log = logging.getLogger(__name__)
@@ -276,6 +276,15 @@ def _mtls_specs(header: Any, path: Path) -> tuple[Frame, TimeReference, list[tup
         if dim not in dims:
             raise DataFormatError(f"the mtls VLR names dimension '{dim}' that the file lacks", path=path)
     return frame, time_ref, specs
+
+
+def reads_as_columns(path: str | os.PathLike[str], header: Any) -> bool:
+    """True when :func:`read_las` reads this file (its laspy ``header``) as contiguous columns in one pass,
+    without a record array: an uncompressed file written by mtls."""
+    try:
+        return _columnar(Path(path), header) is not None
+    except DataFormatError:
+        return False
 
 
 def _columnar(path: Path, header: Any) -> tuple[Frame, TimeReference, list[tuple[str, str, np.dtype]], Any] | None:

@@ -70,7 +70,7 @@ def stage_reporter(progress: Callable[[str], None] | None) -> Iterator[None]:
 
 
 DEFAULT_TILE_M = 10.0  #: tile length when a run tiles itself because of its memory estimate
-_BASE_BYTES = 400 * 2**20  #: the interpreter with NumPy, SciPy, scikit-learn, numba and Open3D loaded (measured ~350 MB)
+_BASE_BYTES = 256 * 2**20  #: the interpreter with what detect loads (measured ~220 MB)
 
 
 def memory_budget_bytes(memory_gb: float | None = None) -> int:
@@ -84,15 +84,18 @@ def memory_budget_bytes(memory_gb: float | None = None) -> int:
     return int(0.6 * total)
 
 
-def _las_shape(path: Path) -> tuple[int, int] | None:
-    """(points, record length) from a LAS/LAZ header, or None for another format."""
+def _las_shape(path: Path) -> tuple[int, int, bool] | None:
+    """(points, record length, read as columns) from a LAS/LAZ header, or None for another format."""
     if path.suffix.lower() not in (".las", ".laz"):
         return None
     import laspy
 
+    from mtls.io.las import reads_as_columns
+
     try:
         with laspy.open(path) as reader:
-            return int(reader.header.point_count), int(reader.header.point_format.size)
+            header = reader.header
+            return int(header.point_count), int(header.point_format.size), reads_as_columns(path, header)
     except Exception:  # the reader proper reports a damaged file
         return None
 
@@ -100,20 +103,21 @@ def _las_shape(path: Path) -> tuple[int, int] | None:
 def estimate_whole_run_bytes(path: str | os.PathLike[str]) -> int:
     """Peak memory of an untiled run on this file, estimated from its header (or size for other formats).
 
-    A whole-cloud run holds laspy's records and the cloud's columns while reading (about 2 records
-    and the float64 coordinates per point), then the records of the labelled cloud it writes: about
-    (3 x record + 48) bytes per point, plus the loaded libraries. Measured on twin clouds of 2.7-40 M
-    points (benchmarks/bench_row.py), within 15 %.
+    A whole-cloud run holds the cloud's columns and float64 coordinates, then packs the labelled
+    cloud's records slice by slice. A file written by mtls is read as columns in one pass (about a
+    record and 26 bytes per point at the peak); another LAS/LAZ goes through its record array first
+    (about two records and 24 bytes). Plus the loaded libraries. Measured on twin clouds written by
+    mtls of 4.4 and 35 M points (benchmarks/bench_row.py): 8 % and 2 % above the peak RSS.
     """
     p = Path(path)
     return _estimate(p, _las_shape(p))
 
 
-def _estimate(path: Path, shape: tuple[int, int] | None) -> int:
+def _estimate(path: Path, shape: tuple[int, int, bool] | None) -> int:
     if shape is None:
         return _BASE_BYTES + 6 * path.stat().st_size
-    n, record = shape
-    return _BASE_BYTES + n * (3 * record + 48)
+    n, record, columns = shape
+    return _BASE_BYTES + n * (record + 26 if columns else 2 * record + 24)
 
 
 @dataclass
@@ -245,7 +249,7 @@ def detect_file(
     execution: dict[str, Any] = {"tile_m": tile_m, "memory_estimate_bytes": estimate, "memory_budget_bytes": budget,
                                  "chunked_read": chunked}
     if chunked:
-        per_point = 3 * shape[1] + 48
+        per_point = 3 * shape[1] + 48  # a chunk's records, its columns and its labelled copy
         n_chunk = chunk_points or int(np.clip(budget / 8 / per_point, 50_000, 5_000_000))
         t = time.perf_counter()
         pc, label_index, layout, n_chunks = _read_candidates(src, _candidate_floor(params, model), n_chunk, shape[0],

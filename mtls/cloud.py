@@ -43,6 +43,11 @@ def _crs_equal(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+def _all_finite(values: np.ndarray, rows: int = 1 << 16) -> bool:
+    """``np.isfinite(values).all()`` a block of rows at a time: no full-size temporary for a large cloud."""
+    return all(np.isfinite(values[a:a + rows]).all() for a in range(0, values.shape[0], rows))
+
+
 class PointCloud:
     """Points with float64 coordinates and named per-point columns.
 
@@ -106,7 +111,7 @@ class PointCloud:
     def _validate(xyz: np.ndarray, cols: dict[str, np.ndarray]) -> None:
         if xyz.ndim != 2 or xyz.shape[1] != 3:
             raise DataFormatError(f"xyz must have shape (N, 3); got {xyz.shape}")
-        if not np.isfinite(xyz).all():
+        if not _all_finite(xyz):
             finite = np.isfinite(xyz).all(axis=1)
             bad = int(np.flatnonzero(~finite)[0])
             raise DataFormatError(

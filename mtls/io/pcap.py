@@ -12,16 +12,17 @@ from __future__ import annotations
 import logging
 import os
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from mtls.errors import DataFormatError
 from mtls.io._files import check_readable
 
-__all__ = ["UdpPackets", "read_udp_packets", "read_raw_payloads"]
+__all__ = ["UdpPackets", "FilePayloads", "read_udp_packets", "read_raw_payloads"]
 
 log = logging.getLogger(__name__)
 
@@ -38,13 +39,60 @@ class UdpPackets:
 
     host_time_s: np.ndarray  #: capture (host clock) time, Unix seconds, float64 (P,)
     dst_port: np.ndarray  #: UDP destination port, int32 (P,)
-    payloads: list[bytes]  #: payload bytes as captured (may be shorter than announced)
+    payloads: Sequence[bytes]  #: payload bytes as captured (may be shorter than announced)
     udp_length: np.ndarray  #: payload length the UDP header announces, int32 (P,)
     file_offset: np.ndarray  #: byte offset of each frame in the file, int64 (P,)
     n_frames: int = 0  #: frames in the capture
     n_skipped: int = 0  #: frames that are not UDP over IPv4
     skipped_kinds: dict[str, int] = field(default_factory=dict)
     cut_at_end: int = -1  #: byte offset where the file ends inside a record (-1: it does not)
+
+    def captured_lengths(self) -> np.ndarray:
+        """Bytes captured of each payload, int64 (P,)."""
+        if isinstance(self.payloads, FilePayloads):
+            return self.payloads.stop - self.payloads.start
+        return np.fromiter((len(p) for p in self.payloads), np.int64, len(self.payloads))
+
+    def rows(self, index: np.ndarray, size: int) -> np.ndarray:
+        """The payloads ``index`` (each ``size`` bytes long) as one (len(index), size) uint8 array."""
+        if isinstance(self.payloads, FilePayloads):
+            return self.payloads.rows(index, size)
+        return np.frombuffer(b"".join(self.payloads[i] for i in index), np.uint8).reshape(-1, size)
+
+
+class FilePayloads(Sequence[bytes]):
+    """Payloads as [start, stop) byte ranges of the capture's bytes, made into ``bytes`` only when asked for
+    (a recording's quarter of a million data packets are copied once, as rows, by :meth:`UdpPackets.rows`)."""
+
+    def __init__(self, raw: bytes, start: np.ndarray, stop: np.ndarray) -> None:
+        self.raw = raw
+        self.start = np.asarray(start, np.int64)
+        self.stop = np.asarray(stop, np.int64)
+
+    def __len__(self) -> int:
+        return int(self.start.size)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        k = int(i)
+        return self.raw[int(self.start[k]): int(self.stop[k])]
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Sequence) and len(other) == len(self) and all(a == b for a, b in zip(self, other))
+
+    def rows(self, index: np.ndarray, size: int) -> np.ndarray:
+        out = np.empty((len(index), size), np.uint8)
+        _copy_rows(np.frombuffer(self.raw, np.uint8), self.start[np.asarray(index, np.int64)], out)
+        return out
+
+
+@njit(cache=True, parallel=True)
+def _copy_rows(buf, start, out):  # pragma: no cover - compiled
+    for p in prange(out.shape[0]):
+        a = start[p]
+        for j in range(out.shape[1]):
+            out[p, j] = buf[a + j]
 
 
 def _link_payload(link: int, frame: bytes) -> bytes | None:
@@ -151,7 +199,7 @@ def _indexed_pcap(raw: bytes, path: Path) -> UdpPackets:
     if skipped:
         log.info("%s: skipped %s", path, skipped)
     ok = np.flatnonzero(status == 0)
-    payloads = [raw[a:b] for a, b in zip(start[ok].tolist(), stop[ok].tolist())]
+    payloads = FilePayloads(raw, start[ok], stop[ok])
     return UdpPackets(t[ok], port[ok].astype(np.int32), payloads, length[ok].astype(np.int32), off[ok], int(off.size),
                       int(off.size - ok.size), skipped, int(cut))
 

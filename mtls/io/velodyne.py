@@ -257,22 +257,21 @@ def decode_vlp16(
     counts: dict[str, int] = {"frames_skipped_non_udp": packets.n_skipped, "other_ports": 0,
                               "data_packets_truncated": 0, "position_packets_truncated": 0,
                               "capture_cut_at_byte": packets.cut_at_end}
-    data_idx, positions = [], []
-    for i, (port, pl) in enumerate(zip(packets.dst_port, packets.payloads)):
-        if port == data_port:
-            if len(pl) != DATA_PACKET_SIZE:
-                counts["data_packets_truncated"] += 1
-                continue
-            data_idx.append(i)
-        elif port == position_port:
-            pos = _parse_position(pl, int(packets.udp_length[i]), float(packets.host_time_s[i]), i)
-            counts["position_packets_truncated"] += int(pos.truncated)
-            positions.append(pos)
-        else:
-            counts["other_ports"] += 1
-    if not data_idx:
+    ports = np.asarray(packets.dst_port)
+    is_data = ports == data_port
+    whole = is_data & (packets.captured_lengths() == DATA_PACKET_SIZE)
+    counts["data_packets_truncated"] = int(np.count_nonzero(is_data & ~whole))
+    is_position = ~is_data & (ports == position_port)
+    counts["other_ports"] = int(np.count_nonzero(~is_data & ~is_position))
+    positions = []
+    for i in np.flatnonzero(is_position).tolist():
+        pos = _parse_position(packets.payloads[i], int(packets.udp_length[i]), float(packets.host_time_s[i]), i)
+        counts["position_packets_truncated"] += int(pos.truncated)
+        positions.append(pos)
+    data_idx = np.flatnonzero(whole)
+    if not data_idx.size:
         raise DataFormatError(f"no {DATA_PACKET_SIZE}-byte data packets on UDP port {data_port}", path=source)
-    arr = np.frombuffer(b"".join(packets.payloads[i] for i in data_idx), np.uint8).reshape(-1, DATA_PACKET_SIZE)
+    arr = packets.rows(data_idx, DATA_PACKET_SIZE)
     host = packets.host_time_s[data_idx]
     blocks = arr[:, :1200].reshape(-1, 12, 100)
     flags = blocks[:, :, 0].astype(np.uint16) | (blocks[:, :, 1].astype(np.uint16) << 8)

@@ -11,7 +11,9 @@ Prints:
   ready buffer, and starting two interpreters with the libraries loaded;
 - a folder of 8 clouds (the row cut into 8 pieces along its axis) through ``mtls detect`` with
   ``--workers 1`` and ``--workers 2``: the speed-up (target >= 1.7x) and the overhead per input
-  (wall time x workers - the inputs' own seconds, per input).
+  (wall time x workers - the inputs' own seconds, per input); once as users run it (one worker's
+  compiled kernels use both cores, two workers one core each) and once with one core a process
+  (``NUMBA_NUM_THREADS=1``: the batch runner's own scaling).
 
 Every run is a fresh ``mtls`` process (its peak RSS is the process's ``ru_maxrss``), so the numba
 cache is warm but nothing else is shared. Run: ``python benchmarks/bench_row.py`` (simulates the
@@ -36,10 +38,13 @@ _WRAP = ("import resource, sys\nfrom mtls.cli.main import main\nrc = main(sys.ar
          "print('MAXRSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\nsys.exit(rc)\n")
 
 
-def mtls(*args: object) -> tuple[float, int, str]:
-    """(wall seconds, peak RSS bytes, stderr) of one ``mtls`` process."""
+def mtls(*args: object, threads: str | None = None) -> tuple[float, int, str]:
+    """(wall seconds, peak RSS bytes, stderr) of one ``mtls`` process (``threads``: its NUMBA_NUM_THREADS)."""
+    import os
+
+    env = dict(os.environ, **({"NUMBA_NUM_THREADS": threads} if threads else {}))
     t = time.perf_counter()
-    r = subprocess.run([sys.executable, "-c", _WRAP, *map(str, args)], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-c", _WRAP, *map(str, args)], capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t
     if r.returncode != 0:
         raise SystemExit(f"mtls {' '.join(map(str, args))} failed:\n{r.stderr}")
@@ -110,7 +115,11 @@ def main() -> None:
     t_whole, rss_whole = min(w[0] for w in whole), max(w[1] for w in whole)
     print(f"detect untiled: {_runs([w[0] for w in whole])} s")
     budget = rss_whole / 4
-    t_tiled, rss_tiled, err = mtls("-v", "detect", row, "-o", OUT / "tiled", "--memory-gb", f"{budget / 2**30:.4f}")
+    tiled = []
+    for _ in range(RUNS):
+        shutil.rmtree(OUT / "tiled", ignore_errors=True)
+        tiled.append(mtls("-v", "detect", row, "-o", OUT / "tiled", "--memory-gb", f"{budget / 2**30:.4f}")[:2])
+    t_tiled, rss_tiled = min(t[0] for t in tiled), max(t[1] for t in tiled)
     same = digests(OUT / "whole") == digests(OUT / "tiled")
     run = json.loads((OUT / "tiled" / "row.run.json").read_text())["execution"]
     print(f"detect untiled: {t_whole:.1f} s, peak RSS {rss_whole / 2**30:.2f} GB "
@@ -141,15 +150,19 @@ def main() -> None:
         sel = (s >= edges[k]) & ((s < edges[k + 1]) if k < 7 else (s <= edges[k + 1]))
         mio.write(cloud[np.flatnonzero(sel)], pieces / f"piece{k}.las")
     del cloud
-    walls = {}
-    for w in (1, 2):
-        walls[w], _, _ = mtls("-q", "detect", pieces, "-o", OUT / f"w{w}", "--workers", w)
-    items = json.loads((OUT / "w2" / "batch.json").read_text())["items"]
-    own = sum(i["seconds"] for i in items)
-    overhead = (walls[2] * 2 - own) / len(items)
-    print(f"8 clouds of {n / 8e6:.1f} M points: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s: speed-up "
-          f"{walls[1] / walls[2]:.2f}x (target >= 1.7); overhead {overhead:.2f} s per input; outputs identical: "
-          f"{digests(OUT / 'w1') == digests(OUT / 'w2')}")
+    for threads in (None, "1"):
+        walls = {}
+        for w in (1, 2):
+            shutil.rmtree(OUT / f"w{w}", ignore_errors=True)
+            walls[w], _, _ = mtls("-q", "detect", pieces, "-o", OUT / f"w{w}", "--workers", w, threads=threads)
+        items = json.loads((OUT / "w2" / "batch.json").read_text())["items"]
+        own = sum(i["seconds"] for i in items)
+        overhead = (walls[2] * 2 - own) / len(items)
+        how = ("each process's kernels on its share of the cores (1 worker: both)" if threads is None else
+               "NUMBA_NUM_THREADS=1: one core a process, the runner's own scaling")
+        print(f"8 clouds of {n / 8e6:.1f} M points, {how}: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s: "
+              f"speed-up {walls[1] / walls[2]:.2f}x (target >= 1.7); overhead {overhead:.2f} s per input; outputs "
+              f"identical: {digests(OUT / 'w1') == digests(OUT / 'w2')}")
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import logging
 from typing import Any
 
 import numpy as np
+from numba import njit, prange
 
 from mtls.errors import DataFormatError
 from mtls.io.gnss import GnssTrack, parse_nmea_sentence
@@ -147,8 +148,31 @@ def point_times(rec: Vlp16Recording, *, gnss: GnssTrack | None = None,
     pc = rec.cloud
     hour_start = unix_pkt - rec.packet_timestamp_us * 1e-6  # per packet
     pk = pc["packet"]
-    unix = hour_start[pk] + pc["time_past_hour_s"]
-    gps = utc_to_gps(unix)
+    gps = _gps_of_points(hour_start, pk, pc["time_past_hour_s"])
     qc["start_gps_s"] = float(gps.min()) if gps.size else None
     qc["end_gps_s"] = float(gps.max()) if gps.size else None
     return gps, qc
+
+
+def _gps_of_points(hour_start: np.ndarray, packet: np.ndarray, past_hour_s: np.ndarray) -> np.ndarray:
+    """``utc_to_gps(hour_start[packet] + past_hour_s)``: in one compiled pass when one leap second count
+    holds over the whole recording (the same operations, so the same values), else through NumPy."""
+    from mtls.time import GPS_EPOCH_UNIX_S, leap_seconds
+
+    if packet.size == 0:
+        return utc_to_gps(hour_start[packet] + past_hour_s)
+    lo = float(hour_start.min()) + float(past_hour_s.min()) - 1.0  # every point's UTC lies inside [lo, hi]
+    hi = float(hour_start.max()) + float(past_hour_s.max()) + 1.0
+    leap = leap_seconds(np.array([lo, hi]))
+    if not (np.isfinite(lo) and np.isfinite(hi)) or leap[0] != leap[1]:
+        return utc_to_gps(hour_start[packet] + past_hour_s)
+    out = np.empty(packet.size)
+    _gps_kernel(np.ascontiguousarray(hour_start, np.float64), np.ascontiguousarray(packet),
+                np.ascontiguousarray(past_hour_s, np.float64), float(GPS_EPOCH_UNIX_S), float(leap[0]), out)
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _gps_kernel(hour_start, packet, past_hour_s, epoch, leap, out):  # pragma: no cover - compiled
+    for i in prange(out.size):
+        out[i] = ((hour_start[packet[i]] + past_hour_s[i]) - epoch) + leap

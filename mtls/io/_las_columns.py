@@ -23,17 +23,36 @@ _CHUNK_BYTES = 32 << 20  #: the reused read buffer
 
 @njit(cache=True, parallel=True)
 def _unpack(rec, x, y, z, k0, offs, widths, bases, out, scales, offsets, xyz):  # pragma: no cover - compiled
-    for i in prange(rec.shape[0]):
+    m = rec.shape[0]
+    for i in prange(m):
         k = k0 + i
         xyz[k, 0] = x[i] * scales[0] + offsets[0]
         xyz[k, 1] = y[i] * scales[1] + offsets[1]
         xyz[k, 2] = z[i] * scales[2] + offsets[2]
-        for f in range(offs.size):
-            w = widths[f]
-            src = offs[f]
-            dst = bases[f] + k * w
-            for b in range(w):
-                out[dst + b] = rec[i, src + b]
+    for f in range(offs.size):  # field by field, each copy unrolled for its width
+        w = widths[f]
+        src = offs[f]
+        base = bases[f] + k0 * w
+        if w == 8:
+            for i in prange(m):
+                d = base + i * 8
+                for b in range(8):
+                    out[d + b] = rec[i, src + b]
+        elif w == 4:
+            for i in prange(m):
+                d = base + i * 4
+                for b in range(4):
+                    out[d + b] = rec[i, src + b]
+        elif w == 2:
+            for i in prange(m):
+                d = base + i * 2
+                out[d] = rec[i, src]
+                out[d + 1] = rec[i, src + 1]
+        else:
+            for i in prange(m):
+                d = base + i * w
+                for b in range(w):
+                    out[d + b] = rec[i, src + b]
 
 
 def readable(header: Any, fields: list[str]) -> bool:

@@ -118,7 +118,7 @@ def main() -> None:
     tiled = []
     for _ in range(RUNS):
         shutil.rmtree(OUT / "tiled", ignore_errors=True)
-        tiled.append(mtls("-v", "detect", row, "-o", OUT / "tiled", "--memory-gb", f"{budget / 2**30:.4f}")[:2])
+        tiled.append(mtls("-q", "detect", row, "-o", OUT / "tiled", "--memory-gb", f"{budget / 2**30:.4f}")[:2])
     t_tiled, rss_tiled = min(t[0] for t in tiled), max(t[1] for t in tiled)
     same = digests(OUT / "whole") == digests(OUT / "tiled")
     run = json.loads((OUT / "tiled" / "row.run.json").read_text())["execution"]

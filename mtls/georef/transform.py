@@ -54,18 +54,10 @@ def _interp(xp: np.ndarray, fp: np.ndarray, k: int, x: float, j: int) -> float:
 
 
 @njit(cache=True, inline="always")
-def _bracket(xp: np.ndarray, x: float) -> int:
-    if x < xp[0]:
-        return -1
-    if x >= xp[xp.size - 1]:
-        return xp.size - 1
-    return _search(xp, x)
-
-
-@njit(cache=True, inline="always")
 def _walk(xp: np.ndarray, x: float, j: int) -> int:
-    """:func:`_bracket` of x, stepping on from the previous point's bracket j when x is a little later
-    (the returns of a recording come in time order) and searching otherwise."""
+    """The bracket of x for :func:`_interp` (-1 below the grid, xp.size - 1 at or above its end), stepping on
+    from the previous point's bracket j when x is a little later (the returns of a recording come in time
+    order) and searching otherwise."""
     n = xp.size
     if x < xp[0]:
         return -1

@@ -86,8 +86,6 @@ def pack_records(buf: np.ndarray, xyz: np.ndarray, a: int, scales: np.ndarray, o
     srcs = tuple(fields[n].view(np.uint8) for n in names) or (np.zeros(0, np.uint8),)
     widths = np.array([dtype[n].itemsize for n in names] or [0], np.int64)
     offs = np.array([dtype.fields[n][1] for n in names] or [0], np.int64)
-    if not names:
-        widths[:] = 0
     t = np.zeros(0) if time is None else time
     rec_t = buf["gps_time"] if time is not None else np.zeros(len(buf))
     extremes = np.empty((max(1, min(len(buf) // 4096, 4 * numba.get_num_threads())), 8))

@@ -572,26 +572,18 @@ def write_las_chunks(
     bit_dims = [n for n in standard if n in _BIT_DIMS]
     ones = [d for d in ("return_number", "number_of_returns") if d not in standard]
 
-    def write_cloud(writer: Any, fh: Any, cloud: PointCloud, stats: _RecordStats | None) -> None:
-        """The records of ``cloud``, packed slice by slice into one reused buffer (laspy's own values:
-        ``round((x - offset) / scale)``, the columns cast to their dimension's type) and written: through
-        laspy for LAZ, straight to the file otherwise, gathering into ``stats`` what laspy's writer
-        gathers for the header (its per-slice reductions run over the interleaved records)."""
+    def write_cloud(writer: Any, cloud: PointCloud) -> None:
+        """The records of ``cloud`` through laspy's writer (LAZ, or columns in a bit field), packed slice by
+        slice into one reused buffer with laspy's own values: ``round((x - offset) / scale)``, the columns
+        cast to their dimension's type."""
         cols = cloud.columns
         n = cloud.n_points
         buf = np.zeros(min(n, _PACK_POINTS), dtype)
-        if stats is not None and not bit_dims:
-            _write_compiled(fh, cloud, buf, stats)
-            writer.header.point_count += n
-            return
         for a in range(0, n, _PACK_POINTS):
             b = min(n, a + _PACK_POINTS)
             rec = buf[: b - a]
             for k, dim in enumerate(("X", "Y", "Z")):
-                v = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])
-                rec[dim] = v
-                if stats is not None:
-                    stats.grow_xyz(k, v)
+                rec[dim] = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])
             for name, dt in standard.items():
                 if name not in _BIT_DIMS:
                     rec[name] = cols[name][a:b].astype(dt)
@@ -600,30 +592,18 @@ def write_las_chunks(
                 rec[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
             if "time" in cols:
                 t = cols["time"][a:b].astype(np.float64)
-                t = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
-                rec["gps_time"] = t
-                if stats is not None:
-                    stats.grow_time(t)
+                rec["gps_time"] = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
             points = laspy.PackedPointRecord(rec, fmt)
-            if bit_dims or not ones:
-                for name in bit_dims:
-                    points[name] = cols[name][a:b].astype(standard[name])
-                for dim in ones:  # LAS requires return numbers >= 1
-                    points[dim] = np.ones(b - a, np.uint8)
-                returns = np.asarray(points.return_number) if stats is not None else None
-            else:
-                rec["bit_fields"] = 0x11  # return 1 of 1
-                returns = None
-            if stats is None:
-                writer.write_points(points)
-            else:
-                stats.grow_returns(returns, b - a)
-                writer.header.point_count += b - a  # laspy's own limit check, on the header it writes
-                fh.write(memoryview(rec).cast("B"))
+            for name in bit_dims:
+                points[name] = cols[name][a:b].astype(standard[name])
+            for dim in ones:  # LAS requires return numbers >= 1
+                points[dim] = np.ones(b - a, np.uint8)
+            writer.write_points(points)
 
-    def _write_compiled(fh: Any, cloud: PointCloud, buf: np.ndarray, stats: _RecordStats) -> None:
-        """The slices of ``cloud`` packed by :func:`mtls.io._las_pack.pack_records` (the values of the NumPy
-        packer above) and written; the header's statistics gathered from the packed records."""
+    def write_compiled(writer: Any, fh: Any, cloud: PointCloud, stats: _RecordStats) -> None:
+        """The records of ``cloud`` (uncompressed, no bit-field column) packed slice by slice by
+        :func:`mtls.io._las_pack.pack_records` (the values of :func:`write_cloud`) and written straight to
+        the file; ``stats`` gathers what laspy's writer would for the header, from the packing pass."""
         from mtls.io._las_pack import pack_records
 
         cols = cloud.columns
@@ -634,20 +614,17 @@ def write_las_chunks(
             values = cols[name]
             values = values.view(np.uint8) if values.dtype.kind == "b" else values
             fields[dim] = np.ascontiguousarray(values.astype(dtype[dim], copy=False))
-        t = cols["time"].astype(np.float64, copy=False) if "time" in cols else None
+        t = np.ascontiguousarray(cols["time"], np.float64) if "time" in cols else None
         shift = GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else 0.0
         xyz = np.ascontiguousarray(cloud.xyz, np.float64)
         n = cloud.n_points
+        buf = np.zeros(min(n, _PACK_POINTS), dtype)
         for a in range(0, n, _PACK_POINTS):
             rec = buf[: min(n, a + _PACK_POINTS) - a]
-            lo, hi = pack_records(rec, xyz, a, scales, offsets, fields, None if t is None else np.ascontiguousarray(t),
-                                  shift, 0x11 if ones else None)
-            for k in range(3):
-                stats.grow_xyz(k, np.array([lo[k], hi[k]]))
-            if t is not None:
-                stats.grow_time(np.array([lo[3], hi[3]]))
-            stats.grow_returns(None, len(rec))
+            lo, hi = pack_records(rec, xyz, a, scales, offsets, fields, t, shift, 0x11)  # return 1 of 1
+            stats.grow(lo, hi, len(rec))
             fh.write(memoryview(rec).cast("B"))
+        writer.header.point_count += n  # on the header laspy writes when it closes
 
     with atomic_path(out) as tmp:
         if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
@@ -655,10 +632,14 @@ def write_las_chunks(
                 laspy.LasData(header).write(fh, do_compress=bool(compress))
             return out
         with tmp.open("wb") as fh, laspy.LasWriter(fh, header, do_compress=bool(compress), closefd=False) as writer:
-            stats = None if compress else _RecordStats()
+            stats = None if compress or bit_dims else _RecordStats()
             for chunk in chunks():
-                if chunk.n_points:
-                    write_cloud(writer, fh, chunk, stats)
+                if not chunk.n_points:
+                    continue
+                if stats is None:
+                    write_cloud(writer, chunk)
+                else:
+                    write_compiled(writer, fh, chunk, stats)
             if stats is not None:
                 stats.apply(writer.header)
         _set_extra_bytes_ranges(tmp, {dim: layout.ranges[name] for dim, name in extra.items()})
@@ -666,37 +647,29 @@ def write_las_chunks(
 
 
 class _RecordStats:
-    """What laspy's ``LasHeader.grow`` gathers over written records (extremes of X, Y, Z and GPS time,
-    points per return number), from the packer's contiguous arrays instead of the interleaved records."""
+    """What laspy's ``LasHeader.grow`` gathers over written records (extremes of X, Y, Z and GPS time, points
+    per return number: all return 1 here), from the packing pass instead of the interleaved records."""
 
     def __init__(self) -> None:
-        self.lo = np.full(3, np.inf)
-        self.hi = np.full(3, -np.inf)
-        self.t_lo, self.t_hi = np.inf, -np.inf
-        self.by_return = np.zeros(15, np.uint64)
+        self.lo = np.full(4, np.inf)  #: X, Y, Z (stored integers) and GPS time
+        self.hi = np.full(4, -np.inf)
+        self.n = 0
 
-    def grow_xyz(self, k: int, v: np.ndarray) -> None:
-        self.lo[k] = min(self.lo[k], v.min())
-        self.hi[k] = max(self.hi[k], v.max())
-
-    def grow_time(self, t: np.ndarray) -> None:
-        self.t_lo, self.t_hi = min(self.t_lo, t.min()), max(self.t_hi, t.max())
-
-    def grow_returns(self, returns: np.ndarray | None, n: int) -> None:
-        if returns is None:
-            self.by_return[0] += np.uint64(n)
-            return
-        counts = np.bincount(returns, minlength=16)
-        self.by_return += counts[1:16].astype(np.uint64)  # return number 0 is not counted, as in laspy
+    def grow(self, lo: np.ndarray, hi: np.ndarray, n: int) -> None:
+        self.lo = np.minimum(self.lo, lo)
+        self.hi = np.maximum(self.hi, hi)
+        self.n += n
 
     def apply(self, header: Any) -> None:
-        """Set the header's extremes as laspy computes them: ``X.max() * scale + offset``."""
-        header.maxs = np.maximum(header.maxs, self.hi * header.scales + header.offsets)
-        header.mins = np.minimum(header.mins, self.lo * header.scales + header.offsets)
-        if np.isfinite(self.t_hi):
-            header.max_gps_time = max(header.max_gps_time, float(self.t_hi))
-            header.min_gps_time = min(header.min_gps_time, float(self.t_lo))
-        header.number_of_points_by_return = header.number_of_points_by_return + self.by_return
+        """Set the header's statistics as laspy computes them: ``X.max() * scale + offset``."""
+        header.maxs = np.maximum(header.maxs, self.hi[:3] * header.scales + header.offsets)
+        header.mins = np.minimum(header.mins, self.lo[:3] * header.scales + header.offsets)
+        if np.isfinite(self.hi[3]):
+            header.max_gps_time = max(header.max_gps_time, float(self.hi[3]))
+            header.min_gps_time = min(header.min_gps_time, float(self.lo[3]))
+        by_return = np.zeros(15, np.uint64)
+        by_return[0] = self.n
+        header.number_of_points_by_return = header.number_of_points_by_return + by_return
 
 
 def _finite_range(values: np.ndarray) -> tuple[float, float]:

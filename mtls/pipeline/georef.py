@@ -17,7 +17,7 @@ from mtls.georef.trajectory import build_trajectory, read_imu_csv
 from mtls.io._files import atomic_path
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
-from mtls.io.las import LasLayout, write_las, write_las_chunks
+from mtls.io.las import LasLayout, write_las_chunks
 from mtls.io.velodyne import read_velodyne
 from mtls.provenance import hash_in_background, provenance
 
@@ -62,19 +62,17 @@ def georeference_files(
                                           odometry=odometry, odometry_params=odometry_params, progress=progress)
     if progress is not None:
         progress(f"writing {Path(out).name}")
-    return _write(cloud, qc, record, Path(out))
+    return _write([cloud], qc, record, Path(out))
 
 
-def _write(cloud: Any, qc: dict[str, Any], record: dict[str, Any], out_path: Path) -> tuple[Path, Path, dict[str, Any]]:
-    """The cloud (LAS/LAZ, provenance in a VLR) and ``<stem>.qc.json`` beside it; ``cloud`` may be a list of
-    clouds with the same columns, written one after another as one cloud (the bytes of their concatenation)."""
-    if isinstance(cloud, list):
-        layout = LasLayout.of(cloud[0])
-        for c in cloud[1:]:
-            layout = layout.merged(LasLayout.of(c))
-        write_las_chunks(lambda: iter(cloud), layout, out_path, provenance=record)
-    else:
-        write_las(cloud, out_path, provenance=record)
+def _write(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any],
+           out_path: Path) -> tuple[Path, Path, dict[str, Any]]:
+    """The clouds, with the same columns, written one after another as one cloud (LAS/LAZ, the bytes of
+    their concatenation, provenance in a VLR) and ``<stem>.qc.json`` beside it."""
+    layout = LasLayout.of(clouds[0])
+    for c in clouds[1:]:
+        layout = layout.merged(LasLayout.of(c))
+    write_las_chunks(lambda: iter(clouds), layout, out_path, provenance=record)
     qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
     with atomic_path(qc_path) as tmp:
         tmp.write_text(json.dumps(dict(record, qc=qc), indent=2, default=str) + "\n")
@@ -168,9 +166,9 @@ def georeference_recordings(
     first = clouds[0]
     if all(c.column_names == first.column_names and all(c[k].dtype == first[k].dtype for k in first.column_names)
            for c in clouds[1:]):
-        merged: Any = clouds  # written one after another: no joined copy in memory
+        merged = clouds  # written one after another: no joined copy in memory
     else:
-        merged = PointCloud.concatenate(clouds)  # columns to reorder or promote
+        merged = [PointCloud.concatenate(clouds)]  # columns to reorder or promote
     inputs = {}
     for k, (lidar, gnss) in enumerate(recordings, start=1):
         inputs[f"lidar_{k}"] = lidar

@@ -48,33 +48,33 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
-_received: list[int] = []
-
-
-def _on_signal(signum: int, frame: object) -> None:
-    _received.append(signum)
-    raise Interrupted(signum)
-
-
 @contextmanager
-def _signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise :class:`Interrupted` for the duration (then the previous handlers return)."""
-    _received.clear()
+def _signals() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM raise :class:`Interrupted` for the duration (then the previous handlers return).
+
+    Yields the list of the signals received in the block (this call's own, not a module global).
+    """
+    received: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        received.append(signum)
+        raise Interrupted(signum)
+
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for s in old:
-            signal.signal(s, _on_signal)
+            signal.signal(s, on_signal)
     except ValueError:  # not the main thread (mtls called from a worker thread): leave the signals alone
         old = {}
     try:
-        yield
+        yield received
     finally:
         for s, h in old.items():
             signal.signal(s, h)
 
 
-def _interrupted_code() -> int:
-    signum = _received[-1] if _received else signal.SIGINT
+def _interrupted_code(received: list[int]) -> int:
+    signum = received[-1] if received else signal.SIGINT
     fail("terminated" if signum == signal.SIGTERM else "interrupted")
     return 128 + int(signum)
 
@@ -121,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (see the module docstring)."""
     verbose = 0
-    with _signals():
+    with _signals() as received:
         try:
             parser = build_parser()
             try:
@@ -133,14 +133,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return EXIT_USAGE
             verbose = args.verbose
             configure_logging(args.verbose, args.quiet)
-            from mtls.io._files import set_strict
+            from mtls.io._files import strict_text
 
-            set_strict(args.strict)
             compiling = args.command in _KERNEL_COMMANDS and not _kernels_cached()
             if compiling:
                 print("mtls: compiling the numba kernels, once (about a minute; later runs load them from the cache)",
                       file=sys.stderr, flush=True)
-            code = int(args._run(args) or 0)
+            with strict_text(args.strict):  # batch workers get it with their task (mtls.pipeline.batch.RunContext)
+                code = int(args._run(args) or 0)
             if compiling and code == 0:
                 from mtls.pipeline.warm import mark_cached
 
@@ -148,19 +148,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout.flush()
             return code
         except KeyboardInterrupt:
-            return _interrupted_code()
+            return _interrupted_code(received)
         except BrokenPipeError:
             return _quiet_pipe()
         except INPUT_ERRORS as exc:
-            if _received:  # a signal arrived inside a library (lazrs wraps the exception in its own)
-                return _interrupted_code()
+            if received:  # a signal arrived inside a library (lazrs wraps the exception in its own)
+                return _interrupted_code(received)
             fail(describe_error(exc))
             if verbose > 1:
                 traceback.print_exc()
             return EXIT_USAGE
         except Exception as exc:
-            if _received:
-                return _interrupted_code()
+            if received:
+                return _interrupted_code(received)
             fail(f"internal error (please report): {type(exc).__name__}: {exc}")
             if verbose:
                 traceback.print_exc()

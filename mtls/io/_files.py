@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import glob
 import logging
 import os
@@ -12,8 +13,8 @@ from pathlib import Path
 
 from mtls.errors import DataFormatError, decode_text
 
-__all__ = ["atomic_path", "check_readable", "decode_text", "ensure_finite_xyz", "keep_rows", "set_strict",
-           "report_if_cut"]
+__all__ = ["atomic_path", "check_readable", "decode_text", "ensure_finite_xyz", "keep_rows", "strict_text",
+           "strict_text_enabled", "report_if_cut"]
 
 log = logging.getLogger(__name__)
 
@@ -68,12 +69,31 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         raise
 
 
-_strict = [False]
+#: whether a text file that ends in the middle of a line is an error (see :func:`strict_text`); a context
+#: variable, so it is scoped to the ``with`` block and its thread, and crosses to batch workers only in their
+#: job's context (:class:`mtls.pipeline.batch.RunContext`)
+_STRICT: contextvars.ContextVar[bool] = contextvars.ContextVar("mtls_strict_text", default=False)
 
 
-def set_strict(on: bool) -> None:
-    """Make a text file that ends in the middle of a line an error (``mtls --strict``) instead of a warning."""
-    _strict[0] = bool(on)
+@contextlib.contextmanager
+def strict_text(on: bool = True) -> Iterator[None]:
+    """Within the block, a text file that ends in the middle of a line is an error (``mtls --strict``),
+    not a warning.
+
+    The setting holds for this thread (and the tasks it starts with its context) until the block
+    ends. The batch runner captures it with the job (:class:`mtls.pipeline.batch.RunContext`), so
+    workers in other processes and on Dask read inputs as strictly as this process would.
+    """
+    token = _STRICT.set(bool(on))
+    try:
+        yield
+    finally:
+        _STRICT.reset(token)
+
+
+def strict_text_enabled() -> bool:
+    """True inside :func:`strict_text` (``mtls --strict``)."""
+    return _STRICT.get()
 
 
 def report_if_cut(path: str | os.PathLike[str], data: bytes | str) -> None:
@@ -88,7 +108,7 @@ def report_if_cut(path: str | os.PathLike[str], data: bytes | str) -> None:
     lines = data.count(end) + 1
     msg = (f"the file ends in the middle of line {lines} (no line end): that line may be cut; the last complete "
            f"line is {lines - 1}")
-    if _strict[0]:
+    if _STRICT.get():
         raise DataFormatError(msg + " (--strict)", path=path, line=lines)
     log.warning("%s: %s", path, msg)
 

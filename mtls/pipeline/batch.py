@@ -18,13 +18,21 @@ A worker process gives its numba kernels ``cores / workers`` threads, so the poo
 oversubscribe the machine; results do not depend on the thread count (tested byte for byte).
 A job skips an input whose outputs are complete and current (:meth:`Job.is_done`); ``force``
 redoes it.
+
+**The run's context crosses with the work.** A task runs under the :class:`RunContext` of the
+call that submitted it, captured when :func:`run_batch` or :func:`map_tasks` is called: whether
+text inputs are read strictly (``mtls --strict``, :func:`mtls.io._files.strict_text`) and the level
+of the ``mtls`` logger (``-v``/``-q``). A task in a spawned worker or on Dask therefore reads,
+fails and logs as it would in this process; nothing is left in module globals for a worker to miss.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
+import sys
 import time
 import traceback
 from abc import ABC, abstractmethod
@@ -35,12 +43,68 @@ from pathlib import Path
 from typing import Any
 
 from mtls.errors import MtlsError, describe_error
-from mtls.io._files import atomic_path
+from mtls.io._files import atomic_path, strict_text, strict_text_enabled
 from mtls.pipeline.inputs import output_stem
 
-__all__ = ["Job", "ItemReport", "BatchReport", "run_batch", "map_tasks"]
+__all__ = ["Job", "ItemReport", "BatchReport", "RunContext", "run_batch", "map_tasks"]
 
 log = logging.getLogger(__name__)
+
+
+_LOG_FORMAT = "%(levelname)s %(name)s: %(message)s"  #: the command line's format (mtls.cli.options)
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """What a task must see of the run that submitted it; picklable, it travels with each task.
+
+    Attributes
+    ----------
+    strict
+        A text input that ends in the middle of a line is an error (``mtls --strict``).
+    log_level
+        Level of the ``mtls`` logger (``-v``/``-q``); None leaves the worker's logging alone.
+    pid
+        The submitting process: a task in another process gets the command line's log handler on
+        stderr when its ``mtls`` logger has none (a spawned worker has none).
+    """
+
+    strict: bool = False
+    log_level: int | None = None
+    pid: int = 0
+
+    @classmethod
+    def current(cls) -> RunContext:
+        """The context of the caller: its :func:`~mtls.io._files.strict_text` setting and ``mtls`` log level."""
+        return cls(strict=strict_text_enabled(), log_level=logging.getLogger("mtls").getEffectiveLevel(),
+                   pid=os.getpid())
+
+    @contextlib.contextmanager
+    def applied(self) -> Iterator[None]:
+        """Run the block under this context (then restore what was there)."""
+        logger = logging.getLogger("mtls")
+        old = (logger.level, list(logger.handlers), logger.propagate)
+        foreign = self.pid != os.getpid()
+        try:
+            if self.log_level is not None and foreign:
+                logger.setLevel(self.log_level)
+                if not logger.handlers:
+                    handler = logging.StreamHandler(sys.stderr)
+                    handler.setFormatter(logging.Formatter(_LOG_FORMAT))
+                    logger.handlers[:] = [handler]
+                    logger.propagate = False
+            with strict_text(self.strict):
+                yield
+        finally:
+            logger.setLevel(old[0])
+            logger.handlers[:] = old[1]
+            logger.propagate = old[2]
+
+
+def _in_context(context: RunContext, fn: Callable[[Any], Any], item: Any) -> Any:
+    """``fn(item)`` under ``context`` (where a task of :func:`map_tasks` runs)."""
+    with context.applied():
+        return fn(item)
 
 
 class Job(ABC):
@@ -142,13 +206,15 @@ def _cores() -> int:
 
 def map_tasks(fn: Callable[[Any], Any], items: Sequence[Any], *, workers: int | None = None,
               scheduler: str | None = None, progress: Callable[[Any], Any] | None = None,
-              name: str = "task") -> tuple[str, Iterator[tuple[int, Any]]]:
+              name: str = "task", context: RunContext | None = None) -> tuple[str, Iterator[tuple[int, Any]]]:
     """Run ``fn(item)`` for every item where the module docstring says; yields ``(index, result)`` as each ends.
 
     ``fn`` and the items must be picklable (``functools.partial`` of a module-level function is);
-    ``fn`` should not raise (wrap it, as :func:`run_batch` does). Returns where the work runs (for
-    the report) and the iterator of results, in the order they finish.
+    ``fn`` should not raise (wrap it, as :func:`run_batch` does). Every call runs under ``context``
+    (default: :meth:`RunContext.current`, the caller's, captured now). Returns where the work runs
+    (for the report) and the iterator of results, in the order they finish.
     """
+    fn = partial(_in_context, context or RunContext.current(), fn)
     wrap = progress or (lambda it, total=None: it)
     n_local = workers if workers is not None else min(len(items), _cores())
     if scheduler:
@@ -183,7 +249,7 @@ def _on_pool(fn, items, n_local, wrap) -> Iterator[tuple[int, Any]]:
 
 def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: str | os.PathLike[str],
               workers: int | None = None, scheduler: str | None = None, force: bool = False,
-              progress: Callable[[Any], Any] | None = None) -> BatchReport:
+              progress: Callable[[Any], Any] | None = None, context: RunContext | None = None) -> BatchReport:
     """Run ``job`` on every input (see the module docstring); returns the report, already in ``batch.json``.
 
     Parameters
@@ -200,18 +266,22 @@ def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: st
         Redo inputs whose outputs are complete and current.
     progress
         Wraps an iterable of finished items (a progress bar); called with ``total=``.
+    context
+        What every input runs under, wherever it runs (default: :meth:`RunContext.current`).
     """
+    context = context or RunContext.current()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [str(p) for p in inputs]
     report = BatchReport(job.name, [ItemReport(p, "pending") for p in paths])
     todo = []
-    for k, p in enumerate(paths):
-        if not force and job.is_done(Path(p)):
-            report.items[k] = ItemReport(p, "skipped")
-            log.info("%s: outputs complete and current, skipped (--force redoes it)", p)
-        else:
-            todo.append(k)
+    with context.applied():
+        for k, p in enumerate(paths):
+            if not force and job.is_done(Path(p)):
+                report.items[k] = ItemReport(p, "skipped")
+                log.info("%s: outputs complete and current, skipped (--force redoes it)", p)
+            else:
+                todo.append(k)
 
     def finished(k: int, res: dict[str, Any]) -> None:
         item = ItemReport(paths[k], res["status"], res["seconds"], res.get("detections"), res.get("error"),
@@ -223,7 +293,8 @@ def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: st
                 tmp.write_text(f"{paths[k]}\n{item.error}\n\n{res.get('traceback', '')}", encoding="utf-8")
 
     where, results = map_tasks(partial(_guarded, job), [paths[k] for k in todo], workers=workers,
-                               scheduler=scheduler, progress=progress, name=job.name)
+                               scheduler=scheduler, progress=progress, name=job.name,
+                               context=context)
     report.where = where
     for j, res in results:
         finished(todo[j], res)

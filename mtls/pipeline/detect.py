@@ -17,9 +17,6 @@ __all__ = ["DetectJob", "OUTPUT_KINDS"]
 OUTPUT_KINDS = {"csv": ".detections.csv", "geojson": ".detections.geojson", "labels": ".labels.las",
                 "run": ".run.json"}
 
-_MODELS: dict[str, Any] = {}  # per process: a model file is loaded once per worker
-
-
 @dataclass
 class DetectJob(Job):
     """Detect fruit in one cloud file and write its four outputs into ``out_dir`` (see mtls.pipeline.files)."""
@@ -35,17 +32,27 @@ class DetectJob(Job):
     memory_gb: float | None = None  #: --memory-gb: tile by itself above this estimate (default 60 % of RAM)
     chunk_points: int | None = None  #: --chunk-points: LAS/LAZ chunk size of a tiled run
     name: str = "detect"
+    #: the loaded model, its SHA-256 and the file identity they were read at: this job's own (not pickled, so a
+    #: worker reads the file as it is when its task runs; a new job reads a changed file again)
+    _model: tuple[Any, ...] | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_model"}
 
     def _loaded(self) -> tuple[Any, str | None]:
-        """(the model, its file's SHA-256), read once per process; (None, None) without a model."""
+        """(the model, its file's SHA-256), read once per job and file version; (None, None) without a model."""
         if self.model_path is None:
             return None, None
-        if self.model_path not in _MODELS:
+        import os
+
+        st = os.stat(self.model_path)
+        key = (st.st_size, st.st_mtime_ns, st.st_ino)
+        if self._model is None or self._model[0] != key:
             from mtls.calibrate.learn import load_model
             from mtls.provenance import file_sha256
 
-            _MODELS[self.model_path] = (load_model(self.model_path), file_sha256(self.model_path))
-        return _MODELS[self.model_path]
+            self._model = (key, load_model(self.model_path), file_sha256(self.model_path))
+        return self._model[1], self._model[2]
 
     def _identity(self) -> dict[str, Any]:
         """What an output's run.json must record for the output to be current."""

@@ -23,6 +23,7 @@ then detected tile by tile.
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import json
 import logging
@@ -54,19 +55,26 @@ __all__ = ["detect_file", "stage_reporter", "output_stem", "estimate_whole_run_b
 
 log = logging.getLogger(__name__)
 
-_REPORTER: list[Callable[[str], None] | None] = [None]
+#: where :func:`detect_file` called without ``progress`` reports its stages (see :func:`stage_reporter`): a
+#: context variable, so it is scoped to the ``with`` block and its thread
+_REPORTER: contextvars.ContextVar[Callable[[str], None] | None] = contextvars.ContextVar("mtls_stage_reporter",
+                                                                                        default=None)
 
 
 @contextmanager
 def stage_reporter(progress: Callable[[str], None] | None) -> Iterator[None]:
     """Within the block, :func:`detect_file` called without ``progress`` reports its stages to ``progress``
-    (how the CLI's status line reaches a batch job run in this process)."""
-    old = _REPORTER[0]
-    _REPORTER[0] = progress
+    (how the CLI's status line reaches a batch job run in this process).
+
+    The reporter holds for this thread until the block ends; another thread, or a batch worker in
+    another process, does not see it (a callable on this terminal cannot cross to another process:
+    a batch of several inputs shows its progress per input instead, however many workers run it).
+    """
+    token = _REPORTER.set(progress)
     try:
         yield
     finally:
-        _REPORTER[0] = old
+        _REPORTER.reset(token)
 
 
 DEFAULT_TILE_M = 10.0  #: tile length when a run tiles itself because of its memory estimate
@@ -227,7 +235,7 @@ def detect_file(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = output_stem(src)
-    report = progress or _REPORTER[0]
+    report = progress or _REPORTER.get()
 
     def say(stage: str) -> None:
         if report is not None:

@@ -8,15 +8,14 @@ import pytest
 
 import mtls.io as mio
 from mtls.errors import DataFormatError
-from mtls.io._files import set_strict
+from mtls.io._files import strict_text
 from tests.fuzz.seeds import small_cloud as make_cloud  # its last column is a float time: a cut row parses
 
 
 @pytest.fixture
 def strict():
-    set_strict(True)
-    yield
-    set_strict(False)
+    with strict_text(True):
+        yield
 
 
 def cut_copy(src, dst, drop=3):

@@ -114,9 +114,10 @@ def test_the_stage_reporter_is_the_callers_own(tmp_path):
     b = mio.write(apple_scene(seed=6, n_apples=5, pairs=0, leaves=500)[0], tmp_path / "b.las")
     mine, theirs = [], []
 
-    def other() -> None:
+    def other() -> None:  # a detection in another thread, with no reporter of its own
+        detect_file(b, tmp_path / "ob")
         with stage_reporter(theirs.append):
-            detect_file(b, tmp_path / "ob")
+            detect_file(b, tmp_path / "ob2")
 
     with stage_reporter(mine.append):
         t = threading.Thread(target=other)

@@ -30,14 +30,24 @@ COMMANDS = ("run", "info", "convert", "merge", "georef", "simulate", "detect", "
             "sweep", "train", "orchard", "report", "size", "count-views")
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141
-#: commands whose first run compiles the detector's kernels
-_KERNEL_COMMANDS = ("run", "detect", "steps", "sweep", "train", "georef", "convert", "info")
+#: commands that run numba kernels (every one reads or writes clouds: LAS columns, take, the detector...):
+#: the first of them on a fresh install warms every kernel first, and says so (mtls.pipeline.warm)
+_KERNEL_COMMANDS = COMMANDS
 
 
 def _kernels_cached() -> bool:
     from mtls.pipeline.warm import kernels_cached
 
     return kernels_cached()
+
+
+def _warm_first() -> None:
+    """Compile every kernel before the command (``make setup`` does it once; an install without it, here)."""
+    from mtls.pipeline.warm import WARM_SECONDS, warm
+
+    print(f"mtls: compiling the numba kernels, once (about {WARM_SECONDS // 60} minutes on two cores; later runs "
+          f"load them from the cache; 'make setup' does it ahead)", file=sys.stderr, flush=True)
+    print(f"mtls: kernels compiled in {warm():.0f} s", file=sys.stderr, flush=True)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -135,16 +145,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             configure_logging(args.verbose, args.quiet)
             from mtls.io._files import strict_text
 
-            compiling = args.command in _KERNEL_COMMANDS and not _kernels_cached()
-            if compiling:
-                print("mtls: compiling the numba kernels, once (about a minute; later runs load them from the cache)",
-                      file=sys.stderr, flush=True)
+            if args.command in _KERNEL_COMMANDS and not _kernels_cached():
+                _warm_first()
             with strict_text(args.strict):  # batch workers get it with their task (mtls.pipeline.batch.RunContext)
                 code = int(args._run(args) or 0)
-            if compiling and code == 0:
-                from mtls.pipeline.warm import mark_cached
-
-                mark_cached()
             sys.stdout.flush()
             return code
         except KeyboardInterrupt:

@@ -1,10 +1,18 @@
 """Compile the numba kernels once (``make setup`` runs ``python -m mtls.pipeline.warm``).
 
 numba compiles a kernel the first time it runs and caches the machine code beside the module
-(``__pycache__/*.nbi``, ``*.nbc``); a fresh install therefore spends about a minute compiling on
-its first detection. Warming runs every kernel on a small synthetic scene, then leaves a
-marker recording the kernels' sources and the numba version: :func:`kernels_cached` tells the
-command line whether to say "compiling kernels, once" before a command that needs them.
+(``__pycache__/*.nbi``, ``*.nbc``); a fresh install would therefore spend a minute or more
+compiling in its first commands. Warming runs every kernel, with the argument types the commands
+give it: the kernels on a small synthetic scene, then the commands' own paths on the ``tiny``
+twin with its camera (simulate, georef, LAS write and read, detect with every split and with a
+calibrated model, train, size). It leaves a marker recording the kernels' sources and the numba
+version: :func:`kernels_cached` tells the command line whether it must warm first (it says so,
+with the expected time, before the command starts).
+
+The modules holding kernels, :data:`KERNEL_MODULES`, are found in the code (:func:`kernel_modules`:
+every module with a numba decorator), not kept by hand; ``tests/test_warm.py`` checks that list
+against the dispatchers the modules define and that, after warming, a fresh process running
+georef, detect, train, simulate and size compiles nothing.
 """
 
 from __future__ import annotations
@@ -12,17 +20,31 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import time
 from pathlib import Path
 
-__all__ = ["KERNEL_MODULES", "kernels_cached", "mark_cached", "warm"]
+__all__ = ["KERNEL_MODULES", "WARM_SECONDS", "kernel_modules", "kernels_cached", "mark_cached", "warm"]
 
 log = logging.getLogger(__name__)
 
-#: modules holding cached numba kernels
-KERNEL_MODULES = ("mtls/cluster/dbscan.py", "mtls/cluster/detect.py", "mtls/cluster/features.py",
-                  "mtls/cluster/grid.py", "mtls/cluster/hull.py", "mtls/cluster/kmeans.py", "mtls/cluster/knn.py",
-                  "mtls/cluster/order.py", "mtls/cluster/split.py", "mtls/io/_lzf.py", "mtls/io/velodyne.py")
+_PACKAGE = Path(__file__).resolve().parents[1]
+#: a numba decorator at the start of a line: ``@njit``, ``@numba.njit(...)``, ``@jit``, ``@vectorize``...
+_DECORATOR = re.compile(r"^\s*@(?:numba\.)?(?:njit|jit|vectorize|guvectorize|cfunc|stencil)\b", re.M)
+#: what warming takes from an empty cache on two cores, about (``python -m mtls.pipeline.warm``; 150 s of CPU
+#: measured with part of the cache there): told before a command warms
+WARM_SECONDS = 180
+
+
+def kernel_modules(package: Path = _PACKAGE) -> tuple[str, ...]:
+    """The modules of ``package`` that define numba kernels (a numba decorator), as ``mtls/...`` paths, sorted."""
+    root = package.parent
+    return tuple(sorted(p.relative_to(root).as_posix() for p in package.rglob("*.py")
+                        if _DECORATOR.search(p.read_text(encoding="utf-8"))))
+
+
+#: modules holding cached numba kernels (derived from the code by :func:`kernel_modules`)
+KERNEL_MODULES = kernel_modules()
 _ROOT = Path(__file__).resolve().parents[2]
 _MARKER = Path(__file__).resolve().parent / "__pycache__" / "mtls-kernels-warm.json"
 
@@ -30,7 +52,7 @@ _MARKER = Path(__file__).resolve().parent / "__pycache__" / "mtls-kernels-warm.j
 def _fingerprint() -> dict[str, str]:
     import numba
 
-    h = hashlib.sha256()
+    h = hashlib.sha256(Path(__file__).read_bytes())  # what warming covers
     for rel in KERNEL_MODULES:
         h.update((_ROOT / rel).read_bytes())
     return {"sources_sha256": h.hexdigest(), "numba": numba.__version__}
@@ -45,7 +67,7 @@ def kernels_cached() -> bool:
 
 
 def mark_cached() -> None:
-    """Record that the kernels of these sources are compiled (after :func:`warm`, or a run that compiled them)."""
+    """Record that the kernels of these sources are compiled (after :func:`warm`)."""
     try:
         _MARKER.parent.mkdir(parents=True, exist_ok=True)
         _MARKER.write_text(json.dumps(_fingerprint()))
@@ -54,19 +76,32 @@ def mark_cached() -> None:
 
 
 def warm() -> float:
-    """Run every kernel once on a small scene (compiling and caching it); returns the seconds it took."""
-    import dataclasses
+    """Run every kernel once, as the commands run them (compiling and caching it); returns the seconds it took."""
     import tempfile
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="mtls-warm-") as tmp:
+        _warm_kernels(Path(tmp))
+        _warm_commands(Path(tmp) / "twin")
+    mark_cached()
+    return time.perf_counter() - t0
+
+
+def _warm_kernels(tmp: Path) -> None:
+    """The kernels on a synthetic scene: both detector variants with every split, k-NN, VLP-16, PCD LZF."""
+    import dataclasses
 
     import numpy as np
 
     from mtls.cloud import PointCloud
     from mtls.cluster.detect import detect
-    from mtls.cluster.knn import mean_knn_distance
+    from mtls.cluster.knn import _kd_tree_mean, mean_knn_distance
+    from mtls.cluster.split import SplitMethod
     from mtls.io import read, write
+    from mtls.io.pcap import UdpPackets
+    from mtls.io.velodyne import decode_vlp16
     from mtls.params import DetectionParams
 
-    t0 = time.perf_counter()
     rng = np.random.default_rng(0)
     centres = rng.uniform(0, 1, (30, 3))
     pts = [c + 0.035 * rng.normal(size=(120, 3)) / np.sqrt(3) for c in centres]
@@ -76,24 +111,49 @@ def warm() -> float:
     cloud = PointCloud(xyz, {"reflectance": refl})
     ester = dataclasses.replace(DetectionParams(), dbscan_core_rule="at_least", dbscan_growth="core",
                                 reflectance_rule="greater_equal")
+    splits = sorted({m.value for m in SplitMethod})
     for params in (DetectionParams(), ester):
-        for split in ("m2", "m3"):
+        for split in splits:
             detect(cloud, params, split=split)
     mean_knn_distance(xyz, k=20)
-    from mtls.cluster.knn import _kd_tree_mean  # the kd-tree path of far or dense points
-
-    _kd_tree_mean(xyz[:100], xyz[:5], 3)
-    from mtls.io.pcap import UdpPackets
-    from mtls.io.velodyne import decode_vlp16
-
+    _kd_tree_mean(xyz[:100], xyz[:5], 3)  # the kd-tree path of far or dense points
     block = bytes([0xFF, 0xEE, 0x10, 0x27]) + bytes([0xF4, 0x01, 0x30]) * 32  # 1000 counts = 2 m, azimuth 100 deg
     packet = block * 12 + (1000).to_bytes(4, "little") + bytes([0x37, 0x22])
     decode_vlp16(UdpPackets(np.zeros(1), np.array([2368]), [packet], np.array([1206]), np.zeros(1, np.int64), 0),
                  keep_partial_first_frame=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        read(write(cloud, Path(tmp) / "w.pcd", data="binary_compressed"))
-    mark_cached()
-    return time.perf_counter() - t0
+    read(write(cloud, tmp / "w.pcd", data="binary_compressed"))
+
+
+def _warm_commands(d: Path) -> None:
+    """The commands' paths on the tiny twin with its camera: simulate, georef, detect (every split, a model,
+    sphere fits, tiled), train, size (masks and scan lines)."""
+    import dataclasses
+
+    from mtls.calibrate.learn import load_model, save_model, train
+    from mtls.cluster.split import SplitMethod
+    from mtls.io import read
+    from mtls.io.boxes import read_boxes_csv
+    from mtls.pipeline.files import detect_file
+    from mtls.pipeline.size import size_files
+    from mtls.pipeline.twincheck import georeference_twin
+    from mtls.sim.config import preset
+    from mtls.sim.twin import simulate
+
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, enabled=True))
+    simulate(cfg, 0, d)
+    georeference_twin(d)
+    las = d / "georef_side_1.las"
+    for split in sorted({m.value for m in SplitMethod}):
+        detect_file(las, d / f"det_{split}", split=split)
+    detect_file(las, d / "det", sphere_fit=True)
+    detect_file(las, d / "tiled", tile_m=1.0, chunk_points=50_000)
+    cloud, truth = read(las), read_boxes_csv(d / "truth_boxes.csv")
+    model = train([cloud, cloud], [truth, truth], point_threshold_grid=(0.5,), eps_grid=(0.03,),
+                  min_points_grid=(10,), sor_alpha_grid=(1.0,))
+    detect_file(las, d / "model", model=load_model(save_model(model, d / "model.skops")))  # as --model reads it
+    size_files([d / "det" / "georef_side_1.detections.csv"], [d / "camera_1"], [d / "side_1.nmea"],
+               d / "sizes.csv", clouds=[d / "det" / "georef_side_1.labels.las"], segment="chromaticity")
 
 
 if __name__ == "__main__":

@@ -43,8 +43,12 @@ def _kernels_cached() -> bool:
 
 def _warm_first() -> None:
     """Compile every kernel before the command (``make setup`` does it once; an install without it, here)."""
-    from mtls.pipeline.warm import WARM_SECONDS, warm
+    from mtls.pipeline.warm import WARM_SECONDS, can_mark, warm
 
+    if not can_mark():  # a read-only install: it could never record the warm-up, so each command compiles its own
+        print("mtls: compiling the numba kernels this command needs (a read-only install keeps no record of a "
+              "warm-up; run 'python -m mtls.pipeline.warm' where the package is writable)", file=sys.stderr, flush=True)
+        return
     print(f"mtls: compiling the numba kernels, once (about {WARM_SECONDS // 60} minutes on two cores; later runs "
           f"load them from the cache; 'make setup' does it ahead)", file=sys.stderr, flush=True)
     print(f"mtls: kernels compiled in {warm():.0f} s", file=sys.stderr, flush=True)

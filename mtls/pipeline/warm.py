@@ -24,7 +24,7 @@ import re
 import time
 from pathlib import Path
 
-__all__ = ["KERNEL_MODULES", "WARM_SECONDS", "kernel_modules", "kernels_cached", "mark_cached", "warm"]
+__all__ = ["KERNEL_MODULES", "WARM_SECONDS", "can_mark", "kernel_modules", "kernels_cached", "mark_cached", "warm"]
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,16 @@ def kernels_cached() -> bool:
         return json.loads(_MARKER.read_text()) == _fingerprint()
     except (OSError, ValueError):
         return False
+
+
+def can_mark() -> bool:
+    """True when the marker can be written here (a read-only install cannot record a warm-up)."""
+    import os
+
+    folder = _MARKER.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return os.access(folder, os.W_OK)
 
 
 def mark_cached() -> None:

@@ -125,7 +125,7 @@ def timed(fn, repeat=3):
 def interleaved(fns: dict, rounds: dict) -> dict:
     """Best time of each function, the runs taken in turns (A B A B ...) so that a noisy machine slows
     both sides alike; ``rounds[name]`` runs of each."""
-    best = {name: np.inf for name in fns}
+    best = dict.fromkeys(fns, np.inf)
     for r in range(max(rounds.values())):
         for name, fn in fns.items():
             if r < rounds[name]:

@@ -81,13 +81,14 @@ def main() -> None:
             ref, ours = Path(tmp) / f"ref{ext}", Path(tmp) / f"ours{ext}"
             for op in ("write", "read"):
                 if op == "write":
-                    t_ref = best_of(lambda: laspy_write(cloud, ref, compress), args.repeat, fresh=ref)
-                    t_ours = best_of(lambda: mio.write(cloud, ours), args.repeat, fresh=ours)
+                    t_ref = best_of(lambda ref=ref, compress=compress: laspy_write(cloud, ref, compress), args.repeat,
+                                    fresh=ref)
+                    t_ours = best_of(lambda ours=ours: mio.write(cloud, ours), args.repeat, fresh=ours)
                     tracemalloc.start()
                     mio.write(cloud, ours)
                 else:
-                    t_ref = best_of(lambda: laspy_read(ref), args.repeat)
-                    t_ours = best_of(lambda: mio.read(ours), args.repeat)
+                    t_ref = best_of(lambda ref=ref: laspy_read(ref), args.repeat)
+                    t_ours = best_of(lambda ours=ours: mio.read(ours), args.repeat)
                     tracemalloc.start()
                     mio.read(ours)
                 peak = tracemalloc.get_traced_memory()[1] / 1e6

@@ -2,8 +2,8 @@
 
 Clouds: the twin's points above R_th (the detector's real input), the same with one point
 3 km away, and four synthetic ones that a single grid cell size fits badly or well: a dense
-blob in a sparse box, a scanner's 1/r² range falloff, a uniform volume and a plane. Both sides are timed warm, in turns, best
-of 5; the answers are compared (largest difference printed). Target: no cloud slower than
+blob in a sparse box, a scanner's 1/r² range falloff, a uniform volume and a plane. Both sides are timed warm, in
+turns, best of 5; the answers are compared (largest difference printed). Target: no cloud slower than
 the kd-tree.
 
 Run: ``python benchmarks/bench_knn.py`` (simulates the twin into bench_out/ the first time).

@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             train_trees = twin_trees(twin(name, args.train_seed, root), spacing)[:2]
             model = train([t for t, _ in train_trees], [b for _, b in train_trees])
-            print(f"{name}: trained on seed {args.train_seed} trees 1-2 in {time.perf_counter() - t0:.0f} s", flush=True)
+            print(f"{name}: trained on seed {args.train_seed} trees 1-2 in {time.perf_counter() - t0:.0f} s",
+                  flush=True)
             seeds = {}
             for seed in args.seeds:
                 folder = twin(name, seed, root)
@@ -84,9 +85,10 @@ def main(argv: list[str] | None = None) -> int:
             for key in ABLATIONS:
                 v = summary[key]
                 print(f"    {key:<10} row mean {v['row_mean_min']:.3f}-{v['row_mean_max']:.3f} "
-                      f"({v['row_mean_mean']:.3f} ± {v['row_mean_std']:.3f}), trees {v['tree_min']:.3f}-{v['tree_max']:.3f}")
-            print(f"    gain of the calibrated row mean {gain.min():+.3f} to {gain.max():+.3f} (mean {gain.mean():+.3f})",
-                  flush=True)
+                      f"({v['row_mean_mean']:.3f} ± {v['row_mean_std']:.3f}), "
+                      f"trees {v['tree_min']:.3f}-{v['tree_max']:.3f}")
+            print(f"    gain of the calibrated row mean {gain.min():+.3f} to {gain.max():+.3f} "
+                  f"(mean {gain.mean():+.3f})", flush=True)
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
     return 0

@@ -123,19 +123,19 @@ def main() -> int:
     lines = [
         res.report.read_text(encoding="utf-8").rstrip(), "",
         "## The twin", "",
-        f"mtls {__version__}, Python {sys.version.split()[0]}; digital twin `{cfg.name}`, seed {args.seed}: "
-        f"{meta['counts']['apples']} apples on {cfg.scene.n_trees} trees "
-        f"({meta['counts']['apples_in_groups']} in touching groups), both row sides scanned at "
-        f"{cfg.motion.speed_mps} m/s from {cfg.motion.row_distance_m} m; "
-        f"{labels.ids.size} apples visible enough to label (>= 5 returns): `labelled_boxes.csv`.", "",
+        (f"mtls {__version__}, Python {sys.version.split()[0]}; digital twin `{cfg.name}`, seed {args.seed}: "
+         f"{meta['counts']['apples']} apples on {cfg.scene.n_trees} trees "
+         f"({meta['counts']['apples_in_groups']} in touching groups), both row sides scanned at "
+         f"{cfg.motion.speed_mps} m/s from {cfg.motion.row_distance_m} m; "
+         f"{labels.ids.size} apples visible enough to label (>= 5 returns): `labelled_boxes.csv`."), "",
         "| class | returns | reflectance % (twin) | Table 1 (paper) |", "|---|---:|---|---|",
     ]
     for k, v in table1.items():
         lines.append(f"| {k} | {v['n']:,} | {v['mean']:.1f} ± {v['std']:.1f} | {v['paper_mean']:.1f} ± "
                      f"{v['paper_std']:.1f} |")
-    lines += ["", f"Points per tree (<= 4 m): {', '.join(f'{n:,}' for n in per_tree_pts)} "
-              "(paper, Table 4: 438,260 / 460,847 / 526,136). Paper, tree 3 (Table 3): Success_L 87.5 %, "
-              "Success_ID 82.4 %, F1 0.858.", "",
+    lines += ["", (f"Points per tree (<= 4 m): {', '.join(f'{n:,}' for n in per_tree_pts)} "
+                   "(paper, Table 4: 438,260 / 460,847 / 526,136). Paper, tree 3 (Table 3): Success_L 87.5 %, "
+                   "Success_ID 82.4 %, F1 0.858."), "",
               "| tree | labelled apples | detections |", "|---:|---:|---:|"]
     for k in range(cfg.scene.n_trees):
         lines.append(f"| {k + 1} | {int((label_tree == k).sum())} | {int((det_tree == k).sum())} |")

@@ -194,12 +194,12 @@ class PointCloud:
         return lo, hi
 
     # -- building new clouds ------------------------------------------------------------
-    def _like(self, xyz: np.ndarray, columns: dict[str, np.ndarray]) -> "PointCloud":
+    def _like(self, xyz: np.ndarray, columns: dict[str, np.ndarray]) -> PointCloud:
         return PointCloud(
             xyz, columns, crs=self.crs, frame=self.frame, time_reference=self.time_reference, validate=False
         )
 
-    def select(self, index: npt.ArrayLike | slice) -> "PointCloud":
+    def select(self, index: npt.ArrayLike | slice) -> PointCloud:
         """Points selected by a boolean mask, an integer index array or a slice; every column follows.
 
         Raises
@@ -225,7 +225,7 @@ class PointCloud:
             return self._like(take(self._xyz, idx), {k: take(v, idx) for k, v in self._columns.items()})
         return self._like(self._xyz[idx], {k: v[idx] for k, v in self._columns.items()})
 
-    def with_columns(self, **columns: npt.ArrayLike) -> "PointCloud":
+    def with_columns(self, **columns: npt.ArrayLike) -> PointCloud:
         """A new cloud with columns added or replaced (the new columns validated; the rest are this cloud's)."""
         new = {str(k): np.asarray(v) for k, v in columns.items()}
         self._validate_columns(self.n_points, new)
@@ -233,11 +233,11 @@ class PointCloud:
         cols.update(new)
         return self._like(self._xyz, cols)
 
-    def without_columns(self, *names: str) -> "PointCloud":
+    def without_columns(self, *names: str) -> PointCloud:
         """A new cloud without the named columns (missing names are ignored)."""
         return self._like(self._xyz, {k: v for k, v in self._columns.items() if k not in names})
 
-    def with_xyz(self, xyz: npt.ArrayLike, *, crs: Any = None, frame: Frame | str | None = None) -> "PointCloud":
+    def with_xyz(self, xyz: npt.ArrayLike, *, crs: Any = None, frame: Frame | str | None = None) -> PointCloud:
         """A new cloud with the same columns and new coordinates (e.g. after a transform)."""
         return PointCloud(
             xyz,
@@ -248,7 +248,7 @@ class PointCloud:
         )
 
     @staticmethod
-    def check_joinable(clouds: Sequence["PointCloud"]) -> None:
+    def check_joinable(clouds: Sequence[PointCloud]) -> None:
         """Raise :class:`~mtls.errors.InputError` unless the clouds can be joined end to end (the same column
         names, CRS and frame; at least one cloud), as :meth:`concatenate` requires."""
         if not clouds:
@@ -264,7 +264,7 @@ class PointCloud:
                 raise InputError(f"cloud {i} is in frame {pc.frame.value!r}; cloud 0 in {first.frame.value!r}")
 
     @classmethod
-    def concatenate(cls, clouds: Sequence["PointCloud"]) -> "PointCloud":
+    def concatenate(cls, clouds: Sequence[PointCloud]) -> PointCloud:
         """Join clouds end to end.
 
         All clouds must have the same column names (dtypes are promoted), the same
@@ -285,7 +285,7 @@ class PointCloud:
         ref = first.time_reference if len(refs) == 1 else TimeReference.UNKNOWN
         return cls(xyz, cols, crs=first.crs, frame=first.frame, time_reference=ref, validate=False)
 
-    def equals(self, other: "PointCloud") -> bool:
+    def equals(self, other: PointCloud) -> bool:
         """True when coordinates, columns (names, dtypes, values), CRS and frame are identical."""
         if not isinstance(other, PointCloud):
             return False
@@ -338,7 +338,9 @@ class Boxes:
         if ids_arr.size == 0:
             ids_arr = ids_arr.astype(np.int64).reshape(0)
         if ids_arr.ndim != 1 or ids_arr.dtype.kind not in "iu":
-            raise DataFormatError(f"box ids must be a 1-D integer array; got shape {ids_arr.shape}, dtype {ids_arr.dtype}")
+            raise DataFormatError(
+                f"box ids must be a 1-D integer array; got shape {ids_arr.shape}, dtype {ids_arr.dtype}"
+            )
         m = ids_arr.shape[0]
         if lo.shape != (m, 3) or hi.shape != (m, 3):
             raise DataFormatError(f"box corners must have shape ({m}, 3); got {lo.shape} and {hi.shape}")
@@ -376,7 +378,7 @@ class Boxes:
         """Box edge lengths, shape (M, 3)."""
         return self.max_xyz - self.min_xyz
 
-    def select(self, index: npt.ArrayLike | slice) -> "Boxes":
+    def select(self, index: npt.ArrayLike | slice) -> Boxes:
         """Boxes selected by a mask, an index array or a slice."""
         idx = index if isinstance(index, slice) else np.asarray(index)
         return Boxes(
@@ -388,7 +390,7 @@ class Boxes:
         )
 
     @classmethod
-    def from_points(cls, groups: Iterable[tuple[int, npt.ArrayLike]], *, crs: Any = None) -> "Boxes":
+    def from_points(cls, groups: Iterable[tuple[int, npt.ArrayLike]], *, crs: Any = None) -> Boxes:
         """Axis-aligned boxes enclosing groups of points: ``[(id, xyz (K, 3)), ...]``."""
         ids, lo, hi = [], [], []
         for box_id, pts in groups:
@@ -445,7 +447,7 @@ class Boxes:
         out[hit] = first[hit]
         return out
 
-    def equals(self, other: "Boxes") -> bool:
+    def equals(self, other: Boxes) -> bool:
         """True when ids, corners and yaw are identical."""
         same_yaw = (self.yaw_rad is None and other.yaw_rad is None) or (
             self.yaw_rad is not None and other.yaw_rad is not None and np.array_equal(self.yaw_rad, other.yaw_rad)

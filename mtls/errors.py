@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["describe_error", "MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError", "UsageError",
-           "MissingColumnError", "decode_text"]
+__all__ = ["describe_error", "MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError",
+           "UsageError", "MissingColumnError", "decode_text"]
 
 
 class MtlsError(Exception):

@@ -1,1 +1,4 @@
-"""Calibrating the detector from labelled trees (mtls train): learned models over the paper's stages, scored as the paper scores."""
+"""Calibrating the detector from labelled trees (mtls train).
+
+Learned models over the paper's stages, scored as the paper scores.
+"""

@@ -53,7 +53,8 @@ from mtls.evaluate.metrics import evaluate_points
 from mtls.params import DetectionParams
 
 __all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment", "cluster_table", "cluster_targets", "train",
-           "detect_with_model", "ablate", "save_model", "load_model", "convert_legacy_model", "merge_close", "MODEL_FORMAT"]
+           "detect_with_model", "ablate", "save_model", "load_model", "convert_legacy_model", "merge_close",
+           "MODEL_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +92,8 @@ def segment(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None =
     the last two tile by tile when ``tiles`` is given (the same answer, :mod:`mtls.cluster.tiles`)."""
     if idx is None:
         r = check_reflectance(cloud)
-        keep = r > params.reflectance_min_pct if params.reflectance_rule == "greater" else r >= params.reflectance_min_pct
+        threshold = params.reflectance_min_pct
+        keep = r > threshold if params.reflectance_rule == "greater" else r >= threshold
         idx = np.flatnonzero(keep)
         idx = idx[canonical_order(cloud.xyz[idx], r[idx])]
     if idx.size == 0:

@@ -24,8 +24,8 @@ the whole ε-connected component around a core point (tested against a line-by-l
 The grid has cells of side ε, so each point's neighbours lie in the 27 cells around
 it; the points of those cells are copied once per cell and every point of the cell counts
 its neighbours among them in one vectorised loop. Nothing stores neighbour lists
-(scikit-learn and Open3D do, and run out of memory on a few million dense points). The core points are then joined on a finer
-grid of side ε/√3, where all the core points of a cell are ε-neighbours: whole cells
+(scikit-learn and Open3D do, and run out of memory on a few million dense points). The core points are then joined on a
+finer grid of side ε/√3, where all the core points of a cell are ε-neighbours: whole cells
 are united at once, and a pair of neighbouring cells is searched only until one pair of
 points within ε joins them. The neighbouring cells are found by walking one pointer per
 offset along the sorted cell keys, not by a search per cell.
@@ -260,7 +260,9 @@ class DbscanGraph:
 
 def _check(eps_m: float, min_points: int, core_rule: str, growth: str) -> int:
     if not eps_m > 0:
-        raise ValueError(f"The 'eps_m' parameter of dbscan must be a float in the range (0.0, inf). Got {eps_m!r} instead.")
+        raise ValueError(
+            f"The 'eps_m' parameter of dbscan must be a float in the range (0.0, inf). Got {eps_m!r} instead."
+        )
     if int(min_points) < 1:
         raise ValueError(f"The 'min_points' parameter of dbscan must be an int >= 1. Got {min_points!r} instead.")
     if core_rule not in ("at_least", "more_than"):

@@ -44,7 +44,7 @@ class ClusterFeatures:
     def __len__(self) -> int:
         return int(self.ids.shape[0])
 
-    def select(self, mask: npt.ArrayLike) -> "ClusterFeatures":
+    def select(self, mask: npt.ArrayLike) -> ClusterFeatures:
         """Rows selected by a mask or index."""
         m = np.asarray(mask)
         return ClusterFeatures(*(getattr(self, f)[m] for f in self.__dataclass_fields__))

@@ -73,7 +73,7 @@ def _count_le(d, m, t):
 
 @njit(cache=True)
 def _select(a, n, kk):
-    """Quickselect: reorder ``a[:n]`` so that ``a[:kk]`` holds its ``kk`` smallest values; return the largest of them."""
+    """Quickselect: reorder ``a[:n]`` so that ``a[:kk]`` holds its ``kk`` smallest values; return the largest."""
     lo = 0
     hi = n - 1
     t = kk - 1

@@ -2,8 +2,8 @@
 
 For each point, d̄ is the mean distance to its ``k`` nearest neighbours (the point
 itself excluded, as PCL's StatisticalOutlierRemoval and MATLAB's ``pcdenoise``
-do; computed exactly by :func:`mtls.cluster.knn.mean_knn_distance`). With μ and σ the mean and standard deviation of d̄ over the whole cloud
-(σ with n - 1 in the denominator, as both tools), a point is an outlier when
+do; computed exactly by :func:`mtls.cluster.knn.mean_knn_distance`). With μ and σ the mean and standard
+deviation of d̄ over the whole cloud (σ with n - 1 in the denominator, as both tools), a point is an outlier when
 d̄ > μ + α·σ. α = 0 is allowed (Table A1 uses it; Open3D refuses it).
 
 References

@@ -224,5 +224,5 @@ def evaluate_points(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, truth: Boxe
         Every (point, box) pair of ``xyz`` (``truth.point_pairs(xyz)``), to score several labellings of
         the same points without finding them again.
     """
-    return score_overlap(overlap(xyz, detection_id, truth, pairs=pairs), len(truth), min_points_in_box=min_points_in_box,
-                         iod_threshold=iod_threshold, assignment=assignment)
+    return score_overlap(overlap(xyz, detection_id, truth, pairs=pairs), len(truth),
+                         min_points_in_box=min_points_in_box, iod_threshold=iod_threshold, assignment=assignment)

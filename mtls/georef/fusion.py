@@ -20,8 +20,8 @@ than the LiDAR, and the fixes see it. Residuals, each divided by its standard de
   motions cannot see (the attitude's mean, the motion out of the scan plane).
 
 Solved by Levenberg-Marquardt on the sparse normal equations (a forward-difference Jacobian
-coloured by rotation), starting from the GNSS-only trajectory. Within a rotation the pose moves as the rotation was deskewed
-(constant velocity), so that each return is placed as its registration placed it; between
+coloured by rotation), starting from the GNSS-only trajectory. Within a rotation the pose moves as the rotation was
+deskewed (constant velocity), so that each return is placed as its registration placed it; between
 samples, positions and roll/pitch/yaw are interpolated linearly.
 """
 
@@ -82,7 +82,8 @@ class FusedPoses:
         rp = rpy_matrices(self.rpy_rad)
         times, ant, att = [], [], []
         for k, rot in enumerate(rotations):
-            ts = np.linspace(rot.time_s.min(), rot.time_s.max(), samples) if rot.n_points else np.array([rot.mid_time_s])
+            ts = (np.linspace(rot.time_s.min(), rot.time_s.max(), samples) if rot.n_points
+                  else np.array([rot.mid_time_s]))
             s = (ts - rot.mid_time_s) / rot.period_s
             w = matrix_to_rotvec(rot.deskew_motion[:3, :3])
             q = rp[k] @ b @ rotvec_to_matrix(s[:, None] * w)  # LiDAR orientation at ts
@@ -90,7 +91,8 @@ class FusedPoses:
             plat = q @ b.T
             times.append(ts)
             ant.append(o - plat @ lever)
-            att.append(np.column_stack([np.arctan2(plat[:, 2, 1], plat[:, 2, 2]), -np.arcsin(np.clip(plat[:, 2, 0], -1, 1)),
+            att.append(np.column_stack([np.arctan2(plat[:, 2, 1], plat[:, 2, 2]),
+                                        -np.arcsin(np.clip(plat[:, 2, 0], -1, 1)),
                                         np.arctan2(plat[:, 1, 0], plat[:, 0, 0])]))
         t = np.concatenate(times)
         order = np.argsort(t, kind="stable")
@@ -228,7 +230,7 @@ def _levenberg_marquardt(fun, x0: np.ndarray, first: np.ndarray, span: np.ndarra
     cost = 0.5 * float(f @ f)
     lam = 1e-6
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 - the iteration count is returned
         jac = _jacobian(fun, x, f, first, span, n)
         jtj = (jac.T @ jac).tocsc()
         g = jac.T @ f
@@ -302,5 +304,6 @@ def odometry_summary(o: dict[str, Any]) -> str:
         return head + f"GNSS ALONE: {o['fallback_reason']}; {regs}"
     return (head + f"fused with the GNSS; {regs}; median fitness {o['median_fitness']:.3f}, residual "
             f"{o['median_rmse_m'] * 1e3:.1f} mm, motion {o['median_motion_m'] * 1e3:.1f} mm per rotation; antenna vs "
-            f"GNSS median {o['median_gnss_disagreement_m'] * 1e3:.1f} mm, max {o['max_gnss_disagreement_m'] * 1e3:.1f} mm;"
+            f"GNSS median {o['median_gnss_disagreement_m'] * 1e3:.1f} mm, "
+            f"max {o['max_gnss_disagreement_m'] * 1e3:.1f} mm;"
             f" tilt up to {o['max_tilt_deg']:.2f} deg")

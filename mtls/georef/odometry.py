@@ -265,7 +265,8 @@ def _register(source, target, guess: np.ndarray, p: OdometryParams, frame: int) 
     else:
         ev = np.linalg.eigvalsh(h_pl[3:, 3:])
         if ev[-1] <= 0 or ev[0] < p.min_conditioning * ev[-1]:
-            out.ok, out.reason = False, f"degenerate scene (translation eigenvalue ratio {ev[0] / max(ev[-1], 1e-300):.1e})"
+            ratio = ev[0] / max(ev[-1], 1e-300)
+            out.ok, out.reason = False, f"degenerate scene (translation eigenvalue ratio {ratio:.1e})"
     return out
 
 

@@ -130,7 +130,7 @@ def _compress(src: np.ndarray, dst: np.ndarray) -> int:
 
 def lzf_compress(data: bytes | np.ndarray) -> bytes:
     """Compress bytes in liblzf's format."""
-    src = np.frombuffer(bytes(data), dtype=np.uint8) if not isinstance(data, np.ndarray) else data.view(np.uint8).ravel()
+    src = data.view(np.uint8).ravel() if isinstance(data, np.ndarray) else np.frombuffer(bytes(data), dtype=np.uint8)
     if src.size == 0:
         return b""
     dst = np.empty(src.size + src.size // 32 + 16, dtype=np.uint8)
@@ -147,7 +147,7 @@ def lzf_decompress(data: bytes | np.ndarray, size: int) -> bytes:
         ``"invalid LZF data at byte K"`` for corrupt or truncated input, or when the
         output is not exactly ``size`` bytes.
     """
-    src = np.frombuffer(bytes(data), dtype=np.uint8) if not isinstance(data, np.ndarray) else data.view(np.uint8).ravel()
+    src = data.view(np.uint8).ravel() if isinstance(data, np.ndarray) else np.frombuffer(bytes(data), dtype=np.uint8)
     dst = np.empty(int(size), dtype=np.uint8)
     n = _decompress(src, dst)
     if n < 0:

@@ -76,7 +76,7 @@ class GnssTrack:
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
 
-    def select(self, mask: np.ndarray) -> "GnssTrack":
+    def select(self, mask: np.ndarray) -> GnssTrack:
         """Rows selected by a mask or index."""
         def pick(a):
             return None if a is None else a[mask]
@@ -84,7 +84,7 @@ class GnssTrack:
         return GnssTrack(self.time_s[mask], self.xyz[mask], self.crs, self.fix_quality[mask],
                          pick(self.host_time_s), pick(self.course_deg), pick(self.sigma_m), self.source, self.stats)
 
-    def filter_fix(self, allowed: tuple[str, ...] = ("rtk_fixed", "rtk_float")) -> "GnssTrack":
+    def filter_fix(self, allowed: tuple[str, ...] = ("rtk_fixed", "rtk_float")) -> GnssTrack:
         """Keep fixes of the allowed qualities (unknown quality, -1, is kept)."""
         codes = [k for k, v in FIX_QUALITY.items() if v in allowed]
         keep = np.isin(self.fix_quality, codes) | (self.fix_quality < 0)

@@ -26,8 +26,8 @@ _PREFIX = "column/"
 
 
 #: what zipfile, zlib and NumPy's .npy parser raise on damaged bytes
-_CORRUPT = (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError, AttributeError,
-            TypeError, SyntaxError, tokenize.TokenError, RuntimeError)
+_CORRUPT = (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError,
+            AttributeError, TypeError, SyntaxError, tokenize.TokenError, RuntimeError)
 #: a member's bytes may expand at most this much (deflate cannot exceed 1032:1; real clouds reach 2-5)
 NPZ_MAX_EXPANSION = 1100
 

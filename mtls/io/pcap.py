@@ -207,7 +207,8 @@ def _indexed_pcap(raw: bytes, path: Path) -> UdpPackets:
 @njit(cache=True)
 def _u32(buf, i, big):
     if big:
-        return (np.int64(buf[i]) << 24) | (np.int64(buf[i + 1]) << 16) | (np.int64(buf[i + 2]) << 8) | np.int64(buf[i + 3])
+        return ((np.int64(buf[i]) << 24) | (np.int64(buf[i + 1]) << 16) | (np.int64(buf[i + 2]) << 8)
+                | np.int64(buf[i + 3]))
     return (np.int64(buf[i + 3]) << 24) | (np.int64(buf[i + 2]) << 16) | (np.int64(buf[i + 1]) << 8) | np.int64(buf[i])
 
 

@@ -220,7 +220,8 @@ def _read_compressed(raw, start, names, dtypes, counts, n, path) -> list[np.ndar
     payload = raw[start + 8:start + 8 + csize]
     if len(payload) < csize:
         raise DataFormatError(
-            f"truncated compressed data: {csize} bytes announced, {len(payload)} present (file ends at byte {len(raw)})",
+            f"truncated compressed data: {csize} bytes announced, {len(payload)} present "
+            f"(file ends at byte {len(raw)})",
             path=path, offset=len(raw),
         )
     sizes = [dt.itemsize * c for dt, c in zip(dtypes, counts)]

@@ -179,7 +179,8 @@ def write_ply(cloud: PointCloud, path: str | os.PathLike[str], *, binary: bool =
     dts = [np.dtype(a.dtype.str[1:]) for a in arrays]
     props = "".join(f"property {_TYPE_NAMES[dt.str[1:]]} {nm}\n" for nm, dt in zip(names, dts))
     fmt = "binary_little_endian" if binary else "ascii"
-    head = f"ply\nformat {fmt} 1.0\ncomment written by mtls\ncomment {MARKER}{meta_json(cloud, max_line=MAX_LINE)}\nelement vertex {cloud.n_points}\n{props}end_header\n"
+    head = (f"ply\nformat {fmt} 1.0\ncomment written by mtls\ncomment {MARKER}{meta_json(cloud, max_line=MAX_LINE)}\n"
+            f"element vertex {cloud.n_points}\n{props}end_header\n")
     with atomic_path(out) as tmp:
         with tmp.open("wb") as fh:
             fh.write(head.encode("ascii"))

@@ -82,7 +82,8 @@ def check_bag_records(path: Path) -> None:
             fields = _header_fields(fh.read(hlen), path, pos + 4)
             (dlen,) = struct.unpack("<I", fh.read(4))
             if dlen > size - pos - 8 - hlen:
-                raise DataFormatError(f"a record's {dlen} data bytes overrun the file", path=path, offset=pos + 4 + hlen)
+                raise DataFormatError(f"a record's {dlen} data bytes overrun the file", path=path,
+                                      offset=pos + 4 + hlen)
             op = fields.get("op", b"")
             if op == b"\x05" and len(fields.get("size", b"")) == 4:  # chunk: its uncompressed size
                 (usize,) = struct.unpack("<I", fields["size"])

@@ -105,7 +105,7 @@ def parse_numeric_table(
         table = None
     if table is not None and table.shape[1] == n_columns:
         cols = [table[:, k] for k in range(n_columns)]
-        wanted = dict(integer_columns) if isinstance(integer_columns, Mapping) else {k: None for k in integer_columns}
+        wanted = dict(integer_columns) if isinstance(integer_columns, Mapping) else dict.fromkeys(integer_columns)
         for k, dt in wanted.items():
             for cand in ([dt] if dt is not None else [np.int64, np.uint64]):
                 try:

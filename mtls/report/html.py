@@ -12,8 +12,9 @@ from __future__ import annotations
 import base64
 import html
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 from mtls.report.figure import Figure, to_plotly, to_png
 
@@ -32,8 +33,12 @@ details pre{background:#f6f6f6;padding:8px;overflow:auto;max-height:400px;font-s
 .badge.failed{background:#f99}
 """
 
-_BOOT = """window.__mtlsErrors=[];window.addEventListener('error',function(e){window.__mtlsErrors.push(String(e.message||e));});
-window.addEventListener('unhandledrejection',function(e){window.__mtlsErrors.push('unhandled rejection: '+String(e.reason));});"""
+_BOOT = (
+    "window.__mtlsErrors=[];"
+    "window.addEventListener('error',function(e){window.__mtlsErrors.push(String(e.message||e));});\n"
+    "window.addEventListener('unhandledrejection',"
+    "function(e){window.__mtlsErrors.push('unhandled rejection: '+String(e.reason));});"
+)
 
 _DRAW = """(function(){var figs=document.querySelectorAll('div.plot');var drawn=0,pending=figs.length;
 document.body.setAttribute('data-plots',String(figs.length));
@@ -91,11 +96,13 @@ class HtmlPage:
               row_classes: Sequence[str] | None = None, ident: str | None = None) -> None:
         """A table; the first ``left`` columns align left; ``row_classes`` (``failed``, ``best``) mark rows."""
         tid = f' id="{html.escape(ident)}"' if ident else ""
-        head = "".join(f'<th class="{"l" if i < left else ""}">{html.escape(str(c))}</th>' for i, c in enumerate(columns))
+        head = "".join(f'<th class="{"l" if i < left else ""}">{html.escape(str(c))}</th>'
+                       for i, c in enumerate(columns))
         body = []
         for k, r in enumerate(rows):
             cls = f' class="{row_classes[k]}"' if row_classes and row_classes[k] else ""
-            cells = "".join(f'<td class="{"l" if i < left else ""}">{html.escape(format_cell(v))}</td>' for i, v in enumerate(r))
+            cells = "".join(f'<td class="{"l" if i < left else ""}">{html.escape(format_cell(v))}</td>'
+                            for i, v in enumerate(r))
             body.append(f"<tr{cls}>{cells}</tr>")
         self.parts.append(f"<table{tid}><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>")
 
@@ -112,9 +119,11 @@ class HtmlPage:
         png = ""
         if self.png_fallback:
             b64 = base64.b64encode(to_png(fig)).decode("ascii")
-            png = f'<img class="fallback" id="{fid}-png" alt="{html.escape(fig.title)}" src="data:image/png;base64,{b64}">'
+            png = (f'<img class="fallback" id="{fid}-png" alt="{html.escape(fig.title)}" '
+                   f'src="data:image/png;base64,{b64}">')
         kind = "plot plot3d" if fig.is_3d else "plot"
-        self.parts.append(f'<div class="fig" style="min-height:{fig.height_px}px" data-title="{html.escape(fig.title)}">'
+        self.parts.append(f'<div class="fig" style="min-height:{fig.height_px}px" '
+                          f'data-title="{html.escape(fig.title)}">'
                           f'<div class="{kind}" id="{fid}" style="height:{fig.height_px}px;position:absolute;left:0;'
                           f'top:0;width:100%"></div>'
                           f'{png}<script type="application/json" id="{fid}-spec">{spec}</script></div>')

@@ -62,9 +62,9 @@ def pipeline_report(pipe: Any, clouds: list[Path], res: Any) -> str:
         lines += ["## Scores (Section 2.4)", "",
                   "| GT | TP_L | FP_L | Success_L | FDR_L | TP_ID | FP_ID | Success_ID | FDR_ID | F1 |",
                   "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-                  f"| {s['gt']} | {s['tp_l']} | {s['fp_l']} | {100 * s['success_l']:.1f} % | {100 * s['fdr_l']:.1f} % | "
-                  f"{s['tp_id']} | {s['fp_id']} | {100 * s['success_id']:.1f} % | {100 * s['fdr_id']:.1f} % | "
-                  f"{s['f1']:.3f} |", ""]
+                  (f"| {s['gt']} | {s['tp_l']} | {s['fp_l']} | {100 * s['success_l']:.1f} % | "
+                   f"{100 * s['fdr_l']:.1f} % | {s['tp_id']} | {s['fp_id']} | {100 * s['success_id']:.1f} % | "
+                   f"{100 * s['fdr_id']:.1f} % | {s['f1']:.3f} |"), ""]
     if "steps" in res.outputs:
         rows = json.loads(Path(res.outputs["steps"]["steps"]).read_text(encoding="utf-8"))
         lines += ["## Per step (Table 2)", "", format_step_table(rows, markdown=True), ""]

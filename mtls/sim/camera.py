@@ -69,7 +69,7 @@ class Lighting:
     ramp_angle_rad: float
 
     @classmethod
-    def draw(cls, cam: CameraConfig, rng: np.random.Generator) -> "Lighting":
+    def draw(cls, cam: CameraConfig, rng: np.random.Generator) -> Lighting:
         """The lighting of a frame: the configured sun turned by up to ``sun_jitter_deg``, an exposure gain of
         log-normal spread ``exposure_sd`` and a ramp in a random direction."""
         sun = _SUN
@@ -216,7 +216,8 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
         f"width = {cam.width_px}\nheight = {cam.height_px}\n"
     )
     if antenna_height_m is not None:
-        toml += ("\n[mount]  # camera minus GNSS antenna, platform frame (x forward, y left, z up); camera -> platform\n"
+        toml += ("\n[mount]  # camera minus GNSS antenna, platform frame (x forward, y left, z up); "
+                 "camera -> platform\n"
                  f"lever_arm_m = [{float(cam.forward_offset_m)!r}, 0.0, {float(cam.height_m - antenna_height_m)!r}]\n"
                  "rpy_deg = [-90.0, 0.0, 0.0]\ntime_offset_s = 0.0\n")
     toml += f"\n[frames]\ntime_gps_s = [{', '.join(repr(float(utc_to_gps(utc0 + t))) for t in stamps)}]\n"

@@ -62,7 +62,7 @@ def _icosphere(subdiv: int) -> tuple[np.ndarray, np.ndarray]:
         index = {p: i for i, p in enumerate(verts)}
         out = []
 
-        def mid(a, b):
+        def mid(a, b, verts=verts, index=index):
             m = (np.array(verts[a]) + np.array(verts[b])) / 2
             m = tuple(m / np.linalg.norm(m))
             if m not in index:

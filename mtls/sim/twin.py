@@ -241,7 +241,8 @@ def simulate(cfg: TwinConfig, seed: int, out_dir: str | os.PathLike[str], *,
     files["truth_boxes"] = write_boxes_csv(boxes, out / "truth_boxes.csv")
     with atomic_path(out / "truth_apples.csv") as tmp:
         rows = ["id,tree,x_m,y_m,z_m,diameter_m,group"]
-        rows += [f"{i},{scene.apple_tree[i]},{float(centres[i, 0])!r},{float(centres[i, 1])!r},{float(centres[i, 2])!r},"
+        rows += [f"{i},{scene.apple_tree[i]},"
+                 f"{float(centres[i, 0])!r},{float(centres[i, 1])!r},{float(centres[i, 2])!r},"
                  f"{float(2 * scene.apple_radius[i])!r},{scene.apple_group[i]}" for i in range(scene.n_apples)]
         tmp.write_text("\n".join(rows) + "\n")
     files["truth_apples"] = out / "truth_apples.csv"

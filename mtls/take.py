@@ -18,13 +18,13 @@ _MIN_PARALLEL = 1 << 16  #: below this many rows NumPy's own indexing is as fast
 
 
 @njit(cache=True, parallel=True)
-def _take1(src, idx, out):  # pragma: no cover - compiled
+def _take1(src: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     for i in prange(idx.size):
         out[i] = src[idx[i]]
 
 
 @njit(cache=True, parallel=True)
-def _take2(src, idx, out):  # pragma: no cover - compiled
+def _take2(src: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     for i in prange(idx.size):
         r = idx[i]
         for j in range(src.shape[1]):

@@ -47,7 +47,7 @@ from mtls.cluster.pairs import PAIR_FEATURES, merge_close, merge_pairs, pair_tab
 from mtls.cluster.pointfeatures import POINT_FEATURES, point_features
 from mtls.cluster.split import split_clusters
 from mtls.cluster.tiles import TilePlan, plan_tiles, tiled_point_features
-from mtls.errors import DataFormatError, InputError
+from mtls.errors import ConfigError, DataFormatError, InputError
 from mtls.evaluate.iod import overlap
 from mtls.evaluate.metrics import evaluate_points
 from mtls.params import DetectionParams
@@ -310,9 +310,14 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
         others = [j for j in range(n) if j != i] or [i]
         m = _fit_points(np.concatenate([pts[j][1] for j in others]), np.concatenate([labels[j] for j in others]), seed)
         prob_cv.append(m.predict_proba(pts[i][1])[:, 1] if pts[i][1].shape[0] else np.zeros(0))
-    best = None
     grid = [(t, e, mp, a) for t in point_threshold_grid for e in eps_grid for mp in min_points_grid
             for a in sor_alpha_grid]
+    for key, values in (("point_threshold_grid", point_threshold_grid), ("eps_grid", eps_grid),
+                        ("min_points_grid", min_points_grid), ("sor_alpha_grid", sor_alpha_grid)):
+        if len(values) == 0:
+            raise ConfigError(f"The {key!r} parameter of train must hold one or more values. Got {values!r} instead.",
+                              key=key)
+    best: tuple[float, float, DetectionParams, list[Any]] | None = None
     for thr, eps, mp, alpha in grid:
         p = dataclasses.replace(base, dbscan_eps_m=float(eps), dbscan_min_points=int(mp), sor_alpha=float(alpha))
         trees = [_tree_at(c, t, pts[i][0], prob_cv[i], thr, p) for i, (c, t) in enumerate(zip(clouds, truths))]
@@ -335,6 +340,7 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
                  score)
         if best is None or score > best[0]:
             best = (score, thr, p, trees)
+    assert best is not None  # the grid is not empty (checked above)
     score, thr, p, trees = best
     point_model = _fit_points(np.concatenate([d[1] for d in pts]), np.concatenate(labels), seed)
     # the cluster and merge models learn from the clusters the cross-fitted point probabilities gave,

@@ -36,6 +36,7 @@ chunks.
 from __future__ import annotations
 
 import logging
+from typing import Literal, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -343,6 +344,12 @@ def _mean_knn_sorted(p, keys, columns, starts, cells, dims, h, kk, cell_list, ma
     return out
 
 
+@overload
+def mean_knn_distance(xyz: npt.ArrayLike, k: int, *, origin: npt.ArrayLike | None = ...,
+                      return_kth: Literal[False] = ...) -> np.ndarray: ...
+@overload
+def mean_knn_distance(xyz: npt.ArrayLike, k: int, *, origin: npt.ArrayLike | None = ...,
+                      return_kth: Literal[True]) -> tuple[np.ndarray, np.ndarray]: ...
 def mean_knn_distance(xyz: npt.ArrayLike, k: int, *, origin: npt.ArrayLike | None = None,
                       return_kth: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Mean distance of each point to its ``k`` nearest other points, shape (N,), metres.

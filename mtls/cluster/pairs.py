@@ -31,8 +31,8 @@ def _stats(xyz: np.ndarray, labels: np.ndarray, time_s: np.ndarray | None):
     ps = xyz[order]
     origin = ps.min(axis=0) if ps.size else np.zeros(3)
     local = ps - origin
-    cent = np.stack([np.bincount(seg, weights=local[:, k], minlength=ids.size) for k in range(3)], axis=1)
-    cent /= np.maximum(counts, 1)[:, None]
+    sums = np.stack([np.bincount(seg, weights=local[:, k], minlength=ids.size) for k in range(3)], axis=1)
+    cent = sums / np.maximum(counts, 1)[:, None]
     if time_s is not None and ids.size:
         t = np.asarray(time_s, np.float64)[order]
         t_mean = np.bincount(seg, weights=t - t.min(), minlength=ids.size) / np.maximum(counts, 1)

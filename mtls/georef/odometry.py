@@ -238,12 +238,12 @@ def _register(source, target, guess: np.ndarray, p: OdometryParams, frame: int) 
     reg = o3d.pipelines.registration
     est = (reg.TransformationEstimationPointToPoint() if p.estimation == "point_to_point"
            else reg.TransformationEstimationPointToPlane())
-    t = guess
-    result = None
-    for dist in p.max_correspondence_m:
-        result = reg.registration_icp(source, target, dist, t, est,
-                                      reg.ICPConvergenceCriteria(p.convergence, p.convergence, p.max_iterations))
-        t = np.array(result.transformation)
+    criteria = reg.ICPConvergenceCriteria(p.convergence, p.convergence, p.max_iterations)
+    # one or more stages (OdometryParams checks), each starting from the last one's transformation
+    result = reg.registration_icp(source, target, p.max_correspondence_m[0], guess, est, criteria)
+    for dist in p.max_correspondence_m[1:]:
+        result = reg.registration_icp(source, target, dist, np.array(result.transformation), est, criteria)
+    t = np.array(result.transformation)
     corr = np.asarray(result.correspondence_set)
     if corr.size:
         h_pt, h_pl, rms = _normal_equations(source, target, t, corr)

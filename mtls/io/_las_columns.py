@@ -92,7 +92,7 @@ def read_columns(path: Path, header: Any, fields: list[str], first: int = 0, cou
         fh.seek(start)
         while k < n:
             m = min(per, n - k)
-            got = fh.readinto(memoryview(buf[:m]).cast("B")) // dtype.itemsize
+            got = fh.readinto(buf[:m].data.cast("B")) // dtype.itemsize
             if got == 0:
                 break
             part = buf[:got]

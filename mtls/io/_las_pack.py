@@ -10,6 +10,9 @@ compare its records with laspy's own setters.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numba
 import numpy as np
 from numba import njit, prange
@@ -85,11 +88,12 @@ def pack_records(buf: np.ndarray, xyz: np.ndarray, a: int, scales: np.ndarray, o
     names = list(fields)
     srcs = tuple(fields[n].view(np.uint8) for n in names) or (np.zeros(0, np.uint8),)
     widths = np.array([dtype[n].itemsize for n in names] or [0], np.int64)
-    offs = np.array([dtype.fields[n][1] for n in names] or [0], np.int64)
+    layout: Mapping[str, Any] = dtype.fields or {}  # a record dtype: name -> (dtype, byte offset)
+    offs = np.array([layout[n][1] for n in names] or [0], np.int64)
     t = np.zeros(0) if time is None else time
     rec_t = buf["gps_time"] if time is not None else np.zeros(len(buf))
     extremes = np.empty((max(1, min(len(buf) // 4096, 4 * numba.get_num_threads())), 8))
     _pack(xyz, a, scales, offsets, buf["X"], buf["Y"], buf["Z"], buf.view(np.uint8).reshape(len(buf), dtype.itemsize),
           srcs, widths, offs, t, float(time_shift), rec_t, np.uint8(bit_fields or 0),
-          -1 if bit_fields is None else dtype.fields["bit_fields"][1], extremes)
+          -1 if bit_fields is None else layout["bit_fields"][1], extremes)
     return extremes[:, :4].min(axis=0), extremes[:, 4:].max(axis=0)

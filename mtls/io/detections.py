@@ -57,7 +57,8 @@ def write_detections_geojson(table: DetectionTable | list[dict[str, Any]], path:
         from pyproj import Transformer
 
         tr = Transformer.from_crs(crs, "EPSG:4979" if has_z else "EPSG:4326", always_xy=True)
-        coords = np.column_stack(tr.transform(*(xyz[:, k] for k in range(len(keys)))))
+        coords = np.column_stack(tr.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2]) if has_z
+                                 else tr.transform(xyz[:, 0], xyz[:, 1]))
     else:
         coords = xyz
     feats = [{"type": "Feature", "id": r[id_key], "geometry": {"type": "Point", "coordinates": [float(c) for c in co]},

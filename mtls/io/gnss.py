@@ -279,7 +279,7 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
     h = np.array([r.get("h", float("nan")) for r in fixes])
     e, n, crs_out = _project(lon, lat, crs)
     quality = np.array([r.get("quality", -1) for r in fixes], dtype=np.int8)
-    host = np.array([np.nan if r["host"] is None else r["host"] for r in fixes])
+    host_s = np.array([np.nan if r["host"] is None else r["host"] for r in fixes])
     course = np.array([course_by_sod.get(s, np.nan) for s in sod])
     sigma = np.array([sigma_by_sod.get(s, (np.nan,) * 3) for s in sod]).reshape(-1, 3)
     if stats.bad_checksum or stats.bad_fields:
@@ -287,7 +287,7 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
                     p, stats.bad_checksum, stats.bad_fields, stats.first_bad[:3])
     order = np.argsort(unix, kind="stable")
     track = GnssTrack(utc_to_gps(unix), np.column_stack([e, n, h]), crs_out, quality,
-                      host if np.isfinite(host).any() else None, course, sigma, str(p), stats)
+                      host_s if np.isfinite(host_s).any() else None, course, sigma, str(p), stats)
     return track.select(order)
 
 

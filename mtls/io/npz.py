@@ -13,6 +13,7 @@ import tokenize
 import zipfile
 import zlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -111,7 +112,7 @@ def write_npz(cloud: PointCloud, path: str | os.PathLike[str], *, compress: bool
         "time_reference": cloud.time_reference.value,
         "columns": cloud.column_names,
     }
-    arrays = {"xyz": cloud.xyz, "meta": np.array(json.dumps(meta))}
+    arrays: dict[str, Any] = {"xyz": cloud.xyz, "meta": np.array(json.dumps(meta))}  # savez's **kwds
     arrays.update({_PREFIX + k: v for k, v in cloud.columns.items()})
     with atomic_path(out) as tmp:
         with tmp.open("wb") as fh:

@@ -72,7 +72,7 @@ class FilePayloads(Sequence[bytes]):
     def __len__(self) -> int:
         return int(self.start.size)
 
-    def __getitem__(self, i):  # type: ignore[override]
+    def __getitem__(self, i):
         if isinstance(i, slice):
             return [self[k] for k in range(*i.indices(len(self)))]
         k = int(i)

@@ -86,13 +86,13 @@ def _layout(header: dict[str, list[str]], path: Path) -> tuple[list[str], list[n
     cnts = []
     for n, s, t, c in zip(names, sizes, types, counts):
         try:
-            key = (t.upper(), int(s))
+            type_size = (t.upper(), int(s))
             cnt = int(c)
         except ValueError:
             raise DataFormatError(f"field {n!r}: SIZE {s!r} / COUNT {c!r} are not integers", path=path) from None
-        if key not in _DTYPES or cnt < 1:
+        if type_size not in _DTYPES or cnt < 1:
             raise DataFormatError(f"field {n!r}: unsupported TYPE {t} SIZE {s} COUNT {c}", path=path)
-        dtypes.append(np.dtype(_DTYPES[key]))
+        dtypes.append(np.dtype(_DTYPES[type_size]))
         cnts.append(cnt)
     try:
         width = int(header.get("WIDTH", ["0"])[0])
@@ -193,7 +193,7 @@ def _read_ascii(raw, start, first_line, names, dtypes, counts, n, path) -> list[
     int64 = {k: dt for k, (dt, c) in enumerate(_expand(dtypes, counts)) if dt.kind in "iu" and dt.itemsize == 8}
     cols = parse_numeric_table(lines, path=path, first_line=first_line, n_columns=total, delimiter=None,
                                integer_columns=int64)
-    out = []
+    out: list[np.ndarray] = []
     k = 0
     for dt, c in zip(dtypes, counts):
         block = np.column_stack(cols[k:k + c]) if c > 1 else cols[k].reshape(-1, 1)

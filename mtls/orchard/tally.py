@@ -97,7 +97,7 @@ def tree_table(trees: TreeRow, cloud_xyz: npt.ArrayLike, fruit: list[dict[str, A
 
 def block_summary(rows_by_name: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """One dict per row of the block (its name, trees, fruit, fruit per tree), then the block's total."""
-    out = []
+    out: list[dict[str, Any]] = []
     for name, trees in rows_by_name.items():
         fruit = sum(t["fruit"] for t in trees)
         out.append({"row": name, "trees": len(trees), "fruit": fruit,

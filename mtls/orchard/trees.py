@@ -63,7 +63,8 @@ def row_from_points(xyz: npt.ArrayLike, tree_positions_m: npt.ArrayLike | None =
     c = p.mean(axis=0)
     _, _, vt = np.linalg.svd(p - c, full_matrices=False)
     heading = float(np.arctan2(vt[0, 1], vt[0, 0]))
-    return Row((float(c[0]), float(c[1])), heading, tuple(float(x) for x in (tree_positions_m or ())))
+    positions = () if tree_positions_m is None else np.asarray(tree_positions_m, np.float64).ravel()
+    return Row((float(c[0]), float(c[1])), heading, tuple(float(x) for x in positions))
 
 
 def assign_trees(row: Row, xyz: npt.ArrayLike) -> np.ndarray:
@@ -198,7 +199,6 @@ def find_trees(xyz: npt.ArrayLike, *, slice_m: tuple[float, float] = (0.15, 0.55
         raise InputError(f"{p.shape[0]} points: too few to find trees in")
     row = _axis(p[:, :2])
     trunks = Trunks(np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
-    ground = None
     for _ in range(2):  # the axis from the points, then from the trunks
         s, u = row.along(p), row.across(p)
         ground = fit_ground(s, p[:, 2])

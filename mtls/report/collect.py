@@ -76,7 +76,8 @@ def resolve(path: str | os.PathLike[str], folder: Path) -> Path | None:
     if p.exists():
         return p
     for base in (folder, folder.parent):
-        for tail in (p.name, *(Path(*p.parts[i:]) for i in range(1, len(p.parts)))):
+        tails: list[str | Path] = [p.name, *(Path(*p.parts[i:]) for i in range(1, len(p.parts)))]
+        for tail in tails:
             q = base / tail
             if q.exists():
                 return q

@@ -61,7 +61,7 @@ class Figure:
 
 def _num(values: Sequence[Any]) -> list[Any]:
     """JSON-ready numbers (NaN as None, NumPy scalars as Python)."""
-    out = []
+    out: list[Any] = []
     for v in values:
         if isinstance(v, (str, bool)) or v is None:
             out.append(v)
@@ -139,7 +139,7 @@ def to_png(fig: Figure, *, dpi: int = 80) -> bytes:
 
     mfig = plt.figure(figsize=(8.0, fig.height_px / 80.0), dpi=dpi)
     try:
-        ax = mfig.add_subplot(projection="3d") if fig.is_3d else mfig.add_subplot()
+        ax: Any = mfig.add_subplot(projection="3d") if fig.is_3d else mfig.add_subplot()  # Axes or Axes3D
         for k, t in enumerate(fig.traces):
             c = t.colour if isinstance(t.colour, str) else COLOURS[k % len(COLOURS)]
             x = np.asarray(_num(t.x), dtype=object)
@@ -169,8 +169,8 @@ def to_png(fig: Figure, *, dpi: int = 80) -> bytes:
                 cc = c if isinstance(t.colour, (str, type(None))) else np.asarray(_num(t.colour), float)
                 ax.scatter(np.asarray(t.x, float), np.asarray(t.y, float), np.asarray(t.z, float), c=cc,
                            s=max(0.5, t.size / 3), alpha=t.opacity, label=t.name or None)
-        for x, label in fig.vlines:
-            ax.axvline(x, color="k", ls="-.", lw=1, label=label)
+        for x_line, label in fig.vlines:
+            ax.axvline(x_line, color="k", ls="-.", lw=1, label=label)
         ax.set_title(fig.title, fontsize=10)
         ax.set_xlabel(fig.x_label)
         ax.set_ylabel(fig.y_label)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -201,7 +202,8 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
         files.append(write_image(folder / f"frame_{k:04d}.png", rgb))
         with atomic_path(folder / f"frame_{k:04d}.npz") as tmp:
             with tmp.open("wb") as fh:
-                np.savez_compressed(fh, depth_m=depth, modal=modal, **pack_masks(amodal),
+                masks: dict[str, Any] = pack_masks(amodal)  # as savez's **kwds
+                np.savez_compressed(fh, depth_m=depth, modal=modal, **masks,
                                     camera_centre_local_m=centre, camera_rotation_local=rot, time_s=np.float64(t))
         files.append(folder / f"frame_{k:04d}.npz")
     toml = (

@@ -222,7 +222,7 @@ def load_twin_config(path: str | os.PathLike[str] | None = None, *, preset_name:
     unknown = sorted(set(doc) - set(known))
     if unknown:
         raise ConfigError(f"unknown table(s) {unknown}; known: {sorted(known)} and 'preset', 'name'", path=path)
-    kw = {}
+    kw: dict[str, Any] = {}
     for table, cls in known.items():
         merged = dict(dataclasses.asdict(getattr(base, table)))
         extra = doc.get(table, {})

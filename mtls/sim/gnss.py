@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from mtls.georef.rig import rpy_matrices
 from mtls.io._files import atomic_path
@@ -39,7 +40,7 @@ class Pass:
     rocking_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  #: roll, pitch, yaw-wobble amplitudes
     rocking_hz: float = 0.7
 
-    def position(self, t: np.ndarray) -> np.ndarray:
+    def position(self, t: npt.ArrayLike) -> np.ndarray:
         """Platform origin (on the ground below the LiDAR) at recording times ``t``, (N, 3)."""
         t = np.asarray(t, np.float64)
         s = self.speed_mps * np.clip(t - self.standstill_s, 0.0, None)
@@ -76,11 +77,13 @@ def plan_pass(side: int, row_half_length_m: float, motion: MotionConfig) -> Pass
     half = row_half_length_m + motion.run_in_m + fan_half
     length = 2 * half
     duration = motion.standstill_s + length / motion.speed_mps
-    rock = dict(rocking_deg=(motion.roll_amplitude_deg, motion.pitch_amplitude_deg, motion.yaw_amplitude_deg),
-                rocking_hz=motion.rocking_frequency_hz)
+    rocking = (motion.roll_amplitude_deg, motion.pitch_amplitude_deg, motion.yaw_amplitude_deg)
+    hz = motion.rocking_frequency_hz
     if side == 1:
-        return Pass(1, duration, -half, -motion.row_distance_m, 1.0, motion.speed_mps, motion.standstill_s, **rock)
-    return Pass(2, duration, half, motion.row_distance_m, -1.0, motion.speed_mps, motion.standstill_s, **rock)
+        return Pass(1, duration, -half, -motion.row_distance_m, 1.0, motion.speed_mps, motion.standstill_s,
+                    rocking_deg=rocking, rocking_hz=hz)
+    return Pass(2, duration, half, motion.row_distance_m, -1.0, motion.speed_mps, motion.standstill_s,
+                rocking_deg=rocking, rocking_hz=hz)
 
 
 def gauss_markov(n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random.Generator) -> np.ndarray:

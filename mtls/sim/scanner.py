@@ -118,10 +118,13 @@ class Raycaster:
         import open3d as o3d
 
         self._o3d = o3d
+        self._cpu = o3d.core.Device("CPU:0")
         self.scene = scene
         self._rc = o3d.t.geometry.RaycastingScene()
-        self._rc.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices_world, np.float32)),
-                               o3d.core.Tensor(np.ascontiguousarray(scene.triangles, np.uint32)))
+        self._rc.add_triangles(
+            o3d.core.Tensor(np.ascontiguousarray(vertices_world, np.float32), dtype=o3d.core.float32, device=self._cpu),
+            o3d.core.Tensor(np.ascontiguousarray(scene.triangles, np.uint32), dtype=o3d.core.uint32, device=self._cpu),
+        )
 
     def cast(self, origins: np.ndarray, directions: np.ndarray, chunk: int = 2_000_000):
         """Distance (inf on a miss), triangle index and face normal of each ray."""
@@ -131,7 +134,7 @@ class Raycaster:
         nrm = np.zeros((n, 3), np.float32)
         for s in range(0, n, chunk):
             rays = np.concatenate([origins[s:s + chunk], directions[s:s + chunk]], axis=1).astype(np.float32)
-            ans = self._rc.cast_rays(self._o3d.core.Tensor(rays))
+            ans = self._rc.cast_rays(self._o3d.core.Tensor(rays, dtype=self._o3d.core.float32, device=self._cpu))
             d = ans["t_hit"].numpy()
             hit = np.isfinite(d)
             dist[s:s + chunk] = np.where(hit, d, np.inf)

@@ -161,7 +161,9 @@ def _tree(rng: np.random.Generator, x0: float, cfg: SceneConfig, tree_index: int
     parts.append((v, tt, CLASS_LEAF, leaf_obj))
     # apples: hung near branches, inside the envelope; groups of 2-4 touching
     n_apples = max(0, int(round(rng.normal(cfg.apples_per_tree, cfg.apples_per_tree_sd))))
-    centres_a, radii, groups = [], [], []
+    centres_a: list[np.ndarray] = []
+    radii: list[float] = []
+    groups: list[int] = []
     group_id = 0
     tries = 0
     while len(centres_a) < n_apples and tries < n_apples * 200:
@@ -175,7 +177,8 @@ def _tree(rng: np.random.Generator, x0: float, cfg: SceneConfig, tree_index: int
         if rng.random() < cfg.cluster_share:
             size = int(rng.integers(2, 5))
         size = min(size, n_apples - len(centres_a))
-        member_c, member_r = [], []
+        member_c: list[np.ndarray] = []
+        member_r: list[float] = []
         ok = True
         for m in range(size):
             r = max(0.015, rng.normal(cfg.apple_diameter_m, cfg.apple_diameter_sd_m)) / 2
@@ -219,7 +222,8 @@ def build_scene(cfg: SceneConfig, seed: int) -> Scene:
     tree_x = (np.arange(cfg.n_trees) - (cfg.n_trees - 1) / 2) * cfg.tree_spacing_m
     parts = []
     ac, ar, at, ag = [], [], [], []
-    wood_axes, wood_r = [], []
+    wood_axes: list[tuple[np.ndarray, np.ndarray]] = []
+    wood_r: list[float] = []
     apple_id = 0
     group_offset = 0
     for i, x in enumerate(tree_x):

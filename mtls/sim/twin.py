@@ -149,9 +149,9 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
         sod = d.hour * 3600 + d.minute * 60 + d.second
         xy = rot @ p.position([t_true - utc0])[0] + trans
         lon, lat = to_geo.transform(xy[0], xy[1])
-        nmea = rmc_sentence(sod, d.strftime("%d%m%y"), lat, lon, 0.0, 0.0)
+        rmc = rmc_sentence(sod, d.strftime("%d%m%y"), lat, lon, 0.0, 0.0)
         c_us = int(np.floor(((t_true + mo.clock_offset_s) % 3600.0) * 1e6 + 0.5))
-        pos_items.append((float(host[k] + 0.0003), 8308, position_packet(c_us, nmea)))
+        pos_items.append((float(host[k] + 0.0003), 8308, position_packet(c_us, rmc)))
     merged = sorted(items + pos_items, key=lambda it: it[0])
     pcap = write_pcap(out_dir / f"side_{p.side}.pcap", merged)
     # GNSS: true antenna track (local -> UTM) + correlated RTK noise, at gn.rate_hz over the recording (+-1 s)

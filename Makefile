@@ -12,7 +12,7 @@ DEMO_OUT ?= demo_out
 # Debian libraries the Open3D wheel links against
 DEB_LIBS := libusb-1.0-0 libgomp1 libgl1
 
-.PHONY: setup demo test bench clean system-libs lock fuzz
+.PHONY: setup demo test lint bench clean system-libs lock fuzz
 
 setup: system-libs $(STAMP)
 
@@ -54,6 +54,12 @@ test: setup
 	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
+# ruff (pyproject.toml's [tool.ruff]: the rules, no reformatting) and mypy ([tool.mypy]: the package, the public API
+# fully annotated), at the versions the lock pins
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(PY) -m mypy
+
 # a long fuzz campaign over every reader (CI runs 60 derandomized mutants per format inside make test)
 FUZZ_EXAMPLES ?= 2000
 fuzz: setup
@@ -68,4 +74,4 @@ bench: setup
 	$(PY) benchmarks/bench_sweep.py
 
 clean:
-	rm -rf $(VENV) .lock-venv $(DEMO_OUT) bench_out .pytest_cache .hypothesis
+	rm -rf $(VENV) .lock-venv $(DEMO_OUT) bench_out .pytest_cache .hypothesis .ruff_cache .mypy_cache

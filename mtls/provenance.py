@@ -6,6 +6,7 @@ import hashlib
 import os
 import platform
 import threading
+from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
@@ -81,7 +82,7 @@ def software_versions() -> dict[str, str]:
     return out
 
 
-def provenance(*, inputs: dict[str, str | os.PathLike[str]] | None = None, params: dict[str, Any] | None = None,
+def provenance(*, inputs: Mapping[str, str | os.PathLike[str]] | None = None, params: dict[str, Any] | None = None,
                **extra: Any) -> dict[str, Any]:
     """A JSON-ready provenance record: inputs with their SHA-256, parameters, versions, extra fields.
 

@@ -171,7 +171,7 @@ def _greedy_public_code(lcm: np.ndarray) -> np.ndarray:
     return loc & (w == w.max(axis=0, initial=0)[None, :])
 
 
-def _score_public_code(hits, positive: np.ndarray, n_det: int, n_gt: int) -> Scores:
+def _score_public_code(hits: sparse.csr_matrix, positive: np.ndarray, n_det: int, n_gt: int) -> Scores:
     """``detection_assesment.m`` on the label-cluster matrix of ``LabelClusterMatrix.m``."""
     lcm = (hits.multiply(positive[:, None]).T.toarray() if n_det and n_gt else np.zeros((n_gt, n_det)))
     final = _greedy_public_code(lcm)

@@ -171,7 +171,7 @@ def _greedy_public_code(lcm: np.ndarray) -> np.ndarray:
     return loc & (w == w.max(axis=0, initial=0)[None, :])
 
 
-def _score_public_code(hits, positive: np.ndarray, n_det: int, n_gt: int) -> Scores:
+def _score_public_code(hits: sparse.csr_matrix, positive: np.ndarray, n_det: int, n_gt: int) -> Scores:
     """``detection_assesment.m`` on the label-cluster matrix of ``LabelClusterMatrix.m``."""
     lcm = (hits.multiply(positive[:, None]).T.toarray() if n_det and n_gt else np.zeros((n_gt, n_det)))
     final = _greedy_public_code(lcm)
@@ -224,5 +224,5 @@ def evaluate_points(xyz: npt.ArrayLike, detection_id: npt.ArrayLike, truth: Boxe
         Every (point, box) pair of ``xyz`` (``truth.point_pairs(xyz)``), to score several labellings of
         the same points without finding them again.
     """
-    return score_overlap(overlap(xyz, detection_id, truth, pairs=pairs), len(truth), min_points_in_box=min_points_in_box,
-                         iod_threshold=iod_threshold, assignment=assignment)
+    return score_overlap(overlap(xyz, detection_id, truth, pairs=pairs), len(truth),
+                         min_points_in_box=min_points_in_box, iod_threshold=iod_threshold, assignment=assignment)

@@ -76,7 +76,7 @@ class GnssTrack:
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
 
-    def select(self, mask: np.ndarray) -> "GnssTrack":
+    def select(self, mask: np.ndarray) -> GnssTrack:
         """Rows selected by a mask or index."""
         def pick(a):
             return None if a is None else a[mask]
@@ -84,7 +84,7 @@ class GnssTrack:
         return GnssTrack(self.time_s[mask], self.xyz[mask], self.crs, self.fix_quality[mask],
                          pick(self.host_time_s), pick(self.course_deg), pick(self.sigma_m), self.source, self.stats)
 
-    def filter_fix(self, allowed: tuple[str, ...] = ("rtk_fixed", "rtk_float")) -> "GnssTrack":
+    def filter_fix(self, allowed: tuple[str, ...] = ("rtk_fixed", "rtk_float")) -> GnssTrack:
         """Keep fixes of the allowed qualities (unknown quality, -1, is kept)."""
         codes = [k for k, v in FIX_QUALITY.items() if v in allowed]
         keep = np.isin(self.fix_quality, codes) | (self.fix_quality < 0)
@@ -279,7 +279,7 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
     h = np.array([r.get("h", float("nan")) for r in fixes])
     e, n, crs_out = _project(lon, lat, crs)
     quality = np.array([r.get("quality", -1) for r in fixes], dtype=np.int8)
-    host = np.array([np.nan if r["host"] is None else r["host"] for r in fixes])
+    host_s = np.array([np.nan if r["host"] is None else r["host"] for r in fixes])
     course = np.array([course_by_sod.get(s, np.nan) for s in sod])
     sigma = np.array([sigma_by_sod.get(s, (np.nan,) * 3) for s in sod]).reshape(-1, 3)
     if stats.bad_checksum or stats.bad_fields:
@@ -287,7 +287,7 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
                     p, stats.bad_checksum, stats.bad_fields, stats.first_bad[:3])
     order = np.argsort(unix, kind="stable")
     track = GnssTrack(utc_to_gps(unix), np.column_stack([e, n, h]), crs_out, quality,
-                      host if np.isfinite(host).any() else None, course, sigma, str(p), stats)
+                      host_s if np.isfinite(host_s).any() else None, course, sigma, str(p), stats)
     return track.select(order)
 
 

@@ -13,6 +13,7 @@ import tokenize
 import zipfile
 import zlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,8 +27,8 @@ _PREFIX = "column/"
 
 
 #: what zipfile, zlib and NumPy's .npy parser raise on damaged bytes
-_CORRUPT = (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError, AttributeError,
-            TypeError, SyntaxError, tokenize.TokenError, RuntimeError)
+_CORRUPT = (zipfile.BadZipFile, ValueError, OSError, KeyError, EOFError, zlib.error, NotImplementedError,
+            AttributeError, TypeError, SyntaxError, tokenize.TokenError, RuntimeError)
 #: a member's bytes may expand at most this much (deflate cannot exceed 1032:1; real clouds reach 2-5)
 NPZ_MAX_EXPANSION = 1100
 
@@ -111,7 +112,7 @@ def write_npz(cloud: PointCloud, path: str | os.PathLike[str], *, compress: bool
         "time_reference": cloud.time_reference.value,
         "columns": cloud.column_names,
     }
-    arrays = {"xyz": cloud.xyz, "meta": np.array(json.dumps(meta))}
+    arrays: dict[str, Any] = {"xyz": cloud.xyz, "meta": np.array(json.dumps(meta))}  # savez's **kwds
     arrays.update({_PREFIX + k: v for k, v in cloud.columns.items()})
     with atomic_path(out) as tmp:
         with tmp.open("wb") as fh:

@@ -149,9 +149,9 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
         sod = d.hour * 3600 + d.minute * 60 + d.second
         xy = rot @ p.position([t_true - utc0])[0] + trans
         lon, lat = to_geo.transform(xy[0], xy[1])
-        nmea = rmc_sentence(sod, d.strftime("%d%m%y"), lat, lon, 0.0, 0.0)
+        rmc = rmc_sentence(sod, d.strftime("%d%m%y"), lat, lon, 0.0, 0.0)
         c_us = int(np.floor(((t_true + mo.clock_offset_s) % 3600.0) * 1e6 + 0.5))
-        pos_items.append((float(host[k] + 0.0003), 8308, position_packet(c_us, nmea)))
+        pos_items.append((float(host[k] + 0.0003), 8308, position_packet(c_us, rmc)))
     merged = sorted(items + pos_items, key=lambda it: it[0])
     pcap = write_pcap(out_dir / f"side_{p.side}.pcap", merged)
     # GNSS: true antenna track (local -> UTM) + correlated RTK noise, at gn.rate_hz over the recording (+-1 s)
@@ -241,7 +241,8 @@ def simulate(cfg: TwinConfig, seed: int, out_dir: str | os.PathLike[str], *,
     files["truth_boxes"] = write_boxes_csv(boxes, out / "truth_boxes.csv")
     with atomic_path(out / "truth_apples.csv") as tmp:
         rows = ["id,tree,x_m,y_m,z_m,diameter_m,group"]
-        rows += [f"{i},{scene.apple_tree[i]},{float(centres[i, 0])!r},{float(centres[i, 1])!r},{float(centres[i, 2])!r},"
+        rows += [f"{i},{scene.apple_tree[i]},"
+                 f"{float(centres[i, 0])!r},{float(centres[i, 1])!r},{float(centres[i, 2])!r},"
                  f"{float(2 * scene.apple_radius[i])!r},{scene.apple_group[i]}" for i in range(scene.n_apples)]
         tmp.write_text("\n".join(rows) + "\n")
     files["truth_apples"] = out / "truth_apples.csv"

@@ -22,6 +22,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from mtls.enums import (
+    Assignment,
+    DbscanCoreRule,
+    DbscanGrowth,
+    GnssFormat,
+    Odometry,
+    ParsableEnum,
+    PsiBasis,
+    ReflectanceRule,
+    SplitMethod,
+    VolumeMethod,
+)
 from mtls.errors import ConfigError, DataFormatError
 
 if sys.version_info >= (3, 11):
@@ -29,8 +41,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["DetectionParams", "check_range", "load_toml", "params_from_mapping", "params_to_dict",
-           "detection_params_from_toml", "detect_settings_from_toml"]
+__all__ = ["DetectionParams", "EvaluateOptions", "GeorefOptions", "check_range", "check_choice", "check_bool",
+           "check_type", "check_number", "check_split", "check_fp_filter", "load_toml", "params_from_mapping",
+           "params_to_dict", "detection_params_from_toml", "detect_settings_from_toml", "split_detect_table"]
 
 P = TypeVar("P")
 
@@ -44,18 +57,37 @@ def check_range(
     low_open: bool = False,
     high_open: bool = False,
     integer: bool = False,
+    optional: bool = False,
 ) -> None:
-    """Raise :class:`ConfigError` unless ``obj.name`` lies in the stated interval.
+    """Raise :class:`ConfigError` unless ``obj.name`` lies in the stated interval (or is None, if ``optional``).
 
     The message follows scikit-learn's: ``The 'dbscan_eps_m' parameter of
     DetectionParams must be a float in the range (0.0, inf). Got -1 instead.``
     """
-    value = getattr(obj, name)
-    kind = "an int" if integer else "a float"
+    check_number(getattr(obj, name), name, owner=type(obj).__name__, low=low, high=high, low_open=low_open,
+                 high_open=high_open, integer=integer, optional=optional)
+
+
+def check_number(
+    value: Any,
+    name: str,
+    *,
+    owner: str,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    integer: bool = False,
+    optional: bool = False,
+) -> None:
+    """:func:`check_range` of a value: the parameter ``name`` of ``owner`` (a class or function name)."""
+    if optional and value is None:
+        return
+    kind = ("None or " if optional else "") + ("an int" if integer else "a float")
     lo_b = "(" if low_open or low is None else "["
     hi_b = ")" if high_open or high is None else "]"
     interval = f"{lo_b}{low if low is not None else '-inf'}, {high if high is not None else 'inf'}{hi_b}"
-    msg = f"The '{name}' parameter of {type(obj).__name__} must be {kind} in the range {interval}. Got {value!r} instead."
+    msg = f"The '{name}' parameter of {owner} must be {kind} in the range {interval}. Got {value!r} instead."
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(msg, key=name)
     if integer and not float(value).is_integer():
@@ -66,6 +98,49 @@ def check_range(
         raise ConfigError(msg, key=name)
     if high is not None and (value > high or (high_open and value == high)):
         raise ConfigError(msg, key=name)
+
+
+def check_choice(obj: Any, name: str, choices: type[ParsableEnum]) -> None:
+    """Raise :class:`ConfigError` unless ``obj.name`` is one of the enum's values; store the plain value.
+
+    The value is kept as the member's string (``"m2"``, not ``SplitMethod.M2``), so that the
+    object's JSON and hashes are those of the string. The message follows scikit-learn's:
+    ``The 'split' parameter of DetectJob must be one of {'none', 'm1', 'm2', 'm3'}. Got 'm4' instead.``
+    """
+    member = choices.parse(getattr(obj, name), key=name, owner=type(obj).__name__)
+    object.__setattr__(obj, name, member.value)  # frozen dataclasses too: normalised in __post_init__
+
+
+def check_bool(obj: Any, name: str) -> None:
+    """Raise :class:`ConfigError` unless ``obj.name`` is a bool (``"yes"`` or 1 are not)."""
+    check_type(obj, name, bool)
+
+
+def check_type(obj: Any, name: str, types: type | tuple[type, ...], *, optional: bool = False) -> None:
+    """Raise :class:`ConfigError` unless ``obj.name`` is an instance of ``types`` (or None, if ``optional``)."""
+    value = getattr(obj, name)
+    if optional and value is None:
+        return
+    types = types if isinstance(types, tuple) else (types,)
+    if isinstance(value, types) and not (isinstance(value, bool) and bool not in types):
+        return
+    names = ("None or " if optional else "") + " or ".join(f"an instance of '{t.__name__}'" for t in types)
+    raise ConfigError(f"The '{name}' parameter of {type(obj).__name__} must be {names}. Got {value!r} instead.",
+                      key=name)
+
+
+def check_split(value: Any, *, owner: str) -> str:
+    """``split`` as its plain value (``"m2"``); a value that is not a :class:`~mtls.enums.SplitMethod` raises
+    :class:`ConfigError` naming ``owner``."""
+    return SplitMethod.parse(value, key="split", owner=owner).value
+
+
+def check_fp_filter(value: Any, *, owner: str) -> bool:
+    """``fp_filter`` as a bool; anything else raises :class:`ConfigError` naming ``owner``."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"The 'fp_filter' parameter of {owner} must be an instance of 'bool'. Got {value!r} instead.",
+                          key="fp_filter")
+    return value
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -130,21 +205,86 @@ class DetectionParams:
         check_range(self, "kmeans_seed", low=0, integer=True)
         check_range(self, "kmeans_n_init", low=1, integer=True)
         check_range(self, "alpha_shrink", low=0.0, high=1.0)
-        if self.psi_basis not in ("singular_values", "eigenvalues"):
-            raise ConfigError(
-                f"The 'psi_basis' parameter of DetectionParams must be 'singular_values' or 'eigenvalues'. "
-                f"Got {self.psi_basis!r} instead.", key="psi_basis",
-            )
-        for name, allowed in (("reflectance_rule", ("greater", "greater_equal")),
-                              ("dbscan_core_rule", ("more_than", "at_least")), ("dbscan_growth", ("connected", "core"))):
-            if getattr(self, name) not in allowed:
-                raise ConfigError(f"The '{name}' parameter of DetectionParams must be one of {list(allowed)}. "
-                                  f"Got {getattr(self, name)!r} instead.", key=name)
-        if self.volume_method not in ("convex_hull", "alpha_shape"):
-            raise ConfigError(
-                f"The 'volume_method' parameter of DetectionParams must be 'convex_hull' or 'alpha_shape'. "
-                f"Got {self.volume_method!r} instead.", key="volume_method",
-            )
+        for name, choices in (("reflectance_rule", ReflectanceRule), ("dbscan_core_rule", DbscanCoreRule),
+                              ("dbscan_growth", DbscanGrowth), ("volume_method", VolumeMethod),
+                              ("psi_basis", PsiBasis)):
+            check_choice(self, name, choices)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvaluateOptions:
+    """The options of ``mtls evaluate`` (a pipeline's ``[evaluate]`` table, ``mtls sweep``'s scoring)."""
+
+    assignment: str = "paper"  #: :class:`~mtls.enums.Assignment`
+    min_points_in_box: int = 10  #: points of a detection inside a box for it to hit the box
+    min_truth_points: int = 0  #: truth boxes with fewer of the cloud's points are left out (0: none)
+
+    def __post_init__(self) -> None:
+        check_choice(self, "assignment", Assignment)
+        check_range(self, "min_points_in_box", low=0, integer=True)
+        check_range(self, "min_truth_points", low=0, integer=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GeorefOptions:
+    """The options of ``mtls georef`` (a pipeline's ``[georef]`` table), with its defaults.
+
+    ``date`` may be given as an ISO string (``"2018-09-25"``, kept as a :class:`datetime.date`);
+    ``time_offset_s`` is seconds or ``"auto"``; ``odometry`` is ``"none"`` or ``"icp"``.
+    """
+
+    crs: str | int | None = None
+    gnss_format: str = "auto"  #: :class:`~mtls.enums.GnssFormat`
+    gnss_crs: str | int | None = None
+    date: Any = None  #: datetime.date, or an ISO string
+    time_offset_s: float | str = 0.0
+    max_gap_s: float = 1.0
+    smooth_window: int = 1
+    heading_deg: float | None = None
+    imu: str | None = None
+    odometry: str = "none"  #: :class:`~mtls.enums.Odometry`
+
+    def __post_init__(self) -> None:
+        import datetime as dt
+
+        check_type(self, "crs", (str, int), optional=True)
+        check_choice(self, "gnss_format", GnssFormat)
+        check_type(self, "gnss_crs", (str, int), optional=True)
+        if isinstance(self.date, str):
+            try:
+                object.__setattr__(self, "date", dt.date.fromisoformat(self.date))
+            except ValueError:
+                raise ConfigError(f"The 'date' parameter of GeorefOptions must be None or an ISO date "
+                                  f"('YYYY-MM-DD'). Got {self.date!r} instead.", key="date") from None
+        check_type(self, "date", dt.date, optional=True)
+        offset = self.time_offset_s
+        if not (offset == "auto" or _finite_number(offset)):
+            raise ConfigError(f"The 'time_offset_s' parameter of GeorefOptions must be 'auto' or a finite float. "
+                              f"Got {offset!r} instead.", key="time_offset_s")
+        check_range(self, "max_gap_s", low=0.0, low_open=True)
+        check_range(self, "smooth_window", low=1, integer=True)
+        check_range(self, "heading_deg", optional=True)
+        check_type(self, "imu", (str, os.PathLike), optional=True)
+        check_choice(self, "odometry", Odometry)
+
+    def kwargs(self, keys: Any = None) -> dict[str, Any]:
+        """Keyword arguments of :func:`mtls.pipeline.georef.georeference_files` (only ``keys``, if given):
+        ``odometry="none"`` as None."""
+        names = [f.name for f in dataclasses.fields(self)] if keys is None else list(keys)
+        out = {k: getattr(self, k) for k in names}
+        if out.get("odometry") == Odometry.NONE.value:
+            out["odometry"] = None
+        return out
+
+
+def _finite_number(value: Any) -> bool:
+    """True for an int or float (not a bool), or a string of one, that is finite."""
+    if isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
 
 
 def params_from_mapping(cls: type[P], values: dict[str, Any], *, path: str | os.PathLike[str] | None = None,
@@ -212,14 +352,28 @@ def detection_params_from_toml(path: str | os.PathLike[str]) -> DetectionParams:
     return params_from_mapping(DetectionParams, table, path=path, table="detect")
 
 
+def split_detect_table(table: dict[str, Any], *, owner: str = "[detect]") -> tuple[dict[str, Any], dict[str, Any]]:
+    """A ``[detect]`` table cut into its :class:`DetectionParams` keys and its ``split`` / ``fp_filter``
+    (checked: :class:`ConfigError` naming ``owner``)."""
+    params = {k: v for k, v in table.items() if k not in ("split", "fp_filter")}
+    opts: dict[str, Any] = {}
+    if "split" in table:
+        opts["split"] = check_split(table["split"], owner=owner)
+    if "fp_filter" in table:
+        opts["fp_filter"] = check_fp_filter(table["fp_filter"], owner=owner)
+    return params, opts
+
+
 def detect_settings_from_toml(path: str | os.PathLike[str]) -> tuple[DetectionParams, str | None, bool | None]:
-    """(parameters, split, fp_filter) of a configuration: its ``[detect]`` table (optional here) and the top-level
-    ``split`` (``none``, ``m1``, ``m2``, ``m3``) and ``fp_filter`` (bool), None where absent (a sweep's best.toml).
+    """(parameters, split, fp_filter) of a configuration: its ``[detect]`` table (optional here), whose
+    ``split`` (``none``, ``m1``, ``m2``, ``m3``) and ``fp_filter`` (bool) may also be given at the top
+    level (as a sweep's best.toml writes them); None where absent.
 
     Raises
     ------
     ConfigError
-        On a syntax error, an unknown ``[detect]`` key or a bad value, naming the file and key.
+        On a syntax error, an unknown ``[detect]`` key, a bad value, or ``split`` / ``fp_filter`` given
+        both at the top and in ``[detect]`` with different values, naming the file and key.
     """
     doc = load_toml(path)
     if not {"detect", "split", "fp_filter"} & set(doc):
@@ -227,9 +381,15 @@ def detect_settings_from_toml(path: str | os.PathLike[str]) -> tuple[DetectionPa
     table = doc.get("detect", {})
     if not isinstance(table, dict):
         raise ConfigError("[detect] must be a table", path=path, key="detect")
-    split, fp = doc.get("split"), doc.get("fp_filter")
-    if split is not None and split not in ("none", "m1", "m2", "m3"):
-        raise ConfigError(f"split must be none, m1, m2 or m3; got {split!r}", path=path, key="split")
-    if fp is not None and not isinstance(fp, bool):
-        raise ConfigError(f"fp_filter must be true or false; got {fp!r}", path=path, key="fp_filter")
-    return params_from_mapping(DetectionParams, table, path=path, table="detect"), split, fp
+    try:
+        values, inner = split_detect_table(table)
+        _, top = split_detect_table({k: doc[k] for k in ("split", "fp_filter") if k in doc}, owner="the configuration")
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, key=exc.key, path=path) from None
+    for k in set(inner) & set(top):
+        if inner[k] != top[k]:
+            raise ConfigError(f"given twice, {top[k]!r} at the top and {inner[k]!r} in [detect]: give it once",
+                              key=k, path=path)
+    opts = {**top, **inner}
+    return params_from_mapping(DetectionParams, values, path=path, table="detect"), opts.get("split"), \
+        opts.get("fp_filter")

@@ -32,8 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
                    help="output folder (created): <stem>.detections.csv/.geojson, .labels.las, .run.json per input")
     p.add_argument("--config", metavar="TOML",
-                   help="TOML file whose [detect] table overrides Table A1 (and whose top-level split and fp_filter "
-                        "are the defaults of --split and --no-fp-filter, as in a sweep's best.toml)")
+                   help="TOML file whose [detect] table overrides Table A1 and may set split and fp_filter, the "
+                        "defaults of --split and --no-fp-filter (also accepted at the top level, as a sweep's "
+                        "best.toml writes them)")
     p.add_argument("--split", choices=("none", "m1", "m2", "m3"), default=None,
                    help="cluster splitting: none, M1 Gaussian projections, M2 decision tree, M3 both (default: "
                         "--config's split, else m2)")
@@ -68,26 +69,14 @@ def run(args: argparse.Namespace) -> int:
                                  else (DetectionParams(), None, None))
     split = args.split or cfg_split or "m2"
     fp_filter = False if args.no_fp_filter else (True if cfg_fp is None else cfg_fp)
-    if args.tile_m is not None and not args.tile_m > 0:
-        from mtls.errors import UsageError
-
-        raise UsageError(f"--tile-m must be > 0 m; got {args.tile_m:g}")
-    if args.memory_gb is not None and not args.memory_gb > 0:
-        from mtls.errors import UsageError
-
-        raise UsageError(f"--memory-gb must be > 0; got {args.memory_gb:g}")
-    if args.chunk_points is not None and args.chunk_points < 1:
-        from mtls.errors import UsageError
-
-        raise UsageError(f"--chunk-points must be >= 1; got {args.chunk_points}")
+    job = DetectJob(out_dir=str(args.out), params=params, split=split, fp_filter=fp_filter,  # checks every value
+                    model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args),
+                    tile_m=args.tile_m, memory_gb=args.memory_gb, chunk_points=args.chunk_points)
     if args.model:
         from mtls.calibrate.learn import load_model
 
         load_model(args.model)  # a bad model file is a usage error before any input runs
     inputs = expand_inputs(args.inputs, recursive=args.recursive)
-    job = DetectJob(out_dir=str(args.out), params=params, split=split, fp_filter=fp_filter,
-                    model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args),
-                    tile_m=args.tile_m, memory_gb=args.memory_gb, chunk_points=args.chunk_points)
     from mtls.cli.status import StageStatus
     from mtls.pipeline.files import stage_reporter
 

@@ -26,25 +26,13 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from mtls.cloud import ParsableEnum
 from mtls.cluster.features import ClusterFeatures, group_slices
 from mtls.cluster.kmeans import kmeans_runs
+from mtls.enums import SplitMethod  # defined with the other string options; re-exported here
 from mtls.params import DetectionParams
 
 __all__ = ["SplitMethod", "predict_k_tree", "predict_k_projections", "predict_k_combined", "split_clusters",
            "is_multiple", "gaussian_kernel", "sparse_convolve"]
-
-
-class SplitMethod(ParsableEnum):
-    """Cluster-splitting method."""
-
-    NONE = "none"  #: segmentation only (S)
-    M1 = "m1"  #: Gaussian projections
-    M2 = "m2"  #: decision tree
-    M3 = "m3"  #: decision tree step 1 + projections
-    GAUSSIAN_PROJECTIONS = "m1"  #: alias of M1
-    DECISION_TREE = "m2"  #: alias of M2
-    COMBINED = "m3"  #: alias of M3
 
 
 def is_multiple(f: ClusterFeatures, params: DetectionParams) -> np.ndarray:

@@ -42,6 +42,7 @@ import numpy.typing as npt
 from mtls.cluster.dbscan import DbscanGraph, _check, dbscan_graph, labels_from_graph
 from mtls.cluster.grid import bounds
 from mtls.cluster.knn import mean_knn_distance
+from mtls.params import check_number
 
 __all__ = ["TilePlan", "plan_tiles", "tiled_mean_knn_distance", "tiled_dbscan", "tiled_point_features",
            "KNN_BUFFER_M"]
@@ -81,8 +82,8 @@ class TilePlan:
 
 def plan_tiles(xyz: npt.ArrayLike, tile_m: float) -> TilePlan:
     """Tiles of ``tile_m`` along the points' principal horizontal axis (its sign: first non-zero component > 0)."""
-    if not tile_m > 0:
-        raise ValueError(f"tile length must be > 0 m; got {tile_m!r}")
+    check_number(tile_m.item() if isinstance(tile_m, np.generic) else tile_m, "tile_m", owner="plan_tiles", low=0.0,
+                 low_open=True)
     p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     if p.shape[0] == 0:
         return TilePlan(float(tile_m), (1.0, 0.0), (0.0, 0.0), 0.0, 1)

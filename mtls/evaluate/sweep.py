@@ -39,14 +39,15 @@ from mtls.cluster.detect import (
     detector_split,
     stage_key,
 )
+from mtls.enums import SplitMethod
 from mtls.errors import ConfigError, MtlsError
 from mtls.evaluate.metrics import Scores, evaluate_points, score_counts
-from mtls.params import DetectionParams, params_from_mapping
+from mtls.params import DetectionParams, EvaluateOptions, check_fp_filter, check_split, params_from_mapping
 
 __all__ = ["Combination", "Range", "parse_grid", "expand_grid", "sweep_cloud", "pooled_scores", "threshold_sweep",
            "SCORE_COLUMNS", "SPLITS", "parse_param_shorthand", "format_value"]
 
-SPLITS = ("none", "m1", "m2", "m3")
+SPLITS = SplitMethod.choices()
 #: the Section 2.4 metrics every sweep row carries, in this order
 SCORE_COLUMNS = ("gt", "n_detections", "tp_l", "fp_l", "tp_id", "fp_id", "multi_detections", "success_l", "fdr_l",
                  "success_id", "fdr_id", "precision", "recall", "f1")
@@ -86,6 +87,13 @@ class Combination:
     fp_filter: bool
     values: tuple[tuple[str, Any], ...]  #: the swept keys and their values, in the grid's order
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, DetectionParams):
+            raise ConfigError(f"The 'params' parameter of Combination must be an instance of 'DetectionParams'. "
+                              f"Got {self.params!r} instead.", key="params")
+        object.__setattr__(self, "split", check_split(self.split, owner="Combination"))
+        check_fp_filter(self.fp_filter, owner="Combination")
+
     def label(self) -> str:
         """``detect.reflectance_min_pct=60, split=m2`` (the swept values only)."""
         return ", ".join(f"{k}={format_value(v)}" for k, v in self.values) or "defaults"
@@ -115,14 +123,21 @@ def _check_key(key: str, path: Any) -> None:
     raise ConfigError(f"unknown sweep key {key!r}; known keys: {', '.join(known)}", key=key, path=path)
 
 
-def _flatten(doc: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+def _flatten(doc: dict[str, Any], prefix: str = "", *, path: Any = None) -> dict[str, Any]:
+    """The grid's keys as ``detect.<field>``, ``split`` and ``fp_filter`` (``detect.split`` and
+    ``detect.fp_filter``, or ``split`` in a ``[detect]`` table, are the same keys)."""
     out: dict[str, Any] = {}
     for k, v in doc.items():
         name = f"{prefix}{k}"
         if isinstance(v, dict) and not ({"min", "max"} & set(v)) and name == "detect":
-            out.update(_flatten(v, prefix="detect."))
-        else:
-            out[name] = v
+            out.update(_flatten(v, prefix="detect.", path=path))
+            continue
+        if name in ("detect.split", "detect.fp_filter"):
+            name = name[len("detect."):]
+        if name in out:
+            raise ConfigError(f"{name!r} is given twice (at the top and in [detect]): give it once", key=name,
+                              path=path)
+        out[name] = v
     return out
 
 
@@ -137,7 +152,7 @@ def parse_grid(doc: dict[str, Any], *, path: str | os.PathLike[str] | None = Non
         value the key does not accept.
     """
     grid: dict[str, Any] = {}
-    for key, value in _flatten(doc).items():
+    for key, value in _flatten(doc, path=path).items():
         _check_key(key, path)
         field = _DETECT_FIELDS.get(key[len("detect."):]) if key.startswith("detect.") else None
         if isinstance(value, dict):
@@ -174,14 +189,15 @@ def _candidates(spec: Any) -> list[Any]:
 
 
 def _validate(key: str, value: Any, path: Any) -> None:
-    if key == "split":
-        if value not in SPLITS:
-            raise ConfigError(f"split must be one of {list(SPLITS)}; got {value!r}", key=key, path=path)
-    elif key == "fp_filter":
-        if not isinstance(value, bool):
-            raise ConfigError(f"fp_filter must be true or false; got {value!r}", key=key, path=path)
-    else:
-        params_from_mapping(DetectionParams, {key[len("detect."):]: value}, path=path, table="detect")
+    try:
+        if key == "split":
+            check_split(value, owner="the sweep grid")
+        elif key == "fp_filter":
+            check_fp_filter(value, owner="the sweep grid")
+        else:
+            params_from_mapping(DetectionParams, {key[len("detect."):]: value}, table="detect")
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, key=exc.key, path=path) from None
 
 
 def parse_param_shorthand(items: Sequence[str]) -> dict[str, Any]:
@@ -256,8 +272,11 @@ def expand_grid(grid: dict[str, Any], *, base: DetectionParams | None = None, sp
         detect = {k[len("detect."):]: v for k, v in settings.items() if k.startswith("detect.")}
         params = params_from_mapping(DetectionParams, {**dataclasses.asdict(base), **detect}, path=path,
                                      table="detect")
-        combos.append(Combination(i, params, str(settings.get("split", split)),
-                                  bool(settings.get("fp_filter", fp_filter)), row))
+        try:  # the combination checks split and fp_filter
+            combos.append(Combination(i, params, settings.get("split", split), settings.get("fp_filter", fp_filter),
+                                      row))
+        except ConfigError as exc:
+            raise ConfigError(exc.reason, key=exc.key, path=path) from None
     return combos
 
 
@@ -272,6 +291,7 @@ def sweep_cloud(cloud: PointCloud, truth: Boxes, combos: Sequence[Combination], 
     fails with an input error (:class:`~mtls.errors.MtlsError`, ``ValueError``, ``MemoryError``) gets a row
     holding ``combination`` and ``error`` only, and the others go on.
     """
+    EvaluateOptions(assignment=assignment, min_points_in_box=min_points_in_box)  # checked before any work
     cache_points: dict[tuple, Any] = {}
     cache_segments: dict[tuple, Any] = {}
     cache_split: dict[tuple, Any] = {}

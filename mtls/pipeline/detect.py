@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mtls.params import DetectionParams, params_to_dict
+from mtls.enums import SplitMethod
+from mtls.errors import ConfigError
+from mtls.params import DetectionParams, check_bool, check_choice, check_number, check_range, check_type, params_to_dict
 from mtls.pipeline.batch import Job
 from mtls.pipeline.inputs import output_stem
 
@@ -35,6 +38,32 @@ class DetectJob(Job):
     memory_gb: float | None = None  #: --memory-gb: tile by itself above this estimate (default 60 % of RAM)
     chunk_points: int | None = None  #: --chunk-points: LAS/LAZ chunk size of a tiled run
     name: str = "detect"
+
+    def __post_init__(self) -> None:
+        """Every value checked here, so that a bad one is a :class:`~mtls.errors.ConfigError` before any input
+        runs (never a worker's failure); ``split`` is kept as its plain value (``"m2"``)."""
+        check_type(self, "out_dir", (str, os.PathLike))
+        check_type(self, "params", DetectionParams)
+        check_choice(self, "split", SplitMethod)
+        check_bool(self, "fp_filter")
+        check_type(self, "model_path", (str, os.PathLike), optional=True)
+        check_bool(self, "sphere_fit")
+        check_range(self, "tile_m", low=0.0, low_open=True, optional=True)
+        check_range(self, "memory_gb", low=0.0, low_open=True, optional=True)
+        check_range(self, "chunk_points", low=1, integer=True, optional=True)
+        if self.chunk_points is not None:
+            self.chunk_points = int(self.chunk_points)
+        check_type(self, "reflectance", dict)
+        unknown = sorted(set(self.reflectance) - {"from", "scale", "max"})
+        if unknown:
+            raise ConfigError(f"The 'reflectance' parameter of DetectJob takes the keys {{'from', 'scale', 'max'}}. "
+                              f"Got {unknown} instead.", key="reflectance")
+        r = self.reflectance
+        if r.get("from") is not None and not isinstance(r["from"], str):
+            raise ConfigError(f"The 'reflectance_from' parameter of DetectJob must be None or an instance of 'str'. "
+                              f"Got {r['from']!r} instead.", key="reflectance_from")
+        check_number(r.get("scale"), "reflectance_scale", owner="DetectJob", low=0.0, low_open=True, optional=True)
+        check_number(r.get("max"), "reflectance_max", owner="DetectJob", low=100.0, optional=True)
 
     def _loaded(self) -> tuple[Any, str | None]:
         """(the model, its file's SHA-256), read once per process; (None, None) without a model."""

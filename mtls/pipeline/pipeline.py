@@ -42,7 +42,15 @@ from typing import Any
 
 from mtls.errors import ConfigError, InputError, UsageError
 from mtls.io._files import atomic_path
-from mtls.params import DetectionParams, load_toml, params_from_mapping, params_to_dict
+from mtls.params import (
+    DetectionParams,
+    EvaluateOptions,
+    GeorefOptions,
+    check_bool,
+    load_toml,
+    params_from_mapping,
+    params_to_dict,
+)
 from mtls.pipeline.cache import is_current, record_stage, stage_key
 
 __all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS"]
@@ -118,8 +126,15 @@ class Pipeline:
             bad = sorted(set(getattr(self, table)) - set(known))
             if bad:
                 raise ConfigError(f"[{table}] unknown key(s) {bad}; known keys: {sorted(known)}", key=bad[0])
+        check_bool(self, "steps")
+        # every option checked here, by the objects that take it: a bad value is a ConfigError now, not at run time
+        given = {k: v for k, v in self.evaluate.items() if k in EvaluateOptions.__dataclass_fields__}
+        ev = params_from_mapping(EvaluateOptions, given, table="evaluate")
+        self.evaluate = {**self.evaluate, **{k: getattr(ev, k) for k in given}}
+        self._georef_options = params_from_mapping(GeorefOptions, self.georef, table="georef")
         self._params = params_from_mapping(DetectionParams, {k: v for k, v in self.detect.items()
                                                              if k not in DETECT_OPTIONS}, table="detect")
+        self._detect_job()
 
     @classmethod
     def from_toml(cls, path: str | os.PathLike[str], *, out: str | os.PathLike[str] | None = None) -> Pipeline:
@@ -176,15 +191,7 @@ class Pipeline:
     def _georef(self, out: Path, res: PipelineResult, force: bool, say, status) -> list[Path]:
         from mtls.pipeline.georef import georeference_files, georeference_recordings
 
-        opts = dict(self.georef)
-        if opts.get("odometry") in ("none", ""):
-            opts["odometry"] = None
-        elif opts.get("odometry") not in (None, "icp"):
-            raise ConfigError(f"[georef] odometry must be 'none' or 'icp'; got {opts['odometry']!r}", key="odometry")
-        if "date" in opts and isinstance(opts["date"], str):
-            import datetime as dt
-
-            opts["date"] = dt.date.fromisoformat(opts["date"])
+        opts = self._georef_options.kwargs(self.georef)  # the keys given, checked ("none" odometry as None)
         gnss = list(self.gnss) * (len(self.lidar) if len(self.gnss) == 1 else 1)
         inputs = {f"lidar_{k}": p for k, p in enumerate(self.lidar, 1)}
         inputs.update({f"gnss_{k}": p for k, p in enumerate(gnss, 1)})
@@ -203,15 +210,20 @@ class Pipeline:
         outputs = self._stage("georef", folder, inputs, {k: str(v) for k, v in opts.items()}, force, res, say, work)
         return [outputs["cloud"]]
 
-    def _detect(self, out: Path, clouds: list[Path], res: PipelineResult, force: bool, say) -> list[Path]:
-        from mtls.pipeline.batch import run_batch
+    def _detect_job(self):
+        """The detect stage's job, which checks every [detect] option (:class:`~mtls.pipeline.detect.DetectJob`)."""
         from mtls.pipeline.detect import DetectJob
 
         d = self.detect
-        job = DetectJob(out_dir=str(out / "detect"), params=self._params, split=str(d.get("split", "m2")),
-                        fp_filter=bool(d.get("fp_filter", True)), model_path=d.get("model"),
-                        sphere_fit=bool(d.get("sphere_fit", False)), tile_m=d.get("tile_m"),
-                        memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"))
+        return DetectJob(out_dir=str(Path(self.out) / "detect"), params=self._params, split=d.get("split", "m2"),
+                         fp_filter=d.get("fp_filter", True), model_path=d.get("model"),
+                         sphere_fit=d.get("sphere_fit", False), tile_m=d.get("tile_m"),
+                         memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"))
+
+    def _detect(self, out: Path, clouds: list[Path], res: PipelineResult, force: bool, say) -> list[Path]:
+        from mtls.pipeline.batch import run_batch
+
+        job = self._detect_job()
         cached = not force and all(job.is_done(c) for c in clouds)
         if cached:  # the batch runner is not asked: it would hash every input again
             log.info("detect: inputs and parameters unchanged, not redone (%s)", out / "detect")
@@ -221,7 +233,7 @@ class Pipeline:
             report = run_batch(clouds, job, out_dir=out / "detect", force=force, workers=1)
             if report.failed:
                 first = report.failed[0]
-                raise InputError(f"detect failed on {first.path}: {first.error} (traceback: "
+                raise InputError(f"detect failed on {first.input}: {first.error} (traceback: "
                                  f"{out / 'detect' / 'failed'})")
         res.stages["detect"] = "cached" if cached else "ran"
         outs = {}

@@ -35,7 +35,7 @@ from typing import Any
 from mtls.errors import MtlsError, describe_error
 from mtls.evaluate.sweep import SCORE_COLUMNS, Combination, pooled_scores, sweep_cloud
 from mtls.io._files import atomic_path
-from mtls.params import params_to_dict
+from mtls.params import EvaluateOptions, params_to_dict
 from mtls.pipeline.batch import map_tasks
 from mtls.pipeline.inputs import output_stem
 from mtls.report.collect import SWEEP_FORMAT
@@ -55,6 +55,10 @@ class SweepTask:
     reflectance: tuple[tuple[str, Any], ...] = ()
     min_points_in_box: int = 10
     assignment: str = "paper"
+
+    def __post_init__(self) -> None:
+        opts = EvaluateOptions(assignment=self.assignment, min_points_in_box=self.min_points_in_box)  # checks them
+        object.__setattr__(self, "assignment", opts.assignment)
 
 
 _LOADED: dict[tuple, Any] = {}  # the last cloud and truth this process read (a task's successor usually reads them again)
@@ -130,6 +134,7 @@ def run_sweep(inputs: Sequence[str | os.PathLike[str]], truths: Sequence[str | o
 
     ``progress`` is called with (runs done, runs in all) as tasks finish.
     """
+    EvaluateOptions(assignment=assignment, min_points_in_box=min_points_in_box)  # a bad value: before any work
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     refl = tuple(sorted((k, v) for k, v in (reflectance or {}).items() if v is not None))

@@ -93,7 +93,7 @@ def test_grid_order_ranges_and_random_draws():
     ({"detect": {"dbscan_eps_m": []}}, "detect.dbscan_eps_m", "empty list"),
     ({"detect": {"dbscan_eps_m": {"min": 0.05, "max": 0.02}}}, "detect.dbscan_eps_m", "empty range"),
     ({"detect": {"dbscan_eps_m": {"min": 0.02, "max": 0.05, "step": 0}}}, "detect.dbscan_eps_m", "step"),
-    ({"split": ["m9"]}, "split", "split must be"),
+    ({"split": ["m9"]}, "split", "The 'split' parameter of the sweep grid must be one of {'none', 'm1', 'm2', 'm3'}"),
     ({"detect": {"dbscan_eps_m": [-1.0]}}, "dbscan_eps_m", "range (0.0, inf)"),
 ])
 def test_a_bad_grid_names_the_key(doc, key, words, tmp_path):

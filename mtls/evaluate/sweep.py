@@ -129,15 +129,14 @@ def _flatten(doc: dict[str, Any], prefix: str = "", *, path: Any = None) -> dict
     out: dict[str, Any] = {}
     for k, v in doc.items():
         name = f"{prefix}{k}"
-        if isinstance(v, dict) and not ({"min", "max"} & set(v)) and name == "detect":
-            out.update(_flatten(v, prefix="detect.", path=path))
-            continue
-        if name in ("detect.split", "detect.fp_filter"):
-            name = name[len("detect."):]
-        if name in out:
-            raise ConfigError(f"{name!r} is given twice (at the top and in [detect]): give it once", key=name,
-                              path=path)
-        out[name] = v
+        inner = _flatten(v, prefix="detect.", path=path) if isinstance(v, dict) and not ({"min", "max"} & set(v)) \
+            and name == "detect" else {name: v}
+        for key, value in inner.items():
+            key = key[len("detect."):] if key in ("detect.split", "detect.fp_filter") else key
+            if key in out:
+                raise ConfigError(f"{key!r} is given twice (at the top and in [detect]): give it once", key=key,
+                                  path=path)
+            out[key] = value
     return out
 
 

@@ -134,6 +134,10 @@ class Pipeline:
         self._georef_options = params_from_mapping(GeorefOptions, self.georef, table="georef")
         self._params = params_from_mapping(DetectionParams, {k: v for k, v in self.detect.items()
                                                              if k not in DETECT_OPTIONS}, table="detect")
+        model = self.detect.get("model")
+        if model is not None and not isinstance(model, (str, os.PathLike)):
+            raise ConfigError(f"The 'model' parameter of Pipeline must be None or a path (an instance of 'str'). "
+                              f"Got {model!r} instead.", key="model")
         self._detect_job()
 
     @classmethod

@@ -3,6 +3,10 @@
 Every stage takes one keyword-only, frozen dataclass. Values are checked at
 construction with messages that name the field, the bound and the value; a TOML
 table overrides the defaults and an unknown key is an error (:class:`ConfigError`).
+The messages are scikit-learn's (:func:`check_range`, :func:`check_choice`,
+:func:`check_type`); a string option's allowed values are its enum in :mod:`mtls.enums`,
+and the object keeps the plain string. :class:`EvaluateOptions` and :class:`GeorefOptions`
+hold the options of ``mtls evaluate`` and ``mtls georef`` (a pipeline's tables).
 
 References
 ----------

@@ -100,7 +100,8 @@ def test_pipeline_detect_table(key, cloud_file, tmp_path):
 def test_pipeline_georef_and_evaluate_tables(table, key, tmp_path):
     value = (BAD_GEOREF if table == "georef" else BAD_EVALUATE)[key]
     with pytest.raises(ConfigError) as exc:
-        Pipeline(out=tmp_path, lidar=["a.pcap"], gnss=["a.nmea"], rig="rig.toml", truth="t.csv", **{table: {key: value}})
+        Pipeline(out=tmp_path, lidar=["a.pcap"], gnss=["a.nmea"], rig="rig.toml", truth="t.csv",
+                 **{table: {key: value}})
     assert exc.value.key == key
     if key == "date":
         assert "ISO date" in str(exc.value) and "'yesterday'" in str(exc.value)
@@ -199,7 +200,8 @@ def _pipeline_toml(path, cloud_file, table: str, key: str, value) -> None:
 
 
 @pytest.mark.parametrize("table, key", [("detect", k) for k in sorted({**BAD_DETECT, **BAD_DETECT_OPTIONS})]
-                         + [("georef", k) for k in sorted(BAD_GEOREF)] + [("evaluate", k) for k in sorted(BAD_EVALUATE)])
+                         + [("georef", k) for k in sorted(BAD_GEOREF)]
+                         + [("evaluate", k) for k in sorted(BAD_EVALUATE)])
 def test_mtls_run_pipeline_toml(table, key, cloud_file, tmp_path, capsys):
     value = {"detect": {**BAD_DETECT, **BAD_DETECT_OPTIONS}, "georef": BAD_GEOREF, "evaluate": BAD_EVALUATE}[table][key]
     p = tmp_path / "p.toml"

@@ -20,6 +20,7 @@ from mtls.cli.options import (
     reflectance_options,
     report_batch,
 )
+from mtls.enums import SplitMethod
 
 HELP = "detect fruit in point clouds (Gené-Mola et al. 2019)"
 log = logging.getLogger(__name__)
@@ -35,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="TOML file whose [detect] table overrides Table A1 and may set split and fp_filter, the "
                         "defaults of --split and --no-fp-filter (also accepted at the top level, as a sweep's "
                         "best.toml writes them)")
-    p.add_argument("--split", choices=("none", "m1", "m2", "m3"), default=None,
+    p.add_argument("--split", choices=SplitMethod.choices(), default=None,
                    help="cluster splitting: none, M1 Gaussian projections, M2 decision tree, M3 both (default: "
                         "--config's split, else m2)")
     p.add_argument("--no-fp-filter", action="store_true", help="skip the false-positive filter")

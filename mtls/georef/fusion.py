@@ -34,9 +34,10 @@ from typing import Any
 import numpy as np
 
 from mtls.georef.odometry import OdometryParams, Registration, Rotation, matrix_to_rotvec, rotvec_to_matrix
-from mtls.georef.rig import Rig, rpy_matrices
+from mtls.georef.rig import Rig
 from mtls.georef.trajectory import Attitude, Trajectory
 from mtls.io.gnss import FIX_QUALITY, GnssTrack
+from mtls.rotation import rpy_matrices
 
 __all__ = ["fuse_odometry", "FusedPoses", "FIX_SIGMA_M", "odometry_qc", "odometry_summary"]
 

@@ -41,8 +41,9 @@ import numpy as np
 
 from mtls.errors import ConfigError
 from mtls.params import load_toml
+from mtls.rotation import rotation_rpy
 
-__all__ = ["Rig", "Crop", "load_rig", "rotation_rpy", "rpy_matrices", "MOUNTS"]
+__all__ = ["Rig", "Crop", "load_rig", "MOUNTS"]
 
 MOUNTS: dict[str, np.ndarray] = {
     # columns: the LiDAR's X, Y, Z axes expressed in the platform frame
@@ -50,28 +51,6 @@ MOUNTS: dict[str, np.ndarray] = {
     "horizontal": np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
     "identity": np.eye(3),
 }
-
-
-def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R = Rz(yaw) · Ry(pitch) · Rx(roll), radians."""
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-def rpy_matrices(rpy: np.ndarray) -> np.ndarray:
-    """:func:`rotation_rpy` for each row of ``rpy`` (N, 3) (roll, pitch, yaw; rad) -> (N, 3, 3)."""
-    rpy = np.asarray(rpy, np.float64)
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    r = np.empty((rpy.shape[0], 3, 3))
-    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = -sp, cp * sr, cp * cr
-    return r
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -122,7 +101,7 @@ class Rig:
     @property
     def lidar_to_platform(self) -> np.ndarray:
         """Rotation from the LiDAR frame to the platform frame (3, 3)."""
-        r = rotation_rpy(*np.deg2rad(self.boresight_rpy_deg))
+        r = rotation_rpy(*np.radians(self.boresight_rpy_deg))
         return r @ MOUNTS[self.mount]
 
     @property

@@ -43,7 +43,7 @@ from mtls.io._files import atomic_path
 from mtls.provenance import provenance
 from mtls.sizing.multiview import FrameDetections, TrackingParams, Tracks
 
-__all__ = ["count_views_files", "TRACK_COLUMNS", "read_boxes_csv", "merge_across", "fuse_counts", "lidar_groups"]
+__all__ = ["count_views_files", "TRACK_COLUMNS", "read_image_boxes_csv", "merge_across", "fuse_counts", "lidar_groups"]
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +51,8 @@ TRACK_COLUMNS = ("track_id", "sequence", "n_views", "x_m", "y_m", "z_m", "first_
                  "lidar_id", "fruit_id", "tree_id")
 
 
-def read_boxes_csv(path: str | os.PathLike[str], n_frames: int, sequence: int,
-                   times: list[float]) -> list[FrameDetections]:
+def read_image_boxes_csv(path: str | os.PathLike[str], n_frames: int, sequence: int,
+                         times: list[float]) -> list[FrameDetections]:
     """Detections from boxes: a CSV with columns ``frame`` (the frame's index in its folder), ``x_min, y_min,
     x_max, y_max`` (pixels); the centre of each box is the detection, its area the box's.
 
@@ -290,7 +290,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     seq_of: list[int] = []
     for s, f in enumerate(folders):
         if boxes:
-            got = read_boxes_csv(boxes[s], len(f.times), s, f.times)
+            got = read_image_boxes_csv(boxes[s], len(f.times), s, f.times)
         else:
             got = detections_from_masks(f.frames, s, min_area_px=params.min_area_px)
         dets += got

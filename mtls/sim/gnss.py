@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mtls.georef.rig import rpy_matrices
 from mtls.io._files import atomic_path
+from mtls.rotation import rpy_matrices
 from mtls.sim.config import GnssConfig, MotionConfig
 from mtls.sim.packets import gga_sentence, gst_sentence, rmc_sentence
 

@@ -26,8 +26,9 @@ import numpy as np
 import numpy.typing as npt
 
 from mtls.errors import ConfigError
+from mtls.rotation import rotation_rpy, rpy_matrices
 
-__all__ = ["Intrinsics", "Mount", "Pose", "load_camera_toml", "poses_at", "rotation_rpy", "visible", "label_image",
+__all__ = ["Intrinsics", "Mount", "Pose", "load_camera_toml", "poses_at", "visible", "label_image",
            "labels_at"]
 
 
@@ -123,15 +124,6 @@ class Intrinsics:
         return (u >= 0) & (u < self.width) & (v >= 0) & (v < self.height)
 
 
-def rotation_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll), (3, 3)."""
-    r, p, y = np.radians([roll_deg, pitch_deg, yaw_deg])
-    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
-    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
-    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
 @dataclass(frozen=True)
 class Pose:
     """A camera's centre in the world and its rotation from camera axes to world axes."""
@@ -161,7 +153,7 @@ class Mount:
     def pose(self, platform_centre: npt.ArrayLike, platform_rotation: npt.ArrayLike) -> Pose:
         """The camera's pose from the platform's (centre in the world, rotation platform -> world)."""
         rp = np.asarray(platform_rotation, np.float64)
-        rc = rotation_rpy(*self.rpy_deg)
+        rc = rotation_rpy(*np.radians(self.rpy_deg))
         return Pose(np.asarray(platform_centre, np.float64) + rp @ np.asarray(self.lever_arm_m, np.float64), rp @ rc)
 
 
@@ -176,8 +168,8 @@ def poses_at(trajectory: Any, mount: Mount, camera_time_s: npt.ArrayLike) -> lis
     """
     t = np.atleast_1d(np.asarray(camera_time_s, np.float64)) - mount.time_offset_s
     pos = np.asarray(trajectory.position(t), np.float64).reshape(-1, 3)
-    rpy = np.degrees(np.asarray(trajectory.rpy(t), np.float64).reshape(-1, 3))
-    return [mount.pose(c, rotation_rpy(*a)) for c, a in zip(pos, rpy)]
+    rpy = np.asarray(trajectory.rpy(t), np.float64).reshape(-1, 3)
+    return [mount.pose(c, r) for c, r in zip(pos, rpy_matrices(rpy))]
 
 
 def load_camera_toml(path: str | os.PathLike[str]) -> tuple[Intrinsics, Mount]:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from mtls.errors import ConfigError
-from mtls.sizing.camera import Intrinsics, Mount, Pose, load_camera_toml, poses_at, rotation_rpy, visible
+from mtls.rotation import rotation_rpy
+from mtls.sizing.camera import Intrinsics, Mount, Pose, load_camera_toml, poses_at, visible
 
 INTR = Intrinsics(fx=1100.0, fy=1105.0, cx=640.0, cy=480.0, width=1280, height=960, k1=-0.12, k2=0.05,
                   p1=0.001, p2=-0.0007, k3=-0.01)
@@ -26,9 +27,9 @@ def test_pinhole_projection_by_hand():
 
 
 def test_known_rotations_and_a_mount():
-    r = rotation_rpy(0, 0, 90)  # yaw 90°: x to y
+    r = rotation_rpy(0, 0, np.pi / 2)  # yaw 90°: x to y
     np.testing.assert_allclose(r @ [1, 0, 0], [0, 1, 0], atol=1e-15)
-    np.testing.assert_allclose(rotation_rpy(90, 0, 0) @ [0, 1, 0], [0, 0, 1], atol=1e-15)
+    np.testing.assert_allclose(rotation_rpy(np.pi / 2, 0, 0) @ [0, 1, 0], [0, 0, 1], atol=1e-15)
     # a camera 2 m east of a point, looking west (its z axis along world -x, its y axis down, world -z)
     look_west = np.column_stack([[0, 1, 0], [0, 0, -1], [-1, 0, 0]])  # camera x, y, z in world axes
     pose = Pose(np.array([336002.0, 4623000.0, 301.0]), look_west)
@@ -38,7 +39,7 @@ def test_known_rotations_and_a_mount():
     np.testing.assert_allclose(pose.to_world(cam), [[336000.0, 4623000.0, 301.0], [336000.0, 4623000.5, 301.0]])
     # the mount: a lever arm in the platform frame, rotated by the platform's heading
     m = Mount(lever_arm_m=(0.5, 0.0, 1.0), rpy_deg=(0, 0, 0))
-    p = m.pose([10.0, 20.0, 0.0], rotation_rpy(0, 0, 90))
+    p = m.pose([10.0, 20.0, 0.0], rotation_rpy(0, 0, np.pi / 2))
     np.testing.assert_allclose(p.centre, [10.0, 20.5, 1.0], atol=1e-12)
 
 

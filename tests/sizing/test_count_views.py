@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from mtls.errors import DataFormatError
-from mtls.pipeline.count_views import merge_across, read_boxes_csv
-from mtls.sizing.camera import Intrinsics, Pose, rotation_rpy
+from mtls.pipeline.count_views import merge_across, read_image_boxes_csv
+from mtls.rotation import rotation_rpy
+from mtls.sizing.camera import Intrinsics, Pose
 from mtls.sizing.multiview import epipolar_cost, triangulate
 from mtls.sizing.offset import estimate_time_offset
 
@@ -53,7 +54,7 @@ def test_epipolar_segment_cost():
     c2 = epipolar_cost([[320.0, 240.0]], a, [[260.0, 240.0], [270.0, 240.0]], b, intr, [2.9], [3.1])[:, 0]
     assert np.isinf(c2[0]) and c2[1] == pytest.approx(0.0, abs=1e-9)
     # a rotated camera b (yaw 90°) sees the ray behind it: no segment
-    back = Pose(np.array([0.3, 0.0, 0.0]), rotation_rpy(0.0, 180.0, 0.0))
+    back = Pose(np.array([0.3, 0.0, 0.0]), rotation_rpy(0.0, np.pi, 0.0))
     assert np.isinf(epipolar_cost([[320.0, 240.0]], a, uv_b, back, intr, 2.0, 4.0)).all()
 
 
@@ -73,12 +74,12 @@ def test_merge_across_sequences():
 def test_boxes_csv(tmp_path):
     p = tmp_path / "boxes.csv"
     p.write_text("frame,x_min,y_min,x_max,y_max\n0,10,20,30,60\n1,0,0,4,4\n1,5,5,9,7\n")
-    d = read_boxes_csv(p, 2, 0, [10.0, 12.5])
+    d = read_image_boxes_csv(p, 2, 0, [10.0, 12.5])
     assert d[0].uv.tolist() == [[20.0, 40.0]] and d[0].area_px.tolist() == [800.0]
     assert len(d[1].uv) == 2 and d[1].time_s == 12.5
     p.write_text("frame,x_min,y_min,x_max,y_max\n0,10,20,30,60\n5,0,0,4,4\n")
     with pytest.raises(DataFormatError, match="line 3"):
-        read_boxes_csv(p, 2, 0, [10.0, 12.5])
+        read_image_boxes_csv(p, 2, 0, [10.0, 12.5])
 
 
 @pytest.fixture(scope="module")

@@ -19,12 +19,12 @@ from typing import Any
 from mtls.io._files import atomic_path
 from mtls.provenance import file_sha256
 
-__all__ = ["stage_key", "is_current", "record_stage", "STAGE_RECORD"]
+__all__ = ["stage_cache_key", "is_current", "record_stage", "STAGE_RECORD"]
 
 STAGE_RECORD = "stage.json"
 
 
-def stage_key(stage: str, inputs: Mapping[str, str | os.PathLike[str]], params: Mapping[str, Any]) -> str:
+def stage_cache_key(stage: str, inputs: Mapping[str, str | os.PathLike[str]], params: Mapping[str, Any]) -> str:
     """SHA-256 (hex) of the stage name, its input files' SHA-256, its parameters and the mtls version."""
     from mtls import __version__
 

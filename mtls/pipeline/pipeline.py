@@ -43,7 +43,7 @@ from typing import Any
 from mtls.errors import ConfigError, InputError, UsageError
 from mtls.io._files import atomic_path
 from mtls.params import DetectionParams, load_toml, params_from_mapping, params_to_dict
-from mtls.pipeline.cache import is_current, record_stage, stage_key
+from mtls.pipeline.cache import is_current, record_stage, stage_cache_key
 
 __all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS"]
 
@@ -156,7 +156,7 @@ class Pipeline:
     # -- stages --------------------------------------------------------------------------------------------
     def _stage(self, name: str, folder: Path, inputs: dict[str, Path], params: dict[str, Any], force: bool,
                res: PipelineResult, say: Callable[[str], None], work: Callable[[], dict[str, Path]]) -> dict[str, Path]:
-        key = stage_key(name, inputs, params)
+        key = stage_cache_key(name, inputs, params)
         if not force and is_current(folder, key):
             doc = json.loads((folder / "stage.json").read_text(encoding="utf-8"))
             outputs = {k: Path(v) for k, v in doc["outputs"].items()}

@@ -53,17 +53,11 @@ def bounds(p):
 
 
 @njit(cache=True)
-def cell_keys(p, h):
-    """Cell key of every point, the cloud's minimum corner and the grid's dimensions (cells per axis)."""
-    lo, hi = bounds(p)
-    return cell_keys_from(p, h, lo, hi)
-
-
-@njit(cache=True)
 def cell_keys_from(p, h, lo, hi):
-    """:func:`cell_keys` for a grid whose origin ``lo`` is given (at or below every point) and ``hi`` the
-    points' maximum corner: the cells and the relative coordinates of a tile's points are then those of
-    the whole cloud's grid (:mod:`mtls.cluster.tiles`)."""
+    """Cell key of every point, the grid's origin and its dimensions (cells per axis), for cells of side ``h``
+    from the origin ``lo`` (at or below every point; :func:`bounds` gives the cloud's own) to ``hi`` (the
+    points' maximum corner). With the whole cloud's ``lo``, the cells and the relative coordinates of a
+    tile's points are those of the whole cloud's grid (:mod:`mtls.cluster.tiles`)."""
     dims = np.ones(3, np.int64)
     for a in range(3):
         dims[a] = np.int64((hi[a] - lo[a]) / h) + 1  # the cell of the largest coordinate is the last
@@ -243,7 +237,7 @@ def stable_key_order(keys: np.ndarray, n_keys: int) -> np.ndarray:
 def sorted_grid(xyz: np.ndarray, side_m: float, *, keys=None, order=None, origin=None) -> SortedGrid:
     """Sort points (float64, (N, 3), N >= 1) by the cells of side ``side_m``.
 
-    ``keys`` may pass ``cell_keys(xyz, side_m)`` and ``order`` its :func:`stable_key_order`
+    ``keys`` may pass ``cell_keys_from(xyz, side_m, lo, hi)`` and ``order`` its :func:`stable_key_order`
     when already computed. ``origin`` fixes the grid's corner (default: the points' minimum);
     it must be at or below every point.
     """

@@ -4,7 +4,8 @@ The splitter calls K-means on hundreds of small clusters (K = 2..4, tens to hund
 of points); scikit-learn's per-call overhead dominates there, so this compiled
 version runs the same algorithm (k-means++ seeding with the greedy
 ``2 + log K`` candidate trials is *not* used: plain k-means++, as in the paper's MATLAB
-``kmeans``) with every random number drawn up front from ``numpy.random.default_rng(seed)``.
+``kmeans``) with every random number drawn up front by the caller (:func:`mtls.cluster.split.split_clusters`
+draws them from ``numpy.random.default_rng(seed + cluster id)``).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["kmeans", "kmeans_runs"]
+__all__ = ["kmeans_runs"]
 
 
 @njit(cache=True, inline="always")
@@ -88,11 +89,3 @@ def kmeans_runs(p, k, uniforms, max_iter):
             best[:] = labels
     return best
 
-
-def kmeans(points: np.ndarray, k: int, *, seed: int, n_init: int = 10, max_iter: int = 100) -> np.ndarray:
-    """Labels 0..k-1 of ``points`` (N, 3) from the best of ``n_init`` seeded k-means++/Lloyd runs."""
-    p = np.ascontiguousarray(points, dtype=np.float64)
-    if k <= 1 or p.shape[0] <= k:
-        return np.arange(p.shape[0]) % max(k, 1) if p.shape[0] <= k else np.zeros(p.shape[0], np.int64)
-    uniforms = np.random.default_rng(seed).random((n_init, k))
-    return kmeans_runs(p - p.mean(axis=0), int(k), uniforms, int(max_iter))

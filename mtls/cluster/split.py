@@ -15,7 +15,7 @@ split by K-means with that K:
 - **M3** (:func:`predict_k_combined`): step 1 of M2 decides single or multiple, M1
   gives K for the multiple ones.
 
-K-means (:func:`split_clusters`) is :func:`mtls.cluster.kmeans.kmeans` (k-means++ seeding,
+K-means (:func:`split_clusters`) is :func:`mtls.cluster.kmeans.kmeans_runs` (k-means++ seeding,
 Lloyd iterations, best of ``n_init``) seeded with ``seed + cluster id``; the first sub-cluster keeps the cluster's id and the others take the
 next free ids, in cluster order (as ``CC_split.m``).
 """

@@ -37,7 +37,7 @@ from mtls.errors import DataFormatError
 from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_rows
 from mtls.io._las_checks import check_parsed_header, check_raw_header
 
-__all__ = ["read_las", "read_las_chunks", "write_las", "write_las_chunks", "LasLayout", "read_las_provenance", "reads_as_columns",
+__all__ = ["read_las", "read_las_chunks", "write_las", "write_las_chunks", "LasLayout", "reads_as_columns",
            "GPS_STANDARD_OFFSET_S"]
 
 log = logging.getLogger(__name__)
@@ -235,17 +235,6 @@ def read_las_chunks(path: str | os.PathLike[str], chunk_points: int = 2_000_000,
         if total != header.point_count:
             raise DataFormatError(
                 f"truncated: the header announces {header.point_count} points, {total} could be read", path=p)
-
-
-def read_las_provenance(path: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """The provenance record mtls stored in a LAS/LAZ file, or None."""
-    import laspy
-
-    with laspy.open(check_readable(path)) as reader:
-        for vlr in reader.header.vlrs:
-            if getattr(vlr, "user_id", "") == _MTLS_USER_ID and getattr(vlr, "record_id", None) == 2:
-                return json.loads(bytes(vlr.record_data).decode("utf-8"))
-    return None
 
 
 def _mtls_meta(header: Any) -> dict[str, Any] | None:

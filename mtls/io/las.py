@@ -487,13 +487,58 @@ def write_las_chunks(
     """:func:`write_las` for a cloud given as chunks (never whole in memory): the same bytes.
 
     ``layout`` is the chunks' :class:`LasLayout` merged in order (a first pass), ``chunks`` a
-    function returning them again (the second pass).
+    function returning them again (the second pass). :func:`_plan_las` decides the header and where
+    each column goes; the records are then written by :func:`_write_records_laspy` (LAZ, or a column
+    in a bit field) or by :func:`_write_records_compiled` (everything else), the same bytes either way.
     """
     import laspy
 
     out = Path(path)
     if compress is None:
         compress = out.suffix.lower() == ".laz"
+    plan = _plan_las(layout, bool(compress), xyz_scale_m, provenance)
+    with atomic_path(out) as tmp:
+        if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
+            with tmp.open("wb") as fh:
+                laspy.LasData(plan.header).write(fh, do_compress=plan.compress)
+            return out
+        with tmp.open("wb") as fh, laspy.LasWriter(fh, plan.header, do_compress=plan.compress, closefd=False) as writer:
+            stats = _RecordStats() if plan.compiled else None
+            for chunk in chunks():
+                if not chunk.n_points:
+                    continue
+                if stats is None:
+                    _write_records_laspy(writer, plan, chunk)
+                else:
+                    _write_records_compiled(writer, fh, plan, chunk, stats)
+            if stats is not None:
+                stats.apply(writer.header)
+        _set_extra_bytes_ranges(tmp, {dim: layout.ranges[name] for dim, name in plan.extra.items()})
+    return out
+
+
+@dataclass(frozen=True)
+class _LasPlan:
+    """What a LAS file will hold, decided from the layout before any point is written."""
+
+    header: Any  #: the laspy.LasHeader (point format, scales, offsets, VLRs, extra dimensions)
+    compress: bool
+    time_ref: TimeReference
+    standard: dict[str, str]  #: column -> the dtype of the standard dimension it fills
+    extra: dict[str, str]  #: extra dimension -> column
+    bit_dims: tuple[str, ...]  #: standard dimensions inside a bit field (only laspy packs those)
+    ones: tuple[str, ...]  #: return_number / number_of_returns without a column: written as 1
+
+    @property
+    def compiled(self) -> bool:
+        """True when the compiled packer writes the records (uncompressed, no bit-field column)."""
+        return not self.compress and not self.bit_dims
+
+
+def _plan_las(layout: LasLayout, compress: bool, xyz_scale_m: float, provenance: dict[str, Any] | None) -> _LasPlan:
+    """The header and the column mapping of a file of ``layout`` (see the module docstring)."""
+    import laspy
+
     lossless = layout.lossless
     has_rgb = all(c in lossless and lossless[c] for c in ("red", "green", "blue"))
     has_nir = has_rgb and lossless.get("nir", False)
@@ -554,85 +599,71 @@ def write_las_chunks(
                                      record_data=blob))
     if layout.crs is not None:
         header.add_crs(layout.crs)
+    return _LasPlan(header=header, compress=compress, time_ref=time_ref, standard=standard, extra=extra,
+                    bit_dims=tuple(n for n in standard if n in _BIT_DIMS),
+                    ones=tuple(d for d in ("return_number", "number_of_returns") if d not in standard))
 
-    fmt = header.point_format
-    dtype = fmt.dtype()
-    scales, offsets = np.asarray(header.scales, np.float64), np.asarray(header.offsets, np.float64)
-    bit_dims = [n for n in standard if n in _BIT_DIMS]
-    ones = [d for d in ("return_number", "number_of_returns") if d not in standard]
 
-    def write_cloud(writer: Any, cloud: PointCloud) -> None:
-        """The records of ``cloud`` through laspy's writer (LAZ, or columns in a bit field), packed slice by
-        slice into one reused buffer with laspy's own values: ``round((x - offset) / scale)``, the columns
-        cast to their dimension's type."""
-        cols = cloud.columns
-        n = cloud.n_points
-        buf = np.zeros(min(n, _PACK_POINTS), dtype)
-        for a in range(0, n, _PACK_POINTS):
-            b = min(n, a + _PACK_POINTS)
-            rec = buf[: b - a]
-            for k, dim in enumerate(("X", "Y", "Z")):
-                rec[dim] = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])
-            for name, dt in standard.items():
-                if name not in _BIT_DIMS:
-                    rec[name] = cols[name][a:b].astype(dt)
-            for dim, name in extra.items():
-                values = cols[name][a:b]
-                rec[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
-            if "time" in cols:
-                t = cols["time"][a:b].astype(np.float64)
-                rec["gps_time"] = t - GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else t
-            points = laspy.PackedPointRecord(rec, fmt)
-            for name in bit_dims:
-                points[name] = cols[name][a:b].astype(standard[name])
-            for dim in ones:  # LAS requires return numbers >= 1
-                points[dim] = np.ones(b - a, np.uint8)
-            writer.write_points(points)
+def _write_records_laspy(writer: Any, plan: _LasPlan, cloud: PointCloud) -> None:
+    """The records of ``cloud`` through laspy's writer (LAZ, or columns in a bit field), packed slice by
+    slice into one reused buffer with laspy's own values: ``round((x - offset) / scale)``, the columns
+    cast to their dimension's type."""
+    import laspy
 
-    def write_compiled(writer: Any, fh: Any, cloud: PointCloud, stats: _RecordStats) -> None:
-        """The records of ``cloud`` (uncompressed, no bit-field column) packed slice by slice by
-        :func:`mtls.io._las_pack.pack_records` (the values of :func:`write_cloud`) and written straight to
-        the file; ``stats`` gathers what laspy's writer would for the header, from the packing pass."""
-        from mtls.io._las_pack import pack_records
+    fmt = plan.header.point_format
+    scales, offsets = np.asarray(plan.header.scales, np.float64), np.asarray(plan.header.offsets, np.float64)
+    cols = cloud.columns
+    n = cloud.n_points
+    buf = np.zeros(min(n, _PACK_POINTS), fmt.dtype())
+    for a in range(0, n, _PACK_POINTS):
+        b = min(n, a + _PACK_POINTS)
+        rec = buf[: b - a]
+        for k, dim in enumerate(("X", "Y", "Z")):
+            rec[dim] = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])
+        for name, dt in plan.standard.items():
+            if name not in _BIT_DIMS:
+                rec[name] = cols[name][a:b].astype(dt)
+        for dim, name in plan.extra.items():
+            values = cols[name][a:b]
+            rec[dim] = values.astype(np.uint8) if values.dtype.kind == "b" else values
+        if "time" in cols:
+            t = cols["time"][a:b].astype(np.float64)
+            rec["gps_time"] = t - GPS_STANDARD_OFFSET_S if plan.time_ref == TimeReference.GPS else t
+        points = laspy.PackedPointRecord(rec, fmt)
+        for name in plan.bit_dims:
+            points[name] = cols[name][a:b].astype(plan.standard[name])
+        for dim in plan.ones:  # LAS requires return numbers >= 1
+            points[dim] = np.ones(b - a, np.uint8)
+        writer.write_points(points)
 
-        cols = cloud.columns
-        fields: dict[str, np.ndarray] = {}
-        for name, dt in standard.items():
-            fields[name] = np.ascontiguousarray(cols[name].astype(dt, copy=False))
-        for dim, name in extra.items():
-            values = cols[name]
-            values = values.view(np.uint8) if values.dtype.kind == "b" else values
-            fields[dim] = np.ascontiguousarray(values.astype(dtype[dim], copy=False))
-        t = np.ascontiguousarray(cols["time"], np.float64) if "time" in cols else None
-        shift = GPS_STANDARD_OFFSET_S if time_ref == TimeReference.GPS else 0.0
-        xyz = np.ascontiguousarray(cloud.xyz, np.float64)
-        n = cloud.n_points
-        buf = np.zeros(min(n, _PACK_POINTS), dtype)
-        for a in range(0, n, _PACK_POINTS):
-            rec = buf[: min(n, a + _PACK_POINTS) - a]
-            lo, hi = pack_records(rec, xyz, a, scales, offsets, fields, t, shift, 0x11)  # return 1 of 1
-            stats.grow(lo, hi, len(rec))
-            fh.write(memoryview(rec).cast("B"))
-        writer.header.point_count += n  # on the header laspy writes when it closes
 
-    with atomic_path(out) as tmp:
-        if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
-            with tmp.open("wb") as fh:
-                laspy.LasData(header).write(fh, do_compress=bool(compress))
-            return out
-        with tmp.open("wb") as fh, laspy.LasWriter(fh, header, do_compress=bool(compress), closefd=False) as writer:
-            stats = None if compress or bit_dims else _RecordStats()
-            for chunk in chunks():
-                if not chunk.n_points:
-                    continue
-                if stats is None:
-                    write_cloud(writer, chunk)
-                else:
-                    write_compiled(writer, fh, chunk, stats)
-            if stats is not None:
-                stats.apply(writer.header)
-        _set_extra_bytes_ranges(tmp, {dim: layout.ranges[name] for dim, name in extra.items()})
-    return out
+def _write_records_compiled(writer: Any, fh: Any, plan: _LasPlan, cloud: PointCloud, stats: _RecordStats) -> None:
+    """The records of ``cloud`` (uncompressed, no bit-field column) packed slice by slice by
+    :func:`mtls.io._las_pack.pack_records` (the values of :func:`_write_records_laspy`) and written straight
+    to the file; ``stats`` gathers what laspy's writer would for the header, from the packing pass."""
+    from mtls.io._las_pack import pack_records
+
+    dtype = plan.header.point_format.dtype()
+    scales, offsets = np.asarray(plan.header.scales, np.float64), np.asarray(plan.header.offsets, np.float64)
+    cols = cloud.columns
+    fields: dict[str, np.ndarray] = {}
+    for name, dt in plan.standard.items():
+        fields[name] = np.ascontiguousarray(cols[name].astype(dt, copy=False))
+    for dim, name in plan.extra.items():
+        values = cols[name]
+        values = values.view(np.uint8) if values.dtype.kind == "b" else values
+        fields[dim] = np.ascontiguousarray(values.astype(dtype[dim], copy=False))
+    t = np.ascontiguousarray(cols["time"], np.float64) if "time" in cols else None
+    shift = GPS_STANDARD_OFFSET_S if plan.time_ref == TimeReference.GPS else 0.0
+    xyz = np.ascontiguousarray(cloud.xyz, np.float64)
+    n = cloud.n_points
+    buf = np.zeros(min(n, _PACK_POINTS), dtype)
+    for a in range(0, n, _PACK_POINTS):
+        rec = buf[: min(n, a + _PACK_POINTS) - a]
+        lo, hi = pack_records(rec, xyz, a, scales, offsets, fields, t, shift, 0x11)  # return 1 of 1
+        stats.grow(lo, hi, len(rec))
+        fh.write(memoryview(rec).cast("B"))
+    writer.header.point_count += n  # on the header laspy writes when it closes
 
 
 class _RecordStats:

@@ -169,7 +169,7 @@ def poses_at(trajectory: Any, mount: Mount, camera_time_s: npt.ArrayLike) -> lis
     t = np.atleast_1d(np.asarray(camera_time_s, np.float64)) - mount.time_offset_s
     pos = np.asarray(trajectory.position(t), np.float64).reshape(-1, 3)
     rpy = np.asarray(trajectory.rpy(t), np.float64).reshape(-1, 3)
-    return [mount.pose(c, r) for c, r in zip(pos, rpy_matrices(rpy))]
+    return [mount.pose(c, r) for c, r in zip(pos, rpy_matrices(rpy), strict=True)]
 
 
 def load_camera_toml(path: str | os.PathLike[str]) -> tuple[Intrinsics, Mount]:

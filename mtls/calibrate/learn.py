@@ -52,7 +52,7 @@ from mtls.evaluate.iod import overlap
 from mtls.evaluate.metrics import evaluate_points
 from mtls.params import DetectionParams
 
-__all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment", "cluster_table", "cluster_targets", "train",
+__all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment_points", "cluster_table", "cluster_targets", "train",
            "detect_with_model", "ablate", "save_model", "load_model", "convert_legacy_model", "merge_close", "MODEL_FORMAT"]
 
 log = logging.getLogger(__name__)
@@ -85,8 +85,8 @@ class DetectorModel:
     sklearn_version: str = ""
 
 
-def segment(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None = None,
-            tiles: TilePlan | None = None) -> tuple[np.ndarray, np.ndarray]:
+def segment_points(cloud: PointCloud, params: DetectionParams, idx: np.ndarray | None = None,
+                   tiles: TilePlan | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(indices of the points kept, their DBSCAN labels): threshold (or the given ``idx``), outlier removal, DBSCAN;
     the last two tile by tile when ``tiles`` is given (the same answer, :mod:`mtls.cluster.tiles`)."""
     if idx is None:
@@ -242,7 +242,7 @@ class _Tree:
 
 def _tree_at(cloud: PointCloud, truth: Boxes, cand: np.ndarray, prob: np.ndarray, threshold: float,
              params: DetectionParams) -> _Tree:
-    idx, seg = segment(cloud, params, cand[prob >= threshold])
+    idx, seg = segment_points(cloud, params, cand[prob >= threshold])
     xyz = cloud.xyz[idx]
     ids, x, _ = cluster_table(xyz, np.asarray(cloud["reflectance"], np.float64)[idx], seg, params)
     return _Tree(idx, seg, ids, x, cluster_targets(xyz, seg, ids, truth))
@@ -358,7 +358,7 @@ def detect_with_model(cloud: PointCloud, model: DetectorModel, *, tile_m: float 
     if cand.size == 0:
         return labels
     prob = model.point_model.predict_proba(x)[:, 1]
-    idx, seg = segment(cloud, model.params, cand[prob >= model.point_threshold], plan)
+    idx, seg = segment_points(cloud, model.params, cand[prob >= model.point_threshold], plan)
     if idx.size == 0:
         return labels
     ids, xc, _ = cluster_table(cloud.xyz[idx], np.asarray(cloud["reflectance"], np.float64)[idx], seg, model.params)

@@ -27,10 +27,10 @@ from mtls.pipeline.batch import Job
 from mtls.pipeline.inputs import output_stem
 from mtls.provenance import provenance
 
-__all__ = ["orchard_file", "read_table_csv", "SIZE_COLUMNS", "OrchardJob"]
+__all__ = ["orchard_file", "read_table_csv", "DIAMETER_COLUMNS", "OrchardJob"]
 
 #: detection columns holding a fruit diameter, in order of preference
-SIZE_COLUMNS = ("diameter_m", "sphere_diameter_m")
+DIAMETER_COLUMNS = ("diameter_m", "sphere_diameter_m")  #: the detections' diameter columns, first found wins
 
 
 def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.PathLike[str],
@@ -57,7 +57,7 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
     else:
         rows = find_trees(cloud.xyz)
         how = {"trees": "found in the cloud"}
-    size = next((dets[c] for c in SIZE_COLUMNS if c in dets), None)
+    size = next((dets[c] for c in DIAMETER_COLUMNS if c in dets), None)
     fruit = fruit_table(rows, dets["id"].astype(np.int64), fxyz, size)
     trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m)
     paths = {

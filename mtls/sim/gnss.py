@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from mtls.georef.rig import rpy_matrices
 from mtls.io._files import atomic_path
+from mtls.rotation import rpy_matrices
 from mtls.sim.config import GnssConfig, MotionConfig
 from mtls.sim.packets import gga_sentence, gst_sentence, rmc_sentence
 

@@ -20,7 +20,8 @@ import numpy.typing as npt
 from mtls.enums import Frame, ParsableEnum, TimeReference
 from mtls.errors import DataFormatError, InputError, MissingColumnError
 
-__all__ = ["Frame", "TimeReference", "PointCloud", "Boxes", "ParsableEnum", "DetectionTable", "DETECTION_COLUMNS"]
+__all__ = ["Frame", "TimeReference", "PointCloud", "Boxes", "ParsableEnum", "DetectionTable", "DETECTION_COLUMNS",
+           "crs_equal"]
 
 
 def _as_crs(crs: Any) -> Any:
@@ -37,7 +38,8 @@ def _as_crs(crs: Any) -> Any:
         raise InputError(f"crs {crs!r} is not a coordinate reference system pyproj understands: {exc}") from None
 
 
-def _crs_equal(a: Any, b: Any) -> bool:
+def crs_equal(a: Any, b: Any) -> bool:
+    """True when both CRSs are None or both are equal (pyproj's comparison)."""
     if a is None or b is None:
         return a is None and b is None
     return bool(a == b)
@@ -258,7 +260,7 @@ class PointCloud:
         for i, pc in enumerate(clouds[1:], start=1):
             if set(pc.column_names) != set(names):
                 raise InputError(f"cloud {i} has columns {pc.column_names}; cloud 0 has {names}")
-            if not _crs_equal(pc.crs, first.crs):
+            if not crs_equal(pc.crs, first.crs):
                 raise InputError(f"cloud {i} has a different CRS from cloud 0")
             if pc.frame != first.frame:
                 raise InputError(f"cloud {i} is in frame {pc.frame.value!r}; cloud 0 in {first.frame.value!r}")
@@ -291,7 +293,7 @@ class PointCloud:
             return False
         if self.column_names != other.column_names or self.frame != other.frame:
             return False
-        if not _crs_equal(self.crs, other.crs) or not np.array_equal(self.xyz, other.xyz):
+        if not crs_equal(self.crs, other.crs) or not np.array_equal(self.xyz, other.xyz):
             return False
         return all(
             self[k].dtype == other[k].dtype and np.array_equal(self[k], other[k], equal_nan=self[k].dtype.kind == "f")

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from mtls.errors import DataFormatError
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 
 __all__ = ["MODEL_FORMAT", "TRUSTED_TYPES", "write_model_file", "read_model_file", "read_legacy_pickle"]
 

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from mtls.errors import DataFormatError
     from mtls.evaluate.metrics import evaluate_points
     from mtls.io import read
-    from mtls.io._files import atomic_path
+    from mtls.io.atomic import atomic_path
     from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
     from mtls.pipeline.inputs import expand_inputs, match_truth
 

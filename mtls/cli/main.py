@@ -133,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return EXIT_USAGE
             verbose = args.verbose
             configure_logging(args.verbose, args.quiet)
-            from mtls.io._files import set_strict
+            from mtls.io.strict import set_strict
 
             set_strict(args.strict)
             compiling = args.command in _KERNEL_COMMANDS and not _kernels_cached()

@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mtls.errors import UsageError
-    from mtls.io._files import atomic_path
+    from mtls.io.atomic import atomic_path
     from mtls.orchard.tally import block_summary
     from mtls.pipeline.inputs import expand_inputs, output_stem
 

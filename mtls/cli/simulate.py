@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         from mtls.pipeline.twincheck import format_checks, run_checks
 
         checks = run_checks(res.out_dir, cfg)
-        from mtls.io._files import atomic_path
+        from mtls.io.atomic import atomic_path
 
         with atomic_path(res.out_dir / "checks.json") as tmp:
             tmp.write_text(json.dumps(checks, indent=2) + "\n")

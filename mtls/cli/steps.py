@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
 
     from mtls.cli.options import run_inputs
     from mtls.evaluate.steps import format_step_table, step_table
-    from mtls.io._files import atomic_path
+    from mtls.io.atomic import atomic_path
     from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
     from mtls.params import DetectionParams, detection_params_from_toml
     from mtls.pipeline.inputs import expand_inputs, match_truth

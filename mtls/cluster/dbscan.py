@@ -42,7 +42,7 @@ from numba import njit, prange
 from mtls.cluster.grid import MAX_CELLS_PER_AXIS, bounds, gather_block_grown, seek, sorted_grid
 from mtls.errors import InputError
 
-__all__ = ["DbscanGraph", "dbscan", "dbscan_graph", "labels_from_graph"]
+__all__ = ["DbscanGraph", "dbscan", "dbscan_graph", "labels_from_graph", "check_dbscan_args"]
 
 _N_CHUNKS = 64  #: fixed work split, so nothing depends on the thread count
 
@@ -258,7 +258,8 @@ class DbscanGraph:
     nearest: np.ndarray
 
 
-def _check(eps_m: float, min_points: int, core_rule: str, growth: str) -> int:
+def check_dbscan_args(eps_m: float, min_points: int, core_rule: str, growth: str) -> int:
+    """Check the arguments of :func:`dbscan` (a ValueError naming the bad one); the neighbours a core point needs."""
     if not eps_m > 0:
         raise ValueError(f"The 'eps_m' parameter of dbscan must be a float in the range (0.0, inf). Got {eps_m!r} instead.")
     if int(min_points) < 1:
@@ -279,7 +280,7 @@ def dbscan_graph(xyz: npt.ArrayLike, *, eps_m: float, min_points: int, core_rule
     every distance to the same bits as the whole cloud does.
     """
     p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
-    need = _check(eps_m, min_points, core_rule, growth)
+    need = check_dbscan_args(eps_m, min_points, core_rule, growth)
     n = p.shape[0]
     empty = np.zeros(0, np.int64)
     if n == 0:

@@ -52,7 +52,7 @@ from mtls.cluster.grid import (
     stable_key_order,
 )
 
-__all__ = ["mean_knn_distance"]
+__all__ = ["mean_knn_distance", "kd_tree_mean"]
 
 log = logging.getLogger(__name__)
 
@@ -391,7 +391,7 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int, *, origin: npt.ArrayLike | Non
         left = np.flatnonzero(mean_sorted < 0)
     if left.size:  # density far from the cell size's (sensor range falloff, dense blobs, far outliers): a kd-tree
         log.debug("mean kNN distance: %d of %d points by kd-tree", left.size, n)
-        mean_sorted[left], kth_sorted[left] = _kd_tree_mean(g.points, g.points[left], kk)
+        mean_sorted[left], kth_sorted[left] = kd_tree_mean(g.points, g.points[left], kk)
     out = np.empty(n)
     out[g.order] = mean_sorted
     if not return_kth:
@@ -401,7 +401,7 @@ def mean_knn_distance(xyz: npt.ArrayLike, k: int, *, origin: npt.ArrayLike | Non
     return out, kth
 
 
-def _kd_tree_mean(points: np.ndarray, queries: np.ndarray, kk: int) -> np.ndarray:
+def kd_tree_mean(points: np.ndarray, queries: np.ndarray, kk: int) -> np.ndarray:
     """(mean, squared k-th distance) from the kd-tree's ``kk`` nearest (the query itself first), their distances
     recomputed and summed as the grid does (squared coordinate differences, square roots summed in ascending order)."""
     try:

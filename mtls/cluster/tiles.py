@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mtls.cluster.dbscan import DbscanGraph, _check, dbscan_graph, labels_from_graph
+from mtls.cluster.dbscan import DbscanGraph, check_dbscan_args, dbscan_graph, labels_from_graph
 from mtls.cluster.grid import bounds
 from mtls.cluster.knn import mean_knn_distance
 
@@ -182,7 +182,7 @@ def tiled_dbscan(xyz: npt.ArrayLike, plan: TilePlan, *, eps_m: float, min_points
 
     p = np.ascontiguousarray(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
     n = p.shape[0]
-    _check(eps_m, min_points, core_rule, growth)
+    check_dbscan_args(eps_m, min_points, core_rule, growth)
     if n == 0 or plan.n_tiles == 1:
         return dbscan(p, eps_m=eps_m, min_points=min_points, core_rule=core_rule, growth=growth)
     origin, _ = bounds(p)

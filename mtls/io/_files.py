@@ -1,96 +1,20 @@
-"""File helpers shared by the readers and writers: atomic output, input checks."""
+"""File helpers shared by the readers: input checks (atomic output and strict mode live in
+:mod:`mtls.io.atomic` and :mod:`mtls.io.strict`, re-exported here)."""
 
 from __future__ import annotations
 
-import contextlib
-import glob
 import logging
 import os
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
 from mtls.errors import DataFormatError, decode_text
+from mtls.io.atomic import atomic_path
+from mtls.io.strict import report_if_cut, set_strict
 
 __all__ = ["atomic_path", "check_readable", "decode_text", "ensure_finite_xyz", "keep_rows", "set_strict",
            "report_if_cut"]
 
 log = logging.getLogger(__name__)
-
-
-def _remove_stale_parts(final: Path) -> None:
-    """Remove temporary files of ``final`` left by a writer that was killed (SIGKILL, power loss).
-
-    A temporary name holds its writer's PID (``.NAME.PID.XXXX.part``); one whose process no longer
-    runs on this machine is stale. Another live writer's file is left alone.
-    """
-    for part in final.parent.glob(f".{glob.escape(final.name)}.*.part"):
-        pid_text = part.name[len(final.name) + 2:].split(".", 1)[0]
-        if not pid_text.isdigit() or int(pid_text) == os.getpid():
-            continue
-        try:
-            os.kill(int(pid_text), 0)
-        except ProcessLookupError:
-            with contextlib.suppress(FileNotFoundError):
-                part.unlink()
-                log.info("removed %s, left by a writer that was killed", part)
-        except PermissionError:  # a live process of another user
-            continue
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it to ``path`` when the block succeeds.
-
-    The temporary file lives in the same folder (so the rename is atomic on one
-    file system) and is removed if the block raises, SIGINT and SIGTERM included
-    (the command line turns them into exceptions): a reader never sees a
-    half-written output, and an existing file at ``path`` survives a failure.
-    A temporary file left by a killed writer (SIGKILL) is removed by the next
-    write of the same output.
-    """
-    final = Path(path)
-    folder = final.parent if str(final.parent) else Path(".")
-    folder.mkdir(parents=True, exist_ok=True)
-    _remove_stale_parts(folder / final.name)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.{os.getpid()}.", suffix=".part", dir=folder)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; outputs get the usual permissions
-        os.replace(tmp, final)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
-
-
-_strict = [False]
-
-
-def set_strict(on: bool) -> None:
-    """Make a text file that ends in the middle of a line an error (``mtls --strict``) instead of a warning."""
-    _strict[0] = bool(on)
-
-
-def report_if_cut(path: str | os.PathLike[str], data: bytes | str) -> None:
-    """Warn (or, in strict mode, raise) when a text file's last line has no line end: it may have been cut.
-
-    A logger that was killed, a copy that stopped, a disk that filled: the last row is then a
-    part of a row, which may still parse (``1.23`` cut from ``1.2345``), so the reader says so.
-    """
-    end = b"\n" if isinstance(data, bytes) else "\n"
-    if not data or data.endswith(end) or not data.strip():
-        return
-    lines = data.count(end) + 1
-    msg = (f"the file ends in the middle of line {lines} (no line end): that line may be cut; the last complete "
-           f"line is {lines - 1}")
-    if _strict[0]:
-        raise DataFormatError(msg + " (--strict)", path=path, line=lines)
-    log.warning("%s: %s", path, msg)
 
 
 def check_readable(path: str | os.PathLike[str]) -> Path:

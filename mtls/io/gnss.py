@@ -30,7 +30,7 @@ import numpy as np
 
 from mtls.errors import DataFormatError
 from mtls.io._files import check_readable, decode_text, report_if_cut
-from mtls.io.text import _is_number
+from mtls.io.text import is_number
 from mtls.time import unix_from_datetime, utc_to_gps
 
 __all__ = ["GnssTrack", "NmeaStats", "parse_nmea_sentence", "read_nmea", "read_gnss_csv", "read_grap_track",
@@ -438,7 +438,7 @@ def read_gnss(path: str | os.PathLike[str], *, format: str = "auto", date: dt.da
             format = "nmea"
         else:
             first = head.splitlines()[0].split() if head.strip() else []
-            format = "grap" if len(first) >= 5 and all(_is_number(v) for v in first[:5]) else "csv"
+            format = "grap" if len(first) >= 5 and all(is_number(v) for v in first[:5]) else "csv"
     if format == "nmea":
         return read_nmea(p, crs=crs, date=date)
     if format == "grap":

@@ -30,7 +30,7 @@ from mtls.cloud import PointCloud
 from mtls.errors import DataFormatError
 from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_rows, report_if_cut
 
-__all__ = ["read_text", "write_text", "parse_numeric_table", "HEADERLESS_COLUMNS"]
+__all__ = ["read_text", "write_text", "parse_numeric_table", "HEADERLESS_COLUMNS", "is_number"]
 
 #: Column names given to a file without a header (the LFuji-air layout first).
 HEADERLESS_COLUMNS = ("x", "y", "z", "reflectance", "extra")
@@ -38,7 +38,8 @@ HEADERLESS_COLUMNS = ("x", "y", "z", "reflectance", "extra")
 _INT_TOKEN = re.compile(r"^[+-]?\d+$")
 
 
-def _is_number(token: str) -> bool:
+def is_number(token: str) -> bool:
+    """True when ``float`` parses ``token``."""
     try:
         float(token)
     except ValueError:
@@ -123,7 +124,7 @@ def parse_numeric_table(
                 f"{len(tokens)} field(s), expected {n_columns}", path=path, line=first_line + i
             )
         for tok in tokens:
-            if not _is_number(tok):
+            if not is_number(tok):
                 raise DataFormatError(f"{tok!r} is not a number", path=path, line=first_line + i)
     raise DataFormatError("could not parse the numeric table", path=path, line=first_line)
 
@@ -184,7 +185,7 @@ def read_text(
     delim = _detect_delimiter(first) if delimiter == "auto" else delimiter
     tokens = _split(first, delim)
     header: list[str] | None = None
-    if not all(_is_number(t) for t in tokens):
+    if not all(is_number(t) for t in tokens):
         header = [t.strip().lstrip("/#").strip().lower() for t in tokens]
         body = body[1:]
     if columns is not None:

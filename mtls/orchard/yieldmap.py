@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 
 __all__ = ["yield_grid", "write_yield_csv"]
 

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from mtls.errors import MtlsError, describe_error
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.pipeline.inputs import output_stem
 
 __all__ = ["Job", "ItemReport", "BatchReport", "run_batch", "map_tasks"]

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.provenance import file_sha256
 
 __all__ = ["stage_key", "is_current", "record_stage", "STAGE_RECORD"]

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from mtls.errors import DataFormatError, InputError
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.provenance import provenance
 from mtls.sizing.multiview import FrameDetections, TrackingParams, Tracks
 

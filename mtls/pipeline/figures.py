@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from mtls.cloud import PointCloud
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 
 __all__ = ["new_figure", "save_png", "write_reflectance_csv", "plot_reflectance"]
 

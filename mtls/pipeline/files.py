@@ -43,7 +43,7 @@ from mtls.cluster.split import SplitMethod
 from mtls.describe import reflectance_scale_from
 from mtls.errors import DataFormatError
 from mtls.io import read
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.io.detections import write_detections_csv, write_detections_geojson
 from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.params import DetectionParams, params_to_dict

@@ -14,7 +14,7 @@ from mtls.georef.georeference import georeference
 from mtls.georef.odometry import OdometryParams
 from mtls.georef.rig import Rig, load_rig
 from mtls.georef.trajectory import build_trajectory, read_imu_csv
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
 from mtls.io.las import LasLayout, write_las_chunks

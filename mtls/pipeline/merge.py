@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mtls.cloud import PointCloud, _crs_equal
+from mtls.cloud import PointCloud, crs_equal
 from mtls.errors import InputError, UsageError
 from mtls.io import read, write
 from mtls.provenance import provenance
@@ -42,7 +42,7 @@ def merge_clouds(clouds: Sequence[PointCloud], names: Sequence[str], *, columns:
         raise UsageError("nothing to merge")
     first = clouds[0]
     for c, name in zip(clouds[1:], names[1:]):
-        if not _crs_equal(c.crs, first.crs):
+        if not crs_equal(c.crs, first.crs):
             raise InputError(f"{name} is in {c.crs.name if c.crs else 'no CRS'}, {names[0]} in "
                              f"{first.crs.name if first.crs else 'no CRS'}: reproject one of them first")
         if c.frame != first.frame:

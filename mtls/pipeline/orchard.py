@@ -19,7 +19,7 @@ import numpy as np
 
 from mtls.errors import InputError
 from mtls.io import read
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
 from mtls.orchard.trees import find_trees, trees_from_positions

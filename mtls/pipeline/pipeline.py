@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from mtls.errors import ConfigError, InputError, UsageError
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.params import DetectionParams, load_toml, params_from_mapping, params_to_dict
 from mtls.pipeline.cache import is_current, record_stage, stage_key
 

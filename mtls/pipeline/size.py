@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from mtls.errors import DataFormatError, InputError
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.pipeline.camera_inputs import detection_files
 from mtls.provenance import provenance
 from mtls.sizing.size import SizingParams, size_from_masks

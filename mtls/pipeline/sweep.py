@@ -34,7 +34,7 @@ from typing import Any
 
 from mtls.errors import MtlsError, describe_error
 from mtls.evaluate.sweep import SCORE_COLUMNS, Combination, pooled_scores, sweep_cloud
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.params import params_to_dict
 from mtls.pipeline.batch import map_tasks
 from mtls.pipeline.inputs import output_stem

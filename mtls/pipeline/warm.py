@@ -80,9 +80,9 @@ def warm() -> float:
         for split in ("m2", "m3"):
             detect(cloud, params, split=split)
     mean_knn_distance(xyz, k=20)
-    from mtls.cluster.knn import _kd_tree_mean  # the kd-tree path of far or dense points
+    from mtls.cluster.knn import kd_tree_mean  # the kd-tree path of far or dense points
 
-    _kd_tree_mean(xyz[:100], xyz[:5], 3)
+    kd_tree_mean(xyz[:100], xyz[:5], 3)
     from mtls.io.pcap import UdpPackets
     from mtls.io.velodyne import decode_vlp16
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from mtls.evaluate.sweep import format_value
-from mtls.report.collect import Results, _read_csv, collect, resolve
+from mtls.report.collect import Results, read_csv_rows, collect, resolve
 from mtls.report.figure import Figure, Trace
 from mtls.report.html import HtmlPage, format_cell
 
@@ -56,7 +56,7 @@ def _true_diameters(csv_path: Path, rows: list[dict[str, str]]) -> np.ndarray | 
     for folder in (csv_path.parent, csv_path.parent.parent):
         path = folder / "truth_apples.csv"
         if path.is_file():
-            truth = _read_csv(path)
+            truth = read_csv_rows(path)
             if not truth or not {"x_m", "y_m", "z_m", "diameter_m"} <= set(truth[0]):
                 return None
             c = np.array([[_float(t["x_m"]), _float(t["y_m"]), _float(t["z_m"])] for t in truth])
@@ -602,7 +602,7 @@ def build_report(folder: str | os.PathLike[str], *, title: str | None = None) ->
 def write_report(folder: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *,
                  markdown: str | os.PathLike[str] | None = None, title: str | None = None) -> Path:
     """Write ``report.html`` (default ``<folder>/report.html``) and, when asked, the Markdown; returns the HTML path."""
-    from mtls.io._files import atomic_path
+    from mtls.io.atomic import atomic_path
 
     page, md = build_report(folder, title=title)
     dst = Path(out) if out else Path(folder) / "report.html"

@@ -16,7 +16,7 @@ from typing import Any
 
 from mtls.errors import ConfigError
 
-__all__ = ["Results", "collect", "SWEEP_FORMAT"]
+__all__ = ["Results", "collect", "SWEEP_FORMAT", "read_csv_rows", "resolve"]
 
 SWEEP_FORMAT = "mtls-sweep-1"  #: the format of sweep.json this report reads
 
@@ -101,7 +101,8 @@ def _check(doc: Any, kind: str, path: Path) -> None:
                           f"mtls? run the command again)", path=path, key=missing[0])
 
 
-def _read_csv(path: Path) -> list[dict[str, str]]:
+def read_csv_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file with a header, as dictionaries of text."""
     import csv
 
     with path.open(newline="", encoding="utf-8") as fh:
@@ -165,7 +166,7 @@ def collect(folder: str | os.PathLike[str]) -> Results:
             csv_path = d / "results.csv"
             if not csv_path.is_file():
                 raise ConfigError("sweep.json without its results.csv", path=csv_path)
-            rows = _read_csv(csv_path)
+            rows = read_csv_rows(csv_path)
             need = ("combination", "input", "status", "f1", "precision", "recall")
             if rows and any(k not in rows[0] for k in need):
                 key = next(k for k in need if k not in rows[0])
@@ -181,21 +182,21 @@ def collect(folder: str | os.PathLike[str]) -> Results:
                 csv_path = p.with_name(str(doc.get("outputs", {}).get("csv", p.with_suffix(".csv").name)))
                 if not csv_path.is_file():
                     raise ConfigError("mtls size's record without its CSV", path=csv_path)
-                res.sizes.append((csv_path, doc, _read_csv(csv_path)))
+                res.sizes.append((csv_path, doc, read_csv_rows(csv_path)))
             elif isinstance(doc, dict) and doc.get("command") == "count-views":
                 trees_name = doc.get("outputs", {}).get("trees")
                 trees_path = p.with_name(str(trees_name)) if trees_name else None
                 res.views.append((p.with_suffix(".csv"), doc,
-                                  _read_csv(trees_path) if trees_path and trees_path.is_file() else []))
+                                  read_csv_rows(trees_path) if trees_path and trees_path.is_file() else []))
         for p in sorted(d.glob("*trees.csv")):
-            rows = _read_csv(p)
+            rows = read_csv_rows(p)
             if rows and not {"tree_id", "fruit"} <= set(rows[0]):
                 raise ConfigError("no 'tree_id' and 'fruit' columns: not mtls orchard's trees.csv", path=p,
                                   key="tree_id")
             res.trees.append((p, rows))
             stem = p.name[: -len("trees.csv")]
             if (d / f"{stem}fruit.csv").is_file():
-                res.fruit[p] = _read_csv(d / f"{stem}fruit.csv")
+                res.fruit[p] = read_csv_rows(d / f"{stem}fruit.csv")
             if (d / f"{stem}orchard.json").is_file():
                 res.orchard_records[p] = _load_json(d / f"{stem}orchard.json")
     if not res.kinds:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.io.image import write_image
 from mtls.sim.config import CameraConfig
 from mtls.sim.gnss import Pass

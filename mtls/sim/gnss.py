@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mtls.georef.rig import rpy_matrices
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.sim.config import GnssConfig, MotionConfig
 from mtls.sim.packets import gga_sentence, gst_sentence, rmc_sentence
 

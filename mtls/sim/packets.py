@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 
 __all__ = ["encode_data_packets", "position_packet", "write_pcap", "nmea_checksum", "rmc_sentence", "gga_sentence"]
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from mtls.cloud import Boxes, PointCloud, TimeReference
 from mtls.georef.rig import MOUNTS
-from mtls.io._files import atomic_path
+from mtls.io.atomic import atomic_path
 from mtls.io.boxes import write_boxes_csv
 from mtls.io.las import write_las
 from mtls.io.velodyne import ELEVATION_DEG

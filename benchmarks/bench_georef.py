@@ -19,11 +19,11 @@ import tracemalloc
 from pathlib import Path
 
 from mtls.georef.georeference import georeference
-from mtls.georef.rig import load_rig
 from mtls.georef.trajectory import build_trajectory
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
 from mtls.io.velodyne import read_velodyne
+from mtls.pipeline.rigfiles import load_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,7 +3,8 @@
 For each cloud (a georeferenced row) and its ``DIR/<stem>.detections.csv`` from ``mtls detect``: the
 trees are found in the cloud (ground, trunks, boundaries; ``--trees CSV`` gives the trunks instead,
 columns x_m, y_m), every detection gets its tree, and OUTDIR holds ``<stem>.trees.csv/.geojson``,
-``<stem>.fruit.csv/.geojson`` and ``<stem>.orchard.json``; ``block.csv`` sums the rows (trees, fruit,
+``<stem>.fruit.csv/.geojson``, ``<stem>.yield.csv`` (fruit per 1 m UTM cell) and
+``<stem>.orchard.json``; ``block.csv`` sums the rows (trees, fruit,
 fruit per tree) and the block (``block.partial.csv`` when some rows failed).
 
 The rows run as a batch (as mtls detect's): ``--workers N`` local processes or ``--scheduler`` a Dask
@@ -26,7 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--detections", required=True, metavar="DIR",
                    help="the output folder of mtls detect (<stem>.detections.csv for each cloud)")
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
-                   help="output folder (created): <stem>.trees.csv/.geojson, <stem>.fruit.csv/.geojson, block.csv")
+                   help="output folder (created): <stem>.trees.csv/.geojson, <stem>.fruit.csv/.geojson, "
+                        "<stem>.yield.csv, block.csv")
     p.add_argument("--trees", default=None, metavar="CSV",
                    help="known trunk positions (columns x_m, y_m, UTM) instead of finding them (one cloud)")
     add_input_options(p)

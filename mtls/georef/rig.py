@@ -1,4 +1,4 @@
-"""Rig geometry from TOML: where the LiDAR and the GNSS antenna sit on the platform.
+"""Rig geometry: where the LiDAR and the GNSS antenna sit on the platform.
 
 Platform frame: x forward (driving direction), y left, z up, metres; its origin is
 arbitrary (a point on the ground below the rig is a good choice). The LiDAR frame is
@@ -14,7 +14,7 @@ Mount presets:
   +Z -> forward (so the GRAP MATLAB code's X is the across-row distance and Y the height);
 - ``"horizontal"``: the usual car mount, LiDAR +Y forward, +X right, +Z up.
 
-TOML::
+A rig file (TOML, read by :func:`mtls.pipeline.rigfiles.load_rig`)::
 
     [rig]
     name = "GRAP MTLS (2018 sample)"
@@ -34,15 +34,15 @@ TOML::
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from mtls.errors import ConfigError
-from mtls.params import load_toml
 
-__all__ = ["Rig", "Crop", "load_rig", "rotation_rpy", "rpy_matrices", "MOUNTS"]
+__all__ = ["Rig", "Crop", "rig_from_mapping", "rotation_rpy", "rpy_matrices", "MOUNTS"]
 
 MOUNTS: dict[str, np.ndarray] = {
     # columns: the LiDAR's X, Y, Z axes expressed in the platform frame
@@ -136,11 +136,18 @@ class Rig:
         return dataclasses.asdict(self)
 
 
-def load_rig(path: str | os.PathLike[str]) -> Rig:
-    """Read a rig TOML file (``[rig]`` and optional ``[crop]`` tables; unknown keys are errors)."""
+def rig_from_mapping(doc: Mapping[str, Any], *, path: str | os.PathLike[str] | None = None) -> Rig:
+    """The :class:`Rig` of a rig document (a parsed TOML file: ``[rig]`` and optional ``[crop]`` tables).
+
+    :func:`mtls.pipeline.rigfiles.load_rig` reads the file; ``path`` names it in the errors.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown table or key, or a bad value (naming the file and the key).
+    """
     from mtls.params import params_from_mapping
 
-    doc = load_toml(path)
     unknown = sorted(set(doc) - {"rig", "crop"})
     if unknown:
         raise ConfigError(f"unknown table(s) {unknown}; a rig file has [rig] and [crop]", path=path)

@@ -11,13 +11,12 @@ driving direction) comes from the course over ground where the platform moves
 standstills it is carried from the nearest moving fix; a track that never moves
 takes a straight-row fit of all its fixes when they spread over more than
 ``min_row_length_m``, else the ``heading_deg`` the user gives. Without an IMU, roll
-and pitch are 0 (the paper's straight, short path); an IMU CSV gives all three.
+and pitch are 0 (the paper's straight, short path); an IMU's attitude (:mod:`mtls.io.imu`) gives all three.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,8 +25,9 @@ import numpy.typing as npt
 
 from mtls.errors import ConfigError, DataFormatError
 from mtls.io.gnss import GnssTrack
+from mtls.io.imu import Attitude
 
-__all__ = ["Trajectory", "build_trajectory", "moving_average", "read_imu_csv", "Attitude"]
+__all__ = ["Trajectory", "build_trajectory", "moving_average", "Attitude"]
 
 log = logging.getLogger(__name__)
 
@@ -40,35 +40,6 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     num = np.apply_along_axis(lambda c: np.convolve(c, k, mode="same"), 0, values)
     den = np.convolve(np.ones(values.shape[0]), k, mode="same")
     return num / (den[:, None] if values.ndim == 2 else den)
-
-
-@dataclass
-class Attitude:
-    """Roll, pitch, yaw (radians) against time (GPS s), from an IMU."""
-
-    time_s: np.ndarray
-    rpy_rad: np.ndarray  #: (K, 3)
-
-
-def read_imu_csv(path: str | os.PathLike[str], *, time_column: str = "time", roll_column: str = "roll_deg",
-                 pitch_column: str = "pitch_deg", yaw_column: str = "yaw_deg") -> Attitude:
-    """Read an IMU attitude CSV (GPS seconds; degrees; yaw counter-clockwise from east)."""
-    import csv
-
-    from mtls.io._files import check_readable
-
-    p = check_readable(path)
-    rows = []
-    with p.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        for line_no, row in enumerate(reader, start=2):
-            try:
-                rows.append([float(row[c]) for c in (time_column, roll_column, pitch_column, yaw_column)])
-            except (KeyError, ValueError, TypeError) as exc:
-                raise DataFormatError(f"bad IMU row ({exc!r})", path=p, line=line_no) from None
-    a = np.array(rows).reshape(-1, 4)
-    order = np.argsort(a[:, 0])
-    return Attitude(a[order, 0], np.deg2rad(a[order, 1:]))
 
 
 @dataclass

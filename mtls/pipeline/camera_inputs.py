@@ -79,13 +79,14 @@ def load_camera_folders(frames: list[str | os.PathLike[str]], gnss: list[str | o
         When the numbers of folders, logs, camera files and masks do not agree, or the intrinsics differ.
     DataFormatError
         Naming the camera file when it has no ``[frames] time_gps_s``; the masks' errors of
-        :func:`mtls.sizing.size.load_frames`.
+        :func:`mtls.pipeline.frames.load_frames`.
     """
     from mtls.georef.trajectory import build_trajectory
     from mtls.io.gnss import read_gnss
     from mtls.params import load_toml
-    from mtls.sizing.camera import load_camera_toml
-    from mtls.sizing.size import FrameMasks, load_frames
+    from mtls.pipeline.frames import load_frames
+    from mtls.pipeline.rigfiles import load_camera_toml
+    from mtls.sizing.size import FrameMasks
 
     if not frames:
         raise InputError("no camera folder given")

@@ -12,13 +12,15 @@ from typing import Any
 
 from mtls.georef.georeference import georeference
 from mtls.georef.odometry import OdometryParams
-from mtls.georef.rig import Rig, load_rig
-from mtls.georef.trajectory import build_trajectory, read_imu_csv
+from mtls.georef.rig import Rig
+from mtls.georef.trajectory import build_trajectory
 from mtls.io.atomic import atomic_path
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
+from mtls.io.imu import read_imu_csv
 from mtls.io.las import LasLayout, write_las_chunks
 from mtls.io.velodyne import read_velodyne
+from mtls.pipeline.rigfiles import load_rig
 from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["georeference_files", "georeference_recordings", "qc_summary"]

@@ -2,7 +2,8 @@
 
 For a cloud ``<stem>.<ext>`` and its ``<stem>.detections.csv`` (from ``mtls detect``) the outputs are
 ``<stem>.trees.csv`` and ``<stem>.trees.geojson`` (one row / point per tree), ``<stem>.fruit.csv`` and
-``<stem>.fruit.geojson`` (one per detection) and ``<stem>.orchard.json`` (provenance: inputs with
+``<stem>.fruit.geojson`` (one per detection), ``<stem>.yield.csv`` (the fruit per 1 m UTM cell:
+:func:`mtls.orchard.yieldmap.yield_grid`) and ``<stem>.orchard.json`` (provenance: inputs with
 their SHA-256, the parameters, how the trees were found, counts). See :mod:`mtls.orchard.tally` for
 the columns. With ``trees_csv`` (columns ``x_m``, ``y_m``, UTM) the trunks are taken from it instead
 of being found in the cloud.
@@ -22,7 +23,9 @@ from mtls.io import read
 from mtls.io.atomic import atomic_path
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
+from mtls.io.yieldmap import write_yield_csv
 from mtls.orchard.trees import find_trees, trees_from_positions
+from mtls.orchard.yieldmap import CELL_M, yield_grid
 from mtls.pipeline.batch import Job
 from mtls.pipeline.inputs import output_stem
 from mtls.provenance import provenance
@@ -66,9 +69,10 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
                                                   id_key="tree_id"),
         "fruit_csv": write_detections_csv(fruit, out / f"{stem}.fruit.csv"),
         "fruit_geojson": write_detections_geojson(fruit, out / f"{stem}.fruit.geojson", crs=cloud.crs),
+        "yield_csv": write_yield_csv(out / f"{stem}.yield.csv", *yield_grid(fxyz, cell_m=CELL_M), CELL_M),
     }
     inputs = {"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
-    record = provenance(inputs=inputs, params={"voxel_m": voxel_m}, command="orchard", **how,
+    record = provenance(inputs=inputs, params={"voxel_m": voxel_m, "yield_cell_m": CELL_M}, command="orchard", **how,
                         counts={"trees": rows.n_trees, "fruit": len(fruit),
                                 "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)},
                         outputs={k: str(v) for k, v in paths.items()})
@@ -93,10 +97,10 @@ class OrchardJob(Job):
     def outputs(self, path: Path) -> list[Path]:
         stem = output_stem(path)
         return [Path(self.out_dir) / f"{stem}{s}" for s in (".trees.csv", ".trees.geojson", ".fruit.csv",
-                                                            ".fruit.geojson", ".orchard.json")]
+                                                            ".fruit.geojson", ".yield.csv", ".orchard.json")]
 
     def is_done(self, path: Path) -> bool:
-        """The five outputs exist and the record names the same cloud, detections and trunks (SHA-256), the
+        """The six outputs exist and the record names the same cloud, detections and trunks (SHA-256), the
         same voxel size and the same mtls."""
         from mtls import __version__
         from mtls.provenance import file_sha256

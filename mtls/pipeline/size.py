@@ -124,17 +124,18 @@ def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
 def _chromaticity_column(centre: np.ndarray, folders: list, params: SizingParams,
                          calibration_frame: int | None) -> tuple[np.ndarray, dict[str, Any]]:
     """Diameters from chromaticity masks, and the calibration (frame, thresholds, pixel F1)."""
+    from mtls.io.image import read_image
+    from mtls.pipeline.frames import chromaticity_frames, frame_images
     from mtls.sizing.chromaticity import calibrate_thresholds
-    from mtls.sizing.size import chromaticity_frames, read_rgb
 
     fdir, _, _, frames, _ = folders[0]
     k = len(frames) // 2 if calibration_frame is None else int(calibration_frame)
     if not 0 <= k < len(frames) or frames[k].modal is None:
         raise InputError(f"calibration frame {k}: the first camera folder has {len(frames)} frames with masks")
-    png = sorted(Path(fdir).glob("frame_*.png"))[k]
+    png = frame_images(fdir, len(frames))[k]
     lab = frames[k].modal
     fruit = lab > (0 if (lab >= 0).all() else -1)
-    t1, t2, f1 = calibrate_thresholds(read_rgb(png), fruit)
+    t1, t2, f1 = calibrate_thresholds(read_image(png, rgb=True), fruit)
     seg_frames, seg_poses = [], []
     for fdir, times, intr, _, poses in folders:
         seg_frames += chromaticity_frames(fdir, times, intr, (t1, t2))

@@ -11,14 +11,16 @@ Frames and conventions:
 - a pose is the camera's centre in the world (UTM) and the rotation from camera to world axes:
   p_cam = Rᵀ (p_world - centre).
 
-:func:`load_camera_toml` reads ``[intrinsics]`` (fx, fy, cx, cy, width, height, k1, k2, p1, p2, k3) and
-``[mount]`` (lever_arm_m, rpy_deg, time_offset_s), naming the file and key of a bad value.
+:func:`camera_from_mapping` takes ``[intrinsics]`` (fx, fy, cx, cy, width, height, k1, k2, p1, p2, k3) and
+``[mount]`` (lever_arm_m, rpy_deg, time_offset_s) of a parsed ``camera.toml``, naming the file and key of a
+bad value.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,7 +29,7 @@ import numpy.typing as npt
 
 from mtls.errors import ConfigError
 
-__all__ = ["Intrinsics", "Mount", "Pose", "load_camera_toml", "poses_at", "rotation_rpy", "visible", "label_image",
+__all__ = ["Intrinsics", "Mount", "Pose", "camera_from_mapping", "poses_at", "rotation_rpy", "visible", "label_image",
            "labels_at"]
 
 
@@ -180,17 +182,16 @@ def poses_at(trajectory: Any, mount: Mount, camera_time_s: npt.ArrayLike) -> lis
     return [mount.pose(c, rotation_rpy(*a)) for c, a in zip(pos, rpy)]
 
 
-def load_camera_toml(path: str | os.PathLike[str]) -> tuple[Intrinsics, Mount]:
-    """``camera.toml``: ``[intrinsics]`` and ``[mount]`` (see the module docstring).
+def camera_from_mapping(doc: Mapping[str, Any], *, path: str | os.PathLike[str] | None = None
+                        ) -> tuple[Intrinsics, Mount]:
+    """The intrinsics and the mount of a ``camera.toml`` document (parsed: ``[intrinsics]`` and ``[mount]``, see
+    the module docstring); :func:`mtls.pipeline.rigfiles.load_camera_toml` reads the file, ``path`` names it.
 
     Raises
     ------
     ConfigError
         Naming the file and key: a missing table or key, an unknown key, a value of the wrong kind.
     """
-    from mtls.params import load_toml
-
-    doc = load_toml(path)
     if "intrinsics" not in doc or not isinstance(doc["intrinsics"], dict):
         raise ConfigError("no [intrinsics] table (fx, fy, cx, cy, width, height and optionally k1, k2, p1, p2, k3)",
                           path=path, key="intrinsics")

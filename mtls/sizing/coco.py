@@ -1,4 +1,4 @@
-"""Fruit masks from a COCO annotation file (pycocotools' RLE and polygons), in the frames' mask interface.
+"""Fruit masks from a COCO annotation document (pycocotools' RLE and polygons), in the frames' mask interface.
 
 The file is a COCO ``instances`` JSON: ``images`` (``id``, ``file_name``, ``width``, ``height``) and
 ``annotations`` (``image_id``, ``segmentation``: an RLE, compressed or not, or polygons). Each annotation
@@ -12,9 +12,9 @@ pixel, -1 none; later annotations over earlier ones) and the amodal crops (:clas
 
 from __future__ import annotations
 
-import json
 import os
-from pathlib import Path, PurePosixPath
+from collections.abc import Mapping
+from pathlib import PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from mtls.sizing.masks import CropMask
 __all__ = ["coco_masks", "encode_rle"]
 
 
-def _decode(seg: Any, h: int, w: int, path: str | os.PathLike[str], where: str) -> tuple[int, int, np.ndarray]:
+def _decode(seg: Any, h: int, w: int, path: str | os.PathLike[str] | None, where: str) -> tuple[int, int, np.ndarray]:
     """The mask's bounding box's top-left pixel (row, column) and the boolean crop under it."""
     from pycocotools import mask as cm
 
@@ -52,20 +52,19 @@ def _decode(seg: Any, h: int, w: int, path: str | os.PathLike[str], where: str) 
     return y0, x0, m[y0:y0 + bh, x0:x0 + bw].astype(bool)
 
 
-def coco_masks(path: str | os.PathLike[str], width: int, height: int) -> dict[str, tuple[np.ndarray, list[CropMask]]]:
+def coco_masks(doc: Mapping[str, Any], width: int, height: int, *, path: str | os.PathLike[str] | None = None
+               ) -> dict[str, tuple[np.ndarray, list[CropMask]]]:
     """Per frame stem: (modal label image (height, width) int64, amodal crops); see the module docstring.
+
+    ``doc`` is the parsed file (:func:`mtls.io.masks.read_coco_json`); ``path`` names it in the errors.
 
     Raises
     ------
     DataFormatError
-        Naming the file: not JSON, no ``images``/``annotations``, an image not ``width`` x ``height`` px, an
+        Naming the file: no ``images``/``annotations``, an image not ``width`` x ``height`` px, an
         annotation of an unknown image, an undecodable segmentation.
     """
-    try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataFormatError(f"not a COCO JSON file ({exc})", path=path) from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("images"), list) or not isinstance(
+    if not isinstance(doc, Mapping) or not isinstance(doc.get("images"), list) or not isinstance(
             doc.get("annotations"), list):
         raise DataFormatError("a COCO file needs 'images' and 'annotations' lists", path=path)
     images: dict[Any, dict[str, Any]] = {}

@@ -22,20 +22,18 @@ multiplied by a per-cultivar ``correction`` factor (:func:`fit_correction` from 
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mtls.errors import ConfigError, DataFormatError
+from mtls.errors import ConfigError
 from mtls.params import check_range
 from mtls.sizing.camera import Intrinsics, Pose
-from mtls.sizing.masks import CropMask, unpack_masks
+from mtls.sizing.masks import CropMask
 
-__all__ = ["SizingParams", "FrameMasks", "FruitSizes", "load_frames", "size_from_masks", "fit_correction",
-           "chromaticity_frames", "read_rgb"]
+__all__ = ["SizingParams", "FrameMasks", "FruitSizes", "size_from_masks", "fit_correction", "chromaticity_masks",
+           "label_masks"]
 
 log = logging.getLogger(__name__)
 
@@ -83,108 +81,25 @@ class FruitSizes:
     per_frame: list[dict[str, Any]] = field(default_factory=list)  #: every sized (fruit, frame)
 
 
-def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], intr: Intrinsics, *,
-                masks_dir: str | os.PathLike[str] | None = None) -> list[FrameMasks]:
-    """The frames of a camera folder with their masks.
-
-    Masks come from ``masks_dir`` (default ``frames_dir``), one file per frame named like the frame
-    (``frame_0007.png`` -> ``frame_0007.npz`` / ``.npy`` / ``.png``):
-
-    - ``.npz`` as the twin writes it: ``modal`` (ids per pixel, -1 none), the amodal silhouettes
-      (:func:`~mtls.sizing.masks.pack_masks`) and ``depth_m``;
-    - ``.npy`` or a 16-bit/8-bit ``.png`` label image: ids > 0 are fruit, 0 none; without amodal
-      silhouettes the visible mask is the whole one (visibility 1);
-
-    or, when ``masks_dir`` is a ``.json`` file, from COCO annotations (:mod:`mtls.sizing.coco`: RLE or
-    polygons, an optional ``amodal_segmentation``), an image to a frame by its file name's stem.
-
-    Raises
-    ------
-    DataFormatError
-        When the frames and the times differ in number, or a mask is not the camera's size.
-    """
-    frames = sorted(Path(frames_dir).glob("frame_*.png"))
-    if len(frames) != len(times_gps_s):
-        raise DataFormatError(f"{len(frames)} frames (frame_*.png) but {len(times_gps_s)} frame times in the camera "
-                              f"file", path=frames_dir)
-    mdir = Path(masks_dir) if masks_dir is not None else Path(frames_dir)
-    coco = None
-    if mdir.suffix.lower() == ".json":
-        from mtls.sizing.coco import coco_masks
-
-        coco = coco_masks(mdir, intr.width, intr.height)
-    out = []
-    for k, (png, t) in enumerate(zip(frames, times_gps_s)):
-        stem = png.stem
-        npz, npy, label_png = mdir / f"{stem}.npz", mdir / f"{stem}.npy", mdir / f"{stem}.png"
-        modal = depth = None
-        if coco is not None:
-            modal, amodal = coco.get(stem, (np.full((intr.height, intr.width), -1, np.int64), []))
-            src = mdir
-        elif npz.is_file():
-            z = np.load(npz)
-            modal = np.asarray(z["modal"])
-            depth = np.asarray(z["depth_m"]) if "depth_m" in z else None
-            amodal = unpack_masks(z) if "amodal_ids" in z else _label_masks(modal)
-            src = npz
-        elif npy.is_file():
-            modal, src = np.load(npy), npy
-            amodal = _label_masks(modal)
-        elif masks_dir is not None and label_png.is_file():
-            from mtls.io.image import read_image
-
-            modal, src = read_image(label_png).astype(np.int64), label_png
-            if modal.ndim != 2:
-                raise DataFormatError(f"a label image must be one channel (8 or 16-bit grey); got {modal.shape}",
-                                      path=label_png)
-            amodal = _label_masks(modal)
-        else:
-            raise DataFormatError(f"no masks for {png.name} (expected {stem}.npz, {stem}.npy or {stem}.png)",
-                                  path=mdir)
-        if modal.shape != (intr.height, intr.width):
-            raise DataFormatError(f"mask image is {modal.shape[1]} x {modal.shape[0]} px; the camera's is "
-                                  f"{intr.width} x {intr.height}", path=src)
-        out.append(FrameMasks(k, float(t), amodal, modal, depth, str(src)))
-    return out
-
-
-def read_rgb(path: str | os.PathLike[str]) -> np.ndarray:
-    """An RGB frame (H, W, 3) uint8, read with Pillow (:func:`mtls.io.image.read_image`)."""
-    from mtls.io.image import read_image
-
-    return read_image(path, rgb=True)
-
-
-def chromaticity_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], intr: Intrinsics,
-                        thresholds: tuple[float, float], *, filter_px: int = 5,
-                        min_area_px: int = 30) -> list[FrameMasks]:
-    """Masks of every frame by :func:`mtls.sizing.chromaticity.segment`: the single, unoccluded fruit only
-    (shape area factor > 0.75); the whole fruit is the disc of the segment's major axis (the circle the
-    shape area factor compares the segment with: up to a quarter hidden by a leaf or lost to a highlight),
-    the segment its visible part."""
+def chromaticity_masks(rgb: np.ndarray, index: int, time_gps_s: float, thresholds: tuple[float, float], *,
+                       filter_px: int = 5, min_area_px: int = 30, source: str = "") -> FrameMasks:
+    """One frame's masks by :func:`mtls.sizing.chromaticity.segment`: the single, unoccluded fruit only (shape
+    area factor > 0.75); the whole fruit is the disc of the segment's major axis (the circle the shape area
+    factor compares the segment with: up to a quarter hidden by a leaf or lost to a highlight), the segment its
+    visible part. ``rgb`` is the frame (H, W, 3) uint8; :func:`mtls.pipeline.frames.chromaticity_frames` reads a
+    folder's."""
     from mtls.sizing.chromaticity import segment
 
-    frames = sorted(Path(frames_dir).glob("frame_*.png"))
-    if len(frames) != len(times_gps_s):
-        raise DataFormatError(f"{len(frames)} frames (frame_*.png) but {len(times_gps_s)} frame times in the camera "
-                              f"file", path=frames_dir)
-    out = []
-    for k, (png, t) in enumerate(zip(frames, times_gps_s)):
-        rgb = read_rgb(png)
-        if rgb.shape[:2] != (intr.height, intr.width):
-            raise DataFormatError(f"image is {rgb.shape[1]} x {rgb.shape[0]} px; the camera's is {intr.width} x "
-                                  f"{intr.height}", path=png)
-        modal = np.full(rgb.shape[:2], -1, np.int64)
-        whole = []
-        for r in segment(rgb, *thresholds, filter_px=filter_px, min_area_px=min_area_px):
-            if not r.single:
-                continue
-            m = r.mask
-            r0, c0, r1, c1 = m.box
-            modal[r0:r1, c0:c1][m.mask] = m.fruit_id
-            whole.append(_disc(m.fruit_id, r.centroid_px, r.major_px / 2, rgb.shape[:2]))
-        out.append(FrameMasks(k, float(t), whole, modal, None, str(png)))
-    return out
+    modal = np.full(rgb.shape[:2], -1, np.int64)
+    whole = []
+    for r in segment(rgb, *thresholds, filter_px=filter_px, min_area_px=min_area_px):
+        if not r.single:
+            continue
+        m = r.mask
+        r0, c0, r1, c1 = m.box
+        modal[r0:r1, c0:c1][m.mask] = m.fruit_id
+        whole.append(_disc(m.fruit_id, r.centroid_px, r.major_px / 2, rgb.shape[:2]))
+    return FrameMasks(index, float(time_gps_s), whole, modal, None, source)
 
 
 def _disc(fid: int, centre_px: tuple[float, float], radius_px: float, shape: tuple[int, int]) -> CropMask:
@@ -196,7 +111,7 @@ def _disc(fid: int, centre_px: tuple[float, float], radius_px: float, shape: tup
     return CropMask(fid, r0, c0, (xx + 0.5 - u) ** 2 + (yy + 0.5 - v) ** 2 <= radius_px ** 2)
 
 
-def _label_masks(labels: np.ndarray) -> list[CropMask]:
+def label_masks(labels: np.ndarray) -> list[CropMask]:
     """Each id > 0 of a label image (or >= 0 with -1 as none) as a crop mask of its visible pixels."""
     lab = np.asarray(labels)
     none = -1 if (lab < 0).any() else 0

@@ -58,11 +58,11 @@ def _pcapng_from_pcap(src: Path, dst: Path) -> Path:
 def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[Path], object]]]:
     """name -> (seed file, reader); each reader raises MtlsError on bad input, or returns."""
     import mtls.io as mio
-    from mtls.georef.rig import load_rig
     from mtls.io.boxes import read_boxes_csv, write_boxes_csv
     from mtls.io.gnss import read_gnss_csv, read_grap_track, read_nmea
     from mtls.io.velodyne import read_velodyne
     from mtls.params import detection_params_from_toml
+    from mtls.pipeline.rigfiles import load_rig
     from mtls.sim.config import load_twin_config
 
     folder.mkdir(parents=True, exist_ok=True)

@@ -11,11 +11,12 @@ import mtls.io as mio
 from mtls.cli.main import main
 from mtls.errors import ConfigError, DataFormatError
 from mtls.georef.georeference import georeference
-from mtls.georef.rig import Rig, load_rig
+from mtls.georef.rig import Rig
 from mtls.georef.trajectory import build_trajectory
 from mtls.io.clock import recording_date
 from mtls.io.gnss import GnssTrack, read_gnss
 from mtls.io.velodyne import read_velodyne
+from mtls.pipeline.rigfiles import load_rig
 from tests.conftest import ROOT
 
 RIG = ROOT / "examples" / "rig_grap.toml"

@@ -31,11 +31,12 @@ from mtls.georef.odometry import (
     rotvec_to_matrix,
     split_rotations,
 )
-from mtls.georef.rig import Rig, load_rig, rotation_rpy, rpy_matrices
+from mtls.georef.rig import Rig, rotation_rpy, rpy_matrices
 from mtls.georef.trajectory import build_trajectory
 from mtls.io.clock import packet_times, point_times, recording_date
 from mtls.io.gnss import GnssTrack, read_gnss
 from mtls.io.velodyne import read_velodyne
+from mtls.pipeline.rigfiles import load_rig
 from tests.conftest import ROOT
 
 RIG = ROOT / "examples" / "rig_grap.toml"

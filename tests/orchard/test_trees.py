@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
+from mtls.io.yieldmap import write_yield_csv
 from mtls.orchard.trees import Row, assign_trees, count_per_tree, row_from_points
-from mtls.orchard.yieldmap import write_yield_csv, yield_grid
+from mtls.orchard.yieldmap import yield_grid
 
 
 def test_assign_and_count():

@@ -91,7 +91,8 @@ def test_the_twin_camera_folder_with_the_camera_model_and_the_georeferenced_trac
     from mtls.georef.trajectory import build_trajectory
     from mtls.io.gnss import read_gnss
     from mtls.params import load_toml
-    from mtls.sizing.camera import load_camera_toml, poses_at
+    from mtls.pipeline.rigfiles import load_camera_toml
+    from mtls.sizing.camera import poses_at
 
     cfg, res = twin
     folder = res.out_dir / "camera_1"

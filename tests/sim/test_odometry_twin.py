@@ -13,12 +13,13 @@ the twin's IMU, rocking 1.45 and 1.42 cm.
 import pytest
 
 from mtls.georef.georeference import georeference
-from mtls.georef.rig import load_rig
-from mtls.georef.trajectory import build_trajectory, read_imu_csv
+from mtls.georef.trajectory import build_trajectory
 from mtls.io import read
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
+from mtls.io.imu import read_imu_csv
 from mtls.io.velodyne import read_velodyne
+from mtls.pipeline.rigfiles import load_rig
 from mtls.sim.compare import georef_errors
 from mtls.sim.config import _replace, preset
 from mtls.sim.twin import simulate

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from mtls.errors import ConfigError
-from mtls.sizing.camera import Intrinsics, Mount, Pose, load_camera_toml, poses_at, rotation_rpy, visible
+from mtls.pipeline.rigfiles import load_camera_toml
+from mtls.sizing.camera import Intrinsics, Mount, Pose, poses_at, rotation_rpy, visible
 
 INTR = Intrinsics(fx=1100.0, fy=1105.0, cx=640.0, cy=480.0, width=1280, height=960, k1=-0.12, k2=0.05,
                   p1=0.001, p2=-0.0007, k3=-0.01)

@@ -196,8 +196,8 @@ def test_label_images_and_bad_inputs(sized, tmp_path):
             "-o", tmp_path / "bad.csv")
     assert r.returncode == 2 and "camera.toml" in r.stderr and "frame times" in r.stderr
     with pytest.raises(DataFormatError, match="frames"):
-        from mtls.sizing.camera import load_camera_toml
-        from mtls.sizing.size import load_frames
+        from mtls.pipeline.frames import load_frames
+        from mtls.pipeline.rigfiles import load_camera_toml
 
         load_frames(cam, [0.0], load_camera_toml(cam / "camera.toml")[0])
 
@@ -230,6 +230,7 @@ def test_coco_rle_masks_size_as_the_twin_masks(sized, tmp_path):
     decodes to its area; a mask of another size names the file."""
     import json
 
+    from mtls.io.masks import read_coco_json
     from mtls.sizing.coco import coco_masks, encode_rle
     from mtls.sizing.masks import unpack_masks
 
@@ -257,7 +258,7 @@ def test_coco_rle_masks_size_as_the_twin_masks(sized, tmp_path):
     poly = tmp_path / "poly.json"
     poly.write_text(json.dumps({"images": [{"id": 1, "file_name": "frame_0000.png", "width": 64, "height": 48}],
                                 "annotations": [{"image_id": 1, "segmentation": [[10, 5, 30, 5, 30, 15, 10, 15]]}]}))
-    modal, whole = coco_masks(poly, 64, 48)["frame_0000"]
+    modal, whole = coco_masks(read_coco_json(poly), 64, 48, path=poly)["frame_0000"]
     assert (modal == 0).sum() == 200 and whole[0].area_px == 200
     with pytest.raises(DataFormatError, match="poly.json.*64 x 48 px; the camera's is 960 x 1280"):
-        coco_masks(poly, 960, 1280)
+        coco_masks(read_coco_json(poly), 960, 1280, path=poly)

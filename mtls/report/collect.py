@@ -1,4 +1,5 @@
-"""What an output folder holds: the results files of detect, evaluate, steps, sweep, georef, orchard and the pipeline.
+"""What an output folder holds: the results files of detect, evaluate, steps, sweep, georef, orchard, size,
+count-views and the pipeline.
 
 :func:`collect` looks in the folder and its immediate subfolders (a pipeline's ``georef/``,
 ``detect/``, ``evaluate/``, ``steps/``) and checks each file it will use: a folder with none, or a
@@ -44,6 +45,7 @@ class Results:
     trees: list[tuple[Path, list[dict[str, str]]]] = field(default_factory=list)  #: orchard's <stem>.trees.csv
     fruit: dict[Path, list[dict[str, str]]] = field(default_factory=dict)  #: <stem>.fruit.csv by its trees.csv
     orchard_records: dict[Path, dict[str, Any]] = field(default_factory=dict)  #: <stem>.orchard.json by trees.csv
+    yields: dict[Path, dict[str, Any]] = field(default_factory=dict)  #: <stem>.yield.csv's columns by trees.csv
     stages: dict[str, dict[str, Any]] = field(default_factory=dict)  #: a pipeline's stage.json by stage
     sizes: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)  #: mtls size
     views: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)  #: count-views
@@ -199,6 +201,10 @@ def collect(folder: str | os.PathLike[str]) -> Results:
                 res.fruit[p] = read_csv_rows(d / f"{stem}fruit.csv")
             if (d / f"{stem}orchard.json").is_file():
                 res.orchard_records[p] = _load_json(d / f"{stem}orchard.json")
+            if (d / f"{stem}yield.csv").is_file():
+                from mtls.io.yieldmap import read_yield_csv
+
+                res.yields[p] = read_yield_csv(d / f"{stem}yield.csv")
     if not res.kinds:
         raise ConfigError("no mtls results here (looked for <stem>.run.json, <stem>.qc.json, scores.json, steps.json, "
                           "sweep.json, trees.csv and a pipeline's stage.json, in the folder and its subfolders)",

@@ -98,8 +98,7 @@ def test_pipeline_report(browser, pipeline_out, tmp_path):
 
 def test_georef_detect_evaluate_steps_reports(browser, pipeline_out, tmp_path):
     for sub, titles, view3d in (("georef", ["Trajectory over the cloud"], False),
-                                ("detect", ["Detections per input", "V against P", "Reflectance per class",
-                                            "Fruit per tree (trees found in the cloud)"], True),
+                                ("detect", ["Detections per input", "V against P", "Reflectance per class"], True),
                                 ("evaluate", [], False), ("steps", ["F1 per step"], False)):
         out = tmp_path / f"{sub}.html"
         r = cli("report", pipeline_out / sub, "-o", out)
@@ -108,6 +107,10 @@ def test_georef_detect_evaluate_steps_reports(browser, pipeline_out, tmp_path):
             check_page(browser, out, tmp_path, titles=titles, view3d=view3d)
         else:  # the scores alone: a table, no plot
             assert 'id="scores-table"' in out.read_text()
+        if sub == "detect":  # no orchard tables in a detect folder: the report says so and finds no trees itself
+            text = out.read_text()
+            assert "No per-tree counts: this folder holds no tables of mtls orchard" in text
+            assert 'data-title="Fruit per tree' not in text
 
 
 def test_sweep_report(browser, tmp_path):
@@ -159,3 +162,33 @@ def test_orchard_report(browser, pipeline_out, tmp_path):
     assert cli("report", tmp_path / "orchard", "-o", out).returncode == 0
     check_page(browser, out, tmp_path, titles=["Fruit per tree", "Yield map: fruit per tree at its trunk",
                                                "Yield map: fruit per 1 m cell", "Fruit height"], view3d=False)
+
+
+def test_the_block_map_is_the_yield_tables_of_mtls_orchard(pipeline_out, tmp_path):
+    """The report draws the cells mtls orchard wrote (<stem>.yield.csv): the cells' centres and counts on the page
+    are the file's, which count each detection once in its 1 m cell (floor of x and y, by hand here); without the
+    file the page says the table is missing and draws no map."""
+    import csv as csv_mod
+
+    orch = tmp_path / "orchard"
+    assert cli("-q", "orchard", pipeline_out / "georef" / "row.las", "--detections", pipeline_out / "detect", "-o",
+               orch).returncode == 0
+    rows = list(csv_mod.DictReader((orch / "row.yield.csv").open()))
+    dets = list(csv_mod.DictReader((pipeline_out / "detect" / "row.detections.csv").open()))
+    by_hand: dict = {}
+    for d in dets:
+        key = (float(np.floor(float(d["x_m"]))), float(np.floor(float(d["y_m"]))))
+        by_hand[key] = by_hand.get(key, 0) + 1
+    assert {(float(r["x_min_m"]), float(r["y_min_m"])): int(r["fruit"]) for r in rows} == by_hand
+    assert all(float(r["x_max_m"]) - float(r["x_min_m"]) == 1.0 for r in rows)
+    out = tmp_path / "orchard.html"
+    assert cli("report", orch, "-o", out).returncode == 0
+    text = out.read_text()
+    assert 'data-title="Yield map: fruit per 1 m cell (UTM), 1 row(s)"' in text
+    for x, y in list(by_hand)[:3]:  # the cell centres as the figure's data
+        assert repr(x + 0.5) in text and repr(y + 0.5) in text
+    (orch / "row.yield.csv").unlink()
+    assert cli("report", orch, "-o", out).returncode == 0
+    text = out.read_text()
+    assert "No yield table row.yield.csv beside the trees table" in text
+    assert 'data-title="Yield map: fruit per 1 m cell' not in text

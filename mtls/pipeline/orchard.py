@@ -22,8 +22,8 @@ from mtls.errors import InputError
 from mtls.io import read
 from mtls.io.atomic import atomic_path
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
-from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
 from mtls.io.yieldmap import write_yield_csv
+from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
 from mtls.orchard.trees import find_trees, trees_from_positions
 from mtls.orchard.yieldmap import CELL_M, yield_grid
 from mtls.pipeline.batch import Job

@@ -185,7 +185,7 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
     """Render the frames of one pass into ``out_dir/camera_<side>/``; returns the files written.
 
     ``camera.toml`` holds ``[intrinsics]`` and, with ``antenna_height_m``, ``[mount]`` as
-    :func:`mtls.sizing.camera.load_camera_toml` reads them (the lever arm from the GNSS antenna in the
+    :func:`mtls.pipeline.rigfiles.load_camera_toml` reads them (the lever arm from the GNSS antenna in the
     platform frame: x forward, y left, z up; the camera looking left: roll -90°), and ``[frames]``
     with each frame's GPS time, so that the folder works with the georeferenced trajectory as it is.
     """

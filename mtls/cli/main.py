@@ -147,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return EXIT_USAGE
             verbose = args.verbose
             configure_logging(args.verbose, args.quiet)
-            from mtls.io._files import strict_text
+            from mtls.io.strict import strict_text
 
             if args.command in _KERNEL_COMMANDS and not _kernels_cached():
                 _warm_first()

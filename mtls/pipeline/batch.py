@@ -21,7 +21,7 @@ redoes it.
 
 **The run's context crosses with the work.** A task runs under the :class:`RunContext` of the
 call that submitted it, captured when :func:`run_batch` or :func:`map_tasks` is called: whether
-text inputs are read strictly (``mtls --strict``, :func:`mtls.io._files.strict_text`) and the level
+text inputs are read strictly (``mtls --strict``, :func:`mtls.io.strict.strict_text`) and the level
 of the ``mtls`` logger (``-v``/``-q``). A task in a spawned worker or on Dask therefore reads,
 fails and logs as it would in this process; nothing is left in module globals for a worker to miss.
 """
@@ -43,7 +43,8 @@ from pathlib import Path
 from typing import Any
 
 from mtls.errors import MtlsError, describe_error
-from mtls.io._files import atomic_path, strict_text, strict_text_enabled
+from mtls.io.atomic import atomic_path
+from mtls.io.strict import strict_text, strict_text_enabled
 from mtls.pipeline.inputs import output_stem
 
 __all__ = ["Job", "ItemReport", "BatchReport", "RunContext", "run_batch", "map_tasks"]
@@ -75,7 +76,7 @@ class RunContext:
 
     @classmethod
     def current(cls) -> RunContext:
-        """The context of the caller: its :func:`~mtls.io._files.strict_text` setting and ``mtls`` log level."""
+        """The context of the caller: its :func:`~mtls.io.strict.strict_text` setting and ``mtls`` log level."""
         return cls(strict=strict_text_enabled(), log_level=logging.getLogger("mtls").getEffectiveLevel(),
                    pid=os.getpid())
 

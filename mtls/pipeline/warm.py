@@ -105,7 +105,7 @@ def _warm_kernels(tmp: Path) -> None:
 
     from mtls.cloud import PointCloud
     from mtls.cluster.detect import detect
-    from mtls.cluster.knn import _kd_tree_mean, mean_knn_distance
+    from mtls.cluster.knn import kd_tree_mean, mean_knn_distance
     from mtls.cluster.split import SplitMethod
     from mtls.io import read, write
     from mtls.io.pcap import UdpPackets
@@ -126,7 +126,7 @@ def _warm_kernels(tmp: Path) -> None:
         for split in splits:
             detect(cloud, params, split=split)
     mean_knn_distance(xyz, k=20)
-    _kd_tree_mean(xyz[:100], xyz[:5], 3)  # the kd-tree path of far or dense points
+    kd_tree_mean(xyz[:100], xyz[:5], 3)  # the kd-tree path of far or dense points
     block = bytes([0xFF, 0xEE, 0x10, 0x27]) + bytes([0xF4, 0x01, 0x30]) * 32  # 1000 counts = 2 m, azimuth 100 deg
     packet = block * 12 + (1000).to_bytes(4, "little") + bytes([0x37, 0x22])
     decode_vlp16(UdpPackets(np.zeros(1), np.array([2368]), [packet], np.array([1206]), np.zeros(1, np.int64), 0),

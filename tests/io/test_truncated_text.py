@@ -8,7 +8,7 @@ import pytest
 
 import mtls.io as mio
 from mtls.errors import DataFormatError
-from mtls.io._files import strict_text
+from mtls.io.strict import strict_text
 from tests.fuzz.seeds import small_cloud as make_cloud  # its last column is a float time: a cut row parses
 
 

@@ -75,7 +75,7 @@ def test_the_log_level_reaches_the_workers(clouds, tmp_path, flag):
         assert _log_lines(serial.stderr) == []  # -q: only errors
     else:  # -v: the estimate of each input (INFO) and the cut line (WARNING), in the command line's format
         lines = _log_lines(serial.stderr)
-        assert len(lines) == 3 and lines[-1].startswith("WARNING mtls.io._files: ")
+        assert len(lines) == 3 and lines[-1].startswith("WARNING mtls.io.strict: ")
         assert sum(line.startswith("INFO mtls.pipeline.files: ") for line in lines) == 2
 
 

@@ -1,8 +1,12 @@
-"""Shared fixtures: the real-data folder and canonical small clouds."""
+"""Shared fixtures: the real-data folder, canonical small clouds, ``mtls`` run in this process."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -45,3 +49,28 @@ def make_cloud(n: int = 500, seed: int = 0, *, utm: bool = True) -> PointCloud:
 @pytest.fixture
 def cloud() -> PointCloud:
     return make_cloud()
+
+
+def run_mtls(*args: object, cwd: str | os.PathLike[str] | None = None) -> subprocess.CompletedProcess:
+    """``mtls ARGS`` run in this process: what ``subprocess.run(..., capture_output=True, text=True)`` gives.
+
+    :func:`mtls.cli.main.main` returns the exit code and leaves the process as it found it; its stdout and
+    stderr are captured here. A test that needs a process of its own (signals, a closed pipe, a terminal,
+    the first run's compilation, determinism across interpreters) runs ``python -m mtls.cli.main`` instead.
+    """
+    from mtls.cli.main import main
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.ExitStack() as stack:
+        if cwd is not None:
+            stack.enter_context(contextlib.chdir(cwd))
+        stack.enter_context(contextlib.redirect_stdout(out))
+        stack.enter_context(contextlib.redirect_stderr(err))
+        code = main(argv)
+    return subprocess.CompletedProcess(["mtls", *argv], code, out.getvalue(), err.getvalue())
+
+
+def run_mtls_process(*args: object) -> subprocess.CompletedProcess:
+    """``python -m mtls.cli.main ARGS`` in a process of its own (2 s to start): for the tests that need one."""
+    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)

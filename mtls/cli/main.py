@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import signal
 import sys
@@ -73,6 +74,21 @@ def _signals() -> Iterator[None]:
             signal.signal(s, h)
 
 
+@contextmanager
+def _restored_state() -> Iterator[None]:
+    """The ``mtls`` logger and the ``--strict`` flag as they were: :func:`main` can run in a caller's process."""
+    from mtls.io import _files
+
+    logger = logging.getLogger("mtls")
+    saved = logger.handlers[:], logger.level, logger.propagate, _files._strict[0]
+    try:
+        yield
+    finally:
+        logger.handlers[:], logger.propagate = saved[0], saved[2]
+        logger.setLevel(saved[1])  # setLevel, not .level: it also clears the loggers' cached levels
+        _files.set_strict(saved[3])
+
+
 def _interrupted_code() -> int:
     signum = _received[-1] if _received else signal.SIGINT
     fail("terminated" if signum == signal.SIGTERM else "interrupted")
@@ -119,9 +135,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit code (see the module docstring)."""
+    """Run the command line; returns the exit code (see the module docstring).
+
+    The process is left as it was found (signal handlers, the ``mtls`` logger, ``--strict``), so that
+    ``main`` can be called more than once in one process (the tests do).
+    """
     verbose = 0
-    with _signals():
+    with _signals(), _restored_state():
         try:
             parser = build_parser()
             try:

@@ -1,19 +1,17 @@
 """Every command end to end in a temporary folder, through the console entry point."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import mtls.io as mio
 from mtls.cli.main import main
-from tests.conftest import make_cloud
+from tests.conftest import make_cloud, run_mtls
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def test_help_lists_every_command_the_readme_documents():

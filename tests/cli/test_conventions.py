@@ -10,12 +10,11 @@ import pytest
 import mtls.io as mio
 from mtls.cli import main as cli_main
 from mtls.cli.main import COMMANDS, build_parser, main
-from tests.conftest import make_cloud
+from tests.conftest import make_cloud, run_mtls
 
 
-def run(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True,
-                          **kw)
+def run(*args):
+    return run_mtls(*args)
 
 
 def subparsers():

@@ -2,8 +2,6 @@
 
 import dataclasses
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -16,10 +14,11 @@ from mtls.evaluate.metrics import evaluate_points
 from mtls.evaluate.sweep import Range, expand_grid, parse_grid, parse_param_shorthand, pooled_scores, sweep_cloud
 from mtls.params import DetectionParams, tomllib
 from tests.cluster.scene import apple_scene
+from tests.conftest import run_mtls, run_mtls_process
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +127,8 @@ def test_sweep_cli_results_best_toml_and_workers(labelled, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "report: " in r.stdout and (tmp_path / "a" / "report.html").is_file()
     assert (tmp_path / "a" / "report.md").read_text().startswith("# mtls sweep")
-    r2 = cli("sweep", *ins, "--truth", labelled, "-o", tmp_path / "b", "--grid", grid, "--workers", "2")
+    # local worker processes started from the command, as a user runs it
+    r2 = run_mtls_process("sweep", *ins, "--truth", labelled, "-o", tmp_path / "b", "--grid", grid, "--workers", "2")
     assert r2.returncode == 0, r2.stderr
     for name in ("results.csv", "best.toml"):  # where the work ran changes nothing
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()

@@ -9,8 +9,6 @@ along, samples other surfaces than frame 0 did (test_frame_19_floor).
 
 import json
 import logging
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -36,7 +34,7 @@ from mtls.georef.trajectory import build_trajectory
 from mtls.io.clock import packet_times, point_times, recording_date
 from mtls.io.gnss import GnssTrack, read_gnss
 from mtls.io.velodyne import read_velodyne
-from tests.conftest import ROOT
+from tests.conftest import ROOT, run_mtls
 
 RIG = ROOT / "examples" / "rig_grap.toml"
 
@@ -230,10 +228,7 @@ def test_fallbacks_to_gnss_alone(grap, caplog):
 def test_cli_odometry(realdata, tmp_path):
     d = realdata / "grap_mtls"
 
-    def cli(*args):
-        return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True,
-                              text=True)
-
+    cli = run_mtls
     base = ["georef", "--lidar", d / "velodyne_data_20frames_sample.pcap", "--gnss", d / "GNSS_Track_data_sample.txt",
             "--rig", RIG, "-o", tmp_path / "g.las", "--odometry", "icp"]
     r = cli(*base)

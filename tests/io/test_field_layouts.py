@@ -8,8 +8,6 @@
 
 import datetime as dt
 import json
-import subprocess
-import sys
 
 import numpy as np
 
@@ -18,10 +16,11 @@ from mtls.cluster.detect import detect
 from mtls.evaluate.metrics import evaluate_points
 from mtls.io.gnss import read_gnss
 from tests.cluster.scene import apple_scene
+from tests.conftest import run_mtls
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def test_lfuji_air_cloud_and_ground_truth_folder_through_detect_and_evaluate(tmp_path):

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 import mtls.io as mio
 from mtls.cloud import PointCloud
 from mtls.testing import assert_clouds_equal
-from tests.conftest import make_cloud
+from tests.conftest import make_cloud, run_mtls
 
 # (extension, writer options, exact dtypes, exact xyz, keeps CRS)
 TARGETS = [
@@ -104,16 +104,12 @@ def test_failed_write_keeps_existing_file(tmp_path, cloud):
 @pytest.mark.parametrize("src_ext", [".pcd", ".ply", ".txt"])
 def test_values_a_las_bit_field_cannot_hold_become_extra_dimensions(tmp_path, src_ext):
     """A 250 in `scan_direction_flag` (1 bit in LAS) or a 300 in `classification` (8 bits) is kept, not refused."""
-    import subprocess
-    import sys
-
     cloud = make_cloud(40)
     cloud = cloud.with_columns(scan_direction_flag=np.full(40, 250, np.uint8),
                                classification=np.arange(280, 320).astype(np.int32))
     src = mio.write(cloud, tmp_path / f"in{src_ext}")
     out = tmp_path / "out.las"
-    r = subprocess.run([sys.executable, "-m", "mtls.cli.main", "convert", str(src), str(out)], capture_output=True,
-                       text=True)
+    r = run_mtls("convert", src, out)
     assert r.returncode == 0, r.stderr
     back = mio.read(out)
     np.testing.assert_array_equal(back["scan_direction_flag"], 250)

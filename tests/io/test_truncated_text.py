@@ -1,14 +1,13 @@
 """Text inputs cut in the middle of a line: a warning naming the file and the last complete line, or --strict."""
 
 import logging
-import subprocess
-import sys
 
 import pytest
 
 import mtls.io as mio
 from mtls.errors import DataFormatError
 from mtls.io._files import set_strict
+from tests.conftest import run_mtls
 from tests.fuzz.seeds import small_cloud as make_cloud  # its last column is a float time: a cut row parses
 
 
@@ -67,8 +66,7 @@ def test_cut_nmea_track_and_boxes_are_reported(tmp_path, caplog, realdata):
 
 def test_strict_on_the_command_line(tmp_path):
     cut = cut_copy(mio.write(make_cloud(10), tmp_path / "a.csv"), tmp_path / "b.csv")
-    loose = subprocess.run([sys.executable, "-m", "mtls.cli.main", "info", str(cut)], capture_output=True, text=True)
+    loose = run_mtls("info", cut)
     assert loose.returncode == 0 and "middle of line 11" in loose.stderr
-    tight = subprocess.run([sys.executable, "-m", "mtls.cli.main", "--strict", "info", str(cut)], capture_output=True,
-                           text=True)
+    tight = run_mtls("--strict", "info", cut)
     assert tight.returncode == 2 and "--strict" in tight.stderr

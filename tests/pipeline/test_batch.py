@@ -17,6 +17,7 @@ import mtls.io as mio
 from mtls.pipeline.batch import run_batch
 from mtls.pipeline.detect import DetectJob
 from tests.cluster.scene import apple_scene
+from tests.conftest import run_mtls, run_mtls_process
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +37,7 @@ def digests(out: Path) -> dict[str, str]:
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def test_resume_skips_current_outputs_and_force_redoes_them(folder, tmp_path):
@@ -122,8 +123,8 @@ def test_a_dask_cluster_gives_the_same_bytes_as_the_serial_run(folder, tmp_path)
              "split=m1,m2"]
     assert cli(*sweep, "-o", tmp_path / "sweep_serial", "--workers", "1").returncode == 0
     with dask_cluster(tmp_path) as address:
-        r = cli("detect", folder, "-o", tmp_path / "dask", "--scheduler", address)
-        s = cli(*sweep, "-o", tmp_path / "sweep_dask", "--scheduler", address)
+        r = run_mtls_process("detect", folder, "-o", tmp_path / "dask", "--scheduler", address)
+        s = run_mtls_process(*sweep, "-o", tmp_path / "sweep_dask", "--scheduler", address)
     assert r.returncode == 0, r.stderr
     assert s.returncode == 0, s.stderr  # the sweep's tasks on the same cluster: the same results
     assert json.loads((tmp_path / "sweep_dask" / "sweep.json").read_text())["where"] == f"dask scheduler {address}"

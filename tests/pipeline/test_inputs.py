@@ -1,7 +1,5 @@
 """Inputs from files, folders and patterns; truth matched by stem."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -9,7 +7,7 @@ import pytest
 import mtls.io as mio
 from mtls.errors import UsageError
 from mtls.pipeline.inputs import expand_inputs, match_truth, output_stem
-from tests.conftest import make_cloud
+from tests.conftest import make_cloud, run_mtls
 
 
 @pytest.fixture
@@ -40,8 +38,7 @@ def test_a_folder_or_pattern_with_nothing_is_a_usage_error(tree):
         expand_inputs([tree / "empty"])
     with pytest.raises(UsageError, match="matches no file"):
         expand_inputs([str(tree / "*.xyz")])
-    r = subprocess.run([sys.executable, "-m", "mtls.cli.main", "detect", str(tree / "empty"), "-o",
-                        str(tree / "out")], capture_output=True, text=True)
+    r = run_mtls("detect", tree / "empty", "-o", tree / "out")
     assert r.returncode == 2 and "no cloud file" in r.stderr
 
 
@@ -67,8 +64,7 @@ def test_detect_takes_a_folder(tmp_path):
     for k in range(2):
         mio.write(apple_scene(seed=k, n_apples=8, pairs=0, leaves=2000)[0], tmp_path / "in" / f"t{k}.las")
     mio.write(make_cloud(10), tmp_path / "in" / "skip.ply").rename(tmp_path / "in" / "skip.md")
-    r = subprocess.run([sys.executable, "-m", "mtls.cli.main", "detect", str(tmp_path / "in"), "-o",
-                        str(tmp_path / "out"), "--workers", "1"], capture_output=True, text=True)
+    r = run_mtls("detect", tmp_path / "in", "-o", tmp_path / "out", "--workers", "1")
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (tmp_path / "out").glob("*.detections.csv")) == ["t0.detections.csv",
                                                                                  "t1.detections.csv"]
@@ -89,9 +85,7 @@ def test_info_convert_evaluate_and_steps_take_folders(tmp_path):
         mio.write(cloud, src / f"t{k}.npz")
         mtls.write_boxes(boxes, truth / f"t{k}.csv")
 
-    def cli(*args):
-        return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
-
+    cli = run_mtls
     r = cli("info", "--json", src)
     assert r.returncode == 0 and [d["n_points"] for d in json.loads(r.stdout)] == [
         mio.read(src / "t0.npz").n_points, mio.read(src / "t1.npz").n_points]

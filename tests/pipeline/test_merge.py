@@ -1,18 +1,16 @@
 """Several recordings into one cloud: mtls georef with several pcaps, and mtls merge."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import mtls.io as mio
-from tests.conftest import make_cloud
+from tests.conftest import make_cloud, run_mtls
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def test_merge_keeps_every_point_and_its_source(tmp_path):

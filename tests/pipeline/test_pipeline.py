@@ -8,12 +8,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import run_mtls
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd)
+    return run_mtls(*args, cwd=cwd)
 
 
 def test_quickstart_example_runs(tmp_path):

@@ -6,8 +6,6 @@ authors' dbscan.m in tests/cluster); here a tiled answer must be the same bits.
 
 import hashlib
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -20,6 +18,7 @@ from mtls.cluster.pointfeatures import point_features
 from mtls.cluster.tiles import plan_tiles, tiled_dbscan, tiled_mean_knn_distance, tiled_point_features
 from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.pipeline.files import estimate_whole_run_bytes
+from tests.conftest import run_mtls
 
 
 def _row_of_blobs(seed: int = 0) -> np.ndarray:
@@ -121,7 +120,7 @@ def model_file(tmp_path_factory):
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def digests(out, stem="row"):

@@ -6,7 +6,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +14,13 @@ import pytest
 import mtls
 import mtls.io as mio
 from tests.cluster.scene import apple_scene
+from tests.conftest import run_mtls
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 
 
 def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd)
+    return run_mtls(*args, cwd=cwd)
 
 
 @pytest.fixture(scope="module")

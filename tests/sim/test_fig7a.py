@@ -1,8 +1,6 @@
 """examples/fig7a.toml on the paper twin: the curves of Fig. 7a (Gené-Mola et al. 2019)."""
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +8,7 @@ import numpy as np
 import mtls
 import mtls.io as mio
 from mtls.sim.compare import label_boxes
+from tests.conftest import run_mtls
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -21,10 +20,8 @@ def test_fig7a_example_on_the_paper_twin(paper_twin, tmp_path):
     truth = mio.read(twin / "truth.las")
     for k in (1, 2):
         mtls.write_boxes(label_boxes(mio.read(twin / f"georef_side_{k}.las"), truth), tmp_path / f"georef_side_{k}.csv")
-    r = subprocess.run([sys.executable, "-m", "mtls.cli.main", "sweep", str(twin / "georef_side_1.las"),
-                        str(twin / "georef_side_2.las"), "--truth", str(tmp_path), "--grid",
-                        str(ROOT / "examples" / "fig7a.toml"), "-o", str(tmp_path / "fig7a"), "--workers", "1"],
-                       capture_output=True, text=True)
+    r = run_mtls("sweep", twin / "georef_side_1.las", twin / "georef_side_2.las", "--truth", tmp_path, "--grid",
+                 ROOT / "examples" / "fig7a.toml", "-o", tmp_path / "fig7a", "--workers", "1")
     assert r.returncode == 0, r.stderr
     rows = [r for r in csv.DictReader((tmp_path / "fig7a" / "results.csv").open()) if r["input"] == "pooled"]
     th = np.array([float(r["detect.reflectance_min_pct"]) for r in rows])

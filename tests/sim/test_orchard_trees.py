@@ -19,6 +19,7 @@ import mtls.io as mio
 from mtls.cluster.detect import detect
 from mtls.errors import InputError
 from mtls.orchard.trees import find_trees
+from tests.conftest import run_mtls
 
 
 def truth_trunks(twin):
@@ -87,10 +88,7 @@ def test_no_ground_and_no_trunks_are_clear_errors(paper_twin):
 
 
 def cli(*args):
-    import subprocess
-    import sys
-
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def test_mtls_orchard_tables_on_the_default_twin(paper_twin, tmp_path):

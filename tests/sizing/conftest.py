@@ -6,15 +6,15 @@ about two and a half minutes on two cores."""
 
 import dataclasses
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from tests.conftest import run_mtls
+
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 #: the camera clock minus the GNSS clock that the twin simulates

@@ -8,8 +8,6 @@ are the renderer's) and a camera clock 0.11 s late, georeferenced, detected, and
 
 import dataclasses
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -19,10 +17,11 @@ from mtls.pipeline.count_views import merge_across, read_boxes_csv
 from mtls.sizing.camera import Intrinsics, Pose, rotation_rpy
 from mtls.sizing.multiview import epipolar_cost, triangulate
 from mtls.sizing.offset import estimate_time_offset
+from tests.conftest import run_mtls
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def test_triangulate_known_answers():

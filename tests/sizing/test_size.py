@@ -6,8 +6,6 @@ detections sit on (nearest true centre within 5 cm). Measured (seed 2): 212 frui
 (the seed paper: 2.93 mm with RGB-D at visibility > 60 %); chromaticity masks 104 fruit, MAE 4.08 mm.
 """
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -18,11 +16,12 @@ from mtls.sim.camera import _sphere_mask
 from mtls.sim.config import preset
 from mtls.sizing.silhouette import diameter_from_silhouette, diameter_pinhole, silhouette_area
 from mtls.sizing.size import fit_correction
+from tests.conftest import run_mtls
 from tests.sizing.conftest import CAMERA_OFFSET_S as OFFSET
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def first_side(d, frames):

@@ -12,7 +12,7 @@ DEMO_OUT ?= demo_out
 # Debian libraries the Open3D wheel links against
 DEB_LIBS := libusb-1.0-0 libgomp1 libgl1
 
-.PHONY: setup demo test bench clean system-libs lock fuzz
+.PHONY: setup demo test test-fast bench clean system-libs lock fuzz
 
 setup: system-libs $(STAMP)
 
@@ -52,6 +52,13 @@ demo: setup
 # pytest exit code 5 (no tests collected) is a failure, never a silent pass
 test: setup
 	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
+# the tier to run while working (at most 3 minutes on 2 cores): every test but the slow, real-data, browser
+# and fuzz ones, which `make test` (and CI) runs too
+FAST := not slow and not realdata and not browser and not fuzz
+test-fast: setup
+	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q -m "$(FAST)" $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 # a long fuzz campaign over every reader (CI runs 60 derandomized mutants per format inside make test)

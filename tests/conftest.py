@@ -1,4 +1,5 @@
-"""Shared fixtures: the real-data folder, canonical small clouds, ``mtls`` run in this process."""
+"""Shared fixtures: the real-data folder, canonical small clouds, digital twins and a trained model built once per
+test run, ``mtls`` run in this process; the markers of the test tiers."""
 
 from __future__ import annotations
 
@@ -51,6 +52,57 @@ def cloud() -> PointCloud:
     return make_cloud()
 
 
+@pytest.fixture(scope="session")
+def twin_factory(tmp_path_factory):
+    """``get(config, seed, georeference=False)``: :func:`mtls.sim.twin.simulate` of a preset's name or a
+    ``TwinConfig``, once per test run for every module that asks (a twin takes from seconds to minutes).
+
+    Returns the ``TwinResult`` (its ``out_dir`` the folder); with ``georeference``, every side is georeferenced
+    too (``georef_side_<k>.las``, in a folder of its own). The folder is shared: a test must not write into it
+    (it writes under its own ``tmp_path``, copying what it needs).
+    """
+    cache: dict = {}
+
+    def get(config, seed: int, *, georeference: bool = False):
+        from mtls.sim.config import preset
+        from mtls.sim.twin import simulate
+
+        cfg = preset(config) if isinstance(config, str) else config
+        key = (repr(cfg), seed, georeference)
+        if key not in cache:
+            name = config if isinstance(config, str) else "custom"
+            res = simulate(cfg, seed, tmp_path_factory.mktemp(f"twin_{name}_{seed}{'_georef' if georeference else ''}"))
+            if georeference:
+                from mtls.pipeline.twincheck import georeference_twin
+
+                georeference_twin(res.out_dir)
+            cache[key] = res
+        return cache[key]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def paper_twin(twin_factory):
+    """``get(seed, name="paper")``: the folder of a preset's twin, simulated and georeferenced once per test run."""
+
+    def get(seed: int, name: str = "paper") -> Path:
+        return twin_factory(name, seed, georeference=True).out_dir
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def scene_model():
+    """The detector trained on two synthetic trees (``apple_scene`` seeds 31 and 32) over a one-point grid, once."""
+    from mtls.calibrate.learn import train
+    from tests.cluster.scene import apple_scene
+
+    trees = [apple_scene(seed=s, n_apples=20, pairs=5, leaves=10_000) for s in (31, 32)]
+    return train([c for c, _ in trees], [b for _, b in trees], point_threshold_grid=(0.5,), eps_grid=(0.03,),
+                 min_points_grid=(10,), sor_alpha_grid=(1.0,))
+
+
 def run_mtls(*args: object, cwd: str | os.PathLike[str] | None = None) -> subprocess.CompletedProcess:
     """``mtls ARGS`` run in this process: what ``subprocess.run(..., capture_output=True, text=True)`` gives.
 
@@ -74,3 +126,24 @@ def run_mtls(*args: object, cwd: str | os.PathLike[str] | None = None) -> subpro
 def run_mtls_process(*args: object) -> subprocess.CompletedProcess:
     """``python -m mtls.cli.main ARGS`` in a process of its own (2 s to start): for the tests that need one."""
     return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+
+
+#: the fixtures that make a test slow (a paper-sized twin takes minutes to simulate and georeference)
+SLOW_FIXTURES = frozenset({"paper_twin", "calibrated_model", "camera_twin"})
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tiers' markers, by what a test uses: ``realdata`` (the ``realdata`` fixture), ``browser`` (the
+    ``browser`` fixture: headless Chromium), ``fuzz`` (tests/fuzz), ``slow`` (a paper-sized twin; other slow
+    tests carry ``@pytest.mark.slow`` themselves). ``make test-fast`` leaves out all four."""
+    fuzz_dir = ROOT / "tests" / "fuzz"
+    for item in items:
+        used = set(getattr(item, "fixturenames", ()))
+        if "realdata" in used:
+            item.add_marker(pytest.mark.realdata)
+        if "browser" in used:
+            item.add_marker(pytest.mark.browser)
+        if fuzz_dir in Path(str(item.fspath)).parents:
+            item.add_marker(pytest.mark.fuzz)
+        if used & SLOW_FIXTURES:
+            item.add_marker(pytest.mark.slow)

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mtls.calibrate.learn import detect_with_model, train
+from mtls.calibrate.learn import detect_with_model
 from mtls.cluster.detect import detect
 from mtls.cluster.order import canonical_order
 from tests.cluster.scene import apple_scene
@@ -43,10 +43,8 @@ def test_permuted_input_gives_the_same_detections(scene, seed, split):
 
 
 @pytest.fixture(scope="module")
-def model():
-    trees = [apple_scene(seed=s, n_apples=20, pairs=5, leaves=10_000) for s in (31, 32)]
-    return train([c for c, _ in trees], [b for _, b in trees], point_threshold_grid=(0.5,), eps_grid=(0.03,),
-                 min_points_grid=(10,), sor_alpha_grid=(1.0,))
+def model(scene_model):
+    return scene_model  # trained once per test run (tests/conftest.py)
 
 
 @settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -33,9 +33,9 @@ def test_quickstart_example_runs(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory):
-    d = tmp_path_factory.mktemp("twin")
-    assert cli("-q", "simulate", "--preset", "tiny", "--seed", "4", "-o", d).returncode == 0
+def twin(twin_factory):
+    d = twin_factory("tiny", 4).out_dir  # shared with the report tests: read only
+    assert (d / "side_1.pcap").is_file()
     return d
 
 

@@ -109,14 +109,10 @@ def row(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def model_file(tmp_path_factory):
-    from mtls.calibrate.learn import save_model, train
-    from tests.cluster.scene import apple_scene
+def model_file(tmp_path_factory, scene_model):
+    from mtls.calibrate.learn import save_model
 
-    trees = [apple_scene(seed=s, n_apples=20, pairs=5, leaves=10_000) for s in (31, 32)]
-    m = train([c for c, _ in trees], [b for _, b in trees], point_threshold_grid=(0.5,), eps_grid=(0.03,),
-              min_points_grid=(10,), sor_alpha_grid=(1.0,))
-    return save_model(m, tmp_path_factory.mktemp("model") / "m.skops")
+    return save_model(scene_model, tmp_path_factory.mktemp("model") / "m.skops")
 
 
 def cli(*args):

@@ -75,16 +75,16 @@ def check_page(browser, page: Path, tmp_path: Path, *, titles: list[str], view3d
 
 
 @pytest.fixture(scope="module")
-def pipeline_out(tmp_path_factory):
-    twin = tmp_path_factory.mktemp("twin")
-    assert cli("-q", "simulate", "--preset", "tiny", "--seed", "4", "-o", twin).returncode == 0
-    toml = twin / "p.toml"
+def pipeline_out(tmp_path_factory, twin_factory):
+    twin = twin_factory("tiny", 4).out_dir  # shared with the pipeline tests: read only
+    assert (twin / "side_1.pcap").is_file()
+    toml = tmp_path_factory.mktemp("pipeline") / "p.toml"
     toml.write_text(f'out = "out"\n[input]\nlidar = ["{twin}/side_1.pcap"]\ngnss = ["{twin}/side_1.nmea"]\n'
                     f'rig = "{twin}/rig.toml"\ntruth = "{twin}/truth_boxes.csv"\n[georef]\ntime_offset_s = "auto"\n'
                     f'[steps]\nenabled = true\n[evaluate]\nmin_truth_points = 5\n')
     r = cli("run", toml)
     assert r.returncode == 0, r.stderr
-    return twin / "out"
+    return toml.parent / "out"
 
 
 def test_pipeline_report(browser, pipeline_out, tmp_path):

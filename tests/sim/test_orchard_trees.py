@@ -191,18 +191,14 @@ def test_per_tree_counts_against_the_truth(varied_row):
     assert 0.6 <= slope <= 1.2 and r2 >= 0.7
 
 
-def test_per_tree_counts_of_the_calibrated_detector(varied_row, paper_twin):
+def test_per_tree_counts_of_the_calibrated_detector(varied_row, calibrated_model):
     """Issue 14, item 5, for the calibrated model: trained on two trees of the paper twin (seed 1), as the
     calibration tests train it, then counted per tree on the varied row (another seed, other trees)."""
-    from mtls.calibrate.learn import detect_with_model, train
+    from mtls.calibrate.learn import detect_with_model
     from mtls.orchard.tally import count_regression
-    from mtls.pipeline.twincheck import twin_trees
-    from mtls.sim.config import preset
 
     cloud, rows, match, true = varied_row
-    train_trees = twin_trees(paper_twin(1), preset("paper").scene.tree_spacing_m)[:2]
-    model = train([t for t, _ in train_trees], [b for _, b in train_trees])
-    labels = detect_with_model(cloud, model)
+    labels = detect_with_model(cloud, calibrated_model("paper"))
     ids, inv = np.unique(labels[labels >= 0], return_inverse=True)
     xyz = cloud.xyz[labels >= 0]
     centres = np.column_stack([np.bincount(inv, weights=xyz[:, k]) for k in range(3)]) / np.bincount(inv)[:, None]

@@ -22,9 +22,8 @@ def digest(folder):
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tiny")
-    return simulate(preset("tiny"), 7, out)
+def tiny(twin_factory):
+    return twin_factory("tiny", 7)
 
 
 def test_outputs_and_determinism(tiny, tmp_path):
@@ -100,23 +99,14 @@ def test_default_twin_fidelity_gates(paper_twin):
     assert d["ok"], {k: (v["success_l"], v["success_id"], v["f1"]) for k, v in d.items() if k != "ok"}
 
 
-_MODELS = {}
-
-
-def _calibration_scores(paper_twin, name, test_seed=2):
+def _calibration_scores(paper_twin, calibrated_model, name, test_seed=2):
     """Train on two trees of the seed-1 twin (once per orchard), score the three trees of a twin from another seed.
 
     Returns, for S+M2+FPr, the calibrated detector and it with the splitter and with the FP model switched
     off, per-tree F1, precision and recall; the trees; and the calibrated labels.
     """
-    from mtls.calibrate.learn import train
-
-    spacing = preset(name).scene.tree_spacing_m
-    if name not in _MODELS:
-        train_trees = twin_trees(paper_twin(1, name), spacing)[:2]
-        _MODELS[name] = train([t for t, _ in train_trees], [b for _, b in train_trees])
-    test_trees = twin_trees(paper_twin(test_seed, name), spacing)
-    rows, labels = ablation_scores(test_trees, _MODELS[name])
+    test_trees = twin_trees(paper_twin(test_seed, name), preset(name).scene.tree_spacing_m)
+    rows, labels = ablation_scores(test_trees, calibrated_model(name))
     return rows, test_trees, labels
 
 
@@ -132,7 +122,7 @@ def _check_gate(rows, what):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("test_seed", [2, 3])
-def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
+def test_calibrated_detector_on_unseen_twin_rows(paper_twin, calibrated_model, test_seed):
     """Issue 5, item 6, on the paper's orchard: rows from unseen seeds meet :data:`CALIBRATION_GATE`.
 
     Measured by benchmarks/quality_spread.py (S+M2+FPr -> calibrated per tree): seed 2 0.798/0.784/0.830 ->
@@ -144,7 +134,7 @@ def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
 
     from mtls.sim.compare import sphere_size_errors
 
-    rows, trees, labels = _calibration_scores(paper_twin, "paper", test_seed)
+    rows, trees, labels = _calibration_scores(paper_twin, calibrated_model, "paper", test_seed)
     _check_gate(rows, f"paper twin seed {test_seed}")
     with (paper_twin(test_seed) / "truth_apples.csv").open() as fh:
         diameter = {int(r["id"]): float(r["diameter_m"]) for r in csv.DictReader(fh)}
@@ -157,13 +147,13 @@ def test_calibrated_detector_on_unseen_twin_rows(paper_twin, test_seed):
 
 
 @pytest.mark.slow
-def test_calibrated_detector_on_another_orchard(paper_twin):
+def test_calibrated_detector_on_another_orchard(paper_twin, calibrated_model):
     """Issue 5, item 6, on the "dense" orchard (denser foliage, smaller fruit, more fruit per cluster).
 
     Measured (seed 2): S+M2+FPr 0.788/0.731/0.774, calibrated 0.850/0.886/0.860; over seeds 2-6 the
     calibrated row mean is 0.784-0.867 (benchmarks/quality_spread.py).
     """
-    rows, _, _ = _calibration_scores(paper_twin, "dense")
+    rows, _, _ = _calibration_scores(paper_twin, calibrated_model, "dense")
     _check_gate(rows, "dense twin seed 2")
 
 

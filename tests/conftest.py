@@ -129,13 +129,13 @@ def run_mtls_process(*args: object) -> subprocess.CompletedProcess:
 
 
 #: the fixtures that make a test slow (a paper-sized twin takes minutes to simulate and georeference)
-SLOW_FIXTURES = frozenset({"paper_twin", "calibrated_model", "camera_twin"})
+SLOW_FIXTURES = frozenset({"paper_twin", "calibrated_model", "camera_twin", "scene_model"})
 
 
 def pytest_collection_modifyitems(config, items):
     """The tiers' markers, by what a test uses: ``realdata`` (the ``realdata`` fixture), ``browser`` (the
-    ``browser`` fixture: headless Chromium), ``fuzz`` (tests/fuzz), ``slow`` (a paper-sized twin; other slow
-    tests carry ``@pytest.mark.slow`` themselves). ``make test-fast`` leaves out all four."""
+    ``browser`` fixture: headless Chromium), ``fuzz`` (tests/fuzz), ``slow`` (a paper-sized twin, a trained model;
+    other slow tests carry ``@pytest.mark.slow`` themselves). ``make test-fast`` leaves out all four."""
     fuzz_dir = ROOT / "tests" / "fuzz"
     for item in items:
         used = set(getattr(item, "fixturenames", ()))

@@ -21,6 +21,7 @@ def detect_in_a_process(src, out, threads: int, *extra: str) -> dict[str, str]:
     return {name: hashlib.sha256((out / f"scene.{name}").read_bytes()).hexdigest() for name in OUTPUTS}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra", [("--split", "m2"), ("--split", "m3", "--sphere-fit")])
 def test_detection_bytes_do_not_depend_on_the_process_or_the_thread_count(tmp_path, extra):
     cloud, _ = apple_scene(seed=3, n_apples=60, pairs=12)

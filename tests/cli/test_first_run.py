@@ -3,11 +3,14 @@
 import subprocess
 import sys
 
+import pytest
+
 import mtls.io as mio
 from mtls.pipeline import warm
 from tests.cluster.scene import apple_scene
 
 
+@pytest.mark.slow
 def test_the_first_run_says_it_compiles_and_later_runs_do_not(tmp_path):
     src = mio.write(apple_scene(seed=1, n_apples=5, pairs=0, leaves=500)[0], tmp_path / "a.las")
     warm._MARKER.unlink(missing_ok=True)

@@ -12,6 +12,9 @@ import pytest
 import mtls.io as mio
 from mtls.cloud import PointCloud
 
+#: each test signals a process that works on a 2 M-point cloud (5-8 s of CPU; the fixture 6 s)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def big_cloud(tmp_path_factory):

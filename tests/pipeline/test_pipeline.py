@@ -17,6 +17,7 @@ def cli(*args, cwd=None):
     return run_mtls(*args, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_quickstart_example_runs(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "examples" / "quickstart.py"), str(tmp_path / "qs")],
                        capture_output=True, text=True)
@@ -47,6 +48,7 @@ def _toml(path: Path, twin: Path, **detect) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_mtls_run_caches_each_stage_and_equals_the_separate_commands(twin, tmp_path):
     p = _toml(tmp_path / "p.toml", twin)
     first = cli("run", p)

@@ -67,6 +67,7 @@ def test_tiled_knn_and_point_features_are_the_same_bits():
     np.testing.assert_array_equal(tiled_point_features(p[o], r[o], plan), point_features(p[o], r[o]))
 
 
+@pytest.mark.slow
 def test_chunked_las_reading_and_writing_are_the_whole_file(tmp_path):
     p = _row_of_blobs()
     rng = np.random.default_rng(3)
@@ -124,6 +125,7 @@ def digests(out, stem="row"):
             for k in ("detections.csv", "detections.geojson", "labels.las")}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("with_model", [False, True])
 def test_a_row_in_1_m_tiles_gives_the_untiled_bytes(row, model_file, tmp_path, with_model):
     extra = ["--model", model_file] if with_model else []
@@ -146,6 +148,7 @@ def test_a_row_in_1_m_tiles_gives_the_untiled_bytes(row, model_file, tmp_path, w
     assert straddling >= 3  # 7 of 114 (paper), 4 (model) on seed 3: an apple is 8 cm of each 1 m tile
 
 
+@pytest.mark.slow
 def test_a_small_memory_budget_tiles_by_itself(row, tmp_path):
     whole, auto = tmp_path / "whole", tmp_path / "auto"
     assert cli("-q", "detect", row, "-o", whole).returncode == 0

@@ -39,6 +39,7 @@ def trees():
     return [apple_scene(seed=s, n_apples=35, pairs=8, leaves=40_000) for s in (11, 12, 13)]
 
 
+@pytest.mark.slow
 def test_train_model_file_and_detect(trees, tmp_path):
     model = train([c for c, _ in trees[:2]], [b for _, b in trees[:2]], point_threshold_grid=(0.5,),
                   eps_grid=(0.03,), min_points_grid=(10, 15), sor_alpha_grid=(1.0,), names=["t1", "t2"])
@@ -63,6 +64,7 @@ def test_train_model_file_and_detect(trees, tmp_path):
         load_model(bad)
 
 
+@pytest.mark.slow
 def test_cli_train_detect_model_and_sphere(trees, tmp_path):
     paths = []
     for k, (c, b) in enumerate(trees[:2]):

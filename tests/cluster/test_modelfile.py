@@ -70,6 +70,7 @@ def test_round_trip_of_estimators_and_format_checks(tmp_path):
         read_model_file(cut)
 
 
+@pytest.mark.slow
 def test_convert_a_legacy_pickle_model(tmp_path, trained_model):
     import dataclasses
 

@@ -70,6 +70,7 @@ def test_every_apple_is_seen_five_times_per_side(paper_camera):
         assert views.min() >= 7, (side, np.bincount(views))
 
 
+@pytest.mark.slow
 def test_frames_light_highlights_and_noise(paper_camera):
     """One 960 x 1280 frame: the light differs between frames and across a frame, apples carry highlights
     brighter than any diffuse apple pixel can be, and the sensor noise has the configured spread."""

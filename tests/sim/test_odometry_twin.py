@@ -23,6 +23,9 @@ from mtls.sim.compare import georef_errors
 from mtls.sim.config import _replace, preset
 from mtls.sim.twin import simulate
 
+#: two paper-sized odometry twins, georeferenced with and without ICP odometry (40 s of CPU measured)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def twins(tmp_path_factory):

@@ -118,6 +118,7 @@ def test_pooled_scores_sum_the_counts():
     assert s.success_l == pytest.approx(26 / 30) and s.fdr_l == pytest.approx(4 / 30)
 
 
+@pytest.mark.slow
 def test_sweep_cli_results_best_toml_and_workers(labelled, tmp_path):
     grid = tmp_path / "grid.toml"
     grid.write_text('detect.reflectance_min_pct = [55, 65]\ndetect.dbscan_eps_m = [0.02, 0.03]\n'

@@ -117,6 +117,7 @@ def dask_cluster(tmp_path):
                 p.kill()
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_gives_the_same_bytes_as_the_serial_run(folder, tmp_path):
     assert cli("detect", folder, "-o", tmp_path / "serial", "--workers", "1").returncode == 0
     sweep = ["sweep", folder, "--truth", folder / "truth", "--param", "detect.reflectance_min_pct=55,65", "--param",

@@ -64,6 +64,7 @@ def test_dense_orchard_trees(paper_twin):
     check_row(twin, [mio.read(twin / "georef_side_1.las")])
 
 
+@pytest.mark.slow
 def test_a_30_tree_row(tmp_path):
     from mtls.pipeline.twincheck import georeference_twin
     from mtls.sim.config import preset
@@ -180,6 +181,7 @@ def _per_tree(rows, match, centres) -> np.ndarray:
     return counts
 
 
+@pytest.mark.slow
 def test_per_tree_counts_against_the_truth(varied_row):
     """Issue 14, item 5, for the paper pipeline: LiDAR counts per tree against the true apples per tree."""
     from mtls.orchard.tally import count_regression

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import signal
 import sys
@@ -87,6 +88,19 @@ def _signals() -> Iterator[list[int]]:
             signal.signal(s, h)
 
 
+@contextmanager
+def _restored_state() -> Iterator[None]:
+    """The ``mtls`` logger as it was: :func:`main` can run in a caller's process (``--strict`` is a context
+    variable, scoped by :func:`mtls.io.strict.strict_text` already)."""
+    logger = logging.getLogger("mtls")
+    saved = logger.handlers[:], logger.level, logger.propagate
+    try:
+        yield
+    finally:
+        logger.handlers[:], logger.propagate = saved[0], saved[2]
+        logger.setLevel(saved[1])  # setLevel, not .level: it also clears the loggers' cached levels
+
+
 def _interrupted_code(received: list[int]) -> int:
     signum = received[-1] if received else signal.SIGINT
     fail("terminated" if signum == signal.SIGTERM else "interrupted")
@@ -133,9 +147,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit code (see the module docstring)."""
+    """Run the command line; returns the exit code (see the module docstring).
+
+    The process is left as it was found (signal handlers, the ``mtls`` logger, ``--strict``), so that
+    ``main`` can be called more than once in one process (the tests do).
+    """
     verbose = 0
-    with _signals() as received:
+    with _signals() as received, _restored_state():
         try:
             parser = build_parser()
             try:

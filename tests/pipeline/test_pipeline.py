@@ -8,14 +8,16 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import run_mtls
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd)
+    return run_mtls(*args, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_quickstart_example_runs(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "examples" / "quickstart.py"), str(tmp_path / "qs")],
                        capture_output=True, text=True)
@@ -32,9 +34,9 @@ def test_quickstart_example_runs(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory):
-    d = tmp_path_factory.mktemp("twin")
-    assert cli("-q", "simulate", "--preset", "tiny", "--seed", "4", "-o", d).returncode == 0
+def twin(twin_factory):
+    d = twin_factory("tiny", 4).out_dir  # shared with the report tests: read only
+    assert (d / "side_1.pcap").is_file()
     return d
 
 
@@ -46,6 +48,7 @@ def _toml(path: Path, twin: Path, **detect) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_mtls_run_caches_each_stage_and_equals_the_separate_commands(twin, tmp_path):
     p = _toml(tmp_path / "p.toml", twin)
     first = cli("run", p)

@@ -6,8 +6,6 @@ authors' dbscan.m in tests/cluster); here a tiled answer must be the same bits.
 
 import hashlib
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -20,6 +18,7 @@ from mtls.cluster.pointfeatures import point_features
 from mtls.cluster.tiles import plan_tiles, tiled_dbscan, tiled_mean_knn_distance, tiled_point_features
 from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.pipeline.files import estimate_whole_run_bytes
+from tests.conftest import run_mtls
 
 
 def _row_of_blobs(seed: int = 0) -> np.ndarray:
@@ -68,6 +67,7 @@ def test_tiled_knn_and_point_features_are_the_same_bits():
     np.testing.assert_array_equal(tiled_point_features(p[o], r[o], plan), point_features(p[o], r[o]))
 
 
+@pytest.mark.slow
 def test_chunked_las_reading_and_writing_are_the_whole_file(tmp_path):
     p = _row_of_blobs()
     rng = np.random.default_rng(3)
@@ -110,18 +110,14 @@ def row(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def model_file(tmp_path_factory):
-    from mtls.calibrate.learn import save_model, train
-    from tests.cluster.scene import apple_scene
+def model_file(tmp_path_factory, scene_model):
+    from mtls.calibrate.learn import save_model
 
-    trees = [apple_scene(seed=s, n_apples=20, pairs=5, leaves=10_000) for s in (31, 32)]
-    m = train([c for c, _ in trees], [b for _, b in trees], point_threshold_grid=(0.5,), eps_grid=(0.03,),
-              min_points_grid=(10,), sor_alpha_grid=(1.0,))
-    return save_model(m, tmp_path_factory.mktemp("model") / "m.skops")
+    return save_model(scene_model, tmp_path_factory.mktemp("model") / "m.skops")
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mtls.cli.main", *map(str, args)], capture_output=True, text=True)
+    return run_mtls(*args)
 
 
 def digests(out, stem="row"):
@@ -129,6 +125,7 @@ def digests(out, stem="row"):
             for k in ("detections.csv", "detections.geojson", "labels.las")}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("with_model", [False, True])
 def test_a_row_in_1_m_tiles_gives_the_untiled_bytes(row, model_file, tmp_path, with_model):
     extra = ["--model", model_file] if with_model else []
@@ -151,6 +148,7 @@ def test_a_row_in_1_m_tiles_gives_the_untiled_bytes(row, model_file, tmp_path, w
     assert straddling >= 3  # 7 of 114 (paper), 4 (model) on seed 3: an apple is 8 cm of each 1 m tile
 
 
+@pytest.mark.slow
 def test_a_small_memory_budget_tiles_by_itself(row, tmp_path):
     whole, auto = tmp_path / "whole", tmp_path / "auto"
     assert cli("-q", "detect", row, "-o", whole).returncode == 0

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
+
+from mtls.pipeline.evaluate import ASSIGNMENTS, EVALUATE_DEFAULTS
 
 HELP = "score detections against ground-truth boxes"
 
@@ -19,24 +20,21 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("-o", "--out", metavar="FILE",
                    help="also write the scores to this JSON file (with several inputs: an object by input)")
     p.add_argument("--recursive", "-r", action="store_true", help="search input folders through their subfolders")
-    p.add_argument("--assignment", choices=("paper", "one_to_one", "public_code"), default="paper",
+    p.add_argument("--assignment", choices=ASSIGNMENTS, default=EVALUATE_DEFAULTS["assignment"],
                    help="paper: Section 2.4 (multi-detections as the surplus over a maximum matching); "
                         "one_to_one: Hungarian matching, each box and detection used once; public_code: the "
-                        "authors' MATLAB scoring (greedy row and column maxima) (default paper)")
-    p.add_argument("--min-points-in-box", type=int, default=10, metavar="N",
-                   help="points of a detection that must lie in a box for it to hit the box (default 10)")
+                        "authors' MATLAB scoring (greedy row and column maxima) (default %(default)s)")
+    p.add_argument("--min-points-in-box", type=int, default=EVALUATE_DEFAULTS["min_points_in_box"], metavar="N",
+                   help="points of a detection that must lie in a box for it to hit the box (default %(default)s)")
+    p.add_argument("--min-truth-points", type=int, default=EVALUATE_DEFAULTS["min_truth_points"], metavar="N",
+                   help="leave out the truth boxes holding fewer than N of the cloud's points (as a pipeline's "
+                        "[evaluate] min_truth_points; default %(default)s: every box counts)")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from mtls.cli.options import run_inputs
-    from mtls.errors import DataFormatError
-    from mtls.evaluate.metrics import evaluate_points
-    from mtls.io import read
-    from mtls.io._files import atomic_path
-    from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
+    from mtls.pipeline.evaluate import evaluate_labels, write_scores
     from mtls.pipeline.inputs import expand_inputs, match_truth
 
     inputs = expand_inputs(args.labels, recursive=args.recursive, suffix=".labels.las")
@@ -44,22 +42,14 @@ def run(args: argparse.Namespace) -> int:
     results = {}
 
     def one(path) -> None:
-        cloud = read(path)
-        if "detection_id" not in cloud:
-            raise DataFormatError(f"no 'detection_id' column (columns: {cloud.column_names}); run mtls detect "
-                                  f"first", path=path)
-        truth_path = Path(truths[str(path)])
-        truth = read_lfuji_boxes(truth_path) if truth_path.is_dir() else read_boxes_csv(truth_path)
-        scores = evaluate_points(cloud.xyz, cloud["detection_id"], truth, assignment=args.assignment,
-                                 min_points_in_box=args.min_points_in_box)
+        scores = evaluate_labels(path, truths[str(path)], assignment=args.assignment,
+                                 min_points_in_box=args.min_points_in_box, min_truth_points=args.min_truth_points)
         if len(inputs) > 1:
             print(path)
         print(scores.table(), flush=True)
-        results[str(path)] = scores.as_dict()
+        results[str(path)] = scores
 
     code = run_inputs(inputs, one, desc="evaluate", quiet=args.quiet > 0)
     if args.out and results:
-        doc = next(iter(results.values())) if len(inputs) == 1 else results
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        write_scores(args.out, next(iter(results.values())) if len(inputs) == 1 else results)
     return code

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 
-from mtls.cli.options import add_reflectance_options, read_cloud
+from mtls.cli.options import add_reflectance_options, reflectance_options
+from mtls.pipeline.evaluate import EVALUATE_DEFAULTS
 
 HELP = "per-step detection table (Table 2 of the paper)"
 
@@ -21,19 +21,20 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, metavar="TOML", help="TOML with a [detect] table (default Table A1)")
     p.add_argument("-o", "--out", default=None, metavar="FILE", help="also write the rows to this JSON file")
     p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    p.add_argument("--min-truth-points", type=int, default=EVALUATE_DEFAULTS["min_truth_points"], metavar="N",
+                   help="leave out the truth boxes holding fewer than N of the cloud's points (as a pipeline's "
+                        "[evaluate] min_truth_points; default %(default)s: every box counts)")
     add_reflectance_options(p)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from mtls.cli.options import run_inputs
-    from mtls.evaluate.steps import format_step_table, step_table
-    from mtls.io._files import atomic_path
-    from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
+    from mtls.cli.status import StageStatus
+    from mtls.evaluate.steps import format_step_table
     from mtls.params import DetectionParams, detection_params_from_toml
     from mtls.pipeline.inputs import expand_inputs, match_truth
+    from mtls.pipeline.steps import steps_file, write_steps
 
     params = detection_params_from_toml(args.config) if args.config else DetectionParams()
     inputs = expand_inputs(args.clouds, recursive=args.recursive)
@@ -41,12 +42,9 @@ def run(args: argparse.Namespace) -> int:
     results = {}
 
     def one(path) -> None:
-        t = Path(truths[str(path)])
-        truth = read_lfuji_boxes(t) if t.is_dir() else read_boxes_csv(t)
-        from mtls.cli.status import StageStatus
-
         with StageStatus("steps", quiet=args.quiet > 0 or len(inputs) > 1) as status:
-            rows = step_table(read_cloud(path, args), truth, params, progress=status)
+            rows = steps_file(path, truths[str(path)], params, min_truth_points=args.min_truth_points,
+                              reflectance=reflectance_options(args), progress=status)
         if len(inputs) > 1:
             print(path)
         print(format_step_table(rows, markdown=args.markdown), flush=True)
@@ -54,7 +52,5 @@ def run(args: argparse.Namespace) -> int:
 
     code = run_inputs(inputs, one, desc="steps", quiet=args.quiet > 0)
     if args.out and results:
-        doc = next(iter(results.values())) if len(inputs) == 1 else results
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        write_steps(args.out, next(iter(results.values())) if len(inputs) == 1 else results)
     return code

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_reflectance_options, read_cloud
+from mtls.cli.options import add_reflectance_options, reflectance_options
 from mtls.errors import UsageError
 
 HELP = "learn a fruit-point classifier, a false-positive model, a splitter and a merge model from labelled clouds"
@@ -30,11 +30,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from mtls.calibrate.learn import save_model, train
-    from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
     from mtls.params import DetectionParams, detection_params_from_toml
+    from mtls.pipeline.train import train_files
 
     if args.convert:
         from mtls.calibrate.learn import convert_legacy_model
@@ -46,13 +43,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.clouds or not args.truth:
         raise UsageError("give the labelled clouds and --truth (one boxes file per cloud), or --convert OLD")
-    if len(args.truth) != len(args.clouds):
-        raise UsageError(f"{len(args.clouds)} cloud(s) but {len(args.truth)} truth file(s): give one per cloud")
     base = detection_params_from_toml(args.config) if args.config else DetectionParams()
-    clouds = [read_cloud(c, args) for c in args.clouds]
-    truths = [read_lfuji_boxes(t) if Path(t).is_dir() else read_boxes_csv(t) for t in args.truth]
-    model = train(clouds, truths, base=base, seed=args.seed, names=[Path(c).name for c in args.clouds])
-    save_model(model, args.out)
+    model = train_files(args.clouds, args.truth, args.out, base=base, seed=args.seed,
+                        reflectance=reflectance_options(args))
     p = model.params
     print(f"wrote {args.out}: fruit-point probability >= {model.point_threshold:g} (candidates R >= "
           f"{p.reflectance_min_pct:g} %), SOR alpha {p.sor_alpha:g}, eps {p.dbscan_eps_m:g} m, minPts "

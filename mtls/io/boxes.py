@@ -7,6 +7,8 @@ LFuji-air ground truth: a folder with one text file per fruit, each holding the
 vertices of the fruit's region of interest as ``x y z`` rows (spaces, tabs or
 commas); the box is their axis-aligned bounding box and the id the last integer
 in the file name (files are numbered in name order when a name has none).
+
+:func:`read_truth` reads either form: a folder is LFuji-air ground truth, a file a boxes CSV.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from mtls.errors import DataFormatError
 from mtls.io._files import atomic_path, check_readable, decode_text, report_if_cut
 from mtls.io.text import parse_numeric_table
 
-__all__ = ["read_boxes_csv", "write_boxes_csv", "read_lfuji_boxes", "BOX_COLUMNS"]
+__all__ = ["read_truth", "read_boxes_csv", "write_boxes_csv", "read_lfuji_boxes", "BOX_COLUMNS"]
 
 BOX_COLUMNS = ("id", "xmin", "ymin", "zmin", "xmax", "ymax", "zmax")
 
@@ -150,3 +152,70 @@ def read_lfuji_boxes(folder: str | os.PathLike[str], *, pattern: str = "*.txt", 
         used.add(box_id)
         groups.append((box_id, pts))
     return Boxes.from_points(groups, crs=crs)
+
+
+#: what ground truth is, for the error of a path that is neither form
+TRUTH_FORMS = ("a boxes CSV (header " + ",".join(BOX_COLUMNS) + ") or an LFuji-air ground-truth folder "
+               "(one ROI vertex file per fruit)")
+#: leading bytes of the point-cloud formats mtls reads (a cloud given where truth is expected)
+_CLOUD_MAGIC = ((b"LASF", "LAS"), (b"ply", "PLY"), (b"# .PCD", "PCD"), (b"VERSION", "PCD"), (b"PK\x03\x04", "NPZ"),
+                (b"\xd4\xc3\xb2\xa1", "pcap"), (b"\xa1\xb2\xc3\xd4", "pcap"), (b"\x0a\x0d\x0d\x0a", "pcapng"),
+                (b"#ROSBAG", "ROS bag"))
+
+
+def read_truth(path: str | os.PathLike[str], *, crs=None) -> Boxes:
+    """Read ground-truth boxes: a folder as LFuji-air ground truth, a file as a boxes CSV.
+
+    The one reader of every ``truth`` input (``--truth`` of the commands, ``Pipeline(truth=...)``).
+
+    Parameters
+    ----------
+    path
+        A boxes CSV (:func:`read_boxes_csv`) or an LFuji-air folder (:func:`read_lfuji_boxes`).
+    crs
+        CRS of the boxes (default none).
+
+    Raises
+    ------
+    FileNotFoundError
+        When nothing exists at ``path``.
+    DataFormatError
+        Naming the path, when it is a point cloud (by extension or leading bytes) or another file that is
+        not a boxes CSV, or a folder without per-fruit files; the message says what truth is.
+    """
+    p = Path(path)
+    if p.is_dir():
+        try:
+            return read_lfuji_boxes(p, crs=crs)
+        except DataFormatError as exc:
+            if exc.path == os.fspath(p):  # the folder itself (no fruit files), not one of its files
+                raise DataFormatError(f"{exc.reason}; truth is {TRUTH_FORMS}", path=p) from None
+            raise
+    if not p.exists():
+        raise FileNotFoundError(f"{p}: no such file or folder (truth is {TRUTH_FORMS})")
+    kind = _cloud_kind(p)
+    if kind is not None:
+        raise DataFormatError(f"looks like a point cloud ({kind}), not ground truth: truth (--truth) is "
+                              f"{TRUTH_FORMS}", path=p)
+    try:
+        return read_boxes_csv(p, crs=crs)
+    except DataFormatError as exc:
+        if exc.path == os.fspath(p) and exc.line in (None, 1):  # not text, or not the boxes header
+            raise DataFormatError(f"{exc.reason} (truth is a boxes CSV or an LFuji-air ground-truth folder)", path=p,
+                                  line=exc.line, offset=exc.offset) from None
+        raise
+
+
+def _cloud_kind(p: Path) -> str | None:
+    """The point-cloud format ``p`` looks like (its extension, else its first bytes), or None."""
+    from mtls.io import EXTENSIONS
+
+    fmt = EXTENSIONS.get(p.suffix.lower())
+    if fmt is not None and fmt != "text":
+        return p.suffix.lstrip(".").upper()
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(8)
+    except OSError:
+        return None
+    return next((kind for magic, kind in _CLOUD_MAGIC if head.startswith(magic)), None)

@@ -232,53 +232,40 @@ class Pipeline:
         return [job.outputs(c)["labels"] for c in clouds]
 
     def _truth(self):
-        from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
+        from mtls.io.boxes import read_truth
 
-        t = Path(self.truth)  # type: ignore[arg-type]
-        return read_lfuji_boxes(t) if t.is_dir() else read_boxes_csv(t)
+        return read_truth(self.truth)  # type: ignore[arg-type]
 
     def _evaluate(self, out: Path, labels: Path, res: PipelineResult, force: bool, say) -> None:
-        from mtls.evaluate.metrics import evaluate_points, visible_boxes
-        from mtls.io import read
+        from mtls.pipeline.evaluate import EVALUATE_DEFAULTS, evaluate_labels, write_scores
 
-        opts = {"assignment": "paper", "min_points_in_box": 10, "min_truth_points": 0, **self.evaluate}
+        opts = {**EVALUATE_DEFAULTS, **self.evaluate}
         folder = out / "evaluate"
         truth_path = Path(self.truth)  # type: ignore[arg-type]
         inputs = {"labels": labels} if truth_path.is_dir() else {"labels": labels, "truth": truth_path}
 
         def work() -> dict[str, Path]:
-            cloud = read(labels)
-            truth = visible_boxes(self._truth(), cloud.xyz, int(opts["min_truth_points"]))
-            scores = evaluate_points(cloud.xyz, cloud["detection_id"], truth, assignment=str(opts["assignment"]),
-                                     min_points_in_box=int(opts["min_points_in_box"]))
-            dst = folder / "scores.json"
-            with atomic_path(dst) as tmp:
-                tmp.write_text(json.dumps(dict(scores.as_dict(), options=opts), indent=2) + "\n", encoding="utf-8")
-            return {"scores": dst}
+            scores = evaluate_labels(labels, self._truth(), assignment=str(opts["assignment"]),
+                                     min_points_in_box=int(opts["min_points_in_box"]),
+                                     min_truth_points=int(opts["min_truth_points"]))
+            return {"scores": write_scores(folder / "scores.json", scores, options=opts)}
 
         outputs = self._stage("evaluate", folder, inputs, opts, force, res, say, work)
         res.scores = json.loads(outputs["scores"].read_text(encoding="utf-8"))
 
     def _steps(self, out: Path, cloud_path: Path, res: PipelineResult, force: bool, say) -> None:
-        from mtls.evaluate.metrics import visible_boxes
-        from mtls.evaluate.steps import step_table
-        from mtls.io import read
+        from mtls.pipeline.evaluate import EVALUATE_DEFAULTS
+        from mtls.pipeline.steps import steps_file, write_steps
 
         folder = out / "steps"
         truth_path = Path(self.truth)  # type: ignore[arg-type]
         inputs = {"cloud": cloud_path} if truth_path.is_dir() else {"cloud": cloud_path, "truth": truth_path}
-        min_truth = int(self.evaluate.get("min_truth_points", 0))
+        min_truth = int(self.evaluate.get("min_truth_points", EVALUATE_DEFAULTS["min_truth_points"]))
 
         def work() -> dict[str, Path]:
-            cloud = read(cloud_path)
-            rows = step_table(cloud, visible_boxes(self._truth(), cloud.xyz, min_truth), self._params)
-            for r in rows:
-                r.pop("seconds", None)  # the table's bytes must not depend on the machine's speed
-                r.pop("timings_s", None)
-            dst = folder / "steps.json"
-            with atomic_path(dst) as tmp:
-                tmp.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
-            return {"steps": dst}
+            rows = steps_file(cloud_path, self._truth(), self._params, min_truth_points=min_truth)
+            # the table's bytes must not depend on the machine's speed
+            return {"steps": write_steps(folder / "steps.json", rows, timings=False)}
 
         self._stage("steps", folder, inputs, {"params": params_to_dict(self._params), "min_truth_points": min_truth},
                     force, res, say, work)

@@ -62,7 +62,7 @@ _LOADED: dict[tuple, Any] = {}  # the last cloud and truth this process read (a 
 
 def _read_labelled(task: SweepTask):
     from mtls.io import read
-    from mtls.io.boxes import read_boxes_csv, read_lfuji_boxes
+    from mtls.io.boxes import read_truth
     from mtls.pipeline.inputs import map_reflectance
 
     st = os.stat(task.input)
@@ -72,9 +72,7 @@ def _read_labelled(task: SweepTask):
         opts = dict(task.reflectance)
         cloud = map_reflectance(read(task.input), column=opts.get("from"), scale=opts.get("scale"),
                                 max_pct=opts.get("max"), path=task.input)
-        truth_path = Path(task.truth)
-        truth = read_lfuji_boxes(truth_path) if truth_path.is_dir() else read_boxes_csv(truth_path)
-        _LOADED[key] = (cloud, truth)
+        _LOADED[key] = (cloud, read_truth(task.truth))
     return _LOADED[key]
 
 

@@ -547,11 +547,11 @@ def _cloud_beside(qc_path: Path) -> Path | None:
 def _fruit_per_detection(cloud, truth_path: Path, ids: np.ndarray) -> np.ndarray | None:
     """Per detection, the true fruit it holds (boxes with >= 10 of its points, as the metrics' hits)."""
     from mtls.evaluate.iod import overlap
-    from mtls.io.boxes import read_boxes_csv
+    from mtls.io.boxes import read_truth
 
     if "detection_id" not in cloud:
         return None
-    ov = overlap(cloud.xyz, cloud["detection_id"], read_boxes_csv(truth_path))
+    ov = overlap(cloud.xyz, cloud["detection_id"], read_truth(truth_path))
     hits = np.asarray((ov.counts >= 10).sum(axis=1)).ravel()
     pos = {int(d): k for k, d in enumerate(ov.detection_ids)}
     return np.array([hits[pos[int(i)]] if int(i) in pos else 0 for i in ids], np.int64)

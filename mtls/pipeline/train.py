@@ -1,0 +1,61 @@
+"""``mtls train``'s files: labelled clouds and their ground truth in, a calibrated detector's model file out."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mtls.calibrate.learn import DetectorModel
+    from mtls.params import DetectionParams
+
+__all__ = ["train_files"]
+
+
+def train_files(clouds: Sequence[str | os.PathLike[str]], truths: Sequence[str | os.PathLike[str]],
+                out: str | os.PathLike[str], *, base: DetectionParams | None = None, seed: int = 0,
+                reflectance: Mapping[str, Any] | None = None) -> DetectorModel:
+    """Train a detector on labelled clouds (one per tree) and write its model file.
+
+    Parameters
+    ----------
+    clouds
+        One labelled cloud per tree (two or more), reflectance in %.
+    truths
+        The ground truth of each cloud, same order: a boxes CSV or an LFuji-air folder.
+    out
+        The model file to write (a skops archive, e.g. ``model.skops``).
+    base
+        Parameters the training does not tune (default Table A1).
+    seed
+        Seed of every model.
+    reflectance
+        ``from``, ``scale`` and ``max`` (see :func:`~mtls.pipeline.inputs.map_reflectance`).
+
+    Returns
+    -------
+    DetectorModel
+        The model written.
+
+    Raises
+    ------
+    UsageError
+        When the counts of clouds and truths differ.
+    """
+    from mtls.calibrate.learn import save_model, train
+    from mtls.errors import UsageError
+    from mtls.io import read
+    from mtls.io.boxes import read_truth
+    from mtls.pipeline.inputs import map_reflectance
+
+    if len(truths) != len(clouds):
+        raise UsageError(f"{len(clouds)} cloud(s) but {len(truths)} truth file(s): give one per cloud")
+    opts = dict(reflectance or {})
+    pcs = [map_reflectance(read(c), column=opts.get("from"), scale=opts.get("scale"), max_pct=opts.get("max"),
+                           path=c) for c in clouds]
+    boxes = [read_truth(t) for t in truths]
+    model = train(pcs, boxes, base=base, seed=seed, names=[Path(c).name for c in clouds])
+    save_model(model, out)
+    return model

@@ -7,13 +7,11 @@ into OUTDIR/<stem>.<EXT>.
 from __future__ import annotations
 
 import argparse
-import logging
 from pathlib import Path
 
 from mtls.errors import UsageError
 
 HELP = "convert a point cloud between formats"
-log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -38,7 +36,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from mtls.cli.options import run_inputs
-    from mtls.io import format_for, read, write
+    from mtls.io import format_for
+    from mtls.pipeline.convert import convert_file
     from mtls.pipeline.inputs import expand_inputs, output_stem
 
     if args.out is None:
@@ -59,11 +58,7 @@ def run(args: argparse.Namespace) -> int:
     targets = dict(pairs)
 
     def one(src: Path) -> None:
-        dst = targets[src]
-        if dst.exists() and dst.resolve() == src.resolve():
-            raise UsageError(f"OUT is IN ({src}): write to another file")
-        cloud = read(src, format=args.in_format, nonfinite=args.nonfinite)
-        out = write(cloud, dst, format=args.out_format, **options)
-        log.info("wrote %d points with columns %s to %s", cloud.n_points, cloud.column_names, out)
+        convert_file(src, targets[src], in_format=args.in_format, out_format=args.out_format,
+                     nonfinite=args.nonfinite, **options)
 
     return run_inputs([src for src, _ in pairs], one, desc="convert", quiet=args.quiet > 0)

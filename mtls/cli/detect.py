@@ -59,15 +59,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from functools import partial
 
-    from mtls.params import DetectionParams, detect_settings_from_toml
     from mtls.pipeline.batch import run_batch
-    from mtls.pipeline.detect import DetectJob
+    from mtls.pipeline.detect import DetectJob, detect_settings
     from mtls.pipeline.inputs import expand_inputs
 
-    params, cfg_split, cfg_fp = (detect_settings_from_toml(args.config) if args.config
-                                 else (DetectionParams(), None, None))
-    split = args.split or cfg_split or "m2"
-    fp_filter = False if args.no_fp_filter else (True if cfg_fp is None else cfg_fp)
+    params, split, fp_filter = detect_settings(args.config, split=args.split,
+                                               fp_filter=False if args.no_fp_filter else None)
     if args.tile_m is not None and not args.tile_m > 0:
         from mtls.errors import UsageError
 

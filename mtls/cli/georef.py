@@ -57,8 +57,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mtls.cli.status import StageStatus
     from mtls.errors import UsageError
-    from mtls.pipeline.georef import georeference_files, georeference_recordings, qc_summary
+    from mtls.pipeline.georef import georeference_inputs, odometry_params_from_toml, qc_summary
 
     if args.manifest:
         if args.lidar or args.gnss:
@@ -75,38 +76,10 @@ def run(args: argparse.Namespace) -> int:
                    fix_filter=("rtk_fixed", "rtk_float") if args.rtk_only else None,
                    vertical_offsets=args.vertical_offsets,
                    odometry=None if args.odometry == "none" else args.odometry,
-                   odometry_params=_odometry_params(args.odometry_config))
-    if len(args.gnss) not in (1, len(args.lidar)):
-        raise UsageError(f"{len(args.lidar)} recording(s) but {len(args.gnss)} GNSS log(s): give one per recording "
-                         f"or one for all")
-    gnss = args.gnss * len(args.lidar) if len(args.gnss) == 1 else args.gnss
-    if len(args.lidar) > 1 and args.imu:
-        raise UsageError("--imu takes one attitude log: georeference several recordings with an IMU one by one")
-    from mtls.cli.status import StageStatus
-
+                   odometry_params=odometry_params_from_toml(args.odometry_config))
     with StageStatus("georef", quiet=args.quiet > 0) as status:
-        if len(args.lidar) == 1:
-            out, qc_path, qc = georeference_files(args.lidar[0], gnss[0], args.rig, args.out, progress=status,
-                                                  **options)
-        else:
-            out, qc_path, qc = georeference_recordings(list(zip(args.lidar, gnss)), args.rig, args.out,
-                                                       progress=status, **options)
+        out, qc_path, qc = georeference_inputs(args.lidar, args.gnss, args.rig, args.out, progress=status, **options)
     if args.quiet == 0:
         print(f"wrote {out} and {qc_path}")
         print(qc_summary(qc))
     return 0
-
-
-def _odometry_params(path: str | None):
-    if path is None:
-        return None
-    from mtls.errors import ConfigError
-    from mtls.georef.odometry import OdometryParams
-    from mtls.params import load_toml, params_from_mapping
-
-    doc = load_toml(path)
-    unknown = sorted(set(doc) - {"odometry"})
-    if unknown:
-        raise ConfigError(f"unknown table(s) {unknown}; an odometry file has [odometry]", path=path)
-    table = {k: tuple(v) if isinstance(v, list) else v for k, v in doc.get("odometry", {}).items()}
-    return params_from_mapping(OdometryParams, table, path=path, table="odometry")

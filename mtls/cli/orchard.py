@@ -35,43 +35,25 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from functools import partial
     from pathlib import Path
 
+    from mtls.cli.options import progress, report_batch
     from mtls.errors import UsageError
-    from mtls.io._files import atomic_path
-    from mtls.orchard.tally import block_summary
+    from mtls.pipeline.batch import run_batch
     from mtls.pipeline.inputs import expand_inputs, output_stem
+    from mtls.pipeline.orchard import OrchardJob, check_detections, write_block
 
     inputs = expand_inputs(args.clouds, recursive=args.recursive)
     if args.trees and len(inputs) > 1:
         raise UsageError("--trees gives the trunks of one row: give one cloud with it")
-    det_dir = Path(args.detections)
-    missing = [p for p in inputs if not (det_dir / f"{output_stem(p)}.detections.csv").is_file()]
-    if missing:
-        raise UsageError(f"no detections for {', '.join(str(p) for p in missing)} in {det_dir} "
-                         f"(expected <stem>.detections.csv: run mtls detect -o {det_dir} first)")
-    from functools import partial
-
-    from mtls.cli.options import progress, report_batch
-    from mtls.pipeline.batch import run_batch
-    from mtls.pipeline.orchard import OrchardJob, read_table_csv
-
-    job = OrchardJob(str(args.out), str(det_dir), trees_csv=args.trees)
+    check_detections(inputs, args.detections)
+    job = OrchardJob(str(args.out), str(Path(args.detections)), trees_csv=args.trees)
     report = run_batch(inputs, job, out_dir=args.out, workers=args.workers, scheduler=args.scheduler,
                        force=args.force, progress=partial(progress, desc="orchard", quiet=args.quiet > 0))
     code = report_batch(report, args.out, quiet=args.quiet > 0)
-    tallies = {}
-    for item in report.items:
-        if item.status != "failed":
-            stem = output_stem(item.input)
-            t = read_table_csv(Path(args.out) / f"{stem}.trees.csv", ("tree_id", "fruit"))
-            tallies[stem] = [{"fruit": int(f)} for f in t["fruit"]]
-    if tallies:
-        rows = block_summary(tallies)
-        name = "block.csv" if len(tallies) == len(inputs) else "block.partial.csv"  # never a silent partial sum
-        with atomic_path(Path(args.out) / name) as tmp:
-            tmp.write_text("row,trees,fruit,fruit_per_tree\n" + "".join(
-                f"{r['row']},{r['trees']},{r['fruit']},{r['fruit_per_tree']!r}\n" for r in rows), encoding="utf-8")
-        if code:
-            print(f"{name} sums {len(tallies)} of {len(inputs)} row(s): the failed rows are missing")
+    done = [output_stem(item.input) for item in report.items if item.status != "failed"]
+    block = write_block(args.out, done, n_rows=len(inputs))
+    if block is not None and code:
+        print(f"{block.name} sums {len(done)} of {len(inputs)} row(s): the failed rows are missing")
     return code

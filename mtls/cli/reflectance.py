@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_reflectance_options, read_cloud
+from mtls.cli.options import add_reflectance_options, reflectance_options
 
 HELP = "reflectance statistics per class of a labelled cloud"
 
@@ -24,18 +24,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from mtls.evaluate.reflectance import reflectance_by_class
-    from mtls.pipeline.figures import plot_reflectance, write_reflectance_csv
+    from mtls.pipeline.reflectance import reflectance_files
 
     names = {int(k): v for k, v in (pair.split(":") for pair in args.classes.split(","))}
-    cloud = read_cloud(args.cloud, args)
-    rows = reflectance_by_class(cloud, class_column=args.class_column, names=names)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_reflectance_csv(rows, out / "reflectance.csv")
-    plot_reflectance(cloud, rows, out / "reflectance.png", class_column=args.class_column, threshold_pct=args.threshold)
+    rows = reflectance_files(args.cloud, args.out, names=names, class_column=args.class_column,
+                             threshold_pct=args.threshold, reflectance=reflectance_options(args))
     for r in rows:
         print(f"{r['class']:<8} {r['n']:>10,}  {r['mean_pct']:6.2f} ± {r['std_pct']:5.2f} %")
     return 0

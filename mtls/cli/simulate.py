@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 
 HELP = "simulate the MTLS rig in an orchard row: raw pcap/NMEA files plus their truth"
@@ -38,15 +37,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {len(res.files)} files to {res.out_dir}: {res.counts['apples']} apples, "
               f"{res.counts['returns']:,} returns in the truth cloud")
     if args.check:
-        from mtls.pipeline.twincheck import format_checks, run_checks
+        from mtls.pipeline.twincheck import checks_pass, format_checks, write_checks
 
-        checks = run_checks(res.out_dir, cfg)
-        from mtls.io._files import atomic_path
-
-        with atomic_path(res.out_dir / "checks.json") as tmp:
-            tmp.write_text(json.dumps(checks, indent=2) + "\n")
+        checks = write_checks(res.out_dir, cfg)
         print(format_checks(checks))
-        ok = all(v["ok"] for v in checks["table1"].values()) and checks["points_per_tree_ok"] and \
-            checks["detection"]["ok"]
-        return 0 if ok else 1
+        return 0 if checks_pass(checks) else 1
     return 0

@@ -62,24 +62,15 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from mtls.errors import UsageError
-    from mtls.evaluate.sweep import expand_grid, parse_grid, parse_param_shorthand
-    from mtls.params import detect_settings_from_toml, load_toml
     from mtls.pipeline.inputs import expand_inputs, match_truth
-    from mtls.pipeline.sweep import run_sweep
+    from mtls.pipeline.sweep import plan_combinations, run_sweep
     from mtls.report.sweep import write_sweep_reports
 
-    base, cfg_split, cfg_fp = detect_settings_from_toml(args.config) if args.config else (None, None, None)
-    doc = load_toml(args.grid) if args.grid else {}
-    doc.update(parse_param_shorthand(args.param))
-    fp_default = False if args.no_fp_filter else (True if cfg_fp is None else cfg_fp)
-    if not doc:  # Fig. 7a: R_th 40-80 % by 2.5, before FP removal
-        doc = {"detect": {"reflectance_min_pct": {"min": 40.0, "max": 80.0, "step": 2.5}}}
-        fp_default = False
     if args.seed is not None and args.random is None:
         raise UsageError("--seed is the seed of --random N; give --random too")
-    grid = parse_grid(doc, path=args.grid)
-    combos = expand_grid(grid, base=base, split=args.split or cfg_split or "m2", fp_filter=fp_default,
-                         random=args.random, seed=args.seed, path=args.grid)
+    grid, combos = plan_combinations(args.grid, args.param, config=args.config, split=args.split,
+                                     fp_filter=False if args.no_fp_filter else None, random=args.random,
+                                     seed=args.seed)
     inputs = expand_inputs(args.inputs, recursive=args.recursive)
     truths = match_truth(inputs, args.truth)
     bar = _bar(len(combos) * len(inputs), quiet=args.quiet > 0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -11,11 +12,34 @@ from mtls.params import DetectionParams, params_to_dict
 from mtls.pipeline.batch import Job
 from mtls.pipeline.inputs import output_stem
 
-__all__ = ["DetectJob", "OUTPUT_KINDS"]
+__all__ = ["DetectJob", "OUTPUT_KINDS", "DETECT_DEFAULTS", "detect_settings"]
 
 #: the outputs of one input, by kind: <stem><suffix>
 OUTPUT_KINDS = {"csv": ".detections.csv", "geojson": ".detections.geojson", "labels": ".labels.las",
                 "run": ".run.json"}
+
+#: the detector's settings besides Table A1 where neither the caller nor a configuration file gives them
+DETECT_DEFAULTS: dict[str, Any] = {"split": "m2", "fp_filter": True}
+
+
+def detect_settings(config: str | os.PathLike[str] | None = None, *, split: str | None = None,
+                    fp_filter: bool | None = None) -> tuple[DetectionParams, str, bool]:
+    """(parameters, split, fp_filter) of ``mtls detect`` and ``mtls sweep``: the arguments given, else the
+    configuration's (its ``[detect]`` table, top-level ``split`` and ``fp_filter``), else :data:`DETECT_DEFAULTS`
+    and Table A1.
+
+    Raises
+    ------
+    ConfigError
+        For a bad configuration file (see :func:`mtls.params.detect_settings_from_toml`).
+    """
+    from mtls.params import detect_settings_from_toml
+
+    params, cfg_split, cfg_fp = detect_settings_from_toml(config) if config else (DetectionParams(), None, None)
+    split = split or cfg_split or DETECT_DEFAULTS["split"]
+    fp = fp_filter if fp_filter is not None else (DETECT_DEFAULTS["fp_filter"] if cfg_fp is None else cfg_fp)
+    return params, split, fp
+
 
 _MODELS: dict[str, Any] = {}  # per process: a model file is loaded once per worker
 

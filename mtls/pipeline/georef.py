@@ -6,7 +6,7 @@ import datetime as dt
 import json
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,8 @@ from mtls.io.las import LasLayout, write_las_chunks
 from mtls.io.velodyne import read_velodyne
 from mtls.provenance import hash_in_background, provenance
 
-__all__ = ["georeference_files", "georeference_recordings", "qc_summary"]
+__all__ = ["georeference_files", "georeference_recordings", "georeference_inputs", "odometry_params_from_toml",
+           "qc_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -180,6 +181,63 @@ def georeference_recordings(
     if progress is not None:
         progress(f"writing {Path(out).name}")
     return _write(merged, {"recordings": qcs, "counts": counts}, record, Path(out))
+
+
+def georeference_inputs(
+    lidar: Sequence[str | os.PathLike[str]],
+    gnss: Sequence[str | os.PathLike[str]],
+    rig: str | os.PathLike[str] | Rig,
+    out: str | os.PathLike[str],
+    **options: Any,
+) -> tuple[Path, Path, dict[str, Any]]:
+    """One recording (:func:`georeference_files`) or several (:func:`georeference_recordings`) into one cloud.
+
+    Parameters
+    ----------
+    lidar
+        The recordings.
+    gnss
+        Their GNSS logs: one per recording, or one for all.
+    rig, out, **options
+        As :func:`georeference_files` (``progress`` included).
+
+    Raises
+    ------
+    UsageError
+        When the counts of recordings and logs do not match, or an IMU log comes with several recordings.
+    """
+    from mtls.errors import UsageError
+
+    if len(gnss) not in (1, len(lidar)):
+        raise UsageError(f"{len(lidar)} recording(s) but {len(gnss)} GNSS log(s): give one per recording "
+                         f"or one for all")
+    logs = list(gnss) * len(lidar) if len(gnss) == 1 else list(gnss)
+    if len(lidar) > 1 and options.get("imu"):
+        raise UsageError("--imu takes one attitude log: georeference several recordings with an IMU one by one")
+    if len(lidar) == 1:
+        return georeference_files(lidar[0], logs[0], rig, out, **options)
+    return georeference_recordings(list(zip(lidar, logs, strict=True)), rig, out, **options)
+
+
+def odometry_params_from_toml(path: str | os.PathLike[str] | None) -> OdometryParams | None:
+    """The ``[odometry]`` table of a TOML file as :class:`~mtls.georef.odometry.OdometryParams` (None: None).
+
+    Raises
+    ------
+    ConfigError
+        For another table, or an unknown or bad key (naming the file).
+    """
+    if path is None:
+        return None
+    from mtls.errors import ConfigError
+    from mtls.params import load_toml, params_from_mapping
+
+    doc = load_toml(path)
+    unknown = sorted(set(doc) - {"odometry"})
+    if unknown:
+        raise ConfigError(f"unknown table(s) {unknown}; an odometry file has [odometry]", path=path)
+    table = {k: tuple(v) if isinstance(v, list) else v for k, v in doc.get("odometry", {}).items()}
+    return params_from_mapping(OdometryParams, table, path=path, table="odometry")
 
 
 def _defaults(options: dict[str, Any]) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from mtls.pipeline.batch import Job
 from mtls.pipeline.inputs import output_stem
 from mtls.provenance import provenance
 
-__all__ = ["orchard_file", "read_table_csv", "SIZE_COLUMNS", "OrchardJob"]
+__all__ = ["orchard_file", "read_table_csv", "SIZE_COLUMNS", "OrchardJob", "check_detections", "write_block"]
 
 #: detection columns holding a fruit diameter, in order of preference
 SIZE_COLUMNS = ("diameter_m", "sphere_diameter_m")
@@ -120,3 +120,54 @@ class OrchardJob(Job):
         res = orchard_file(path, self.detections_of(path), self.out_dir, trees_csv=self.trees_csv,
                            voxel_m=self.voxel_m)
         return {"detections": int(sum(t["fruit"] for t in res["trees"]))}
+
+
+def check_detections(inputs: list[Path], detections_dir: str | os.PathLike[str]) -> None:
+    """Check that every input cloud has its ``<stem>.detections.csv`` in ``detections_dir``.
+
+    Raises
+    ------
+    UsageError
+        Naming every input without one.
+    """
+    from mtls.errors import UsageError
+
+    det_dir = Path(detections_dir)
+    missing = [p for p in inputs if not (det_dir / f"{output_stem(p)}.detections.csv").is_file()]
+    if missing:
+        raise UsageError(f"no detections for {', '.join(str(p) for p in missing)} in {det_dir} "
+                         f"(expected <stem>.detections.csv: run mtls detect -o {det_dir} first)")
+
+
+def write_block(out_dir: str | os.PathLike[str], stems: list[str], *, n_rows: int) -> Path | None:
+    """Sum the rows' ``<stem>.trees.csv`` in ``out_dir`` into ``block.csv`` (one line per row, then the block).
+
+    Parameters
+    ----------
+    out_dir
+        The folder of the rows' tables.
+    stems
+        The rows done (in order).
+    n_rows
+        The rows asked for: fewer done gives ``block.partial.csv``, never a silent partial sum.
+
+    Returns
+    -------
+    Path or None
+        The file written; None without any row done.
+    """
+    from mtls.orchard.tally import block_summary
+
+    out = Path(out_dir)
+    tallies = {}
+    for stem in stems:
+        t = read_table_csv(out / f"{stem}.trees.csv", ("tree_id", "fruit"))
+        tallies[stem] = [{"fruit": int(f)} for f in t["fruit"]]
+    if not tallies:
+        return None
+    rows = block_summary(tallies)
+    dst = out / ("block.csv" if len(tallies) == n_rows else "block.partial.csv")
+    with atomic_path(dst) as tmp:
+        tmp.write_text("row,trees,fruit,fruit_per_tree\n" + "".join(
+            f"{r['row']},{r['trees']},{r['fruit']},{r['fruit_per_tree']!r}\n" for r in rows), encoding="utf-8")
+    return dst

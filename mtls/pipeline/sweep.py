@@ -20,6 +20,7 @@ Outputs in the sweep folder (each written to a temporary name, then renamed):
 
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
@@ -40,7 +41,7 @@ from mtls.pipeline.batch import map_tasks
 from mtls.pipeline.inputs import output_stem
 from mtls.report.collect import SWEEP_FORMAT
 
-__all__ = ["SweepTask", "SweepResult", "run_sweep", "write_best_toml"]
+__all__ = ["SweepTask", "SweepResult", "run_sweep", "write_best_toml", "plan_combinations", "FIG7A_GRID"]
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +107,44 @@ class SweepResult:
     @property
     def failed(self) -> list[dict[str, Any]]:
         return [r for r in self.rows if r["status"] == "failed"]
+
+
+#: the sweep without a grid: Fig. 7a's R_th from 40 to 80 % by 2.5, before FP removal
+FIG7A_GRID: dict[str, Any] = {"detect": {"reflectance_min_pct": {"min": 40.0, "max": 80.0, "step": 2.5}}}
+
+
+def plan_combinations(grid_path: str | os.PathLike[str] | None = None, params: Sequence[str] = (), *,
+                      config: str | os.PathLike[str] | None = None, split: str | None = None,
+                      fp_filter: bool | None = None, random: int | None = None,
+                      seed: int | None = None) -> tuple[dict[str, Any], list[Combination]]:
+    """The grid and its combinations: a grid TOML and ``KEY=SPEC`` keys, over a configuration's settings.
+
+    Parameters
+    ----------
+    grid_path
+        The grid TOML (lists, ranges or fixed values per key).
+    params
+        ``KEY=START:STOP:STEP`` or ``KEY=A,B,C`` keys added to it; without either, :data:`FIG7A_GRID`
+        (the FP filter off).
+    config
+        Base settings: its [detect] table, and ``split`` / ``fp_filter`` at the top.
+    split, fp_filter
+        Where the grid does not sweep them: these, else the configuration's, else m2 and on.
+    random, seed
+        Draw ``random`` combinations with ``seed`` instead of the whole grid.
+    """
+    from mtls.evaluate.sweep import expand_grid, parse_grid, parse_param_shorthand
+    from mtls.params import load_toml
+    from mtls.pipeline.detect import detect_settings
+
+    base, split, fp = detect_settings(config, split=split, fp_filter=fp_filter)
+    doc = load_toml(grid_path) if grid_path else {}
+    doc.update(parse_param_shorthand(list(params)))
+    if not doc:
+        doc, fp = copy.deepcopy(FIG7A_GRID), False
+    grid = parse_grid(doc, path=grid_path)
+    combos = expand_grid(grid, base=base, split=split, fp_filter=fp, random=random, seed=seed, path=grid_path)
+    return grid, combos
 
 
 def plan_tasks(inputs: Sequence[str | os.PathLike[str]], truths: Sequence[str | os.PathLike[str]],

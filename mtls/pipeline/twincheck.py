@@ -28,7 +28,7 @@ from mtls.sim.config import TwinConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD
 
 __all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "ABLATIONS", "ablation_scores", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
-           "format_checks"]
+           "format_checks", "write_checks", "checks_pass"]
 
 #: class -> (mean %, std %): Table 1, averaged over trees 1 and 2
 TABLE1 = {"leaf": (28.96, 13.73), "wood": (29.10, 15.12), "apple": (44.35, 16.80)}
@@ -204,6 +204,21 @@ def run_checks(twin_dir: str | Path, cfg: TwinConfig) -> dict[str, Any]:
     return {"table1": table1, "points_per_tree": per_tree, "gt_field": truth_apples(d), "gt_labels": len(labels),
             "points_per_tree_ok": all(400_000 <= n <= 550_000 for n in per_tree), "detection": gates,
             "clock_offsets_s": [q["time_offset_s"] for q in qcs]}
+
+
+def write_checks(twin_dir: str | Path, cfg: TwinConfig) -> dict[str, Any]:
+    """Run every check (:func:`run_checks`) and write them to ``<twin_dir>/checks.json``; returns them."""
+    from mtls.io._files import atomic_path
+
+    checks = run_checks(twin_dir, cfg)
+    with atomic_path(Path(twin_dir) / "checks.json") as tmp:
+        tmp.write_text(json.dumps(checks, indent=2) + "\n")
+    return checks
+
+
+def checks_pass(res: dict[str, Any]) -> bool:
+    """Whether every gate passed: Table 1, the points per tree and the detector band."""
+    return bool(all(v["ok"] for v in res["table1"].values()) and res["points_per_tree_ok"] and res["detection"]["ok"])
 
 
 def format_checks(res: dict[str, Any]) -> str:

@@ -91,7 +91,7 @@ def write_scores(path: str | os.PathLike[str], scores: Scores | Mapping[str, Sco
         Also recorded, under ``options``, in one input's object (the pipeline records its [evaluate] options).
     """
     from mtls.evaluate.metrics import Scores
-    from mtls.io._files import atomic_path
+    from mtls.io.atomic import atomic_path
 
     if isinstance(scores, Scores):
         doc: dict[str, Any] = scores.as_dict()

@@ -80,7 +80,7 @@ def write_steps(path: str | os.PathLike[str], rows: Sequence[dict[str, Any]] | M
     timings
         Keep :data:`TIMING_KEYS`; without them the file's bytes do not depend on the machine's speed.
     """
-    from mtls.io._files import atomic_path
+    from mtls.io.atomic import atomic_path
 
     def strip(rs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         return [dict(r) if timings else {k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rs]

@@ -208,7 +208,7 @@ def run_checks(twin_dir: str | Path, cfg: TwinConfig) -> dict[str, Any]:
 
 def write_checks(twin_dir: str | Path, cfg: TwinConfig) -> dict[str, Any]:
     """Run every check (:func:`run_checks`) and write them to ``<twin_dir>/checks.json``; returns them."""
-    from mtls.io._files import atomic_path
+    from mtls.io.atomic import atomic_path
 
     checks = run_checks(twin_dir, cfg)
     with atomic_path(Path(twin_dir) / "checks.json") as tmp:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 
+from mtls.enums import GnssFormat, Odometry
+
 HELP = "georeference a VLP-16 recording with a GNSS track and the rig geometry"
 
 
@@ -29,7 +31,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="output cloud file (.las/.laz or any writable format); the QC report goes beside it "
                         "(<FILE>.qc.json)")
     p.add_argument("--crs", default=None, help="output CRS (default: the track's, e.g. EPSG:25831)")
-    p.add_argument("--gnss-format", choices=("auto", "nmea", "grap", "csv"), default="auto",
+    p.add_argument("--gnss-format", choices=GnssFormat.choices(), default="auto",
                    help="format of TRACK (default: from its content)")
     p.add_argument("--gnss-crs", default=None, metavar="CRS",
                    help="CRS of the track (GRAP text: EPSG:25831; NMEA: its UTM zone)")
@@ -46,7 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--imu", default=None, metavar="CSV", help="attitude CSV (time, roll_deg, pitch_deg, yaw_deg)")
     p.add_argument("--rtk-only", action="store_true", help="keep only RTK fixed/float fixes")
     p.add_argument("--vertical-offsets", action="store_true", help="apply the VLP-16 per-laser vertical offsets")
-    p.add_argument("--odometry", choices=("none", "icp"), default="none",
+    p.add_argument("--odometry", choices=Odometry.choices(), default="none",
                    help="'icp': register consecutive rotations (LiDAR odometry) and fuse them with the GNSS fixes "
                         "(and --imu): roll, pitch and motion the track misses; GNSS alone, with a warning, where it "
                         "cannot be trusted (default none)")
@@ -69,7 +71,17 @@ def run(args: argparse.Namespace) -> int:
         args.lidar, args.gnss = read_manifest(args.manifest)
     elif not args.lidar or not args.gnss:
         raise UsageError("give --lidar REC... and --gnss TRACK..., or --manifest CSV")
-    offset = args.time_offset_s if args.time_offset_s == "auto" else float(args.time_offset_s)
+    from mtls.params import GeorefOptions
+
+    offset: float | str = args.time_offset_s
+    try:
+        offset = float(offset)
+    except (TypeError, ValueError):
+        pass  # "auto", or a bad value GeorefOptions names
+    # the values checked where the pipeline's [georef] table is (mtls.params.GeorefOptions)
+    GeorefOptions(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
+                  time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
+                  heading_deg=args.heading_deg, imu=args.imu, odometry=args.odometry)
     options = dict(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
                    time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
                    heading_deg=args.heading_deg, imu=args.imu,

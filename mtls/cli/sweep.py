@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 
 from mtls.cli.options import add_input_options, add_reflectance_options, reflectance_options
+from mtls.enums import Assignment, SplitMethod
 
 HELP = "sweep detector settings against truth boxes (cached stages, report)"
 
@@ -42,10 +43,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, metavar="S", help="seed of --random (required with it)")
     p.add_argument("--config", default=None, metavar="TOML",
                    help="base settings: its [detect] table, and split / fp_filter at the top")
-    p.add_argument("--split", choices=("none", "m1", "m2", "m3"), default=None,
+    p.add_argument("--split", choices=SplitMethod.choices(), default=None,
                    help="split method where the grid does not sweep it (default: --config's, else m2)")
     p.add_argument("--no-fp-filter", action="store_true", help="FP filter off where the grid does not sweep it")
-    p.add_argument("--assignment", choices=("paper", "one_to_one", "public_code"), default="paper",
+    p.add_argument("--assignment", choices=Assignment.choices(), default="paper",
                    help="scoring rule (as mtls evaluate; default paper)")
     p.add_argument("--min-points-in-box", type=int, default=10, metavar="N",
                    help="points of a detection inside a box to hit it (default 10)")

@@ -156,7 +156,8 @@ class DetectionParams:
 
     # -- segmentation (Section 2.3.1) --
     reflectance_min_pct: float = 60.0  # R_th, Table A1
-    reflectance_rule: str = "greater"  # keep R > R_th, as the public code (`ptCloud_all_xyz(:,4) > thresh`); or "greater_equal"
+    # keep R > R_th, as the public code (`ptCloud_all_xyz(:,4) > thresh`); or "greater_equal"
+    reflectance_rule: str = "greater"
     sor_k: int = 20  # k, Table A1: neighbours of the sparse outlier removal
     sor_alpha: float = 0.0  # α, Table A1: drop mean kNN distance > μ + α·σ
     dbscan_min_points: int = 15  # minPts, Table A1 (the point itself counts)

@@ -2,8 +2,8 @@
 
 Several recordings (both sides of a row, a row in parts) go into one cloud:
 ``--lidar side_1.pcap side_2.pcap --gnss side_1.nmea side_2.nmea`` (one GNSS log per recording, or one
-for all), or ``--manifest recordings.csv`` (columns ``lidar,gnss``, a row per recording). Each point's recording is its LAS ``point_source_id`` (1, 2, ... in the order given); the QC
-report has one entry per recording.
+for all), or ``--manifest recordings.csv`` (columns ``lidar,gnss``, a row per recording). Each point's
+recording is its LAS ``point_source_id`` (1, 2, ... in the order given); the QC report has one entry per recording.
 """
 
 from __future__ import annotations

@@ -19,7 +19,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--format", default=None, metavar="FORMAT",
                    help="read every file as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
     p.add_argument("--json", action="store_true", help="print JSON (one object per file in a list)")
-    p.add_argument("--recursive", "-r", action="store_true", help="search folders given as FILE through their subfolders")
+    p.add_argument("--recursive", "-r", action="store_true",
+                   help="search folders given as FILE through their subfolders")
     return p
 
 

@@ -6,8 +6,8 @@ import argparse
 import logging
 import re
 import sys
-from collections.abc import Iterable, Iterator
-from typing import Any, Callable, TypeVar
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, TypeVar
 
 from mtls.errors import MtlsError, describe_error
 
@@ -81,8 +81,8 @@ def apply_reflectance_options(cloud: Any, args: argparse.Namespace, path: Any = 
     from mtls.pipeline.inputs import map_reflectance
 
     return map_reflectance(cloud, column=getattr(args, "reflectance_from", None),
-                           scale=getattr(args, "reflectance_scale", None), max_pct=getattr(args, "reflectance_max", None),
-                           path=path)
+                           scale=getattr(args, "reflectance_scale", None),
+                           max_pct=getattr(args, "reflectance_max", None), path=path)
 
 
 def reflectance_options(args: argparse.Namespace) -> dict[str, Any]:

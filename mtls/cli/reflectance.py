@@ -18,7 +18,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="the column holding the class codes (default classification)")
     p.add_argument("--classes", default="5:leaves,64:trunks,65:apples", metavar="CODE:NAME,...",
                    help="class codes and their names (default 5:leaves,64:trunks,65:apples)")
-    p.add_argument("--threshold", type=float, default=60.0, metavar="PCT", help="R_th line on the plot, %% (default 60)")
+    p.add_argument("--threshold", type=float, default=60.0, metavar="PCT",
+                   help="R_th line on the plot, %% (default 60)")
     add_reflectance_options(p)
     return p
 

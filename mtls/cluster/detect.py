@@ -122,7 +122,8 @@ def _checked_reflectance(cloud: PointCloud) -> np.ndarray:
                     "cloud.with_columns(reflectance=cloud['intensity'] * 100 / 255) or, on the command line, "
                     "`--reflectance-from intensity --reflectance-scale 0.392` (VLP-16 reflectivity 0-100 is already "
                     "%: scale 1)")
-        raise DataFormatError(f"the detector needs a 'reflectance' column in %; the cloud has {cloud.column_names}{hint}")
+        raise DataFormatError(f"the detector needs a 'reflectance' column in %; the cloud has "
+                              f"{cloud.column_names}{hint}")
     r = np.asarray(cloud["reflectance"])
     scale = guess_reflectance_scale(r)
     if scale == "invalid":
@@ -140,7 +141,8 @@ def check_reflectance_scale(scale: str, max_value: float, share_above_100: float
     if scale == "invalid":
         raise DataFormatError("reflectance holds NaN/infinite or negative values; expected % >= 0")
     if scale == "fraction" and max_value > 0:
-        raise DataFormatError(f"reflectance looks like 0-1 fractions (max {max_value:.3g}); expected %: multiply by 100")
+        raise DataFormatError(f"reflectance looks like 0-1 fractions (max {max_value:.3g}); expected %: "
+                              "multiply by 100")
     if scale in ("byte", "uint16"):
         raise DataFormatError(f"reflectance looks like raw {scale} counts (max {max_value:.0f}, "
                               f"{100 * share_above_100:.0f} % above 100); expected %: rescale it (--reflectance-scale),"
@@ -156,7 +158,8 @@ def _update_features(f_seg: ClusterFeatures, k: np.ndarray, xyz: np.ndarray, r: 
     sub = np.where(new_ids_mask, labels, -1)
     f_new = cluster_features(xyz, r, sub, **fopts)
     keep = f_seg.select(k <= 1)
-    merged = [np.concatenate([getattr(keep, name), getattr(f_new, name)]) for name in ClusterFeatures.__dataclass_fields__]
+    merged = [np.concatenate([getattr(keep, name), getattr(f_new, name)])
+              for name in ClusterFeatures.__dataclass_fields__]
     f = ClusterFeatures(*merged)
     return f.select(np.argsort(f.ids, kind="stable"))
 

@@ -16,8 +16,8 @@ split by K-means with that K:
   gives K for the multiple ones.
 
 K-means (:func:`split_clusters`) is :func:`mtls.cluster.kmeans.kmeans_runs` (k-means++ seeding,
-Lloyd iterations, best of ``n_init``) seeded with ``seed + cluster id``; the first sub-cluster keeps the cluster's id and the others take the
-next free ids, in cluster order (as ``CC_split.m``).
+Lloyd iterations, best of ``n_init``) seeded with ``seed + cluster id``; the first sub-cluster keeps the
+cluster's id and the others take the next free ids, in cluster order (as ``CC_split.m``).
 """
 
 from __future__ import annotations
@@ -195,7 +195,8 @@ def _count_maxima_kernel(u: np.ndarray, v: np.ndarray, r: np.ndarray, pix: float
 
 def _count_maxima(u: np.ndarray, v: np.ndarray, r: np.ndarray, params: DetectionParams, kernel: np.ndarray) -> int:
     """Regional maxima of the Gaussian-smoothed mean-reflectance image of one projection (at least 1)."""
-    return int(_count_maxima_kernel(np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
+    return int(_count_maxima_kernel(np.ascontiguousarray(u, dtype=np.float64),
+                                    np.ascontiguousarray(v, dtype=np.float64),
                                     np.ascontiguousarray(r, dtype=np.float64), float(params.m1_pixel_m),
                                     int(params.m1_kernel_px), kernel))
 

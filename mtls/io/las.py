@@ -423,8 +423,9 @@ class LasLayout:
         lossless = {n: _lossless(v, *_STANDARD_DIMS[n]) for n, v in cols.items() if n in _STANDARD_DIMS}
         lo, hi = cloud.bounds
         return cls(tuple(cloud.column_names), {n: v.dtype.str for n, v in cols.items()}, lossless,
-                   {n: _finite_range(v) for n, v in cols.items()}, np.asarray(lo, np.float64), np.asarray(hi, np.float64), cloud.n_points, cloud.frame.value,
-                   cloud.time_reference.value, cloud.crs)
+                   {n: _finite_range(v) for n, v in cols.items()}, np.asarray(lo, np.float64),
+                   np.asarray(hi, np.float64), cloud.n_points, cloud.frame.value, cloud.time_reference.value,
+                   cloud.crs)
 
     def merged(self, other: LasLayout) -> LasLayout:
         """The layout of this cloud followed by ``other`` (same columns)."""

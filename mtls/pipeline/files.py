@@ -51,7 +51,8 @@ from mtls.params import DetectionParams, params_to_dict
 from mtls.pipeline.inputs import map_reflectance, output_stem
 from mtls.provenance import hash_in_background, provenance
 
-__all__ = ["detect_file", "stage_reporter", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes", "DEFAULT_TILE_M"]
+__all__ = ["detect_file", "stage_reporter", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes",
+           "DEFAULT_TILE_M"]
 
 log = logging.getLogger(__name__)
 

@@ -72,8 +72,8 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
     with atomic_path(out_path) as tmp:
         lines = [",".join(SIZE_COLUMNS)]
         for k in range(xyz.shape[0]):
-            vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float(chroma[k]), float(scan[k]), float(sphere_d[k]),
-                    int(res.n_frames[k]), res.visibility[k], res.depth_m[k]]
+            vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float(chroma[k]), float(scan[k]),
+                    float(sphere_d[k]), int(res.n_frames[k]), res.visibility[k], res.depth_m[k]]
             lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in vals))
         tmp.write_text("\n".join(lines) + "\n")
     inputs = {f"detections_{k}": p for k, p in enumerate(det_paths, 1)}
@@ -108,7 +108,7 @@ def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
         raise InputError(f"{len(det_paths)} detections file(s) but {len(clouds)} labelled cloud(s): give the "
                          "*.labels.las of each, in order")
     out = []
-    for path, table, cloud_path in zip(det_paths, tables, clouds):
+    for _det_path, table, cloud_path in zip(det_paths, tables, clouds):
         pc = read(cloud_path)
         missing = [c for c in ("detection_id", "laser_id", "frame", "azimuth_deg", "range_m") if c not in pc]
         if missing:

@@ -62,7 +62,8 @@ class SweepTask:
         object.__setattr__(self, "assignment", opts.assignment)
 
 
-_LOADED: dict[tuple, Any] = {}  # the last cloud and truth this process read (a task's successor usually reads them again)
+# the last cloud and truth this process read (a task's successor usually reads them again)
+_LOADED: dict[tuple, Any] = {}
 
 
 def _read_labelled(task: SweepTask):
@@ -259,8 +260,8 @@ def write_best_toml(best: Combination, pooled: dict[str, Any], path: str | os.Pa
                     n_inputs: int) -> Path:
     """The best combination as a configuration ``mtls detect --config`` loads (``split`` and ``fp_filter``
     at the top, every ``[detect]`` key)."""
-    lines = [f"# the best combination of an mtls sweep by pooled F1 over {n_inputs} input(s): combination "
-             f"{best.index} ({best.label()})",
+    lines = [(f"# the best combination of an mtls sweep by pooled F1 over {n_inputs} input(s): combination "
+              f"{best.index} ({best.label()})"),
              f"# pooled F1 {pooled['f1']:.4f}, precision {pooled['precision']:.4f}, recall {pooled['recall']:.4f}",
              "# use: mtls detect INPUT... --config best.toml -o OUTDIR",
              f"split = {_toml_value(best.split)}", f"fp_filter = {_toml_value(best.fp_filter)}", "", "[detect]"]

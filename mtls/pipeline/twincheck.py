@@ -27,8 +27,9 @@ from mtls.io import read
 from mtls.sim.config import TwinConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD
 
-__all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "ABLATIONS", "ablation_scores", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
-           "format_checks", "write_checks", "checks_pass"]
+__all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "ABLATIONS", "ablation_scores", "local_frame",
+           "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree",
+           "detection_gates", "run_checks", "format_checks", "write_checks", "checks_pass"]
 
 #: class -> (mean %, std %): Table 1, averaged over trees 1 and 2
 TABLE1 = {"leaf": (28.96, 13.73), "wood": (29.10, 15.12), "apple": (44.35, 16.80)}

@@ -5,8 +5,8 @@
    against branch); a pixel is fruit where d1 >= t1 and d2 >= t2, the thresholds calibrated on one
    labelled frame (:func:`calibrate_thresholds`: the pair that maximises the pixels' F1);
 3. a low-pass filter (the share of fruit pixels in a ``filter_px`` window above one half), connected
-   components (8-connected, holes filled: a specular highlight fails the colour test), region features (area, centroid, major and minor axes from the second
-   moments);
+   components (8-connected, holes filled: a specular highlight fails the colour test), region features
+   (area, centroid, major and minor axes from the second moments);
 4. the shape area factor SAF = area / (π (major/2)²); SAF > 0.75: a single, unoccluded fruit (the
    seed's threshold), the only components sized (their visible mask is taken as the whole).
 

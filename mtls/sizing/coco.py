@@ -79,8 +79,8 @@ def coco_masks(doc: Mapping[str, Any], width: int, height: int, *, path: str | o
         images[iid] = {"stem": PurePosixPath(name.replace("\\", "/")).stem, "anns": []}
     for k, ann in enumerate(doc["annotations"]):
         if not isinstance(ann, dict) or ann.get("image_id") not in images:
-            raise DataFormatError(f"annotations[{k}]: image_id {ann.get('image_id') if isinstance(ann, dict) else ann!r}"
-                                  " names no image", path=path)
+            got = ann.get("image_id") if isinstance(ann, dict) else ann
+            raise DataFormatError(f"annotations[{k}]: image_id {got!r} names no image", path=path)
         if "segmentation" not in ann:
             raise DataFormatError(f"annotations[{k}]: no segmentation", path=path)
         images[ann["image_id"]]["anns"].append((k, ann))

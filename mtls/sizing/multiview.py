@@ -251,7 +251,7 @@ def associate(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: Intr
     margin = params.range_margin_m
     nxt = 0
     pairs = consecutive_pairs(dets)
-    starts = {k for k in range(len(dets))} - {b for _, b in pairs}
+    starts = set(range(len(dets))) - {b for _, b in pairs}
     for k in sorted(starts):
         chain[k] = np.arange(nxt, nxt + len(dets[k].uv))
         nxt += len(dets[k].uv)

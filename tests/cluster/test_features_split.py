@@ -18,15 +18,17 @@ def test_volume_of_a_cube_and_degenerate_sets():
     cube = np.array([[x, y, z] for x in (0, 0.1) for y in (0, 0.1) for z in (0, 0.1)], float)
     assert convex_hull_volume(cube) == pytest.approx(1e-3)
     assert convex_hull_volume(cube[:3]) == 0.0
-    assert convex_hull_volume(np.c_[np.random.rand(20, 2), np.zeros(20)]) == 0.0
+    flat = np.c_[np.random.default_rng(1).random((20, 2)), np.zeros(20)]  # 20 points of the plane z = 0
+    assert convex_hull_volume(flat) == 0.0
     full = np.random.default_rng(0).uniform(0, 1, (2000, 3))
     assert alpha_shape_volume(full, 0.0) == pytest.approx(convex_hull_volume(full), rel=1e-6)
     assert alpha_shape_volume(full, 1.0) <= convex_hull_volume(full)
 
 
 def test_psi_sphere_plane_line():
-    pts = np.concatenate([sphere(2000), np.c_[np.random.rand(500, 2), np.zeros(500)] + 5,
-                          np.c_[np.random.rand(500), np.zeros((500, 2))] + 10])
+    rng = np.random.default_rng(2)
+    pts = np.concatenate([sphere(2000), np.c_[rng.random((500, 2)), np.zeros(500)] + 5,  # a plane
+                          np.c_[rng.random(500), np.zeros((500, 2))] + 10])  # a line
     labels = np.repeat([0, 1, 2], [2000, 500, 500])
     for basis in ("singular_values", "eigenvalues"):
         f = cluster_features(pts, np.full(len(pts), 70.0), labels, psi_basis=basis)
@@ -92,7 +94,8 @@ def test_projections_count_two_touching_apples():
 
 
 def test_split_is_seeded_and_keeps_ids():
-    pts = np.concatenate([sphere(300, centre=(0, 0, 0)), sphere(300, centre=(0.2, 0, 0)), sphere(100, centre=(5, 0, 0))])
+    pts = np.concatenate([sphere(300, centre=(0, 0, 0)), sphere(300, centre=(0.2, 0, 0)),
+                          sphere(100, centre=(5, 0, 0))])
     labels = np.repeat([0, 0, 1], [300, 300, 100])
     out = split_clusters(pts, labels, np.array([0, 1]), np.array([2, 1]), seed=0)
     assert set(out[:600]) == {0, 2} and set(out[600:]) == {1}

@@ -19,7 +19,7 @@ def boxes(centres, half=0.04):
 
 
 def run(dets, truth, **kw):
-    xyz = np.concatenate([d for d in dets]) if dets else np.zeros((0, 3))
+    xyz = np.concatenate(list(dets)) if dets else np.zeros((0, 3))
     ids = np.concatenate([np.full(len(d), i) for i, d in enumerate(dets)]) if dets else np.zeros(0, int)
     return evaluate_points(xyz, ids, truth, **kw)
 

@@ -49,7 +49,8 @@ def _pcapng_from_pcap(src: Path, dst: Path) -> Path:
     while off + 16 <= len(raw):
         sec, usec, incl, orig = struct.unpack_from("<IIII", raw, off)
         ts = sec * 1_000_000 + usec
-        out.append(block(6, struct.pack("<IIIII", 0, ts >> 32, ts & 0xFFFFFFFF, incl, orig) + raw[off + 16:off + 16 + incl]))
+        header = struct.pack("<IIIII", 0, ts >> 32, ts & 0xFFFFFFFF, incl, orig)
+        out.append(block(6, header + raw[off + 16:off + 16 + incl]))
         off += 16 + incl
     dst.write_bytes(b"".join(out))
     return dst
@@ -84,7 +85,8 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
     s["npz"] = (mio.write(c, folder / "seed.npz"), read)
     pcap = _pcap_subset(realdata / "grap_mtls" / "velodyne_data_20frames_sample.pcap", folder / "seed.pcap")
     s["pcap"] = (pcap, lambda p: read_velodyne(p, keep_partial_first_frame=True))
-    s["pcapng"] = (_pcapng_from_pcap(pcap, folder / "seed.pcapng"), lambda p: read_velodyne(p, keep_partial_first_frame=True))
+    s["pcapng"] = (_pcapng_from_pcap(pcap, folder / "seed.pcapng"),
+                   lambda p: read_velodyne(p, keep_partial_first_frame=True))
     try:
         from mtls.io.pcap import read_udp_packets
         from tests.io.test_rosbag import write_bag

@@ -26,8 +26,8 @@ def test_quickstart_example_runs(tmp_path):
     assert "F1 " in r.stdout and (tmp_path / "qs" / "report.md").is_file()
     # the pipeline's scores are those of mtls evaluate on the same files
     ref = tmp_path / "ref.json"
-    assert cli("-q", "evaluate", tmp_path / "qs" / "detect" / "row.labels.las", "--truth", tmp_path / "qs" / "labels.csv",
-               "-o", ref).returncode == 0
+    assert cli("-q", "evaluate", tmp_path / "qs" / "detect" / "row.labels.las",
+               "--truth", tmp_path / "qs" / "labels.csv", "-o", ref).returncode == 0
     mine = json.loads((tmp_path / "qs" / "evaluate" / "scores.json").read_text())
     assert {k: mine[k] for k in ("gt", "tp_l", "fp_l", "tp_id", "fp_id", "f1")} == \
         {k: json.loads(ref.read_text())[k] for k in ("gt", "tp_l", "fp_l", "tp_id", "fp_id", "f1")}

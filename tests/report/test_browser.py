@@ -89,8 +89,9 @@ def pipeline_out(tmp_path_factory, twin_factory):
 
 def test_pipeline_report(browser, pipeline_out, tmp_path):
     page = pipeline_out / "report.html"
-    dom = check_page(browser, page, tmp_path, titles=["Detections per input", "F1 per step", "Trajectory over the cloud",
-                                                      "Reflectance per class", "V against P", "Detections over the cloud"],
+    dom = check_page(browser, page, tmp_path,
+                     titles=["Detections per input", "F1 per step", "Trajectory over the cloud",
+                             "Reflectance per class", "V against P", "Detections over the cloud"],
                      view3d=True)
     assert 'id="scores-table"' in dom and 'id="steps-table"' in dom and 'id="qc-table"' in dom
 

@@ -142,7 +142,8 @@ def test_calibrated_detector_on_unseen_twin_rows(paper_twin, calibrated_model, t
     n = sum(e["n"] for e in err)
     mae = sum(e["mae_m"] * e["n"] for e in err) / n
     bias = sum(e["bias_m"] * e["n"] for e in err) / n
-    print(f"sphere-fit diameter against the twin's truth: {n} fruit, MAE {1000 * mae:.1f} mm, bias {1000 * bias:+.1f} mm")
+    print(f"sphere-fit diameter against the twin's truth: {n} fruit, MAE {1000 * mae:.1f} mm, "
+          f"bias {1000 * bias:+.1f} mm")
     assert n > 200 and mae < 0.025 and abs(bias) < 0.02
 
 

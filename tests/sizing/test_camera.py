@@ -79,7 +79,8 @@ def test_visibility_by_a_z_buffer_of_the_cloud():
 def test_camera_toml_and_its_errors(tmp_path):
     p = tmp_path / "camera.toml"
     p.write_text("[intrinsics]\nfx = 1100.0\nfy = 1100.0\ncx = 640.0\ncy = 480.0\nwidth = 1280\nheight = 960\n"
-                 "k1 = -0.1\n[mount]\nlever_arm_m = [0.2, 0.0, 1.5]\nrpy_deg = [0.0, 0.0, 90.0]\ntime_offset_s = 0.11\n")
+                 "k1 = -0.1\n[mount]\nlever_arm_m = [0.2, 0.0, 1.5]\nrpy_deg = [0.0, 0.0, 90.0]\n"
+                 "time_offset_s = 0.11\n")
     intr, mount = load_camera_toml(p)
     assert intr.k1 == -0.1 and intr.width == 1280 and mount.time_offset_s == 0.11
     assert mount.lever_arm_m == (0.2, 0.0, 1.5)

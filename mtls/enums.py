@@ -11,7 +11,7 @@ JSON, their hashes and the files they write do not change.
 from __future__ import annotations
 
 import enum
-from typing import Any
+from typing import Any, TypeVar
 
 from mtls.errors import ConfigError
 
@@ -24,6 +24,9 @@ def choices_text(values: Any) -> str:
     return "{" + ", ".join(repr(v) for v in dict.fromkeys(values)) + "}"
 
 
+_E = TypeVar("_E", bound="ParsableEnum")
+
+
 class ParsableEnum(str, enum.Enum):
     """A string enum whose :meth:`parse` turns user strings into members, listing the choices on error."""
 
@@ -33,7 +36,7 @@ class ParsableEnum(str, enum.Enum):
         return tuple(dict.fromkeys(m.value for m in cls))
 
     @classmethod
-    def parse(cls, value: Any, *, key: str | None = None, owner: str | None = None):
+    def parse(cls: type[_E], value: Any, *, key: str | None = None, owner: str | None = None) -> _E:
         """The member for ``value`` (a member, or its value in any case).
 
         Raises

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -165,7 +166,8 @@ def _update_features(f_seg: ClusterFeatures, k: np.ndarray, xyz: np.ndarray, r: 
 
 
 @njit(cache=True)
-def _gather_kept(xyz, r, keep_words, n):
+def _gather_kept(xyz: np.ndarray, r: np.ndarray, keep_words: np.ndarray,
+                 n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indices, coordinates and reflectance (float64) of the kept points, reading the mask 8 points at a time."""
     m = 0
     for w in range(keep_words.shape[0]):
@@ -193,7 +195,8 @@ def _gather_kept(xyz, r, keep_words, n):
     return idx, sub, sub_r
 
 
-def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float, rule: str = "greater"):
+def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float,
+               rule: str = "greater") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """R > R_th mask (``rule="greater"``, the public code's ``ptCloud_all_xyz(:,4) > thresh``; R >= R_th with
     ``"greater_equal"``), and the kept points' indices, coordinates and reflectance (float64 %) as contiguous
     copies. The column is compared as stored (float32 against a float64 threshold, as NumPy always does)."""
@@ -209,7 +212,8 @@ def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float, rule: str = "greate
 
 def cluster_points(xyz: np.ndarray, params: DetectionParams, tiles: TilePlan | None = None) -> np.ndarray:
     """DBSCAN labels with the detector's parameters, tile by tile when ``tiles`` is given (the same labels)."""
-    opts = dict(eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points, core_rule=params.dbscan_core_rule,
+    opts: dict[str, Any] = dict(eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points,
+                                core_rule=params.dbscan_core_rule,
                 growth=params.dbscan_growth)
     return (dbscan(xyz, **opts) if tiles is None else tiled_dbscan(xyz, tiles, **opts))[0]
 

@@ -16,7 +16,8 @@ from mtls.errors import InputError
 
 # OpenMP before TBB: the TBB that some machines carry is older than numba accepts and would
 # print a warning at the first parallel call; the result is the same with any layer.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+# (numba.config sets its attributes from the environment at import: mypy cannot see them)
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # type: ignore[attr-defined]
 
 __all__ = ["SortedGrid", "cell_keys_from", "sorted_grid", "stable_key_order"]
 

@@ -275,13 +275,14 @@ def predict_k_projections(
         best = n.reshape(-1, 4).max(axis=1)
         for row, key, kk in zip(rows, keys, best):
             k[row] = kk
-            if key is not None:
+            if memo is not None and key is not None:
                 memo[key] = int(kk)
     return k
 
 
 @njit(cache=True, parallel=True)
-def _count_maxima_batch(u, v, r, bounds, pix, margin, kernel):
+def _count_maxima_batch(u: np.ndarray, v: np.ndarray, r: np.ndarray, bounds: np.ndarray, pix: float, margin: int,
+                        kernel: np.ndarray) -> np.ndarray:
     out = np.empty(bounds.size - 1, np.int64)
     for j in prange(bounds.size - 1):
         a, b = bounds[j], bounds[j + 1]
@@ -289,7 +290,8 @@ def _count_maxima_batch(u, v, r, bounds, pix, margin, kernel):
     return out
 
 
-def predict_k_combined(xyz, reflectance_pct, labels, f: ClusterFeatures, params: DetectionParams, *,
+def predict_k_combined(xyz: npt.ArrayLike, reflectance_pct: npt.ArrayLike, labels: npt.ArrayLike, f: ClusterFeatures,
+                       params: DetectionParams, *,
                        memo: dict | None = None, point_ids: np.ndarray | None = None) -> np.ndarray:
     """K per cluster from M3: step 1 of the tree, then M1 for the multiple clusters (``memo``: as M1)."""
     multi = is_multiple(f, params)
@@ -297,7 +299,9 @@ def predict_k_combined(xyz, reflectance_pct, labels, f: ClusterFeatures, params:
 
 
 @njit(cache=True, parallel=True)
-def _split_all(p, order, starts, groups, ks, cids, first_new_ids, uniforms, max_iter, out):
+def _split_all(p: np.ndarray, order: np.ndarray, starts: np.ndarray, groups: np.ndarray, ks: np.ndarray,
+               cids: np.ndarray, first_new_ids: np.ndarray, uniforms: np.ndarray, max_iter: int,
+               out: np.ndarray) -> None:
     """K-means on each job (a group of points and its K), in parallel; writes the new labels into ``out``."""
     for j in prange(groups.shape[0]):
         a = starts[groups[j]]
@@ -382,12 +386,12 @@ def split_clusters(xyz: npt.ArrayLike, labels: npt.ArrayLike, ids: np.ndarray, k
     if todo.any():
         sel = np.flatnonzero(todo)
         uniforms = np.zeros((sel.size, n_init, int(ks[sel].max())))
-        for t, j in enumerate(sel):
+        for t, j in enumerate(sel.tolist()):
             kk, cid = jobs[j][1], jobs[j][2]
             uniforms[t, :, :kk] = np.random.default_rng(seed + cid).random((n_init, kk))
         _split_all(p, order, starts, groups[sel], ks[sel], cids[sel], first_new[sel], uniforms, int(max_iter), out)
         if memo is not None and point_ids is not None:
-            for j in sel:
+            for j in sel.tolist():
                 idx = order[starts[jobs[j][0]]:starts[jobs[j][0] + 1]]
                 lab = out[idx]
                 memo[keys[j]] = np.where(lab == jobs[j][2], 0, lab - first_new[j] + 1)

@@ -73,7 +73,7 @@ class Crop:
         out["range"] = keep
         if self.platform_box_min_m is not None and self.platform_box_max_m is not None:
             lo, hi = np.asarray(self.platform_box_min_m), np.asarray(self.platform_box_max_m)
-            out["platform_box"] = ~((xyz_lidar >= lo) & (xyz_lidar <= hi)).all(axis=1)
+            out["platform_box"] = ~np.asarray(((xyz_lidar >= lo) & (xyz_lidar <= hi)).all(axis=1))
         if self.floor_axis is not None and self.floor_min_m is not None:
             out["floor"] = xyz_lidar[:, "xyz".index(self.floor_axis)] >= self.floor_min_m
         return out

@@ -32,7 +32,7 @@ __all__ = ["read_truth", "read_boxes_csv", "write_boxes_csv", "read_lfuji_boxes"
 BOX_COLUMNS = ("id", "xmin", "ymin", "zmin", "xmax", "ymax", "zmax")
 
 
-def read_boxes_csv(path: str | os.PathLike[str], *, crs=None) -> Boxes:
+def read_boxes_csv(path: str | os.PathLike[str], *, crs: Any = None) -> Boxes:
     """Read boxes from the CSV contract.
 
     Raises
@@ -108,7 +108,7 @@ def write_boxes_csv(boxes: Boxes, path: str | os.PathLike[str]) -> Path:
     return out
 
 
-def read_lfuji_boxes(folder: str | os.PathLike[str], *, pattern: str = "*.txt", crs=None) -> Boxes:
+def read_lfuji_boxes(folder: str | os.PathLike[str], *, pattern: str = "*.txt", crs: Any = None) -> Boxes:
     """Read an LFuji-air ground-truth folder (one ROI vertex file per fruit) as axis-aligned boxes.
 
     Parameters
@@ -163,7 +163,7 @@ _CLOUD_MAGIC = ((b"LASF", "LAS"), (b"ply", "PLY"), (b"# .PCD", "PCD"), (b"VERSIO
                 (b"#ROSBAG", "ROS bag"))
 
 
-def read_truth(path: str | os.PathLike[str], *, crs=None) -> Boxes:
+def read_truth(path: str | os.PathLike[str], *, crs: Any = None) -> Boxes:
     """Read ground-truth boxes: a folder as LFuji-air ground truth, a file as a boxes CSV.
 
     The one reader of every ``truth`` input (``--truth`` of the commands, ``Pipeline(truth=...)``).

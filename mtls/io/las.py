@@ -663,7 +663,7 @@ def _write_records_compiled(writer: Any, fh: Any, plan: _LasPlan, cloud: PointCl
         rec = buf[: min(n, a + _PACK_POINTS) - a]
         lo, hi = pack_records(rec, xyz, a, scales, offsets, fields, t, shift, 0x11)  # return 1 of 1
         stats.grow(lo, hi, len(rec))
-        fh.write(memoryview(rec).cast("B"))
+        fh.write(rec.data.cast("B"))
     writer.header.point_count += n  # on the header laspy writes when it closes
 
 

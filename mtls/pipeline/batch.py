@@ -179,6 +179,7 @@ class BatchReport:
 def _guarded(job: Job, path: str) -> dict[str, Any]:
     """Run the job on one input; never raises (a failure comes back with its traceback)."""
     t0 = time.perf_counter()
+    err: Exception
     try:
         result = job(Path(path)) or {}
         return {"status": "ok", "seconds": time.perf_counter() - t0, "detections": result.get("detections")}
@@ -195,7 +196,8 @@ def _init_worker(threads: int) -> None:
     """A pool worker: its share of the cores for numba's kernels."""
     import numba
 
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    # (numba.config sets its attributes from the environment at import: mypy cannot see them)
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
 
 
 def _cores() -> int:
@@ -206,7 +208,7 @@ def _cores() -> int:
 
 
 def map_tasks(fn: Callable[[Any], Any], items: Sequence[Any], *, workers: int | None = None,
-              scheduler: str | None = None, progress: Callable[[Any], Any] | None = None,
+              scheduler: str | None = None, progress: Callable[..., Any] | None = None,
               name: str = "task", context: RunContext | None = None) -> tuple[str, Iterator[tuple[int, Any]]]:
     """Run ``fn(item)`` for every item where the module docstring says; yields ``(index, result)`` as each ends.
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,7 +69,7 @@ class CameraFolder:
 
 def load_camera_folders(frames: list[str | os.PathLike[str]], gnss: list[str | os.PathLike[str]], *,
                         cameras: list[str | os.PathLike[str]] | None = None,
-                        masks: list[str | os.PathLike[str] | None] | None = None, gnss_crs: Any = None,
+                        masks: Sequence[str | os.PathLike[str] | None] | None = None, gnss_crs: Any = None,
                         need_masks: bool = True) -> list[CameraFolder]:
     """The folders, one GNSS log each (or one for all), ``cameras`` defaulting to ``<frames>/camera.toml`` and
     ``masks`` to the frames' folders (mask folders, or COCO JSON files). All must share one camera.

@@ -110,6 +110,7 @@ def _tree_assigner(trees_csv: str | os.PathLike[str] | None, cloud: str | os.Pat
         order = np.argsort(s)
         row = dataclasses.replace(row, tree_positions_m=tuple(float(v) for v in s[order]))
         return (lambda xyz: assign_trees(row, xyz)), trunk[order], None
+    assert pts is not None  # neither trees_csv nor a None cloud reach here
     tr = find_trees(pts)
     return tr.tree_of, tr.trunk_xy, pts
 
@@ -160,6 +161,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
 
     configured = [f.mount.time_offset_s for f in folders]
     curve = None
+    offset: float | None
     if isinstance(time_offset, str):
         if time_offset != "estimate":
             raise InputError(f"time offset must be a number of seconds or 'estimate'; got {time_offset!r}")
@@ -261,7 +263,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
                     int(track_lidar[t]), int(fused[t]), int(track_tree[t])]
             lines.append(",".join(str(v) if isinstance(v, int) else repr(v) for v in vals))
         tmp.write_text("\n".join(lines) + "\n")
-    inputs = {f"camera_{k}": f.camera_file for k, f in enumerate(folders, 1)}
+    inputs: dict[str, str | os.PathLike[str]] = {f"camera_{k}": f.camera_file for k, f in enumerate(folders, 1)}
     inputs.update({f"gnss_{k}": f.gnss_file for k, f in enumerate(folders, 1)})
     inputs.update({f"detections_{k}": p for k, p in enumerate(det_paths, 1)})
     inputs.update({f"boxes_{k}": p for k, p in enumerate(boxes or [], 1)})

@@ -145,7 +145,7 @@ class DetectJob(Job):
         from mtls.pipeline.files import detect_file
 
         model, model_sha = self._loaded()
-        extra = {"reflectance_options": self.reflectance}
+        extra: dict[str, Any] = {"reflectance_options": self.reflectance}
         if model_sha is not None:
             extra["model_sha256"] = model_sha
         out = detect_file(path, self.out_dir, self.params, split=self.split, fp_filter=self.fp_filter,

@@ -258,6 +258,7 @@ def detect_file(
     execution: dict[str, Any] = {"tile_m": tile_m, "memory_estimate_bytes": estimate, "memory_budget_bytes": budget,
                                  "chunked_read": chunked}
     if chunked:
+        assert shape is not None  # chunked: the header was read
         per_point = 3 * shape[1] + 48  # a chunk's records, its columns and its labelled copy
         n_chunk = chunk_points or int(np.clip(budget / 8 / per_point, 50_000, 5_000_000))
         t = time.perf_counter()
@@ -322,6 +323,7 @@ def _write_labels_chunked(src: Path, dst: Path, layout: LasLayout, det: _Detecte
                           chunk_points: int, record: dict[str, Any]) -> Path:
     """Pass 2: every point of ``src`` with its ``detection_id``, chunk by chunk (the bytes of write_las)."""
     index = det.label_index
+    assert index is not None  # a chunked read labels its candidates only, with their input indices
     labels = det.labels.astype(np.int32)
     # pass 1 saw detection_id as zeros: its range is that of the ids written (-1 for the points no cluster holds)
     values = np.concatenate([labels, [-1]]) if index.size < layout.n_points else labels

@@ -65,7 +65,7 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
         modal = depth = None
         if coco is not None:
             modal, amodal = coco.get(stem, (np.full((intr.height, intr.width), -1, np.int64), []))
-            src = mdir
+            src: Path | None = mdir
         else:
             # a label .png beside the frames is the frame itself: only a separate mask folder holds label images
             suffixes = (".npz", ".npy", ".png") if masks_dir is not None else (".npz", ".npy")

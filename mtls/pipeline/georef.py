@@ -93,9 +93,12 @@ def antenna_track(traj: Any, max_points: int = 600) -> dict[str, Any]:
             "y_m": [round(float(v), 3) for v in traj.xyz[idx, 1]]}
 
 
-def _georeference_one(lidar, gnss, rig, *, crs, gnss_format, gnss_crs, date, time_offset_s, max_gap_s, smooth_window,
-                      heading_deg, imu, fix_filter, vertical_offsets, odometry=None, odometry_params=None,
-                      progress=None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str], rig: str | os.PathLike[str] | Rig,
+                      *, crs: Any, gnss_format: str, gnss_crs: Any, date: dt.date | None, time_offset_s: float | str,
+                      max_gap_s: float, smooth_window: int, heading_deg: float | None,
+                      imu: str | os.PathLike[str] | None, fix_filter: tuple[str, ...] | None, vertical_offsets: bool,
+                      odometry: str | None = None, odometry_params: OdometryParams | None = None,
+                      progress: Callable[[str], None] | None = None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
     hash_in_background(*[p for p in (lidar, gnss, imu, None if isinstance(rig, Rig) else rig) if p is not None])

@@ -117,7 +117,8 @@ def match_truth(inputs: Sequence[Path], truth: Sequence[str | os.PathLike[str]])
     paths = [Path(t) for t in truth]
     if len(paths) == 1 and paths[0].is_dir():
         folder = paths[0]
-        out, missing = [], []
+        out: list[Path] = []
+        missing: list[str] = []
         for inp in inputs:
             stem = output_stem(inp)
             candidates = [folder / f"{stem}{s}" for s in (".csv", "_truth.csv", ".boxes.csv", "_boxes.csv")]
@@ -125,7 +126,8 @@ def match_truth(inputs: Sequence[Path], truth: Sequence[str | os.PathLike[str]])
             hit = next((c for c in candidates if c.exists()), None)
             if hit is None:
                 missing.append(str(inp))
-            out.append(hit)
+            else:
+                out.append(hit)
         if missing and len(inputs) == 1 and any(folder.glob("*.txt")):
             return [folder]  # one input and an LFuji-air ground-truth folder (one box file per apple)
         if missing:

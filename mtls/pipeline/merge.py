@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -75,5 +76,5 @@ def merge_files(inputs: Sequence[str | os.PathLike[str]], out: str | os.PathLike
     target = Path(out)
     record = provenance(inputs={f"cloud_{k}": p for k, p in enumerate(paths, start=1)},
                         params={"columns": columns, "source_column": source_column}, command="merge")
-    options = {"provenance": record} if target.suffix.lower() in (".las", ".laz") else {}
+    options: dict[str, Any] = {"provenance": record} if target.suffix.lower() in (".las", ".laz") else {}
     return write(merged, target, **options)

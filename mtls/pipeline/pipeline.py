@@ -38,7 +38,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mtls.errors import ConfigError, InputError, UsageError
 from mtls.io.atomic import atomic_path
@@ -52,6 +52,10 @@ from mtls.params import (
     params_to_dict,
 )
 from mtls.pipeline.cache import is_current, record_stage, stage_cache_key
+
+if TYPE_CHECKING:
+    from mtls.cloud import Boxes
+    from mtls.pipeline.detect import DetectJob
 
 __all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS"]
 
@@ -160,7 +164,7 @@ class Pipeline:
         out.mkdir(parents=True, exist_ok=True)
         res = PipelineResult()
         say = progress or (lambda msg: None)
-        clouds = self._georef(out, res, force, say, status) if self.lidar else list(self.cloud)
+        clouds = self._georef(out, res, force, say, status) if self.lidar else [Path(c) for c in self.cloud]
         labels = self._detect(out, clouds, res, force, say)
         if self.truth is not None and len(labels) == 1:
             self._evaluate(out, labels[0], res, force, say)
@@ -192,29 +196,33 @@ class Pipeline:
         res.outputs[name] = outputs
         return outputs
 
-    def _georef(self, out: Path, res: PipelineResult, force: bool, say, status) -> list[Path]:
+    def _georef(self, out: Path, res: PipelineResult, force: bool, say: Callable[[str], None],
+                status: Callable[[str], None] | None) -> list[Path]:
         from mtls.pipeline.georef import georeference_files, georeference_recordings
 
         opts = self._georef_options.kwargs(self.georef)  # the keys given, checked ("none" odometry as None)
         gnss = list(self.gnss) * (len(self.lidar) if len(self.gnss) == 1 else 1)
-        inputs = {f"lidar_{k}": p for k, p in enumerate(self.lidar, 1)}
-        inputs.update({f"gnss_{k}": p for k, p in enumerate(gnss, 1)})
-        inputs["rig"] = Path(self.rig)  # type: ignore[arg-type]
+        rig = self.rig
+        if rig is None:
+            raise UsageError("raw recordings need gnss logs and a rig")
+        inputs = {f"lidar_{k}": Path(p) for k, p in enumerate(self.lidar, 1)}
+        inputs.update({f"gnss_{k}": Path(p) for k, p in enumerate(gnss, 1)})
+        inputs["rig"] = Path(rig)
         folder = out / "georef"
 
         def work() -> dict[str, Path]:
             dst = folder / "row.las"
             if len(self.lidar) == 1:
-                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], self.rig, dst, progress=status, **opts)
+                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], rig, dst, progress=status, **opts)
             else:
-                cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), self.rig, dst, progress=status,
+                cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), rig, dst, progress=status,
                                                        **opts)
             return {"cloud": Path(cloud), "qc": Path(qc)}
 
         outputs = self._stage("georef", folder, inputs, {k: str(v) for k, v in opts.items()}, force, res, say, work)
         return [outputs["cloud"]]
 
-    def _detect_job(self):
+    def _detect_job(self) -> DetectJob:
         """The detect stage's job, which checks every [detect] option (:class:`~mtls.pipeline.detect.DetectJob`)."""
         from mtls.pipeline.detect import DetectJob
 
@@ -224,7 +232,8 @@ class Pipeline:
                          sphere_fit=d.get("sphere_fit", False), tile_m=d.get("tile_m"),
                          memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"))
 
-    def _detect(self, out: Path, clouds: list[Path], res: PipelineResult, force: bool, say) -> list[Path]:
+    def _detect(self, out: Path, clouds: list[Path], res: PipelineResult, force: bool,
+                say: Callable[[str], None]) -> list[Path]:
         from mtls.pipeline.batch import run_batch
 
         job = self._detect_job()
@@ -247,17 +256,24 @@ class Pipeline:
         res.detections = sum(json.loads(job.outputs(c)["run"].read_text())["counts"]["detections"] for c in clouds)
         return [job.outputs(c)["labels"] for c in clouds]
 
-    def _truth(self):
+    def _truth_path(self) -> Path:
+        """The truth's path (the evaluate and steps stages run only with one)."""
+        if self.truth is None:
+            raise UsageError("the evaluate and steps stages need truth")
+        return Path(self.truth)
+
+    def _truth(self) -> Boxes:
         from mtls.io.boxes import read_truth
 
-        return read_truth(self.truth)  # type: ignore[arg-type]
+        return read_truth(self._truth_path())
 
-    def _evaluate(self, out: Path, labels: Path, res: PipelineResult, force: bool, say) -> None:
+    def _evaluate(self, out: Path, labels: Path, res: PipelineResult, force: bool,
+                  say: Callable[[str], None]) -> None:
         from mtls.pipeline.evaluate import EVALUATE_DEFAULTS, evaluate_labels, write_scores
 
         opts = {**EVALUATE_DEFAULTS, **self.evaluate}
         folder = out / "evaluate"
-        truth_path = Path(self.truth)  # type: ignore[arg-type]
+        truth_path = self._truth_path()
         inputs = {"labels": labels} if truth_path.is_dir() else {"labels": labels, "truth": truth_path}
 
         def work() -> dict[str, Path]:
@@ -269,12 +285,13 @@ class Pipeline:
         outputs = self._stage("evaluate", folder, inputs, opts, force, res, say, work)
         res.scores = json.loads(outputs["scores"].read_text(encoding="utf-8"))
 
-    def _steps(self, out: Path, cloud_path: Path, res: PipelineResult, force: bool, say) -> None:
+    def _steps(self, out: Path, cloud_path: Path, res: PipelineResult, force: bool,
+               say: Callable[[str], None]) -> None:
         from mtls.pipeline.evaluate import EVALUATE_DEFAULTS
         from mtls.pipeline.steps import steps_file, write_steps
 
         folder = out / "steps"
-        truth_path = Path(self.truth)  # type: ignore[arg-type]
+        truth_path = self._truth_path()
         inputs = {"cloud": cloud_path} if truth_path.is_dir() else {"cloud": cloud_path, "truth": truth_path}
         min_truth = int(self.evaluate.get("min_truth_points", EVALUATE_DEFAULTS["min_truth_points"]))
 

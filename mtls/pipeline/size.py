@@ -76,7 +76,7 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
                     float(sphere_d[k]), int(res.n_frames[k]), res.visibility[k], res.depth_m[k]]
             lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in vals))
         tmp.write_text("\n".join(lines) + "\n")
-    inputs = {f"detections_{k}": p for k, p in enumerate(det_paths, 1)}
+    inputs: dict[str, str | os.PathLike[str]] = {f"detections_{k}": p for k, p in enumerate(det_paths, 1)}
     inputs.update({f"camera_{k}": p for k, p in enumerate(cameras, 1)})
     inputs.update({f"gnss_{k}": f.gnss_file for k, f in enumerate(folders_, 1)})
     inputs.update({f"cloud_{k}": p for k, p in enumerate(clouds or [], 1)})

@@ -75,7 +75,7 @@ def ablation_scores(trees: list[tuple[PointCloud, Any]], model: Any) -> tuple[di
     from mtls.cluster.detect import detect
     from mtls.evaluate.metrics import evaluate_points
 
-    rows = {k: {"f1": [], "precision": [], "recall": []} for k in ABLATIONS}
+    rows: dict[str, dict[str, list[float]]] = {k: {"f1": [], "precision": [], "recall": []} for k in ABLATIONS}
     labels = []
     for t, b in trees:
         runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
@@ -173,7 +173,7 @@ def detection_gates(cloud: PointCloud, truth_boxes, meta: dict, spacing: float) 
 
     local = local_frame(cloud.xyz, meta)
     trees = cloud[tree_region_mask(local, meta["tree_x_local_m"], spacing)]
-    out = {}
+    out: dict[str, Any] = {}
     for name, split, fp in (("S", "none", False), ("S+M2", "m2", False), ("S+M2+FPr", "m2", True)):
         res = detect(trees, split=split, fp_filter=fp)
         out[name] = evaluate_points(trees.xyz, res.labels, truth_boxes).as_dict()

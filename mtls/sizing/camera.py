@@ -205,13 +205,13 @@ def camera_from_mapping(doc: Mapping[str, Any], *, path: str | os.PathLike[str] 
     unknown = sorted(set(m) - {"lever_arm_m", "rpy_deg", "time_offset_s"})
     if unknown:
         raise ConfigError(f"[mount] unknown key(s) {unknown}", path=path, key=unknown[0])
-    vecs = {}
+    vecs: dict[str, tuple[float, float, float]] = {}
     for key in ("lever_arm_m", "rpy_deg"):
         v = m.get(key, [0.0, 0.0, 0.0])
         if not (isinstance(v, list) and len(v) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool)
                                                             for c in v)):
             raise ConfigError(f"[mount] {key} must be three numbers; got {v!r}", path=path, key=key)
-        vecs[key] = tuple(float(c) for c in v)
+        vecs[key] = (float(v[0]), float(v[1]), float(v[2]))
     off = m.get("time_offset_s", 0.0)
     if isinstance(off, bool) or not isinstance(off, (int, float)) or not math.isfinite(off):
         raise ConfigError(f"[mount] time_offset_s must be a number of seconds; got {off!r}", path=path,

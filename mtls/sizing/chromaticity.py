@@ -97,7 +97,7 @@ def segment(rgb: np.ndarray, t1: float, t2: float, *, filter_px: int = 5, min_ar
     if filter_px > 1:
         fruit = ndimage.uniform_filter(fruit.astype(np.float64), size=filter_px) > 0.5
     labels, n = ndimage.label(fruit, structure=np.ones((3, 3)))
-    out = []
+    out: list[Region] = []
     for k, sl in enumerate(ndimage.find_objects(labels), start=1):
         if sl is None:
             continue

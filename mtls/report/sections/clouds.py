@@ -108,7 +108,8 @@ def view3d(ctx: ReportContext) -> None:
     idx = every_kth(pc.n_points, MAX_VIEW_POINTS)
     xyz = pc.xyz[idx]
     origin = np.floor(xyz.min(axis=0)) if idx.size else np.zeros(3)
-    traces = [Trace("scatter3d", *(xyz - origin).T.round(3).tolist(), name="cloud (every "
+    x, y, z = (xyz - origin).T.round(3).tolist()
+    traces = [Trace("scatter3d", x, y, z, name="cloud (every "
                     f"{max(1, -(-pc.n_points // MAX_VIEW_POINTS))}th point)", size=1.5,
                     colour=np.asarray(pc["reflectance"])[idx].round(1).tolist() if "reflectance" in pc else "#999",
                     colour_label="R %", opacity=0.6)]
@@ -116,8 +117,8 @@ def view3d(ctx: ReportContext) -> None:
     if csv_path is not None:
         det = read_detections_csv(csv_path)
         c = np.column_stack([det["x_m"], det["y_m"], det["z_m"]]) - origin
-        traces.append(Trace("scatter3d", *c.T.round(3).tolist(), name=f"detections ({len(det)})", colour="#d62728",
-                            size=4))
+        cx, cy, cz = c.T.round(3).tolist()
+        traces.append(Trace("scatter3d", cx, cy, cz, name=f"detections ({len(det)})", colour="#d62728", size=4))
     ctx.page.text(f"Coordinates relative to E {origin[0]:.0f} m, N {origin[1]:.0f} m, h {origin[2]:.0f} m.",
                   css="note")
     ctx.page.figure(Figure(f"Detections over the cloud: {clouds[0].name}", "E [m]", "N [m]", z_label="h [m]",

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -122,7 +123,8 @@ def _checked_reflectance(cloud: PointCloud) -> np.ndarray:
                     "cloud.with_columns(reflectance=cloud['intensity'] * 100 / 255) or, on the command line, "
                     "`--reflectance-from intensity --reflectance-scale 0.392` (VLP-16 reflectivity 0-100 is already "
                     "%: scale 1)")
-        raise DataFormatError(f"the detector needs a 'reflectance' column in %; the cloud has {cloud.column_names}{hint}")
+        raise DataFormatError(f"the detector needs a 'reflectance' column in %; the cloud has "
+                              f"{cloud.column_names}{hint}")
     r = np.asarray(cloud["reflectance"])
     scale = guess_reflectance_scale(r)
     if scale == "invalid":
@@ -140,7 +142,8 @@ def check_reflectance_scale(scale: str, max_value: float, share_above_100: float
     if scale == "invalid":
         raise DataFormatError("reflectance holds NaN/infinite or negative values; expected % >= 0")
     if scale == "fraction" and max_value > 0:
-        raise DataFormatError(f"reflectance looks like 0-1 fractions (max {max_value:.3g}); expected %: multiply by 100")
+        raise DataFormatError(f"reflectance looks like 0-1 fractions (max {max_value:.3g}); expected %: "
+                              "multiply by 100")
     if scale in ("byte", "uint16"):
         raise DataFormatError(f"reflectance looks like raw {scale} counts (max {max_value:.0f}, "
                               f"{100 * share_above_100:.0f} % above 100); expected %: rescale it (--reflectance-scale),"
@@ -156,13 +159,15 @@ def _update_features(f_seg: ClusterFeatures, k: np.ndarray, xyz: np.ndarray, r: 
     sub = np.where(new_ids_mask, labels, -1)
     f_new = cluster_features(xyz, r, sub, **fopts)
     keep = f_seg.select(k <= 1)
-    merged = [np.concatenate([getattr(keep, name), getattr(f_new, name)]) for name in ClusterFeatures.__dataclass_fields__]
+    merged = [np.concatenate([getattr(keep, name), getattr(f_new, name)])
+              for name in ClusterFeatures.__dataclass_fields__]
     f = ClusterFeatures(*merged)
     return f.select(np.argsort(f.ids, kind="stable"))
 
 
 @njit(cache=True)
-def _gather_kept(xyz, r, keep_words, n):
+def _gather_kept(xyz: np.ndarray, r: np.ndarray, keep_words: np.ndarray,
+                 n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indices, coordinates and reflectance (float64) of the kept points, reading the mask 8 points at a time."""
     m = 0
     for w in range(keep_words.shape[0]):
@@ -190,7 +195,8 @@ def _gather_kept(xyz, r, keep_words, n):
     return idx, sub, sub_r
 
 
-def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float, rule: str = "greater"):
+def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float,
+               rule: str = "greater") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """R > R_th mask (``rule="greater"``, the public code's ``ptCloud_all_xyz(:,4) > thresh``; R >= R_th with
     ``"greater_equal"``), and the kept points' indices, coordinates and reflectance (float64 %) as contiguous
     copies. The column is compared as stored (float32 against a float64 threshold, as NumPy always does)."""
@@ -206,7 +212,8 @@ def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float, rule: str = "greate
 
 def cluster_points(xyz: np.ndarray, params: DetectionParams, tiles: TilePlan | None = None) -> np.ndarray:
     """DBSCAN labels with the detector's parameters, tile by tile when ``tiles`` is given (the same labels)."""
-    opts = dict(eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points, core_rule=params.dbscan_core_rule,
+    opts: dict[str, Any] = dict(eps_m=params.dbscan_eps_m, min_points=params.dbscan_min_points,
+                                core_rule=params.dbscan_core_rule,
                 growth=params.dbscan_growth)
     return (dbscan(xyz, **opts) if tiles is None else tiled_dbscan(xyz, tiles, **opts))[0]
 

@@ -27,8 +27,9 @@ from mtls.io import read
 from mtls.sim.config import TwinConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD
 
-__all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "ABLATIONS", "ablation_scores", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
-           "format_checks", "write_checks", "checks_pass"]
+__all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "ABLATIONS", "ablation_scores", "local_frame",
+           "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree",
+           "detection_gates", "run_checks", "format_checks", "write_checks", "checks_pass"]
 
 #: class -> (mean %, std %): Table 1, averaged over trees 1 and 2
 TABLE1 = {"leaf": (28.96, 13.73), "wood": (29.10, 15.12), "apple": (44.35, 16.80)}
@@ -74,7 +75,7 @@ def ablation_scores(trees: list[tuple[PointCloud, Any]], model: Any) -> tuple[di
     from mtls.cluster.detect import detect
     from mtls.evaluate.metrics import evaluate_points
 
-    rows = {k: {"f1": [], "precision": [], "recall": []} for k in ABLATIONS}
+    rows: dict[str, dict[str, list[float]]] = {k: {"f1": [], "precision": [], "recall": []} for k in ABLATIONS}
     labels = []
     for t, b in trees:
         runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
@@ -172,7 +173,7 @@ def detection_gates(cloud: PointCloud, truth_boxes, meta: dict, spacing: float) 
 
     local = local_frame(cloud.xyz, meta)
     trees = cloud[tree_region_mask(local, meta["tree_x_local_m"], spacing)]
-    out = {}
+    out: dict[str, Any] = {}
     for name, split, fp in (("S", "none", False), ("S+M2", "m2", False), ("S+M2+FPr", "m2", True)):
         res = detect(trees, split=split, fp_filter=fp)
         out[name] = evaluate_points(trees.xyz, res.labels, truth_boxes).as_dict()

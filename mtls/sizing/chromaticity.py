@@ -5,8 +5,8 @@
    against branch); a pixel is fruit where d1 >= t1 and d2 >= t2, the thresholds calibrated on one
    labelled frame (:func:`calibrate_thresholds`: the pair that maximises the pixels' F1);
 3. a low-pass filter (the share of fruit pixels in a ``filter_px`` window above one half), connected
-   components (8-connected, holes filled: a specular highlight fails the colour test), region features (area, centroid, major and minor axes from the second
-   moments);
+   components (8-connected, holes filled: a specular highlight fails the colour test), region features
+   (area, centroid, major and minor axes from the second moments);
 4. the shape area factor SAF = area / (π (major/2)²); SAF > 0.75: a single, unoccluded fruit (the
    seed's threshold), the only components sized (their visible mask is taken as the whole).
 
@@ -97,7 +97,7 @@ def segment(rgb: np.ndarray, t1: float, t2: float, *, filter_px: int = 5, min_ar
     if filter_px > 1:
         fruit = ndimage.uniform_filter(fruit.astype(np.float64), size=filter_px) > 0.5
     labels, n = ndimage.label(fruit, structure=np.ones((3, 3)))
-    out = []
+    out: list[Region] = []
     for k, sl in enumerate(ndimage.find_objects(labels), start=1):
         if sl is None:
             continue

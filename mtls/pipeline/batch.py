@@ -17,7 +17,11 @@ Where the work runs:
 A worker process gives its numba kernels ``cores / workers`` threads, so the pool does not
 oversubscribe the machine; results do not depend on the thread count (tested byte for byte).
 A job skips an input whose outputs are complete and current (:meth:`Job.is_done`); ``force``
-redoes it.
+redoes it. A job writes each input's outputs as one set (:func:`mtls.io.atomic.output_set`): they
+appear together, their record last, so an input interrupted at any point (SIGINT, SIGTERM) has its
+earlier set or none, and the next run redoes it. Before any work, :func:`run_batch` refuses two
+inputs that would write the same output and an input that is one of the run's outputs
+(:func:`mtls.pipeline.inputs.check_batch_inputs`).
 
 **The run's context crosses with the work.** A task runs under the :class:`RunContext` of the
 call that submitted it, captured when :func:`run_batch` or :func:`map_tasks` is called: whether
@@ -45,7 +49,7 @@ from typing import Any
 from mtls.errors import MtlsError, describe_error
 from mtls.io.atomic import atomic_path
 from mtls.io.strict import strict_text, strict_text_enabled
-from mtls.pipeline.inputs import output_stem
+from mtls.pipeline.inputs import check_batch_inputs, output_stem
 
 __all__ = ["Job", "ItemReport", "BatchReport", "RunContext", "run_batch", "map_tasks"]
 
@@ -120,6 +124,10 @@ class Job(ABC):
     def is_done(self, path: Path) -> bool:
         """True when the outputs of ``path`` exist and were made from the same input and parameters."""
         return False
+
+    def output_files(self, path: Path) -> list[Path]:
+        """The files the job writes for ``path`` (what :func:`run_batch` checks no two inputs share)."""
+        return []
 
 
 @dataclass
@@ -265,6 +273,12 @@ def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: st
         Local processes, or the address of a ``dask.distributed`` scheduler.
     force
         Redo inputs whose outputs are complete and current.
+
+    Raises
+    ------
+    UsageError
+        Before any work: two inputs that would write the same output, or an input that is an output of
+        the run (:func:`~mtls.pipeline.inputs.check_batch_inputs`).
     progress
         Wraps an iterable of finished items (a progress bar); called with ``total=``.
     context
@@ -272,8 +286,10 @@ def run_batch(inputs: Sequence[str | os.PathLike[str]], job: Job, *, out_dir: st
     """
     context = context or RunContext.current()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     paths = [str(p) for p in inputs]
+    check_batch_inputs(paths, out, lambda p: [*job.output_files(p), out / "failed" / f"{output_stem(p)}.log"],
+                       command=job.name)
+    out.mkdir(parents=True, exist_ok=True)
     report = BatchReport(job.name, [ItemReport(p, "pending") for p in paths])
     todo = []
     with context.applied():

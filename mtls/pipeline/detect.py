@@ -12,13 +12,13 @@ from mtls.enums import SplitMethod
 from mtls.errors import ConfigError
 from mtls.params import DetectionParams, check_bool, check_choice, check_number, check_range, check_type, params_to_dict
 from mtls.pipeline.batch import Job
-from mtls.pipeline.inputs import output_stem
+from mtls.pipeline.inputs import DETECT_OUTPUTS, output_stem
 
 __all__ = ["DetectJob", "OUTPUT_KINDS"]
 
-#: the outputs of one input, by kind: <stem><suffix>
-OUTPUT_KINDS = {"csv": ".detections.csv", "geojson": ".detections.geojson", "labels": ".labels.las",
-                "run": ".run.json"}
+#: the outputs of one input, by kind: <stem><suffix>; run.json is the set's record, renamed into place last
+#: (:func:`mtls.io.atomic.output_set`): where it exists the other three beside it are whole
+OUTPUT_KINDS = DETECT_OUTPUTS
 
 @dataclass
 class DetectJob(Job):
@@ -96,14 +96,21 @@ class DetectJob(Job):
         return ident
 
     def outputs(self, path: Path) -> dict[str, Path]:
+        """The four outputs of ``path``, by kind (:data:`OUTPUT_KINDS`)."""
         stem = output_stem(path)
         return {k: Path(self.out_dir) / f"{stem}{suffix}" for k, suffix in OUTPUT_KINDS.items()}
 
+    def output_files(self, path: Path) -> list[Path]:
+        return list(self.outputs(path).values())
+
     def is_done(self, path: Path) -> bool:
+        """The whole set is there (run.json, the marker, and the three beside it) and run.json records the same
+        input (SHA-256), parameters, model and mtls version."""
+        from mtls.io.atomic import set_complete
         from mtls.provenance import file_sha256
 
         outs = self.outputs(path)
-        if not all(p.is_file() for p in outs.values()):
+        if not set_complete(self.out_dir, outs["run"].name, [p.name for p in outs.values()]):
             return False
         try:
             run = json.loads(outs["run"].read_text(encoding="utf-8"))

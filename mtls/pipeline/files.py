@@ -9,6 +9,10 @@ For an input ``<stem>.<ext>`` the outputs in the output folder are:
 - ``<stem>.run.json``: resolved parameters, software versions, input hash, counts,
   per-stage timings and how the run was executed (whole or tiled).
 
+The four are one set (:func:`mtls.io.atomic.output_set`): written under a hidden staging folder
+and renamed together, run.json last, so an interrupted run leaves the input's earlier set or none,
+never a detections file without its labelled cloud and run.json.
+
 The first three are byte-for-byte reproducible, and the same whether the run was tiled or not;
 ``run.json`` holds timings, which are not.
 
@@ -44,11 +48,11 @@ from mtls.cluster.split import SplitMethod
 from mtls.describe import reflectance_scale_from
 from mtls.errors import DataFormatError
 from mtls.io import read
-from mtls.io.atomic import atomic_path
+from mtls.io.atomic import output_set
 from mtls.io.detections import write_detections_csv, write_detections_geojson
 from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.params import DetectionParams, params_to_dict
-from mtls.pipeline.inputs import map_reflectance, output_stem
+from mtls.pipeline.inputs import DETECT_OUTPUTS, map_reflectance, output_stem
 from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["detect_file", "stage_reporter", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes", "DEFAULT_TILE_M"]
@@ -284,22 +288,21 @@ def detect_file(
                         split=method.value if model is None else "model", fp_filter=fp_filter, sphere_fit=sphere_fit,
                         command="detect", **extra_prov, **(extra_provenance or {}))
     rows = detection_table(det.feats, _sphere_columns(pc, det) if sphere_fit else None)
-    paths = {
-        "csv": write_detections_csv(rows, out / f"{stem}.detections.csv"),
-        "geojson": write_detections_geojson(rows, out / f"{stem}.detections.geojson", crs=crs),
-    }
-    if chunked:
-        paths["labels"] = _write_labels_chunked(src, out / f"{stem}.labels.las", layout, det, refl, n_chunk, record)
-    else:
-        paths["labels"] = write_las(pc.with_columns(detection_id=det.labels.astype(np.int32)),
-                                    out / f"{stem}.labels.las", provenance=record)
-    counts = (_counts(det.result, n_input) if det.result is not None
-              else {"input_points": n_input, "detections": len(det.feats)})
-    run = dict(record, counts=counts, timings_s=det.timings_s, execution=execution,
-               outputs={k: str(v) for k, v in paths.items()})
-    with atomic_path(out / f"{stem}.run.json") as tmp:
-        tmp.write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
-    paths["run"] = out / f"{stem}.run.json"
+    names = {k: f"{stem}{suffix}" for k, suffix in DETECT_OUTPUTS.items()}
+    paths = {k: out / name for k, name in names.items()}
+    with output_set(out, names["run"], members=names.values()) as staged:  # the four appear together
+        write_detections_csv(rows, staged.path(names["csv"]))
+        write_detections_geojson(rows, staged.path(names["geojson"]), crs=crs)
+        if chunked:
+            _write_labels_chunked(src, staged.path(names["labels"]), layout, det, refl, n_chunk, record)
+        else:
+            write_las(pc.with_columns(detection_id=det.labels.astype(np.int32)), staged.path(names["labels"]),
+                      provenance=record)
+        counts = (_counts(det.result, n_input) if det.result is not None
+                  else {"input_points": n_input, "detections": len(det.feats)})
+        run = dict(record, counts=counts, timings_s=det.timings_s, execution=execution,
+                   outputs={k: str(paths[k]) for k in ("csv", "geojson", "labels")})
+        staged.path(names["run"]).write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
     return paths
 
 

@@ -14,7 +14,7 @@ from mtls.georef.georeference import georeference
 from mtls.georef.odometry import OdometryParams
 from mtls.georef.rig import Rig
 from mtls.georef.trajectory import build_trajectory
-from mtls.io.atomic import atomic_path
+from mtls.io.atomic import output_set
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
 from mtls.io.imu import read_imu_csv
@@ -70,14 +70,16 @@ def georeference_files(
 def _write(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any],
            out_path: Path) -> tuple[Path, Path, dict[str, Any]]:
     """The clouds, with the same columns, written one after another as one cloud (LAS/LAZ, the bytes of
-    their concatenation, provenance in a VLR) and ``<stem>.qc.json`` beside it."""
+    their concatenation, provenance in a VLR) and ``<stem>.qc.json`` beside it: one set
+    (:func:`mtls.io.atomic.output_set`), the QC report its record, so an interrupted run leaves the
+    earlier cloud and report or neither, never a cloud without its report."""
     layout = LasLayout.of(clouds[0])
     for c in clouds[1:]:
         layout = layout.merged(LasLayout.of(c))
-    write_las_chunks(lambda: iter(clouds), layout, out_path, provenance=record)
     qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
-    with atomic_path(qc_path) as tmp:
-        tmp.write_text(json.dumps(dict(record, qc=qc), indent=2, default=str) + "\n")
+    with output_set(out_path.parent, qc_path.name, members=[out_path.name]) as staged:  # the cloud, then its QC
+        write_las_chunks(lambda: iter(clouds), layout, staged.path(out_path.name), provenance=record)
+        staged.path(qc_path.name).write_text(json.dumps(dict(record, qc=qc), indent=2, default=str) + "\n")
     return out_path, qc_path, qc
 
 

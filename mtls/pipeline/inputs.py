@@ -4,12 +4,22 @@
 (``recursive=True``: of its subfolders too), the files the pattern matches, and ``tree9.pcd``:
 each item's files sorted by path, the items in the order given, duplicates dropped. A file
 named directly is kept whatever its extension (the reader then says what it is); a folder
-contributes the files with a cloud extension that are not mtls outputs (``*.detections.csv``,
-``*.run.json``, ...) and not hidden. A folder or pattern that yields nothing is a usage error.
+contributes the files with a cloud extension that are not mtls outputs and not hidden. A folder or
+pattern that yields nothing is a usage error.
+
+**mtls never reads its own outputs from a folder.** :data:`MTLS_OUTPUTS` lists every kind of file a
+command writes (``*.labels.las``, ``*.detections.csv``, ``block.csv``, ``results.csv``, a twin's
+``truth.las``, ...): a folder's file that matches one is not an input, so an output folder inside
+the input tree (``mtls detect rows/ -r -o rows/out``, run again to resume) is never read back. The
+one exception is the cloud of ``mtls georef`` (a name the user gives): it is the input of ``mtls
+detect``. :func:`check_batch_inputs` refuses, before any work, two inputs that would write the same
+output (``a/x.laz`` and ``b/x.laz`` both write ``x.*``) and an input that is an output of the run's
+own destination (``mtls detect out/x.labels.las -o out``).
 """
 
 from __future__ import annotations
 
+import fnmatch
 import glob
 import logging
 import os
@@ -19,15 +29,51 @@ from typing import Any
 
 from mtls.errors import DataFormatError, UsageError
 
-__all__ = ["CLOUD_EXTENSIONS", "OUTPUT_SUFFIXES", "expand_inputs", "output_stem", "match_truth", "map_reflectance",
-           "read_manifest"]
+__all__ = ["CLOUD_EXTENSIONS", "DETECT_OUTPUTS", "MTLS_OUTPUTS", "OUTPUT_SUFFIXES", "is_mtls_output",
+           "check_batch_inputs", "expand_inputs", "output_stem", "match_truth", "map_reflectance", "read_manifest"]
 
 log = logging.getLogger(__name__)
 
 #: extensions a folder is searched for (the readable point-cloud formats)
 CLOUD_EXTENSIONS = (".las", ".laz", ".pcd", ".ply", ".txt", ".xyz", ".csv", ".npz")
-#: names mtls writes next to its outputs, never taken as inputs from a folder
-OUTPUT_SUFFIXES = (".detections.csv", ".detections.geojson", ".run.json", ".qc.json", ".scores.json")
+#: the outputs of one input of ``mtls detect``, by kind: ``<stem><suffix>``; run.json is the set's record
+DETECT_OUTPUTS = {"csv": ".detections.csv", "geojson": ".detections.geojson", "labels": ".labels.las",
+                  "run": ".run.json"}
+#: every kind of file mtls writes, by command: name patterns (``*`` the input's stem, ``<k>`` a side's
+#: number; ``folder/name`` a file in a subfolder of the output); never taken as inputs from a folder
+MTLS_OUTPUTS: dict[str, tuple[str, ...]] = {
+    "detect": tuple(f"*{s}" for s in DETECT_OUTPUTS.values()) + ("*.labels.laz",),  # .laz: a labelled cloud converted
+    "georef": ("*.qc.json",),  # the cloud beside it is an input (of mtls detect), never skipped
+    "orchard": ("*.trees.csv", "*.trees.geojson", "*.fruit.csv", "*.fruit.geojson", "*.yield.csv", "*.orchard.json",
+                "block.csv", "block.partial.csv"),
+    "simulate": ("side_*.pcap", "side_*.nmea", "side_*.imu.csv", "rig.toml", "truth_boxes.csv", "truth_apples.csv",
+                 "truth.las", "twin.json", "checks.json", "labelled_boxes.csv", "camera_*/frame_*.png",
+                 "camera_*/frame_*.npz", "camera_*/camera.toml"),
+    "sweep": ("results.csv", "best.toml", "sweep.json", "report.md", "report.html"),
+    "size": ("sizes.csv", "sizes.json"),
+    "count-views": ("tracks.csv", "tracks.json", "*.tree_counts.csv"),
+    "reflectance": ("reflectance.csv", "reflectance.png"),
+    "evaluate": ("scores.json", "*.scores.json"),
+    "steps": ("steps.json",),
+    "run": ("stage.json", "report.md", "report.html"),
+    "batch": ("batch.json", "failed/*.log"),
+}
+#: the name endings of the per-input outputs (``<stem><ending>``), all commands together
+OUTPUT_SUFFIXES = tuple(p[1:] for pats in MTLS_OUTPUTS.values() for p in pats if p.startswith("*."))
+
+
+def is_mtls_output(path: str | os.PathLike[str], commands: Sequence[str] | None = None) -> bool:
+    """Whether ``path`` (a file's name, or its path: the last two parts count) is a kind of :data:`MTLS_OUTPUTS`.
+
+    ``commands`` limits the kinds to those commands' outputs (default: every command's).
+    """
+    parts = Path(path).parts
+    name, both = parts[-1], "/".join(parts[-2:])
+    for command in commands if commands is not None else MTLS_OUTPUTS:
+        for pat in MTLS_OUTPUTS[command]:
+            if fnmatch.fnmatchcase(both if "/" in pat else name, pat):
+                return True
+    return False
 
 
 def output_stem(path: str | os.PathLike[str]) -> str:
@@ -54,7 +100,7 @@ def _from_folder(folder: Path, recursive: bool, extensions: Sequence[str], suffi
             if name.endswith(suffix):
                 out.append(p)
             continue
-        if p.suffix.lower() in extensions and not name.endswith(OUTPUT_SUFFIXES):
+        if p.suffix.lower() in extensions and not is_mtls_output(p.relative_to(folder)):
             out.append(p)
     return sorted(out)
 
@@ -101,6 +147,45 @@ def expand_inputs(items: Iterable[str | os.PathLike[str]], *, recursive: bool = 
                 seen.add(key)
                 out.append(f)
     return out
+
+
+def check_batch_inputs(inputs: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str],
+                       outputs: Any, *, command: str) -> None:
+    """Refuse, before any work, a batch that would overwrite an output or read one it writes.
+
+    Parameters
+    ----------
+    inputs
+        The batch's input files.
+    out_dir
+        The run's destination.
+    outputs
+        ``outputs(path)``: the files the run writes for the input ``path``.
+    command
+        The command (a key of :data:`MTLS_OUTPUTS`), for the messages and the kinds of its outputs.
+
+    Raises
+    ------
+    UsageError
+        Naming both inputs when two would write the same output (``a/x.laz`` and ``b/x.laz`` both write
+        ``x.run.json``); naming the input when it is one of the run's outputs, or lies in ``out_dir`` and is a
+        kind of output the command writes there (``mtls detect out/x.labels.las -o out``).
+    """
+    dest = Path(out_dir).resolve()
+    writer: dict[Path, str] = {}
+    for inp in inputs:
+        for o in outputs(Path(inp)):
+            key = Path(o).resolve()
+            other = writer.setdefault(key, str(inp))
+            if other != str(inp):
+                raise UsageError(f"{other} and {inp} would both write {key.name} in {key.parent}: each would "
+                                 f"overwrite the other's outputs; rename one, or run them with different -o folders")
+    for inp in inputs:
+        src = Path(inp).resolve()
+        own_kind = command in MTLS_OUTPUTS and src.parent == dest and is_mtls_output(src.name, [command])
+        if src in writer or own_kind:
+            raise UsageError(f"{inp} is an output of mtls {command} in {out_dir}: the run would read what it "
+                             f"overwrites; give the cloud it was made from, or another output folder")
 
 
 def match_truth(inputs: Sequence[Path], truth: Sequence[str | os.PathLike[str]]) -> list[Path]:

@@ -4,7 +4,8 @@ For a cloud ``<stem>.<ext>`` and its ``<stem>.detections.csv`` (from ``mtls dete
 ``<stem>.trees.csv`` and ``<stem>.trees.geojson`` (one row / point per tree), ``<stem>.fruit.csv`` and
 ``<stem>.fruit.geojson`` (one per detection), ``<stem>.yield.csv`` (the fruit per 1 m UTM cell:
 :func:`mtls.orchard.yieldmap.yield_grid`) and ``<stem>.orchard.json`` (provenance: inputs with
-their SHA-256, the parameters, how the trees were found, counts). See :mod:`mtls.orchard.tally` for
+their SHA-256, the parameters, how the trees were found, counts), written as one set
+(:func:`mtls.io.atomic.output_set`: together, the record last). See :mod:`mtls.orchard.tally` for
 the columns. With ``trees_csv`` (columns ``x_m``, ``y_m``, UTM) the trunks are taken from it instead
 of being found in the cloud.
 """
@@ -20,7 +21,7 @@ import numpy as np
 
 from mtls.errors import InputError
 from mtls.io import read
-from mtls.io.atomic import atomic_path
+from mtls.io.atomic import output_set, set_complete
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
 from mtls.io.yieldmap import write_yield_csv
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
@@ -30,7 +31,12 @@ from mtls.pipeline.batch import Job
 from mtls.pipeline.inputs import output_stem
 from mtls.provenance import provenance
 
-__all__ = ["orchard_file", "read_table_csv", "DIAMETER_COLUMNS", "OrchardJob"]
+__all__ = ["orchard_file", "read_table_csv", "DIAMETER_COLUMNS", "OrchardJob", "OUTPUTS"]
+
+#: the outputs of one row, by kind: ``<stem><suffix>``; the record (orchard.json) is renamed into place last
+#: (:func:`mtls.io.atomic.output_set`): where it exists the five tables beside it are whole
+OUTPUTS = {"trees_csv": ".trees.csv", "trees_geojson": ".trees.geojson", "fruit_csv": ".fruit.csv",
+           "fruit_geojson": ".fruit.geojson", "yield_csv": ".yield.csv", "record": ".orchard.json"}
 
 #: detection columns holding a fruit diameter, in order of preference
 DIAMETER_COLUMNS = ("diameter_m", "sphere_diameter_m")  #: the detections' diameter columns, first found wins
@@ -63,22 +69,20 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
     size = next((dets[c] for c in DIAMETER_COLUMNS if c in dets), None)
     fruit = fruit_table(rows, dets["id"].astype(np.int64), fxyz, size)
     trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m)
-    paths = {
-        "trees_csv": write_detections_csv(trees, out / f"{stem}.trees.csv"),
-        "trees_geojson": write_detections_geojson(trees, out / f"{stem}.trees.geojson", crs=cloud.crs,
-                                                  id_key="tree_id"),
-        "fruit_csv": write_detections_csv(fruit, out / f"{stem}.fruit.csv"),
-        "fruit_geojson": write_detections_geojson(fruit, out / f"{stem}.fruit.geojson", crs=cloud.crs),
-        "yield_csv": write_yield_csv(out / f"{stem}.yield.csv", *yield_grid(fxyz, cell_m=CELL_M), CELL_M),
-    }
-    inputs = {"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
-    record = provenance(inputs=inputs, params={"voxel_m": voxel_m, "yield_cell_m": CELL_M}, command="orchard", **how,
-                        counts={"trees": rows.n_trees, "fruit": len(fruit),
-                                "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)},
-                        outputs={k: str(v) for k, v in paths.items()})
-    with atomic_path(out / f"{stem}.orchard.json") as tmp:
-        tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    paths["record"] = out / f"{stem}.orchard.json"
+    names = {k: f"{stem}{suffix}" for k, suffix in OUTPUTS.items()}
+    paths = {k: out / name for k, name in names.items()}
+    with output_set(out, names["record"], members=names.values()) as staged:  # the six appear together
+        write_detections_csv(trees, staged.path(names["trees_csv"]))
+        write_detections_geojson(trees, staged.path(names["trees_geojson"]), crs=cloud.crs, id_key="tree_id")
+        write_detections_csv(fruit, staged.path(names["fruit_csv"]))
+        write_detections_geojson(fruit, staged.path(names["fruit_geojson"]), crs=cloud.crs)
+        write_yield_csv(staged.path(names["yield_csv"]), *yield_grid(fxyz, cell_m=CELL_M), CELL_M)
+        inputs = {"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
+        record = provenance(inputs=inputs, params={"voxel_m": voxel_m, "yield_cell_m": CELL_M}, command="orchard",
+                            **how, counts={"trees": rows.n_trees, "fruit": len(fruit),
+                                           "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)},
+                            outputs={k: str(v) for k, v in paths.items() if k != "record"})
+        staged.path(names["record"]).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return {"paths": paths, "trees": trees, "stem": stem}
 
 
@@ -95,9 +99,12 @@ class OrchardJob(Job):
         return Path(self.detections_dir) / f"{output_stem(path)}.detections.csv"
 
     def outputs(self, path: Path) -> list[Path]:
+        """The six outputs of ``path``, the record last."""
         stem = output_stem(path)
-        return [Path(self.out_dir) / f"{stem}{s}" for s in (".trees.csv", ".trees.geojson", ".fruit.csv",
-                                                            ".fruit.geojson", ".yield.csv", ".orchard.json")]
+        return [Path(self.out_dir) / f"{stem}{s}" for s in OUTPUTS.values()]
+
+    def output_files(self, path: Path) -> list[Path]:
+        return self.outputs(path)
 
     def is_done(self, path: Path) -> bool:
         """The six outputs exist and the record names the same cloud, detections and trunks (SHA-256), the
@@ -106,7 +113,7 @@ class OrchardJob(Job):
         from mtls.provenance import file_sha256
 
         outs = self.outputs(path)
-        if not all(p.is_file() for p in outs):
+        if not set_complete(self.out_dir, outs[-1].name, [p.name for p in outs]):
             return False
         try:
             rec = json.loads(outs[-1].read_text(encoding="utf-8"))

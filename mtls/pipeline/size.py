@@ -1,5 +1,6 @@
 """``size_files``: LiDAR detections + camera folders -> ``sizes.csv`` (one row per LiDAR fruit), as ``mtls size``
-runs it; a provenance record beside it (``sizes.json``)."""
+runs it; a provenance record beside it (``sizes.json``). The two are one set (:func:`mtls.io.atomic.output_set`):
+they appear together, the record last, or an interrupted run leaves the earlier pair."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from mtls.errors import DataFormatError, InputError
-from mtls.io.atomic import atomic_path
+from mtls.io.atomic import output_set
 from mtls.pipeline.camera_inputs import detection_files
 from mtls.provenance import provenance
 from mtls.sizing.size import SizingParams, size_from_masks
@@ -69,13 +70,11 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
         scan = _scanline_column(det_paths, tables, clouds) * scanline_correction
     out_path = Path(out)
     ids = cols.get("id", np.arange(xyz.shape[0]))
-    with atomic_path(out_path) as tmp:
-        lines = [",".join(SIZE_COLUMNS)]
-        for k in range(xyz.shape[0]):
-            vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float(chroma[k]), float(scan[k]), float(sphere_d[k]),
-                    int(res.n_frames[k]), res.visibility[k], res.depth_m[k]]
-            lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in vals))
-        tmp.write_text("\n".join(lines) + "\n")
+    lines = [",".join(SIZE_COLUMNS)]
+    for k in range(xyz.shape[0]):
+        vals = [int(ids[k]), *xyz[k].tolist(), res.diameter_m[k], float(chroma[k]), float(scan[k]), float(sphere_d[k]),
+                int(res.n_frames[k]), res.visibility[k], res.depth_m[k]]
+        lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in vals))
     inputs = {f"detections_{k}": p for k, p in enumerate(det_paths, 1)}
     inputs.update({f"camera_{k}": p for k, p in enumerate(cameras, 1)})
     inputs.update({f"gnss_{k}": f.gnss_file for k, f in enumerate(folders_, 1)})
@@ -93,8 +92,10 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
                         command="size", summary=summary,
                         masks={f"masks_{k}": f.masks_digest() for k, f in enumerate(folders_, 1)},
                         outputs={"csv": out_path.name})
-    with atomic_path(out_path.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(record, indent=2, default=str) + "\n")
+    record_name = out_path.with_suffix(".json").name
+    with output_set(out_path.parent, record_name, members=[out_path.name]) as staged:  # together, the record last
+        staged.path(out_path.name).write_text("\n".join(lines) + "\n")
+        staged.path(record_name).write_text(json.dumps(record, indent=2, default=str) + "\n")
     return out_path, summary
 
 

@@ -6,7 +6,9 @@ combinations with every stage cached (:func:`mtls.evaluate.sweep.sweep_cloud`) a
 their scores. Tasks run in this process, in local workers or on a Dask cluster
 (:func:`mtls.pipeline.batch.map_tasks`); the results do not depend on where (tested).
 
-Outputs in the sweep folder (each written to a temporary name, then renamed):
+Outputs in the sweep folder, one set (:func:`mtls.io.atomic.output_set`: written in a staging
+folder and renamed together, ``sweep.json`` last; an interrupted sweep leaves the earlier set or
+none, and an earlier sweep's ``best.toml`` and reports go when a new set replaces it):
 
 - ``results.csv``: a row per combination and input, then the pooled row of each combination
   (``input = pooled``: the inputs' counts summed, the rates computed again); the swept keys,
@@ -34,7 +36,7 @@ from typing import Any
 
 from mtls.errors import MtlsError, describe_error
 from mtls.evaluate.sweep import SCORE_COLUMNS, Combination, pooled_scores, sweep_cloud
-from mtls.io.atomic import atomic_path
+from mtls.io.atomic import atomic_path, output_set
 from mtls.params import EvaluateOptions, params_to_dict
 from mtls.pipeline.batch import map_tasks
 from mtls.pipeline.inputs import output_stem
@@ -173,10 +175,12 @@ def run_sweep(inputs: Sequence[str | os.PathLike[str]], truths: Sequence[str | o
     complete = [(p, c) for p, c in zip(pooled, combos) if p["status"] == "ok"]
     best = max(complete, key=lambda pc: (pc[0]["f1"], -pc[1].index))[1] if complete else None
     result = SweepResult(list(combos), rows, pooled, best, where, sorted(seconds, key=lambda s: s["combinations"][0]))
-    _write_results_csv(result, out / "results.csv")
-    if best is not None:
-        write_best_toml(best, pooled[best.index], out / "best.toml", n_inputs=len(inputs))
-    _write_sweep_json(result, grid or {}, inputs, truths, out / "sweep.json")
+    # one set: the three appear together, sweep.json last; an earlier sweep's best.toml and reports go with it
+    with output_set(out, "sweep.json", members=("results.csv", "best.toml", "report.md", "report.html")) as staged:
+        _write_results_csv(result, staged.path("results.csv"))
+        if best is not None:
+            write_best_toml(best, pooled[best.index], staged.path("best.toml"), n_inputs=len(inputs))
+        _write_sweep_json(result, grid or {}, inputs, truths, staged.path("sweep.json"))
     return result
 
 

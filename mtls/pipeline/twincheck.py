@@ -28,6 +28,7 @@ from mtls.sim.config import TwinConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD
 
 __all__ = ["TABLE1", "CALIBRATION_GATE", "calibration_gate", "ABLATIONS", "ablation_scores", "local_frame", "tree_region_mask", "twin_trees", "reflectance_table", "georeference_twin", "points_per_tree", "detection_gates", "run_checks",
+           "twin_meta",
            "format_checks"]
 
 #: class -> (mean %, std %): Table 1, averaged over trees 1 and 2
@@ -101,6 +102,21 @@ def tree_region_mask(local: np.ndarray, tree_x: list[float], spacing: float) -> 
     return (local[:, 0] >= x0) & (local[:, 0] <= x1) & (np.abs(local[:, 1]) < 1.2) & (local[:, 2] > 0.05)
 
 
+def twin_meta(twin_dir: str | Path) -> dict[str, Any]:
+    """A twin folder's ``twin.json``: written last by ``mtls simulate``, it is there only beside a whole twin.
+
+    Raises
+    ------
+    InputError
+        For a folder without it (not a twin, or one whose simulation was interrupted: simulate it again).
+    """
+    path = Path(twin_dir) / "twin.json"
+    if not path.is_file():
+        raise InputError(f"{twin_dir}: no twin.json, so no whole twin (not an output folder of mtls simulate, or "
+                         "its run was interrupted: run mtls simulate again)")
+    return json.loads(path.read_text())
+
+
 def twin_trees(twin_dir: str | Path, spacing_m: float) -> list[tuple[PointCloud, Any]]:
     """Per tree of a georeferenced twin folder: (its points, both sides merged; the labeller's boxes of its apples).
 
@@ -110,7 +126,7 @@ def twin_trees(twin_dir: str | Path, spacing_m: float) -> list[tuple[PointCloud,
     from mtls.sim.compare import label_boxes
 
     d = Path(twin_dir)
-    meta = json.loads((d / "twin.json").read_text())
+    meta = twin_meta(d)
     sides = sorted(d.glob("georef_side_*.las"))
     if not sides:
         raise InputError(f"{d}: no georef_side_*.las (run georeference_twin first)")
@@ -146,7 +162,7 @@ def georeference_twin(twin_dir: str | Path, *, time_offset_s: float | str = "aut
     from mtls.pipeline.georef import georeference_files
 
     d = Path(twin_dir)
-    meta = json.loads((d / "twin.json").read_text())
+    meta = twin_meta(d)
     epsg = meta["config"]["site"]["epsg"]
     clouds, qcs = [], []
     for k in range(1, meta["config"]["motion"]["sides"] + 1):
@@ -189,7 +205,7 @@ def truth_apples(d: Path) -> int:
 def run_checks(twin_dir: str | Path, cfg: TwinConfig) -> dict[str, Any]:
     """All fidelity checks of a twin output folder."""
     d = Path(twin_dir)
-    meta = json.loads((d / "twin.json").read_text())
+    meta = twin_meta(d)
     spacing = cfg.scene.tree_spacing_m
     truth = read(d / "truth.las")
     table1 = reflectance_table(truth, meta, spacing)

@@ -12,7 +12,11 @@ Outputs in the output folder:
   ``reflectance``, ``time`` (GPS s), ``laser_id``, ``side``;
 - ``twin.json``: the resolved configuration, seed, versions and counts.
 
-Same configuration and seed: byte-identical outputs.
+Same configuration and seed: byte-identical outputs. The twin is one set
+(:func:`mtls.io.atomic.output_set`): every file is written into a hidden staging folder and renamed
+into the output folder at the end, ``twin.json`` last, so an interrupted ``simulate`` leaves the
+earlier twin or none (never a pcap without its ``twin.json``); a twin that replaces another removes
+the other's files it does not have, and what ``--check`` made of it.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 
 from mtls.cloud import Boxes, PointCloud, TimeReference
 from mtls.georef.rig import MOUNTS
-from mtls.io.atomic import atomic_path
+from mtls.io.atomic import atomic_path, output_set
 from mtls.io.boxes import write_boxes_csv
 from mtls.io.las import write_las
 from mtls.io.velodyne import ELEVATION_DEG
@@ -215,6 +219,28 @@ def simulate(cfg: TwinConfig, seed: int, out_dir: str | os.PathLike[str], *,
     date = dt.date.fromisoformat(cfg.site.date)
     hh, mm, ss = (int(v) for v in cfg.site.start_utc.split(":"))
     utc0 = unix_from_datetime(dt.datetime(date.year, date.month, date.day, hh, mm, ss))
+    with output_set(out, "twin.json", members=_replaced_names(out)) as staged:  # the twin appears whole
+        files, truth, boxes, counts = _write_twin(cfg, seed, scene, caster, rot, trans, utc0, staged.stage, progress)
+    files = {k: staged.final(v) for k, v in files.items()}
+    return TwinResult(out, files, truth, boxes, scene, counts)
+
+
+def _replaced_names(out: Path) -> list[str]:
+    """What an earlier twin in ``out`` holds (its twin.json's files) and what was made from it (``--check``):
+    removed when the new twin replaces it, so that no file of the old one is left beside the new."""
+    names = ["checks.json", "labelled_boxes.csv"]
+    try:
+        names += [str(v) for v in json.loads((out / "twin.json").read_text())["files"].values()]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
+    sides = [n.split("_", 1)[1].split(".", 1)[0] for n in names if n.startswith("side_")]
+    names += [f"georef_side_{k}{ext}" for k in sorted(set(sides)) for ext in (".las", ".qc.json")]
+    return [n for n in names if "/" not in n and n not in ("", ".", "..")]
+
+
+def _write_twin(cfg: TwinConfig, seed: int, scene: Scene, caster: Raycaster, rot: np.ndarray, trans: np.ndarray,
+                utc0: float, out: Path, progress) -> tuple[dict[str, Path], PointCloud, Boxes, dict[str, Any]]:
+    """Every file of the twin into ``out`` (the staging folder), twin.json last: (files, truth, boxes, counts)."""
     row_half = cfg.scene.n_trees * cfg.scene.tree_spacing_m / 2
     files: dict[str, Any] = {}
     truths = []
@@ -259,10 +285,9 @@ def simulate(cfg: TwinConfig, seed: int, out_dir: str | os.PathLike[str], *,
     meta = {"config": cfg.as_dict(), "seed": seed, "software": software_versions(), "counts": counts,
             "files": {k: v.name for k, v in files.items()}, "tree_x_local_m": scene.tree_x.tolist(),
             "local_to_utm": {"rotation": rot.tolist(), "translation": trans.tolist()}}
-    with atomic_path(out / "twin.json") as tmp:
-        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    (out / "twin.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     files["meta"] = out / "twin.json"
-    return TwinResult(out, files, truth, boxes, scene, counts)
+    return files, truth, boxes, counts
 
 
 def tree_of_points(xyz_utm: np.ndarray, cfg: TwinConfig, tree_x_local: np.ndarray) -> np.ndarray:

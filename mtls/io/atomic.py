@@ -22,6 +22,7 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 __all__ = ["atomic_path", "output_set", "OutputSet", "set_complete"]
 
@@ -89,15 +90,27 @@ def _remove(path: Path) -> None:
 
 @contextlib.contextmanager
 def _signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM wait until the block ends (a few renames), then arrive as they would have."""
-    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    """SIGINT and SIGTERM that arrive in the block (a few renames) are handled when it ends, as they would have been.
+
+    Their handlers are swapped for one that notes the signal, then restored, and each noted signal is raised
+    again. (Blocking the signals would not do: a signal sent to the process goes to any thread that does not
+    block it, and Python then runs its handler in the main thread all the same.) Outside the main thread no
+    handler runs in this thread, so there is nothing to hold.
+    """
+    held: list[int] = []
+    old: dict[int, Any] = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, lambda signum, frame: held.append(signum))
+    except ValueError:  # not the main thread
+        pass
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for s, handler in old.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        for s in dict.fromkeys(held):
+            signal.raise_signal(s)
 
 
 def set_complete(folder: str | os.PathLike[str], marker: str, members: Iterable[str] = ()) -> bool:

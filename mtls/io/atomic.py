@@ -6,7 +6,7 @@ succeeds. :func:`output_set` does the same for a set of outputs (``mtls detect``
 input, a twin's folder): they are written into a hidden staging folder and renamed together at the
 end, the set's *marker* (its record, ``<stem>.run.json``, ``twin.json``) last; the marker exists only
 beside a whole set, so a resume check that requires it never takes a half set for done
-(:func:`set_complete`). Any layer that writes files (io, sim, calibrate, report, pipeline, cli)
+(:func:`is_whole_set`). Any layer that writes files (io, sim, calibrate, report, pipeline, cli)
 imports them from here.
 """
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "output_set", "OutputSet", "set_complete"]
+__all__ = ["atomic_path", "output_set", "OutputSet", "is_whole_set"]
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +113,7 @@ def _signals_held() -> Iterator[None]:
             signal.raise_signal(s)
 
 
-def set_complete(folder: str | os.PathLike[str], marker: str, members: Iterable[str] = ()) -> bool:
+def is_whole_set(folder: str | os.PathLike[str], marker: str, members: Iterable[str] = ()) -> bool:
     """Whether ``folder`` holds a whole set: its ``marker`` and every one of ``members`` (names in ``folder``).
 
     The marker is renamed into place last and removed first by :func:`output_set`: where it exists, the set

@@ -106,11 +106,11 @@ class DetectJob(Job):
     def is_done(self, path: Path) -> bool:
         """The whole set is there (run.json, the marker, and the three beside it) and run.json records the same
         input (SHA-256), parameters, model and mtls version."""
-        from mtls.io.atomic import set_complete
+        from mtls.io.atomic import is_whole_set
         from mtls.provenance import file_sha256
 
         outs = self.outputs(path)
-        if not set_complete(self.out_dir, outs["run"].name, [p.name for p in outs.values()]):
+        if not is_whole_set(self.out_dir, outs["run"].name, [p.name for p in outs.values()]):
             return False
         try:
             run = json.loads(outs["run"].read_text(encoding="utf-8"))

@@ -21,7 +21,7 @@ import numpy as np
 
 from mtls.errors import InputError
 from mtls.io import read
-from mtls.io.atomic import output_set, set_complete
+from mtls.io.atomic import is_whole_set, output_set
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
 from mtls.io.yieldmap import write_yield_csv
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
@@ -113,7 +113,7 @@ class OrchardJob(Job):
         from mtls.provenance import file_sha256
 
         outs = self.outputs(path)
-        if not set_complete(self.out_dir, outs[-1].name, [p.name for p in outs]):
+        if not is_whole_set(self.out_dir, outs[-1].name, [p.name for p in outs]):
             return False
         try:
             rec = json.loads(outs[-1].read_text(encoding="utf-8"))

@@ -98,7 +98,7 @@ def _signals_held() -> Iterator[None]:
     handler runs in this thread, so there is nothing to hold.
     """
     held: list[int] = []
-    old: dict[int, Any] = {}
+    old: dict[signal.Signals, Any] = {}
     try:
         for s in (signal.SIGINT, signal.SIGTERM):
             old[s] = signal.signal(s, lambda signum, frame: held.append(signum))
@@ -109,8 +109,8 @@ def _signals_held() -> Iterator[None]:
     finally:
         for s, handler in old.items():
             signal.signal(s, signal.SIG_DFL if handler is None else handler)
-        for s in dict.fromkeys(held):
-            signal.raise_signal(s)
+        for signum in dict.fromkeys(held):
+            signal.raise_signal(signum)
 
 
 def is_whole_set(folder: str | os.PathLike[str], marker: str, members: Iterable[str] = ()) -> bool:

@@ -21,7 +21,7 @@ import numpy as np
 
 from mtls.errors import InputError
 from mtls.io import read
-from mtls.io.atomic import is_whole_set, output_set
+from mtls.io.atomic import atomic_path, is_whole_set, output_set
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
 from mtls.io.yieldmap import write_yield_csv
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table

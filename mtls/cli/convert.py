@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mtls.cli.options import add_shared
 from mtls.errors import UsageError
 
 HELP = "convert a point cloud between formats"
@@ -19,12 +20,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("paths", nargs="+", metavar="PATH",
                    help="IN OUT: the cloud to read and the file to write (its extension chooses the format); or, "
                         "with -o, the inputs: files, folders or glob patterns")
-    p.add_argument("-o", "--out", default=None, metavar="OUTDIR",
-                   help="output folder (created) for several inputs, each written as <stem>.<EXT> (see --to)")
+    add_shared(p, "--out", default=None, metavar="OUTDIR",
+                  help="output folder (created) for several inputs, each written as <stem>.<EXT> (see --to)")
     p.add_argument("--to", default=None, metavar="EXT", help="with -o: the extension of the outputs, e.g. laz, pcd")
-    p.add_argument("--recursive", "-r", action="store_true", help="with -o: search input folders through subfolders")
-    p.add_argument("--in-format", default=None, metavar="FORMAT",
-                   help="read IN as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
+    add_shared(p, "--recursive", action="store_true", help="with -o: search input folders through subfolders")
+    add_shared(p, "--format", dest="in_format", default=None,
+               help="read IN as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
     p.add_argument("--out-format", default=None, metavar="FORMAT",
                    help="write OUT as this format (las, pcd, ply, text, npz) instead of by extension")
     p.add_argument("--nonfinite", choices=("error", "drop"), default="error",

@@ -15,40 +15,33 @@ from __future__ import annotations
 
 import argparse
 
+from mtls.cli.options import add_shared
+
 HELP = "count fruit across camera views (epipolar tracking, triangulation, time offset), fused with the LiDAR"
-
-
-def _offset(text: str) -> float | str:
-    if text == "estimate":
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds or 'estimate'; got {text!r}") from None
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("count-views", help=HELP, description=__doc__)
-    p.add_argument("--frames", nargs="+", required=True, metavar="DIR", help="camera folders (one per side)")
-    p.add_argument("--gnss", nargs="+", required=True, metavar="TRACK",
-                   help="the GNSS log of each camera folder (or one for all): the camera poses")
-    p.add_argument("--camera", nargs="+", default=None, metavar="TOML",
-                   help="camera files (default: camera.toml in each frames folder)")
+    add_shared(p, "--frames", nargs="+", required=True, metavar="DIR", help="camera folders (one per side)")
+    add_shared(p, "--gnss", nargs="+", required=True, metavar="TRACK",
+                  help="the GNSS log of each camera folder (or one for all): the camera poses")
+    add_shared(p, "--camera", nargs="+", default=None, metavar="TOML",
+                  help="camera files (default: camera.toml in each frames folder)")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--masks", nargs="+", default=None, metavar="DIR|JSON",
-                     help="mask folders (label images) or COCO JSON files, one per frames folder (default: the "
-                          "frames folders' .npz)")
+    add_shared(src, "--masks", nargs="+", default=None, metavar="DIR|JSON",
+                    help="mask folders (label images) or COCO JSON files, one per frames folder (default: the "
+                         "frames folders' .npz)")
     src.add_argument("--boxes", nargs="+", default=None, metavar="CSV",
                      help="boxes per folder instead of masks: columns frame, x_min, y_min, x_max, y_max (pixels)")
-    p.add_argument("--detections", nargs="+", default=None, metavar="DIR",
-                   help="mtls detect output folders or *.detections.csv: the LiDAR fruit to fuse with")
-    p.add_argument("--trees", default=None, metavar="CSV", help="trunk positions (columns x_m, y_m, UTM): per-tree "
-                   "counts")
-    p.add_argument("--cloud", default=None, metavar="CLOUD",
-                   help="the georeferenced row: the trees are found in it (or, with --trees, its canopy boundaries)")
-    p.add_argument("--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
-    p.add_argument("--time-offset", type=_offset, default=None, metavar="S|estimate",
-                   help="camera clock minus GNSS clock in seconds, or 'estimate' (default: camera.toml's)")
+    add_shared(p, "--detections", nargs="+", default=None, metavar="DIR",
+                  help="mtls detect output folders or *.detections.csv: the LiDAR fruit to fuse with")
+    add_shared(p, "--trees", default=None, metavar="CSV", help="trunk positions (columns x_m, y_m, UTM): per-tree "
+                  "counts")
+    add_shared(p, "--cloud", default=None, metavar="CLOUD",
+                  help="the georeferenced row: the trees are found in it (or, with --trees, its canopy boundaries)")
+    add_shared(p, "--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
+    add_shared(p, "--time-offset", default=None, words=("estimate",),
+                  help="camera clock minus GNSS clock in seconds, or 'estimate' (default: camera.toml's)")
     p.add_argument("--offset-error", choices=("auto", "lidar", "epipolar"), default="auto",
                    help="the association error the estimate minimises (auto: lidar with --detections)")
     p.add_argument("--offset-range", type=float, nargs=2, default=(-0.3, 0.3), metavar=("LOW", "HIGH"),
@@ -66,8 +59,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="camera-only tracks of two sides this close are one fruit (default 0.06)")
     p.add_argument("--fruit-diameter-m", type=float, default=0.077, metavar="M",
                    help="LiDAR fruit closer than this in one visible mask are one fruit (default 0.077)")
-    p.add_argument("-o", "--out", required=True, metavar="FILE",
-                   help="tracks.csv (per-tree counts in <stem>.tree_counts.csv, provenance in <stem>.json)")
+    add_shared(p, "--out", required=True, metavar="FILE",
+                  help="tracks.csv (per-tree counts in <stem>.tree_counts.csv, provenance in <stem>.json)")
     return p
 
 

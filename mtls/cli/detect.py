@@ -16,6 +16,7 @@ from mtls.cli.options import (
     add_batch_options,
     add_input_options,
     add_reflectance_options,
+    add_shared,
     progress,
     reflectance_options,
     report_batch,
@@ -30,18 +31,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("detect", help=HELP, description=__doc__)
     p.add_argument("inputs", nargs="+", metavar="INPUT",
                    help="clouds with a reflectance column in %% (UTM metres): files, folders or glob patterns")
-    p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
-                   help="output folder (created): <stem>.detections.csv/.geojson, .labels.las, .run.json per input")
-    p.add_argument("--config", metavar="TOML",
-                   help="TOML file whose [detect] table overrides Table A1 and may set split and fp_filter, the "
-                        "defaults of --split and --no-fp-filter (also accepted at the top level, as a sweep's "
-                        "best.toml writes them)")
-    p.add_argument("--split", choices=SplitMethod.choices(), default=None,
-                   help="cluster splitting: none, M1 Gaussian projections, M2 decision tree, M3 both (default: "
-                        "--config's split, else m2)")
-    p.add_argument("--no-fp-filter", action="store_true", help="skip the false-positive filter")
-    p.add_argument("--model", default=None, metavar="MODEL",
-                   help="a calibrated detector from mtls train (a .skops file; replaces --split and --config)")
+    add_shared(p, "--out", required=True, metavar="OUTDIR",
+                  help="output folder (created): <stem>.detections.csv/.geojson, .labels.las, .run.json per input")
+    add_shared(p, "--config", metavar="TOML",
+                  help="TOML file whose [detect] table overrides Table A1 and may set split and fp_filter, the "
+                       "defaults of --split and --no-fp-filter (also accepted at the top level, as a sweep's "
+                       "best.toml writes them)")
+    add_shared(p, "--split", choices=SplitMethod.choices(), default=None,
+                  help="cluster splitting: none, M1 Gaussian projections, M2 decision tree, M3 both (default: "
+                       "--config's split, else m2)")
+    add_shared(p, "--no-fp-filter", action="store_true", help="skip the false-positive filter")
+    add_shared(p, "--model", default=None, metavar="MODEL",
+                  help="a calibrated detector from mtls train (a .skops file; replaces --split and --config)")
     p.add_argument("--sphere-fit", action="store_true",
                    help="add a RANSAC sphere fit per fruit (centre and diameter, m)")
     p.add_argument("--tile-m", type=float, default=None, metavar="L",

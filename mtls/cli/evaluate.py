@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from mtls.cli.options import add_shared
 from mtls.pipeline.evaluate import ASSIGNMENTS, EVALUATE_DEFAULTS
 
 HELP = "score detections against ground-truth boxes"
@@ -14,21 +15,21 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("labels", nargs="+", metavar="LABELS",
                    help="clouds with a detection_id column (mtls detect's .labels.las): files, folders (their "
                         "*.labels.las) or glob patterns")
-    p.add_argument("--truth", required=True, nargs="+", metavar="BOXES",
-                   help="boxes CSV or LFuji-air ground-truth folder: one for all inputs, one per input, or a folder "
-                        "of <stem>.csv files matched to the inputs by stem")
-    p.add_argument("-o", "--out", metavar="FILE",
-                   help="also write the scores to this JSON file (with several inputs: an object by input)")
-    p.add_argument("--recursive", "-r", action="store_true", help="search input folders through their subfolders")
-    p.add_argument("--assignment", choices=ASSIGNMENTS, default=EVALUATE_DEFAULTS["assignment"],
-                   help="paper: Section 2.4 (multi-detections as the surplus over a maximum matching); "
-                        "one_to_one: Hungarian matching, each box and detection used once; public_code: the "
-                        "authors' MATLAB scoring (greedy row and column maxima) (default %(default)s)")
-    p.add_argument("--min-points-in-box", type=int, default=EVALUATE_DEFAULTS["min_points_in_box"], metavar="N",
-                   help="points of a detection that must lie in a box for it to hit the box (default %(default)s)")
-    p.add_argument("--min-truth-points", type=int, default=EVALUATE_DEFAULTS["min_truth_points"], metavar="N",
-                   help="leave out the truth boxes holding fewer than N of the cloud's points (as a pipeline's "
-                        "[evaluate] min_truth_points; default %(default)s: every box counts)")
+    add_shared(p, "--truth", required=True, nargs="+", metavar="BOXES",
+                  help="boxes CSV or LFuji-air ground-truth folder: one for all inputs, one per input, or a folder "
+                       "of <stem>.csv files matched to the inputs by stem")
+    add_shared(p, "--out", metavar="FILE",
+                  help="also write the scores to this JSON file (with several inputs: an object by input)")
+    add_shared(p, "--recursive", action="store_true", help="search input folders through their subfolders")
+    add_shared(p, "--assignment", choices=ASSIGNMENTS, default=EVALUATE_DEFAULTS["assignment"],
+                  help="paper: Section 2.4 (multi-detections as the surplus over a maximum matching); "
+                       "one_to_one: Hungarian matching, each box and detection used once; public_code: the "
+                       "authors' MATLAB scoring (greedy row and column maxima) (default %(default)s)")
+    add_shared(p, "--min-points-in-box", type=int, default=EVALUATE_DEFAULTS["min_points_in_box"], metavar="N",
+                  help="points of a detection that must lie in a box for it to hit the box (default %(default)s)")
+    add_shared(p, "--min-truth-points", type=int, default=EVALUATE_DEFAULTS["min_truth_points"], metavar="N",
+                  help="leave out the truth boxes holding fewer than N of the cloud's points (as a pipeline's "
+                       "[evaluate] min_truth_points; default %(default)s: every box counts)")
     return p
 
 

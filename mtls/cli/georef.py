@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 
+from mtls.cli.options import add_shared
 from mtls.enums import GnssFormat, Odometry
 
 HELP = "georeference a VLP-16 recording with a GNSS track and the rig geometry"
@@ -20,25 +21,26 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("georef", help=HELP, description=__doc__)
     p.add_argument("--lidar", nargs="+", metavar="REC",
                    help="VLP-16 recordings: pcap, pcapng, ROS bag or raw payloads (several: one cloud)")
-    p.add_argument("--gnss", nargs="+", metavar="TRACK",
-                   help="NMEA log, GRAP track text or CSV: one per recording, or one for all")
+    add_shared(p, "--gnss", nargs="+", metavar="TRACK",
+                  help="NMEA log, GRAP track text or CSV: one per recording, or one for all")
     p.add_argument("--manifest", metavar="CSV",
                    help="instead of --lidar/--gnss: a CSV with columns lidar,gnss, one recording per row (paths "
                         "relative to the manifest's folder)")
     p.add_argument("--rig", required=True, metavar="TOML",
                    help="rig TOML (examples/rig_grap.toml, examples/rig_paper.toml)")
-    p.add_argument("-o", "--out", required=True, metavar="FILE",
-                   help="output cloud file (.las/.laz or any writable format); the QC report goes beside it "
-                        "(<FILE>.qc.json)")
+    add_shared(p, "--out", required=True, metavar="FILE",
+                  help="output cloud file (.las/.laz or any writable format); the QC report goes beside it "
+                       "(<FILE>.qc.json)")
     p.add_argument("--crs", default=None, help="output CRS (default: the track's, e.g. EPSG:25831)")
     p.add_argument("--gnss-format", choices=GnssFormat.choices(), default="auto",
                    help="format of TRACK (default: from its content)")
-    p.add_argument("--gnss-crs", default=None, metavar="CRS",
-                   help="CRS of the track (GRAP text: EPSG:25831; NMEA: its UTM zone)")
+    add_shared(p, "--gnss-crs", default=None, metavar="CRS",
+                  help="CRS of the track (GRAP text: EPSG:25831; NMEA: its UTM zone)")
     p.add_argument("--date", type=dt.date.fromisoformat, default=None,
                    help="UTC date of the track (default: from the VLP-16's $GPRMC)")
-    p.add_argument("--time-offset-s", default="0", metavar="S",
-                   help="LiDAR-to-GNSS clock offset, s, or 'auto' (measured through the PC clocks; default 0)")
+    add_shared(p, "--time-offset", dest="time_offset_s", default=0.0,
+               help="LiDAR-to-GNSS clock offset δ in seconds (the pose of a point taken at LiDAR time t is the "
+                    "track's at t + δ), or 'auto' (measured through the PC clocks; default 0)")
     p.add_argument("--max-gap-s", type=float, default=1.0, metavar="S",
                    help="longest GNSS gap to interpolate across, s (default 1)")
     p.add_argument("--smooth-window", type=int, default=1, metavar="N",

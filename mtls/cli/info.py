@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from mtls.cli.options import run_inputs
+from mtls.cli.options import add_shared, run_inputs
 
 HELP = "describe point-cloud files"
 
@@ -16,10 +16,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("files", nargs="+", metavar="FILE",
                    help="point-cloud files (.las .laz .pcd .ply .txt .xyz .csv .npz, VLP-16 .pcap .pcapng .bag), "
                         "folders or glob patterns")
-    p.add_argument("--format", default=None, metavar="FORMAT",
-                   help="read every file as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
+    add_shared(p, "--format", default=None, metavar="FORMAT",
+                  help="read every file as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
     p.add_argument("--json", action="store_true", help="print JSON (one object per file in a list)")
-    p.add_argument("--recursive", "-r", action="store_true", help="search folders given as FILE through their subfolders")
+    add_shared(p, "--recursive", action="store_true", help="search folders given as FILE through their subfolders")
     return p
 
 

@@ -20,8 +20,9 @@ import os
 import signal
 import sys
 import traceback
+import warnings
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stdout
 
 from mtls.cli.options import INPUT_ERRORS, add_verbosity, configure_logging, fail, plain
 from mtls.errors import describe_error
@@ -53,6 +54,34 @@ def _warm_first() -> None:
     print(f"mtls: compiling the numba kernels, once (about {WARM_SECONDS // 60} minutes on two cores; later runs "
           f"load them from the cache; 'make setup' does it ahead)", file=sys.stderr, flush=True)
     print(f"mtls: kernels compiled in {warm():.0f} s", file=sys.stderr, flush=True)
+
+
+log = logging.getLogger("mtls.cli")
+
+
+@contextmanager
+def _user_warnings() -> Iterator[None]:
+    """Third-party warnings that mean nothing to a user of the command line, ignored for the command's duration.
+
+    numba's "The TBB threading layer requires TBB version 2021 update 6 or later ... The TBB threading layer is
+    disabled": numba found an older TBB than it accepts (or none it can use), and runs its parallel kernels on
+    the OpenMP or workqueue layer instead, with the same results (mtls.cluster.grid asks for OpenMP first).
+    Nothing a user can act on; a library user (not the command line) still sees it.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"The TBB threading layer requires TBB",
+                                module=r"numba\.np\.ufunc\.parallel")
+        yield
+
+
+@contextmanager
+def _quiet_stdout(quiet: bool) -> Iterator[None]:
+    """``-q``: only errors, so the command's report on stdout is dropped (errors go to stderr)."""
+    if not quiet:
+        yield
+        return
+    with open(os.devnull, "w", encoding="utf-8") as devnull, redirect_stdout(devnull):
+        yield
 
 
 class Interrupted(KeyboardInterrupt):
@@ -153,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ``main`` can be called more than once in one process (the tests do).
     """
     verbose = 0
-    with _signals() as received, _restored_state():
+    with _signals() as received, _restored_state(), _user_warnings():
         try:
             parser = build_parser()
             try:
@@ -165,11 +194,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return EXIT_USAGE
             verbose = args.verbose
             configure_logging(args.verbose, args.quiet)
+            for message in getattr(args, "_deprecated", ()):
+                log.warning(message)
             from mtls.io.strict import strict_text
 
             if args.command in _KERNEL_COMMANDS and not _kernels_cached():
                 _warm_first()
-            with strict_text(args.strict):  # batch workers get it with their task (mtls.pipeline.batch.RunContext)
+            # batch workers get --strict with their task (mtls.pipeline.batch.RunContext)
+            with strict_text(args.strict), _quiet_stdout(args.quiet > 0):
                 code = int(args._run(args) or 0)
             sys.stdout.flush()
             return code

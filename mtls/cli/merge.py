@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_input_options
+from mtls.cli.options import add_input_options, add_shared
 
 HELP = "merge clouds that share a CRS into one file"
 
@@ -17,7 +17,7 @@ HELP = "merge clouds that share a CRS into one file"
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("merge", help=HELP, description=__doc__)
     p.add_argument("clouds", nargs="+", metavar="CLOUD", help="the clouds: files, folders or glob patterns")
-    p.add_argument("-o", "--out", required=True, metavar="FILE", help="the merged cloud file to write")
+    add_shared(p, "--out", required=True, metavar="FILE", help="the merged cloud file to write")
     p.add_argument("--columns", choices=("same", "common"), default="same",
                    help="same: every cloud must have the same columns (default); common: keep the shared ones")
     p.add_argument("--no-source-column", action="store_true",

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_batch_options, add_input_options
+from mtls.cli.options import add_batch_options, add_input_options, add_shared
 
 HELP = "trees, per-tree counts, sizes and canopy, and per-fruit tables of rows"
 
@@ -24,13 +24,13 @@ HELP = "trees, per-tree counts, sizes and canopy, and per-fruit tables of rows"
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("orchard", help=HELP, description=__doc__)
     p.add_argument("clouds", nargs="+", metavar="CLOUD", help="georeferenced rows: files, folders or glob patterns")
-    p.add_argument("--detections", required=True, metavar="DIR",
-                   help="the output folder of mtls detect (<stem>.detections.csv for each cloud)")
-    p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
-                   help="output folder (created): <stem>.trees.csv/.geojson, <stem>.fruit.csv/.geojson, "
-                        "<stem>.yield.csv, block.csv")
-    p.add_argument("--trees", default=None, metavar="CSV",
-                   help="known trunk positions (columns x_m, y_m, UTM) instead of finding them (one cloud)")
+    add_shared(p, "--detections", required=True, metavar="DIR",
+                  help="the output folder of mtls detect (<stem>.detections.csv for each cloud)")
+    add_shared(p, "--out", required=True, metavar="OUTDIR",
+                  help="output folder (created): <stem>.trees.csv/.geojson, <stem>.fruit.csv/.geojson, "
+                       "<stem>.yield.csv, block.csv")
+    add_shared(p, "--trees", default=None, metavar="CSV",
+                  help="known trunk positions (columns x_m, y_m, UTM) instead of finding them (one cloud)")
     add_input_options(p)
     add_batch_options(p)
     return p

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_reflectance_options, reflectance_options
+from mtls.cli.options import add_reflectance_options, add_shared, reflectance_options
 
 HELP = "reflectance statistics per class of a labelled cloud"
 
@@ -12,8 +12,8 @@ HELP = "reflectance statistics per class of a labelled cloud"
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("reflectance", help=HELP, description=__doc__)
     p.add_argument("cloud", help="labelled cloud with reflectance (%%), e.g. the twin's truth.las")
-    p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
-                   help="output folder (created): reflectance.csv, reflectance.png")
+    add_shared(p, "--out", required=True, metavar="OUTDIR",
+                  help="output folder (created): reflectance.csv, reflectance.png")
     p.add_argument("--class-column", default="classification", metavar="COLUMN",
                    help="the column holding the class codes (default classification)")
     p.add_argument("--classes", default="5:leaves,64:trunks,65:apples", metavar="CODE:NAME,...",

@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import argparse
 
+from mtls.cli.options import add_shared
+
 HELP = "write a self-contained HTML report of an output folder"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("report", help=HELP, description=__doc__)
     p.add_argument("folder", metavar="DIR", help="an output folder of mtls")
-    p.add_argument("-o", "--out", default=None, metavar="FILE", help="the HTML page (default DIR/report.html)")
-    p.add_argument("--markdown", default=None, metavar="MD", help="also write the report as Markdown")
+    add_shared(p, "--out", default=None, metavar="FILE", help="the HTML page (default DIR/report.html)")
+    add_shared(p, "--markdown", default=None, help="also write the report as Markdown")
     p.add_argument("--title", default=None, help="the page's title")
     return p
 

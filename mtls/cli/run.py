@@ -11,14 +11,16 @@ from __future__ import annotations
 import argparse
 import sys
 
+from mtls.cli.options import add_shared
+
 HELP = "run a pipeline TOML: georef -> detect -> evaluate -> report, each stage cached"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("run", help=HELP, description=__doc__)
     p.add_argument("pipeline", metavar="PIPELINE.toml", help="the pipeline (examples/demo.toml, examples/quickstart.toml)")
-    p.add_argument("-o", "--out", default=None, metavar="OUTDIR", help="output folder (default: the TOML's 'out')")
-    p.add_argument("--force", action="store_true", help="redo every stage, current or not")
+    add_shared(p, "--out", default=None, metavar="OUTDIR", help="output folder (default: the TOML's 'out')")
+    add_shared(p, "--force", action="store_true", help="redo every stage, current or not")
     return p
 
 

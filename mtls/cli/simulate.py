@@ -5,21 +5,23 @@ from __future__ import annotations
 import argparse
 import logging
 
+from mtls.cli.options import add_shared
+
 HELP = "simulate the MTLS rig in an orchard row: raw pcap/NMEA files plus their truth"
 log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help=HELP, description=__doc__)
-    p.add_argument("--config", default=None, metavar="TOML",
-                   help="twin TOML ([scene], [scanner], [motion], [gnss], [camera], [site])")
+    add_shared(p, "--config", default=None, metavar="TOML",
+                  help="twin TOML ([scene], [scanner], [motion], [gnss], [camera], [site])")
     p.add_argument("--preset", default=None, choices=("paper", "tiny", "green", "dense", "row", "rocking", "paper-camera"),
                    help="start from a preset (default: paper, the three trees of Gené-Mola et al. 2019; row: 30 "
                         "such trees; rocking: the paper's run on rough ground, 0.5 deg roll and pitch at 0.7 Hz; paper-camera: with a "
                         "1280 x 960 camera)")
-    p.add_argument("--seed", type=int, default=1, help="seed of every random choice of the twin (default 1)")
-    p.add_argument("-o", "--out", required=True, metavar="OUTDIR",
-                   help="output folder (created): side_k.pcap, side_k.nmea, rig.toml, truth files, twin.json")
+    add_shared(p, "--seed", type=int, default=1, help="seed of every random choice of the twin (default 1)")
+    add_shared(p, "--out", required=True, metavar="OUTDIR",
+                  help="output folder (created): side_k.pcap, side_k.nmea, rig.toml, truth files, twin.json")
     p.add_argument("--check", action="store_true",
                    help="then georeference, detect and print the fidelity gates (Table 1, Table 4, detector band)")
     return p

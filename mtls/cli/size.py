@@ -16,26 +16,29 @@ from __future__ import annotations
 
 import argparse
 
+from mtls.cli.options import add_deprecated, add_shared
+
 HELP = "measure fruit diameters from camera masks matched to the LiDAR fruit"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("size", help=HELP, description=__doc__)
-    p.add_argument("--detections", nargs="+", required=True, metavar="DIR",
-                   help="mtls detect output folders or *.detections.csv (UTM)")
-    p.add_argument("--frames", nargs="+", required=True, metavar="DIR", help="camera folders (one per side)")
-    p.add_argument("--gnss", nargs="+", required=True, metavar="TRACK",
-                   help="the GNSS log of each camera folder (or one for all): the camera poses")
-    p.add_argument("--camera", nargs="+", default=None, metavar="TOML",
-                   help="camera files (default: camera.toml in each frames folder)")
-    p.add_argument("--masks", nargs="+", default=None, metavar="DIR|JSON",
-                   help="mask folders (label images) or COCO JSON files (RLE or polygons), one per frames folder "
-                        "(default: the frames folders' .npz)")
-    p.add_argument("--time-offset", type=float, default=None, metavar="S",
-                   help="camera clock minus GNSS clock, instead of camera.toml's (mtls count-views estimates it)")
-    p.add_argument("--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
-    p.add_argument("--model", choices=("sphere", "pinhole"), default="sphere",
-                   help="diameter from the silhouette: the exact sphere (default) or the seed's D = z*d/f")
+    add_shared(p, "--detections", nargs="+", required=True, metavar="DIR",
+                  help="mtls detect output folders or *.detections.csv (UTM)")
+    add_shared(p, "--frames", nargs="+", required=True, metavar="DIR", help="camera folders (one per side)")
+    add_shared(p, "--gnss", nargs="+", required=True, metavar="TRACK",
+                  help="the GNSS log of each camera folder (or one for all): the camera poses")
+    add_shared(p, "--camera", nargs="+", default=None, metavar="TOML",
+                  help="camera files (default: camera.toml in each frames folder)")
+    add_shared(p, "--masks", nargs="+", default=None, metavar="DIR|JSON",
+                  help="mask folders (label images) or COCO JSON files (RLE or polygons), one per frames folder "
+                       "(default: the frames folders' .npz)")
+    add_shared(p, "--time-offset", default=None, words=(),
+                  help="camera clock minus GNSS clock, instead of camera.toml's (mtls count-views estimates it)")
+    add_shared(p, "--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
+    diameter = p.add_argument("--diameter-model", dest="model", choices=("sphere", "pinhole"), default="sphere",
+                              help="diameter from the silhouette: the exact sphere (default) or the seed's D = z*d/f")
+    add_deprecated(p, "--model", diameter)
     p.add_argument("--depth", choices=("lidar", "image"), default="lidar",
                    help="z from the LiDAR centre (default) or the trimmed mean depth over the modal mask")
     p.add_argument("--min-visibility", type=float, default=0.6, metavar="V",
@@ -45,9 +48,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--aggregate", choices=("median", "mean"), default="median", help="over the frames")
     p.add_argument("--correction", type=float, default=1.0, metavar="F",
                    help="per-cultivar factor on the diameters (default 1; see mtls.sizing.size.fit_correction)")
-    p.add_argument("--cloud", nargs="+", default=None, metavar="LAS",
-                   help="the detections' labelled clouds (mtls detect's *.labels.las, one per detections file): "
-                        "the scan-line diameter")
+    labels = add_shared(p, "--labels", dest="cloud", nargs="+", default=None,
+                        help="the detections' labelled clouds (mtls detect's *.labels.las, one per detections file): "
+                             "the scan-line diameter")
+    add_deprecated(p, "--cloud", labels)
     p.add_argument("--scanline-correction", type=float, default=1.0, metavar="F",
                    help="per-cultivar factor on the scan-line diameters (default 1)")
     p.add_argument("--segment", choices=("chromaticity",), default=None,
@@ -55,7 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "seed), single unoccluded fruit only (shape area factor > 0.75)")
     p.add_argument("--calibration-frame", type=int, default=None, metavar="N",
                    help="the labelled frame the chromaticity thresholds are fitted on (default the middle one)")
-    p.add_argument("-o", "--out", required=True, metavar="FILE", help="sizes.csv (provenance beside it, .json)")
+    add_shared(p, "--out", required=True, metavar="FILE", help="sizes.csv (provenance beside it, .json)")
     return p
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_input_options, add_reflectance_options, reflectance_options
+from mtls.cli.options import add_input_options, add_reflectance_options, add_shared, reflectance_options
 from mtls.enums import Assignment, SplitMethod
 
 HELP = "sweep detector settings against truth boxes (cached stages, report)"
@@ -32,28 +32,28 @@ HELP = "sweep detector settings against truth boxes (cached stages, report)"
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help=HELP, description=__doc__)
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="clouds with reflectance (%%): files, folders, patterns")
-    p.add_argument("--truth", required=True, nargs="+", metavar="BOXES",
-                   help="boxes CSV or LFuji-air ground-truth folder: one for all inputs, one per input, or a folder "
-                        "of <stem>.csv files matched to the inputs by stem")
-    p.add_argument("-o", "--out", required=True, metavar="OUTDIR", help="output folder (created)")
+    add_shared(p, "--truth", required=True, nargs="+", metavar="BOXES",
+                  help="boxes CSV or LFuji-air ground-truth folder: one for all inputs, one per input, or a folder "
+                       "of <stem>.csv files matched to the inputs by stem")
+    add_shared(p, "--out", required=True, metavar="OUTDIR", help="output folder (created)")
     p.add_argument("--grid", metavar="TOML", help="the grid: lists, ranges or fixed values per key")
     p.add_argument("--param", action="append", default=[], metavar="KEY=SPEC",
                    help="a swept key: KEY=START:STOP:STEP (inclusive) or KEY=A,B,C; repeatable")
     p.add_argument("--random", type=int, default=None, metavar="N", help="draw N combinations instead of the grid")
-    p.add_argument("--seed", type=int, default=None, metavar="S", help="seed of --random (required with it)")
-    p.add_argument("--config", default=None, metavar="TOML",
-                   help="base settings: its [detect] table, and split / fp_filter at the top")
-    p.add_argument("--split", choices=SplitMethod.choices(), default=None,
-                   help="split method where the grid does not sweep it (default: --config's, else m2)")
-    p.add_argument("--no-fp-filter", action="store_true", help="FP filter off where the grid does not sweep it")
-    p.add_argument("--assignment", choices=Assignment.choices(), default="paper",
-                   help="scoring rule (as mtls evaluate; default paper)")
-    p.add_argument("--min-points-in-box", type=int, default=10, metavar="N",
-                   help="points of a detection inside a box to hit it (default 10)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="run the tasks in N local processes (default: a pool sized to the machine; 1: here)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the tasks on an existing dask.distributed cluster (its workers see the same files)")
+    add_shared(p, "--seed", default=None, help="seed of --random (required with it)")
+    add_shared(p, "--config", default=None, metavar="TOML",
+                  help="base settings: its [detect] table, and split / fp_filter at the top")
+    add_shared(p, "--split", choices=SplitMethod.choices(), default=None,
+                  help="split method where the grid does not sweep it (default: --config's, else m2)")
+    add_shared(p, "--no-fp-filter", action="store_true", help="FP filter off where the grid does not sweep it")
+    add_shared(p, "--assignment", choices=Assignment.choices(), default="paper",
+                  help="scoring rule (as mtls evaluate; default paper)")
+    add_shared(p, "--min-points-in-box", type=int, default=10, metavar="N",
+                  help="points of a detection inside a box to hit it (default 10)")
+    add_shared(p, "--workers", type=int, default=None, metavar="N",
+                  help="run the tasks in N local processes (default: a pool sized to the machine; 1: here)")
+    add_shared(p, "--scheduler", default=None, metavar="ADDRESS",
+                  help="run the tasks on an existing dask.distributed cluster (its workers see the same files)")
     add_reflectance_options(p)
     add_input_options(p)
     return p

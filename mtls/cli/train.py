@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from mtls.cli.options import add_reflectance_options, reflectance_options
+from mtls.cli.options import add_reflectance_options, add_shared, reflectance_options
 from mtls.errors import UsageError
 
 HELP = "learn a fruit-point classifier, a false-positive model, a splitter and a merge model from labelled clouds"
@@ -18,13 +18,13 @@ HELP = "learn a fruit-point classifier, a false-positive model, a splitter and a
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("train", help=HELP, description=__doc__)
     p.add_argument("clouds", nargs="*", metavar="CLOUD", help="one labelled cloud per tree (two or more)")
-    p.add_argument("--truth", nargs="+", metavar="BOXES", help="boxes CSV (or LFuji-air folder) per cloud, same order")
-    p.add_argument("-o", "--out", required=True, metavar="MODEL", help="model file to write (a file, e.g. model.skops)")
+    add_shared(p, "--truth", nargs="+", metavar="BOXES", help="boxes CSV (or LFuji-air folder) per cloud, same order")
+    add_shared(p, "--out", required=True, metavar="FILE", help="model file to write (a file, e.g. model.skops)")
     p.add_argument("--convert", metavar="OLD", default=None,
                    help="convert OLD, a pickle model of mtls 0.1, to the current format instead of training "
                         "(unpickling runs its code: only for files you made yourself)")
-    p.add_argument("--config", default=None, metavar="TOML", help="TOML with a [detect] table: the base parameters")
-    p.add_argument("--seed", type=int, default=0, help="seed of every model (default 0)")
+    add_shared(p, "--config", default=None, metavar="TOML", help="TOML with a [detect] table: the base parameters")
+    add_shared(p, "--seed", type=int, default=0, help="seed of every model (default 0)")
     add_reflectance_options(p)
     return p
 

@@ -272,6 +272,43 @@ def _hash(cloud: PointCloud) -> str:
     return h.hexdigest()
 
 
+def _boxes_meet(cloud: PointCloud, truth: Boxes) -> bool:
+    """Whether the boxes' bounding region meets the cloud's."""
+    if not len(truth):
+        return False
+    lo, hi = cloud.bounds
+    return bool(np.all(truth.min_xyz.min(axis=0) <= hi) and np.all(truth.max_xyz.max(axis=0) >= lo))
+
+
+def _no_point_in_boxes(cloud: PointCloud, truth: Boxes, n_candidates: int, floor_pct: float,
+                       name: str) -> DataFormatError:
+    """The error of a training cloud none of whose candidate points lies in one of its boxes."""
+    lo, hi = cloud.bounds
+    what = f"{name}: none of its {n_candidates} candidate point(s) (reflectance >= {floor_pct:g} %) lies in one of " \
+           f"its {len(truth)} truth box(es)"
+    if len(truth) and not _boxes_meet(cloud, truth):
+        b_lo, b_hi = truth.min_xyz.min(axis=0), truth.max_xyz.max(axis=0)
+        return DataFormatError(f"{what}; the boxes span {np.round(b_lo, 2).tolist()} .. {np.round(b_hi, 2).tolist()}"
+                               f", outside the cloud's {np.round(lo, 2).tolist()} .. {np.round(hi, 2).tolist()}: "
+                               f"give the boxes in the cloud's frame and CRS, each cloud with its own boxes")
+    return DataFormatError(f"{what}: check that each cloud goes with its own boxes (same order) and that the "
+                           f"reflectance column is in % (--reflectance-scale)")
+
+
+def _no_fruit_cluster(clouds: list[PointCloud], truths: list[Boxes], trees: list[_Tree], labels: list[np.ndarray],
+                      thr: float, p: DetectionParams) -> DataFormatError:
+    """The error of training data whose clusters meet no truth box: what was found, per cloud, and what to check."""
+    found = [f"cloud {i + 1}: {len(tree.ids)} cluster(s), {len(t)} box(es), {int(lab.sum())} candidate point(s) "
+             f"in a box" for i, (t, tree, lab) in enumerate(zip(truths, trees, labels, strict=True))]
+    apart = not all(_boxes_meet(c, t) for c, t in zip(clouds, truths, strict=True))
+    hint = ("the boxes lie outside their cloud: give the boxes in the cloud's frame and CRS (a UTM cloud needs UTM "
+            "boxes, not the twin's local ones)" if apart else
+            f"the clusters found at fruit-point probability >= {thr:g} (DBSCAN eps {p.dbscan_eps_m:g} m, minPts "
+            f"{p.dbscan_min_points}) hold fewer than 10 points in a box or overlap it less than half (IoD < 0.5): "
+            f"check that each cloud goes with its own boxes (same order), and train on more or larger trees")
+    return DataFormatError(f"no cluster of the training data holds fruit ({'; '.join(found)}): {hint}")
+
+
 def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParams | None = None,
           candidate_min_pct: float = 35.0, point_threshold_grid=(0.4, 0.5), eps_grid=(0.02, 0.03),
           min_points_grid=(10, 15), sor_alpha_grid=(1.0, 3.0), seed: int = 0,
@@ -302,6 +339,9 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
     uses_time = all("time" in c for c in clouds)
     pts = [_point_data(c, candidate_min_pct)[:2] for c in clouds]
     labels = [t.contains(c.xyz[cand]) >= 0 for c, t, (cand, _) in zip(clouds, truths, pts)]
+    for i, (c, t, lab) in enumerate(zip(clouds, truths, labels, strict=True)):
+        if not lab.any():
+            raise _no_point_in_boxes(c, t, pts[i][0].size, candidate_min_pct, names[i] if names else f"cloud {i + 1}")
     if n == 1:
         log.warning("one training cloud: the grid is scored on the tree the models saw (give two or more)")
     # cross-fitted point probabilities: tree i scored by a classifier trained on the others
@@ -342,6 +382,8 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
             best = (score, thr, p, trees)
     assert best is not None  # the grid is not empty (checked above)
     score, thr, p, trees = best
+    if not any((t.k > 0).any() for t in trees):
+        raise _no_fruit_cluster(clouds, truths, trees, labels, thr, p)
     point_model = _fit_points(np.concatenate([d[1] for d in pts]), np.concatenate(labels), seed)
     # the cluster and merge models learn from the clusters the cross-fitted point probabilities gave,
     # which look like those of an unseen tree

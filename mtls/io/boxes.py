@@ -27,7 +27,7 @@ from mtls.errors import DataFormatError
 from mtls.io._files import atomic_path, check_readable, decode_text, report_if_cut
 from mtls.io.text import parse_numeric_table
 
-__all__ = ["read_truth", "read_boxes_csv", "write_boxes_csv", "read_lfuji_boxes", "BOX_COLUMNS"]
+__all__ = ["read_truth", "read_boxes_csv", "write_boxes_csv", "read_lfuji_boxes", "BOX_COLUMNS", "cloud_kind"]
 
 BOX_COLUMNS = ("id", "xmin", "ymin", "zmin", "xmax", "ymax", "zmax")
 
@@ -193,7 +193,7 @@ def read_truth(path: str | os.PathLike[str], *, crs=None) -> Boxes:
             raise
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such file or folder (truth is {TRUTH_FORMS})")
-    kind = _cloud_kind(p)
+    kind = cloud_kind(p)
     if kind is not None:
         raise DataFormatError(f"looks like a point cloud ({kind}), not ground truth: truth (--truth) is "
                               f"{TRUTH_FORMS}", path=p)
@@ -206,7 +206,7 @@ def read_truth(path: str | os.PathLike[str], *, crs=None) -> Boxes:
         raise
 
 
-def _cloud_kind(p: Path) -> str | None:
+def cloud_kind(p: Path) -> str | None:
     """The point-cloud format ``p`` looks like (its extension, else its first bytes), or None."""
     from mtls.io import EXTENSIONS
 

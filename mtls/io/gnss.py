@@ -432,6 +432,13 @@ def read_gnss(path: str | os.PathLike[str], *, format: str = "auto", date: dt.da
               **options) -> GnssTrack:
     """Read a track, choosing the reader by content (``$`` sentences: NMEA; 6 numeric columns: GRAP; else CSV)."""
     p = check_readable(path)
+    from mtls.io.boxes import cloud_kind
+
+    kind = cloud_kind(p)  # a VLP-16 pcap holds $GPRMC sentences: read as NMEA it gives a track of NaN
+    if kind is not None:
+        raise DataFormatError(f"looks like a point cloud or LiDAR recording ({kind}), not a GNSS log: a GNSS log "
+                              f"(--gnss) is an NMEA log, a GRAP track text or a CSV of fixes; a recording goes in "
+                              f"--lidar", path=p)
     if format == "auto":
         head = p.read_text(encoding="ascii", errors="replace")[:4096]
         if "$GP" in head or "$GN" in head or "$GL" in head:

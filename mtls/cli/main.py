@@ -66,12 +66,21 @@ def _user_warnings() -> Iterator[None]:
     numba's "The TBB threading layer requires TBB version 2021 update 6 or later ... The TBB threading layer is
     disabled": numba found an older TBB than it accepts (or none it can use), and runs its parallel kernels on
     the OpenMP or workqueue layer instead, with the same results (mtls.cluster.grid asks for OpenMP first).
-    Nothing a user can act on; a library user (not the command line) still sees it.
+    Nothing a user can act on; a library user (not the command line) still sees it. The command's worker
+    processes (``--workers``) get the same filter through ``PYTHONWARNINGS`` (a message prefix), restored after.
     """
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"The TBB threading layer requires TBB",
-                                module=r"numba\.np\.ufunc\.parallel")
-        yield
+    message = "The TBB threading layer requires TBB"
+    saved = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [saved, f"ignore:{message}"]))
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=message, module=r"numba\.np\.ufunc\.parallel")
+            yield
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = saved
 
 
 @contextmanager

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import warnings
 from collections import defaultdict
 
@@ -217,10 +218,15 @@ def test_the_command_line_hides_numbas_tbb_warning(monkeypatch):
 
     import mtls.cli.info
 
-    monkeypatch.setattr(mtls.cli.info, "run", probe_tbb)
+    monkeypatch.delenv("PYTHONWARNINGS", raising=False)
+    seen = {}
+    monkeypatch.setattr(mtls.cli.info, "run", lambda args: seen.setdefault("env", os.environ.get("PYTHONWARNINGS"))
+                        and probe_tbb(args))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         r = run_mtls("info", "anything.las")
+    assert seen["env"] == "ignore:The TBB threading layer requires TBB"  # the command's worker processes too
+    assert "PYTHONWARNINGS" not in os.environ  # restored
     assert r.returncode == 0
     assert "NumbaWarning" not in r.stderr and "TBB" not in r.stderr
     assert not [w for w in caught if issubclass(w.category, NumbaWarning)]

@@ -84,6 +84,10 @@ def run(args: argparse.Namespace) -> int:
     GeorefOptions(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
                   time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
                   heading_deg=args.heading_deg, imu=args.imu, odometry=args.odometry)
+    from mtls.io.gnss import check_gnss_file
+
+    for track in args.gnss:  # a recording given as a log is named now, not after every recording is read
+        check_gnss_file(track)
     options = dict(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
                    time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
                    heading_deg=args.heading_deg, imu=args.imu,

@@ -24,6 +24,7 @@ import logging
 import os
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,7 +35,7 @@ from mtls.io.text import is_number
 from mtls.time import unix_from_datetime, utc_to_gps
 
 __all__ = ["GnssTrack", "NmeaStats", "parse_nmea_sentence", "read_nmea", "read_gnss_csv", "read_grap_track",
-           "read_gnss", "utm_crs_for", "FIX_QUALITY"]
+           "read_gnss", "check_gnss_file", "utm_crs_for", "FIX_QUALITY"]
 
 log = logging.getLogger(__name__)
 
@@ -428,17 +429,30 @@ def read_grap_track(path: str | os.PathLike[str], *, date: dt.date, crs="EPSG:25
                      np.full(len(a), -1, np.int8), pc_unix, source=str(p))
 
 
-def read_gnss(path: str | os.PathLike[str], *, format: str = "auto", date: dt.date | None = None, crs=None,
-              **options) -> GnssTrack:
-    """Read a track, choosing the reader by content (``$`` sentences: NMEA; 6 numeric columns: GRAP; else CSV)."""
-    p = check_readable(path)
+def check_gnss_file(path: str | os.PathLike[str]) -> Path:
+    """``path`` as a readable file that is no point cloud or LiDAR recording (``--lidar`` and ``--gnss`` mixed up).
+
+    Raises
+    ------
+    DataFormatError
+        Naming the file, when it looks like a cloud or recording by extension or leading bytes: a VLP-16 pcap
+        holds $GPRMC sentences, so read as NMEA it would give a track of NaN.
+    """
     from mtls.io.boxes import cloud_kind
 
-    kind = cloud_kind(p)  # a VLP-16 pcap holds $GPRMC sentences: read as NMEA it gives a track of NaN
+    p = check_readable(path)
+    kind = cloud_kind(p)
     if kind is not None:
         raise DataFormatError(f"looks like a point cloud or LiDAR recording ({kind}), not a GNSS log: a GNSS log "
                               f"(--gnss) is an NMEA log, a GRAP track text or a CSV of fixes; a recording goes in "
                               f"--lidar", path=p)
+    return p
+
+
+def read_gnss(path: str | os.PathLike[str], *, format: str = "auto", date: dt.date | None = None, crs=None,
+              **options) -> GnssTrack:
+    """Read a track, choosing the reader by content (``$`` sentences: NMEA; 6 numeric columns: GRAP; else CSV)."""
+    p = check_gnss_file(path)
     if format == "auto":
         head = p.read_text(encoding="ascii", errors="replace")[:4096]
         if "$GP" in head or "$GN" in head or "$GL" in head:

@@ -93,6 +93,8 @@ def expand_inputs(items: Iterable[str | os.PathLike[str]], *, recursive: bool = 
             found = sorted(Path(m) for m in glob.glob(text, recursive=recursive) if Path(m).is_file())
             if not found:
                 raise UsageError(f"{text}: the pattern matches no file")
+        elif not p.exists():  # refused before any input runs: no failed/<stem>.log, no traceback
+            raise UsageError(f"{p}: no such file or folder")
         else:
             found = [p]
         for f in found:

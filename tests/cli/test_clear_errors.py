@@ -43,18 +43,19 @@ def test_a_pcap_given_as_a_gnss_log_names_the_file_and_says_where_it_goes(tmp_pa
     with pytest.raises(DataFormatError) as err:
         read_gnss(rec)
     text = str(err.value)
-    assert str(rec) in text and "(pcap), not a GNSS log" in text and "a recording goes in --lidar" in text
+    assert text.startswith(f"{rec}: looks like a point cloud or LiDAR recording (PCAP), not a GNSS log")
+    assert "a recording goes in --lidar" in text
     assert "non-finite" not in text
     nmea_named = fake_pcap(tmp_path / "track.nmea")  # the content tells, whatever the extension
-    with pytest.raises(DataFormatError, match="not a GNSS log"):
+    with pytest.raises(DataFormatError, match=r"LiDAR recording \(pcap\), not a GNSS log"):
         read_gnss(nmea_named)
 
 
-def test_georef_with_the_pcap_as_gnss_is_exit_2_naming_it(tmp_path):
-    rec = fake_pcap(tmp_path / "side_1.pcap")
+def test_georef_with_the_pcap_as_gnss_is_exit_2_naming_it_before_reading_the_recordings(tmp_path):
+    rec = fake_pcap(tmp_path / "side_1.pcap")  # not a readable recording: its error would come first if it were read
     r = run_mtls("georef", "--lidar", rec, "--gnss", rec, "--rig", RIG, "-o", tmp_path / "row.las")
     assert r.returncode == 2, r.stderr
-    assert f"mtls: error: {rec}" in r.stderr and "not a GNSS log" in r.stderr
+    assert f"mtls: error: {rec}: looks like a point cloud or LiDAR recording (PCAP), not a GNSS log" in r.stderr
     assert "non-finite" not in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "row.las").exists()
 
@@ -63,9 +64,9 @@ def test_georef_with_the_pcap_as_gnss_is_exit_2_naming_it(tmp_path):
 def las_and_labels(tmp_path):
     rng = np.random.default_rng(0)
     cloud, _ = blobs_cloud(rng)
-    mio.write(tmp_path / "row.las", cloud)
+    mio.write(cloud, tmp_path / "row.las")
     ids = np.r_[np.repeat(np.arange(1, 5), 150), np.full(600, -1)].astype(np.int32)
-    mio.write(tmp_path / "row.labels.las", cloud.with_columns(detection_id=ids))
+    mio.write(cloud.with_columns(detection_id=ids), tmp_path / "row.labels.las")
     return tmp_path / "row.las", tmp_path / "row.labels.las"
 
 
@@ -106,7 +107,7 @@ def test_a_missing_input_leaves_no_failed_log(tmp_path):
     missing = tmp_path / "nowhere.las"
     r = run_mtls("detect", missing, "-o", tmp_path / "out")
     assert r.returncode == 2
-    assert str(missing) in r.stderr and "Traceback" not in r.stderr
+    assert f"mtls: error: {missing}: no such file or folder" in r.stderr and "traceback" not in r.stderr.lower()
     assert not (tmp_path / "out" / "failed").exists()
 
 

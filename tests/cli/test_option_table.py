@@ -152,8 +152,8 @@ def write_pair(tmp_path):
     refl = np.r_[np.full(400, 70.0), np.full(400, 20.0)].astype(np.float32)
     ids = np.r_[np.full(200, 1), np.full(200, 2), np.full(400, -1)].astype(np.int32)
     cloud = PointCloud(xyz, {"reflectance": refl}, crs="EPSG:25831", frame="utm")
-    mio.write(tmp_path / "row.las", cloud)
-    mio.write(tmp_path / "row.labels.las", cloud.with_columns(detection_id=ids))
+    mio.write(cloud, tmp_path / "row.las")
+    mio.write(cloud.with_columns(detection_id=ids), tmp_path / "row.labels.las")
     lo, hi = BASE - 0.06, BASE + 0.06
     truth = tmp_path / "truth.csv"
     truth.write_text("id,xmin,ymin,zmin,xmax,ymax,zmax\n1," + ",".join(f"{v:.3f}" for v in [*lo, *hi]) + "\n")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mtls.cli.options import add_shared
+from mtls.cli.options import add_deprecated, add_shared
 from mtls.errors import UsageError
 
 HELP = "convert a point cloud between formats"
@@ -24,8 +24,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                   help="output folder (created) for several inputs, each written as <stem>.<EXT> (see --to)")
     p.add_argument("--to", default=None, metavar="EXT", help="with -o: the extension of the outputs, e.g. laz, pcd")
     add_shared(p, "--recursive", action="store_true", help="with -o: search input folders through subfolders")
-    add_shared(p, "--format", dest="in_format", default=None,
-               help="read IN as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
+    fmt = add_shared(p, "--format", dest="in_format", default=None,
+                     help="read IN as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
+    add_deprecated(p, "--in-format", fmt)  # mtls 0.x's spelling
     p.add_argument("--out-format", default=None, metavar="FORMAT",
                    help="write OUT as this format (las, pcd, ply, text, npz) instead of by extension")
     p.add_argument("--nonfinite", choices=("error", "drop"), default="error",

@@ -199,7 +199,7 @@ SHARED_OPTIONS: dict[str, SharedOption] = _table(
     SharedOption(("--recursive", "-r"), "search the folders given as inputs (and ** in patterns) through their "
                  "subfolders", action="store_true"),
     SharedOption(("--format",), "read the inputs as this format (las, pcd, ply, text, npz, pcap) instead of by "
-                 "extension", metavar="FORMAT", deprecated=("--in-format",)),
+                 "extension", metavar="FORMAT"),
     SharedOption(("--markdown",), "also write the result as Markdown to FILE", out_path, metavar="FILE"),
     SharedOption(("--time-offset",), "the sensor's clock offset to the GNSS clock, in seconds, or a word that finds "
                  "it", seconds_or_word, metavar="S", deprecated=("--time-offset-s",)),

@@ -31,6 +31,9 @@ def test_help_of_every_command_is_plain_text_with_a_line_per_option(command, cap
     assert "``" not in text and ":func:" not in text and ":mod:" not in text  # no raw reST
     p = subparsers()[command]
     for action in p._actions:
+        if getattr(action, "target", None) is not None:  # a deprecated old spelling: hidden, the new one has help
+            assert action.target in p._actions and action.target.help not in (None, argparse.SUPPRESS)
+            continue
         if action.option_strings or action.dest != "help":
             assert action.help and action.help != argparse.SUPPRESS, f"{command} {action.option_strings or action.dest}"
 

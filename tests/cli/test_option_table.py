@@ -230,3 +230,22 @@ def test_the_command_line_hides_numbas_tbb_warning(monkeypatch):
     assert r.returncode == 0
     assert "NumbaWarning" not in r.stderr and "TBB" not in r.stderr
     assert not [w for w in caught if issubclass(w.category, NumbaWarning)]
+
+
+def test_steps_markdown_is_a_file_as_reports_and_the_bare_flag_still_prints_it(tmp_path):
+    cloud, _, truth = write_pair(tmp_path)
+    r = run_mtls("steps", cloud, "--truth", truth, "--markdown", tmp_path / "md" / "steps.md")
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "md" / "steps.md").read_text()
+    assert md.startswith("|") and md.endswith("\n") and "|" not in r.stdout.splitlines()[0]  # stdout: the plain table
+    old = run_mtls("steps", cloud, "--truth", truth, "--markdown")
+    def cells(text):  # the rows of a Markdown table without their last cell (the seconds each step took)
+        return [line.rsplit("|", 2)[0] for line in text.strip().splitlines()]
+
+    assert old.returncode == 0 and cells(old.stdout) == cells(md)  # the same Markdown, printed
+    assert "--markdown without FILE is deprecated" in old.stderr
+    r = run_mtls("steps", "--markdown", cloud, "--truth", truth)  # the one cloud taken as FILE: none left
+    assert r.returncode == 2 and "the following arguments are required: CLOUD" in r.stderr
+    r = run_mtls("steps", "--markdown", cloud, cloud, "--truth", truth)  # a cloud taken as FILE: refused
+    assert r.returncode == 2 and "looks like a cloud: put --markdown FILE after the clouds" in r.stderr
+    assert mio.read(cloud).n_points == 800

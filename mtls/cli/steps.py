@@ -43,9 +43,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from mtls.cli.options import run_inputs
     from mtls.cli.status import StageStatus
+    from mtls.errors import UsageError
     from mtls.evaluate.steps import format_step_table
     from mtls.params import DetectionParams, detection_params_from_toml
-    from mtls.errors import UsageError
     from mtls.pipeline.inputs import CLOUD_EXTENSIONS, expand_inputs, match_truth
     from mtls.pipeline.steps import steps_file, write_steps
 

@@ -305,7 +305,9 @@ def _no_fruit_cluster(clouds: list[PointCloud], truths: list[Boxes], trees: list
             "boxes, not the twin's local ones)" if apart else
             f"the clusters found at fruit-point probability >= {thr:g} (DBSCAN eps {p.dbscan_eps_m:g} m, minPts "
             f"{p.dbscan_min_points}) hold fewer than 10 points in a box or overlap it less than half (IoD < 0.5): "
-            f"check that each cloud goes with its own boxes (same order), and train on more or larger trees")
+            f"check that each cloud goes with its own boxes (same order) and that the boxes were drawn on that "
+            f"cloud (a georeferenced cloud carries the GNSS error: boxes at the true positions, as a twin's "
+            f"truth_boxes.csv, miss its fruit by a few cm; train on the twin's truth.las), and train on more trees")
     return DataFormatError(f"no cluster of the training data holds fruit ({'; '.join(found)}): {hint}")
 
 
@@ -384,6 +386,9 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
     score, thr, p, trees = best
     if not any((t.k > 0).any() for t in trees):
         raise _no_fruit_cluster(clouds, truths, trees, labels, thr, p)
+    if score == 0.0:  # a model comes out, but no held-out tree had a fruit found: say what the data gave
+        log.warning("cross-validated F1 is 0: %s", str(_no_fruit_cluster(clouds, truths, trees, labels, thr, p))
+                    .replace("no cluster of the training data holds fruit", "few clusters hold fruit", 1))
     point_model = _fit_points(np.concatenate([d[1] for d in pts]), np.concatenate(labels), seed)
     # the cluster and merge models learn from the clusters the cross-fitted point probabilities gave,
     # which look like those of an unseen tree

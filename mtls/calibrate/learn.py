@@ -284,8 +284,8 @@ def _no_point_in_boxes(cloud: PointCloud, truth: Boxes, n_candidates: int, floor
                        name: str) -> DataFormatError:
     """The error of a training cloud none of whose candidate points lies in one of its boxes."""
     lo, hi = cloud.bounds
-    what = f"{name}: none of its {n_candidates} candidate point(s) (reflectance >= {floor_pct:g} %) lies in one of " \
-           f"its {len(truth)} truth box(es)"
+    what = (f"{name}: none of its {n_candidates} candidate point(s) (reflectance >= {floor_pct:g} %) lies in one "
+            f"of its {len(truth)} truth box(es)")
     if len(truth) and not _boxes_meet(cloud, truth):
         b_lo, b_hi = truth.min_xyz.min(axis=0), truth.max_xyz.max(axis=0)
         return DataFormatError(f"{what}; the boxes span {np.round(b_lo, 2).tolist()} .. {np.round(b_hi, 2).tolist()}"
@@ -371,11 +371,11 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
                 f1s.append(0.0)
                 continue
             fp, km, mm = _fit_stages(clouds, truths, trees, others, p, uses_time, seed)
-            t = trees[hold]
-            lab = _merge(clouds[hold], t.idx, _split(clouds[hold], t.idx, t.seg, t.x, t.ids, p, fp, km), mm,
-                         uses_time)
+            tree = trees[hold]
+            lab = _merge(clouds[hold], tree.idx, _split(clouds[hold], tree.idx, tree.seg, tree.x, tree.ids, p, fp, km),
+                         mm, uses_time)
             full = np.full(clouds[hold].n_points, -1, np.int64)
-            full[t.idx] = lab
+            full[tree.idx] = lab
             f1s.append(evaluate_points(clouds[hold].xyz, full, truths[hold]).f1)
         score = float(np.mean(f1s))
         log.info("point threshold %.2f eps %.3f minPts %d alpha %.1f: cross-validated F1 %.3f", thr, eps, mp, alpha,

@@ -236,7 +236,8 @@ class _Deprecated(argparse.Action):
     """A hidden old spelling: does what the new option does and records the rename for a warning."""
 
     def __init__(self, option_strings: list[str], dest: str, *, target: argparse.Action, **kwargs: Any) -> None:
-        super().__init__(option_strings, dest, nargs=target.nargs, const=target.const, type=target.type,
+        super().__init__(option_strings, dest, nargs=target.nargs, const=target.const,
+                         type=target.type,  # type: ignore[arg-type]  # typeshed's Action.type admits a str, __init__ not
                          choices=target.choices, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
         self.target = target
 

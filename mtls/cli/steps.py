@@ -13,7 +13,7 @@ HELP = "per-step detection table (Table 2 of the paper)"
 class _Markdown(argparse._StoreAction):
     """``--markdown FILE``; a bare ``--markdown`` (mtls 0.x: print the table as Markdown) is ``-``, deprecated."""
 
-    def __call__(self, parser, namespace, values, option_string=None):  # noqa: ANN001 (argparse's signature)
+    def __call__(self, parser, namespace, values, option_string=None):
         if values is None:
             note_deprecated(namespace, "--markdown without FILE is deprecated and goes in the next release: give "
                                        "--markdown FILE, or --markdown - to print the table as Markdown")

@@ -27,11 +27,14 @@ system-libs:
 	  fi; \
 	fi
 
+# a line per step with the seconds it took: $(call timed,what it does,command)
+timed = t0=$$(date +%s); echo "$(1)..."; $(2) && echo "  $(1): $$(( $$(date +%s) - t0 )) s"
+
 $(STAMP): pyproject.toml $(LOCK)
-	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -q $(if $(LOCK),-c $(LOCK) pip,--upgrade pip)
-	$(PIP) install -q $(if $(LOCK),-c $(LOCK)) -e ".[test]"
-	$(PY) -m mtls.pipeline.warm
+	@$(call timed,virtual environment $(VENV),test -x $(PY) || $(PYTHON) -m venv $(VENV))
+	@$(call timed,installing packages ($(if $(LOCK),$$(grep -c '^[^#]' $(LOCK)) of them,the newest pyproject.toml allows)),\
+	  $(PIP) install -q $(if $(LOCK),-c $(LOCK) pip,--upgrade pip) && $(PIP) install -q $(if $(LOCK),-c $(LOCK)) -e ".[test]")
+	@$(call timed,compiling the numba kernels,$(PY) -m mtls.pipeline.warm)
 	@touch $(STAMP)
 
 # resolve pyproject.toml's ranges afresh in a scratch environment and write every version to $(LOCK)
@@ -47,7 +50,7 @@ lock:
 	rm -rf .lock-venv
 
 demo: setup
-	$(PY) examples/demo.py --realdata "$(REALDATA)" --out "$(DEMO_OUT)"
+	@$(call timed,demo,$(PY) examples/demo.py --realdata "$(REALDATA)" --out "$(DEMO_OUT)")
 
 # pytest exit code 5 (no tests collected) is a failure, never a silent pass
 test: setup

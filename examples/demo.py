@@ -27,8 +27,10 @@ import numpy as np
 
 from mtls import Pipeline, __version__
 from mtls.cli.main import main as mtls_cli
+from mtls.cli.status import StageStatus
 from mtls.io import read
 from mtls.io.boxes import write_boxes_csv
+from mtls.pipeline.files import stage_reporter
 from mtls.pipeline.twincheck import points_per_tree, reflectance_table
 from mtls.sim.compare import label_boxes
 from mtls.sim.config import preset
@@ -41,6 +43,14 @@ def cli(*args: str) -> None:
         raise SystemExit(f"mtls {' '.join(args)} failed with exit code {rc}")
 
 
+class _Times(dict):
+    """The seconds of each step, each printed as it is recorded (a line per step with its time)."""
+
+    def __setitem__(self, step: str, seconds: float) -> None:
+        super().__setitem__(step, seconds)
+        print(f"  {step}: {seconds:.1f} s", flush=True)
+
+
 def twin(out: Path, seed: int):
     cfg = preset("paper")
     meta_path = out / "twin.json"
@@ -48,7 +58,8 @@ def twin(out: Path, seed: int):
         meta = json.loads(meta_path.read_text())
         if meta.get("seed") == seed and meta.get("config") == json.loads(json.dumps(cfg.as_dict())):
             return cfg, meta, False
-    simulate(cfg, seed, out)
+    with StageStatus("demo: simulate") as status:  # rays, packets and frames on a terminal's status line
+        simulate(cfg, seed, out, progress=status)
     return cfg, json.loads(meta_path.read_text()), True
 
 
@@ -61,7 +72,7 @@ def main() -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    times = {}
+    times = _Times()
 
     def say(msg: str) -> None:
         print(f"  {msg}", flush=True)
@@ -77,7 +88,8 @@ def main() -> int:
                     georef={"time_offset_s": "auto", "gnss_crs": f"EPSG:{cfg.site.epsg}"}, steps=True)
     print("mtls pipeline: georef (both sides, one cloud) and detect (S+M2+FPr, Table A1) ...", flush=True)
     t0 = time.perf_counter()
-    first = pipe.run(progress=say)
+    with StageStatus("demo: pipeline") as status, stage_reporter(status):
+        first = pipe.run(progress=say, status=status)
     times["georef + detect"] = time.perf_counter() - t0
     cloud_path = first.outputs["georef"]["cloud"]
     orchard = read(cloud_path)
@@ -89,7 +101,8 @@ def main() -> int:
     pipe.truth = out / "labelled_boxes.csv"
     print("mtls pipeline with the labelled boxes: evaluate, per-step table (Table 2), report ...", flush=True)
     t0 = time.perf_counter()
-    res = pipe.run(progress=say)
+    with StageStatus("demo: pipeline") as status, stage_reporter(status):
+        res = pipe.run(progress=say, status=status)
     times["evaluate + per-step table + report"] = time.perf_counter() - t0
     scores = res.scores
 

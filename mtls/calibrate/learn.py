@@ -31,6 +31,7 @@ import dataclasses
 import hashlib
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -275,7 +276,7 @@ def _hash(cloud: PointCloud) -> str:
 def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParams | None = None,
           candidate_min_pct: float = 35.0, point_threshold_grid=(0.4, 0.5), eps_grid=(0.02, 0.03),
           min_points_grid=(10, 15), sor_alpha_grid=(1.0, 3.0), seed: int = 0,
-          names: list[str] | None = None) -> DetectorModel:
+          names: list[str] | None = None, progress: Callable[[str], None] | None = None) -> DetectorModel:
     """Train a calibrated detector on labelled clouds (one per tree; two or more for cross-validation).
 
     Parameters
@@ -292,6 +293,9 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
         Seed of every model.
     names
         Names of the clouds for the model's record.
+    progress
+        Called with each stage and its count: the cross-fitted point classifiers (``i / n`` trees), the
+        grid points scored (``i / n``), the final models.
     """
     import sklearn
 
@@ -305,8 +309,10 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
     if n == 1:
         log.warning("one training cloud: the grid is scored on the tree the models saw (give two or more)")
     # cross-fitted point probabilities: tree i scored by a classifier trained on the others
+    say = progress or (lambda stage: None)
     prob_cv = []
     for i in range(n):
+        say(f"point classifiers: {i} / {n} trees")
         others = [j for j in range(n) if j != i] or [i]
         m = _fit_points(np.concatenate([pts[j][1] for j in others]), np.concatenate([labels[j] for j in others]), seed)
         prob_cv.append(m.predict_proba(pts[i][1])[:, 1] if pts[i][1].shape[0] else np.zeros(0))
@@ -318,7 +324,8 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
             raise ConfigError(f"The {key!r} parameter of train must hold one or more values. Got {values!r} instead.",
                               key=key)
     best: tuple[float, float, DetectionParams, list[Any]] | None = None
-    for thr, eps, mp, alpha in grid:
+    for g, (thr, eps, mp, alpha) in enumerate(grid):
+        say(f"grid points: {g} / {len(grid)} scored by leave-one-tree-out F1")
         p = dataclasses.replace(base, dbscan_eps_m=float(eps), dbscan_min_points=int(mp), sor_alpha=float(alpha))
         trees = [_tree_at(c, t, pts[i][0], prob_cv[i], thr, p) for i, (c, t) in enumerate(zip(clouds, truths))]
         f1s = []
@@ -342,6 +349,7 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
             best = (score, thr, p, trees)
     assert best is not None  # the grid is not empty (checked above)
     score, thr, p, trees = best
+    say(f"final models on {sum(t.ids.size for t in trees):,} clusters")
     point_model = _fit_points(np.concatenate([d[1] for d in pts]), np.concatenate(labels), seed)
     # the cluster and merge models learn from the clusters the cross-fitted point probabilities gave,
     # which look like those of an unseen tree

@@ -78,10 +78,14 @@ def run(args: argparse.Namespace) -> int:
     params = TrackingParams(max_distance_px=args.max_distance_px, near_m=args.near_m, far_m=args.far_m,
                             min_views=args.min_views, min_area_px=args.min_area_px, merge_m=args.merge_m,
                             fruit_diameter_m=args.fruit_diameter_m)
-    out, s = count_views_files(args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
-                               boxes=args.boxes, detections=args.detections, params=params, gnss_crs=args.gnss_crs,
-                               time_offset=args.time_offset, offset_error=args.offset_error,
-                               offset_bounds_s=tuple(args.offset_range), trees=args.trees, cloud=args.cloud)
+    from mtls.cli.status import StageStatus
+
+    with StageStatus("count-views", quiet=args.quiet > 0) as status:
+        out, s = count_views_files(args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
+                                   boxes=args.boxes, detections=args.detections, params=params,
+                                   gnss_crs=args.gnss_crs, time_offset=args.time_offset,
+                                   offset_error=args.offset_error, offset_bounds_s=tuple(args.offset_range),
+                                   trees=args.trees, cloud=args.cloud, progress=status)
     if args.quiet == 0:
         off = s["time_offset_s"]
         off_txt = f"{off:.4f} s ({s['time_offset_source']})" if isinstance(off, float) else str(off)

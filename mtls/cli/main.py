@@ -52,7 +52,11 @@ def _warm_first() -> None:
         return
     print(f"mtls: compiling the numba kernels, once (about {WARM_SECONDS // 60} minutes on two cores; later runs "
           f"load them from the cache; 'make setup' does it ahead)", file=sys.stderr, flush=True)
-    print(f"mtls: kernels compiled in {warm():.0f} s", file=sys.stderr, flush=True)
+    from mtls.cli.status import StageStatus
+
+    with StageStatus("warm-up") as status:  # each step on the status line (a terminal only)
+        seconds = warm(progress=status)
+    print(f"mtls: kernels compiled in {seconds:.0f} s", file=sys.stderr, flush=True)
 
 
 class Interrupted(KeyboardInterrupt):

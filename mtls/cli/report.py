@@ -24,8 +24,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mtls.cli.status import StageStatus
     from mtls.report.build import write_report
 
-    path = write_report(args.folder, args.out, markdown=args.markdown, title=args.title)
+    with StageStatus("report", quiet=args.quiet > 0) as status:  # the report's sections: its time so far
+        status(f"building the report of {args.folder}")
+        path = write_report(args.folder, args.out, markdown=args.markdown, title=args.title)
     print(f"report: {path} ({path.stat().st_size / 1e6:.1f} MB)", flush=True)
     return 0

@@ -65,10 +65,14 @@ def run(args: argparse.Namespace) -> int:
 
     params = SizingParams(min_visibility=args.min_visibility, max_match_px=args.max_match_px, model=args.model,
                           depth=args.depth, aggregate=args.aggregate, correction=args.correction)
-    out, s = size_files(args.detections, args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
-                        params=params, gnss_crs=args.gnss_crs, clouds=args.cloud,
-                        scanline_correction=args.scanline_correction, segment=args.segment,
-                        calibration_frame=args.calibration_frame, time_offset_s=args.time_offset)
+    from mtls.cli.status import StageStatus
+
+    with StageStatus("size", quiet=args.quiet > 0) as status:
+        out, s = size_files(args.detections, args.frames, args.gnss, args.out, cameras=args.camera, masks=args.masks,
+                            params=params, gnss_crs=args.gnss_crs, clouds=args.cloud,
+                            scanline_correction=args.scanline_correction, segment=args.segment,
+                            calibration_frame=args.calibration_frame, time_offset_s=args.time_offset,
+                            progress=status)
     if args.quiet == 0:
         print(f"wrote {out}: {s['sized']} of {s['fruit']} fruit sized from {s['sized_views']} views in "
               f"{s['frames']} frames (median {s['median_views_per_sized_fruit']:.0f} views per sized fruit)")

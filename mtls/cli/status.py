@@ -5,6 +5,10 @@ On a terminal, :class:`StageStatus` keeps one tqdm line on stderr, ``mtls detect
 a long recording, the outlier removal on a row) still shows that it runs and for how long. Not on
 a terminal (a log file, CI, a pipe), each new stage is one INFO log line instead (shown with
 ``-v``), and nothing is redrawn. ``-q`` silences both.
+
+A stage whose name holds a count, ``side 1: 120,000 / 480,000 rays``, gets an estimate of the time left
+(``ETA 0:42``) from the rate since the first count of that stage; the library reports plain strings
+(``Callable[[str], None]``), so every ``progress=`` callback of the package can be drawn here.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import io
 import logging
 import os
+import re
 import sys
 import threading
 import time
@@ -20,6 +25,15 @@ from typing import Any, TextIO
 __all__ = ["StageStatus"]
 
 log = logging.getLogger("mtls.progress")
+
+#: a count in a stage's name, ``12 / 40`` or ``1,200 / 48,000``
+_COUNT = re.compile(r"(\d[\d,]*) / (\d[\d,]*)")
+
+
+def _eta(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
 class StageStatus:
@@ -37,6 +51,7 @@ class StageStatus:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._since = time.perf_counter()
+        self._counted: tuple[str, float, int] | None = None  # (the stage without its count, when, done then)
 
     def __enter__(self) -> StageStatus:
         if self.live:
@@ -74,8 +89,25 @@ class StageStatus:
             return
         now = time.perf_counter()
         if self._bar is not None:
+            text = f"mtls {self.command}: {stage}{self._left(stage, now)}"
             with self._lock:
-                self._bar.set_description_str(f"mtls {self.command}: {stage}", refresh=True)
+                self._bar.set_description_str(text, refresh=True)
         else:
             log.info("%s: %s (%.1f s since the last stage)", self.command, stage, now - self._since)
         self._since = now
+
+    def _left(self, stage: str, now: float) -> str:
+        """`` ETA m:ss`` for a counted stage seen before (its rate so far), else nothing."""
+        m = _COUNT.search(stage)
+        if m is None:
+            self._counted = None
+            return ""
+        done, total = (int(g.replace(",", "")) for g in m.groups())
+        key = _COUNT.sub("#", stage)
+        if self._counted is None or self._counted[0] != key or done < self._counted[2]:
+            self._counted = (key, now, done)
+            return ""
+        _, t0, done0 = self._counted
+        if done <= done0 or now <= t0 or done >= total:
+            return ""
+        return f" ETA {_eta((total - done) * (now - t0) / (done - done0))}"

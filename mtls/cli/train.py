@@ -44,8 +44,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.clouds or not args.truth:
         raise UsageError("give the labelled clouds and --truth (one boxes file per cloud), or --convert OLD")
     base = detection_params_from_toml(args.config) if args.config else DetectionParams()
-    model = train_files(args.clouds, args.truth, args.out, base=base, seed=args.seed,
-                        reflectance=reflectance_options(args))
+    from mtls.cli.status import StageStatus
+
+    with StageStatus("train", quiet=args.quiet > 0) as status:
+        model = train_files(args.clouds, args.truth, args.out, base=base, seed=args.seed,
+                            reflectance=reflectance_options(args), progress=status)
     p = model.params
     print(f"wrote {args.out}: fruit-point probability >= {model.point_threshold:g} (candidates R >= "
           f"{p.reflectance_min_pct:g} %), SOR alpha {p.sor_alpha:g}, eps {p.dbscan_eps_m:g} m, minPts "

@@ -35,6 +35,7 @@ import dataclasses
 import json
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -124,9 +125,11 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
                       offset_bounds_s: tuple[float, float] = (-0.3, 0.3), offset_step_s: float = 0.01,
                       offset_central: float = 0.5,
                       trees: str | os.PathLike[str] | None = None,
-                      cloud: str | os.PathLike[str] | None = None) -> tuple[Path, dict[str, Any]]:
+                      cloud: str | os.PathLike[str] | None = None,
+                      progress: Callable[[str], None] | None = None) -> tuple[Path, dict[str, Any]]:
     """Track, triangulate and count the fruit of one or more camera folders (see the module docstring).
 
+    ``progress`` is called with each stage (the folders' detections, the time offset, tracking, grouping).
     Returns the tracks CSV's path and the summary (the offset, tracks, counts and, with trees, per tree).
     """
     from mtls.pipeline.camera_inputs import lidar_fruit, load_camera_folders
@@ -137,12 +140,15 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
         raise InputError("give --masks or --boxes, not both")
     if boxes and len(boxes) != len(frames):
         raise InputError(f"{len(frames)} camera folder(s) but {len(boxes)} boxes file(s)")
+    say = progress or (lambda stage: None)
+    say(f"reading {len(frames)} camera folder(s)")
     folders = load_camera_folders(frames, gnss, cameras=cameras, masks=masks, gnss_crs=gnss_crs,
                                   need_masks=not boxes)
     intr = folders[0].intr
     dets: list[FrameDetections] = []
     seq_of: list[int] = []
     for s, f in enumerate(folders):
+        say(f"detections: {s} / {len(folders)} folders ({len(f.times):,} frames in this one)")
         if boxes:
             got = read_image_boxes_csv(boxes[s], len(f.times), s, f.times)
         else:
@@ -178,6 +184,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
             def err(t: float) -> float:
                 return epipolar_error(dets, poses_for(t), intr, near, far, max_distance_px=params.max_distance_px,
                                       samples=params.segment_samples)
+        say(f"time offset: {kind} error over {len(dets):,} frames")
         offset, grid, errs = estimate_time_offset(err, bounds_s=offset_bounds_s, step_s=offset_step_s)
         curve = {"error": kind, "offset_s": grid.round(6).tolist(), "mean_error_px": errs.round(4).tolist(),
                  "at_zero_px": float(err(0.0)), "at_estimate_px": float(err(offset))}
@@ -186,6 +193,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     else:
         offset = None if time_offset is None else float(time_offset)
     poses = poses_for(offset)
+    say(f"tracking {sum(len(d.uv) for d in dets):,} detections in {len(dets):,} frames")
     if lidar_xyz.size:
         matches = lidar_matches(dets, poses, intr, lidar_xyz, max_px=params.lidar_match_px)
         tracks = track(dets, poses, intr, params, fruit_xyz=lidar_xyz, matches=matches)
@@ -196,6 +204,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     groups = None
     if lidar_xyz.shape[0] > 1 and not boxes:
         all_frames = [fm for f in folders for fm in f.frames]
+        say(f"grouping {lidar_xyz.shape[0]:,} LiDAR fruit in {len(all_frames):,} frames")
         groups = lidar_groups(all_frames, poses, intr, lidar_xyz, diameter_m=params.fruit_diameter_m,
                               min_area_px=params.min_area_px)
     camera_group, fused, fused_xyz, groups = fuse_counts(tracks, track_lidar, lidar_xyz, params.merge_m, groups)

@@ -158,7 +158,9 @@ def georeference_recordings(
     progress = options.pop("progress", None)
     clouds, qcs, params = [], [], None
     for k, (lidar, gnss) in enumerate(recordings, start=1):
-        cloud, qc, record = _georeference_one(lidar, gnss, rig, **_defaults(options), progress=progress)
+        say = None if progress is None else (
+            lambda stage, k=k: progress(f"recording {k} of {len(recordings)}: {stage}"))
+        cloud, qc, record = _georeference_one(lidar, gnss, rig, **_defaults(options), progress=say)
         clouds.append(cloud.with_columns(point_source_id=np.full(cloud.n_points, k, np.uint16)))
         qcs.append(qc)
         params = record["params"]

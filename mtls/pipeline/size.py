@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,8 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
                clouds: list[str | os.PathLike[str]] | None = None,
                scanline_correction: float = 1.0, segment: str | None = None,
                calibration_frame: int | None = None,
-               time_offset_s: float | None = None) -> tuple[Path, dict[str, Any]]:
+               time_offset_s: float | None = None,
+               progress: Callable[[str], None] | None = None) -> tuple[Path, dict[str, Any]]:
     """Size every LiDAR fruit from the masks of one or more camera folders (a side each, with its GNSS log).
 
     ``cameras`` default to ``<frames>/camera.toml``, ``masks`` to the frames' folders. ``clouds``: the
@@ -40,10 +42,14 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
     thresholds calibrated on frame ``calibration_frame`` (default the middle one) of the first folder
     against that frame's masks.
     ``time_offset_s`` replaces the camera files' ``[mount] time_offset_s`` (as ``mtls count-views`` estimates it).
+    ``progress`` is called with each stage (the folders read, the fruit sized in how many frames, the
+    chromaticity and scan-line diameters, the CSV written).
     Returns the CSV's path and a summary (fruit, sized fruit, frames, matches).
     """
     from mtls.pipeline.camera_inputs import lidar_fruit, load_camera_folders
 
+    say = progress or (lambda stage: None)
+    say(f"reading {len(frames)} camera folder(s)")
     folders_ = load_camera_folders(frames, gnss, cameras=cameras, masks=masks, gnss_crs=gnss_crs)
     cameras = [f.camera_file for f in folders_]
     det_paths, tables, cols = lidar_fruit(detections)
@@ -57,17 +63,21 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
         all_poses += poses
         folders.append((f.frames_dir, f.times, f.intr, f.frames, poses))
     intr0 = folders_[0].intr
+    say(f"sizing {xyz.shape[0]:,} fruit in {len(all_frames):,} frames")
     res = size_from_masks(centre, all_frames, all_poses, intr0, params)
     chroma = np.full(xyz.shape[0], np.nan)
     calibration = None
     if segment == "chromaticity":
+        say("chromaticity masks")
         chroma, calibration = _chromaticity_column(centre, folders, params, calibration_frame)
     elif segment is not None:
         raise InputError(f"segment must be 'chromaticity' or none; got {segment!r}")
     scan = np.full(xyz.shape[0], np.nan)
     if clouds:
+        say(f"scan-line diameters from {len(clouds)} cloud(s)")
         scan = _scanline_column(det_paths, tables, clouds) * scanline_correction
     out_path = Path(out)
+    say(f"writing {out_path.name}")
     ids = cols.get("id", np.arange(xyz.shape[0]))
     with atomic_path(out_path) as tmp:
         lines = [",".join(SIZE_COLUMNS)]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -16,7 +16,8 @@ __all__ = ["train_files"]
 
 def train_files(clouds: Sequence[str | os.PathLike[str]], truths: Sequence[str | os.PathLike[str]],
                 out: str | os.PathLike[str], *, base: DetectionParams | None = None, seed: int = 0,
-                reflectance: Mapping[str, Any] | None = None) -> DetectorModel:
+                reflectance: Mapping[str, Any] | None = None,
+                progress: Callable[[str], None] | None = None) -> DetectorModel:
     """Train a detector on labelled clouds (one per tree) and write its model file.
 
     Parameters
@@ -33,6 +34,8 @@ def train_files(clouds: Sequence[str | os.PathLike[str]], truths: Sequence[str |
         Seed of every model.
     reflectance
         ``from``, ``scale`` and ``max`` (see :func:`~mtls.pipeline.inputs.map_reflectance`).
+    progress
+        Called with each stage: the clouds read (``i / n``), then :func:`~mtls.calibrate.learn.train`'s stages.
 
     Returns
     -------
@@ -52,10 +55,15 @@ def train_files(clouds: Sequence[str | os.PathLike[str]], truths: Sequence[str |
 
     if len(truths) != len(clouds):
         raise UsageError(f"{len(clouds)} cloud(s) but {len(truths)} truth file(s): give one per cloud")
+    say = progress or (lambda stage: None)
     opts = dict(reflectance or {})
-    pcs = [map_reflectance(read(c), column=opts.get("from"), scale=opts.get("scale"), max_pct=opts.get("max"),
-                           path=c) for c in clouds]
-    boxes = [read_truth(t) for t in truths]
-    model = train(pcs, boxes, base=base, seed=seed, names=[Path(c).name for c in clouds])
+    pcs, boxes = [], []
+    for i, (c, t) in enumerate(zip(clouds, truths, strict=True)):
+        say(f"reading clouds: {i} / {len(clouds)} ({Path(c).name})")
+        pcs.append(map_reflectance(read(c), column=opts.get("from"), scale=opts.get("scale"), max_pct=opts.get("max"),
+                                   path=c))
+        boxes.append(read_truth(t))
+    model = train(pcs, boxes, base=base, seed=seed, names=[Path(c).name for c in clouds], progress=progress)
+    say(f"writing {Path(out).name}")
     save_model(model, out)
     return model

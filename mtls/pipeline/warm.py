@@ -22,7 +22,9 @@ import json
 import logging
 import re
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 __all__ = ["KERNEL_MODULES", "WARM_SECONDS", "can_mark", "kernel_modules", "kernels_cached", "mark_cached", "warm"]
 
@@ -85,19 +87,24 @@ def mark_cached() -> None:
         log.info("could not write %s (%s)", _MARKER, exc)
 
 
-def warm() -> float:
-    """Run every kernel once, as the commands run them (compiling and caching it); returns the seconds it took."""
+def warm(progress: Callable[[str], None] | None = None) -> float:
+    """Run every kernel once, as the commands run them (compiling and caching it); returns the seconds it took.
+
+    ``progress`` is called with the name of each step as it starts (``python -m mtls.pipeline.warm`` prints
+    a line per step with the seconds it took).
+    """
     import tempfile
 
+    say = progress or (lambda step: None)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="mtls-warm-") as tmp:
-        _warm_kernels(Path(tmp))
-        _warm_commands(Path(tmp) / "twin")
+        _warm_kernels(Path(tmp), say)
+        _warm_commands(Path(tmp) / "twin", say)
     mark_cached()
     return time.perf_counter() - t0
 
 
-def _warm_kernels(tmp: Path) -> None:
+def _warm_kernels(tmp: Path, say: Callable[[str], None]) -> None:
     """The kernels on a synthetic scene: both detector variants with every split, k-NN, VLP-16, PCD LZF."""
     import dataclasses
 
@@ -122,9 +129,11 @@ def _warm_kernels(tmp: Path) -> None:
     ester = dataclasses.replace(DetectionParams(), dbscan_core_rule="at_least", dbscan_growth="core",
                                 reflectance_rule="greater_equal")
     splits = sorted({m.value for m in SplitMethod})
+    say(f"detector kernels ({2 * len(splits)} variants)")
     for params in (DetectionParams(), ester):
         for split in splits:
             detect(cloud, params, split=split)
+    say("k-NN, VLP-16 decoding, PCD compression")
     mean_knn_distance(xyz, k=20)
     kd_tree_mean(xyz[:100], xyz[:5], 3)  # the kd-tree path of far or dense points
     block = bytes([0xFF, 0xEE, 0x10, 0x27]) + bytes([0xF4, 0x01, 0x30]) * 32  # 1000 counts = 2 m, azimuth 100 deg
@@ -134,7 +143,7 @@ def _warm_kernels(tmp: Path) -> None:
     read(write(cloud, tmp / "w.pcd", data="binary_compressed"))
 
 
-def _warm_commands(d: Path) -> None:
+def _warm_commands(d: Path, say: Callable[[str], None]) -> None:
     """The commands' paths on the tiny twin with its camera: simulate, georef, detect (every split, a model,
     sphere fits, tiled), train, size (masks and scan lines)."""
     import dataclasses
@@ -151,20 +160,56 @@ def _warm_commands(d: Path) -> None:
 
     cfg = preset("tiny")
     cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, enabled=True))
+    say("simulate (tiny twin with its camera)")
     simulate(cfg, 0, d)
+    say("georef")
     georeference_twin(d)
     las = d / "georef_side_1.las"
-    for split in sorted({m.value for m in SplitMethod}):
+    splits = sorted({m.value for m in SplitMethod})
+    say(f"detect ({len(splits)} splits, sphere fits, tiled)")
+    for split in splits:
         detect_file(las, d / f"det_{split}", split=split)
     detect_file(las, d / "det", sphere_fit=True)
     detect_file(las, d / "tiled", tile_m=1.0, chunk_points=50_000)
+    say("train")
     cloud, truth = read(las), read_boxes_csv(d / "truth_boxes.csv")
     model = train([cloud, cloud], [truth, truth], point_threshold_grid=(0.5,), eps_grid=(0.03,),
                   min_points_grid=(10,), sor_alpha_grid=(1.0,))
+    say("detect with a model")
     detect_file(las, d / "model", model=load_model(save_model(model, d / "model.skops")))  # as --model reads it
+    say("size")
     size_files([d / "det" / "georef_side_1.detections.csv"], [d / "camera_1"], [d / "side_1.nmea"],
                d / "sizes.csv", clouds=[d / "det" / "georef_side_1.labels.las"], segment="chromaticity")
 
 
+class _StepLines:
+    """A line per finished step with the seconds it took (what ``python -m mtls.pipeline.warm`` prints)."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.step: str | None = None
+        self.since = time.perf_counter()
+
+    def __call__(self, step: str | None) -> None:
+        now = time.perf_counter()
+        if self.step is not None:
+            print(f"mtls warm: {self.step}: {now - self.since:.1f} s", file=self.stream, flush=True)
+        self.step, self.since = step, now
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mtls.pipeline.warm [-q]``: warm, printing a line per step (none with ``-q``) and the total."""
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    quiet = "-q" in args or "--quiet" in args
+    lines = None if quiet else _StepLines(sys.stdout)
+    seconds = warm(progress=lines)
+    if lines is not None:
+        lines(None)
+        print(f"mtls: numba kernels compiled and cached in {seconds:.0f} s", flush=True)
+    return 0
+
+
 if __name__ == "__main__":
-    print(f"mtls: numba kernels compiled and cached in {warm():.0f} s")
+    raise SystemExit(main())

@@ -25,6 +25,7 @@ records intrinsics, mount and frame times; the times are the camera clock's, lat
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -182,13 +183,15 @@ def render_frame(scene: Scene, caster: Raycaster, centre: np.ndarray, rot: np.nd
 
 
 def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out_dir: Path,
-                utc0: float, *, antenna_height_m: float | None = None, seed: int = 0) -> list[Path]:
+                utc0: float, *, antenna_height_m: float | None = None, seed: int = 0,
+                progress: Callable[[str], None] | None = None) -> list[Path]:
     """Render the frames of one pass into ``out_dir/camera_<side>/``; returns the files written.
 
     ``camera.toml`` holds ``[intrinsics]`` and, with ``antenna_height_m``, ``[mount]`` as
     :func:`mtls.pipeline.rigfiles.load_camera_toml` reads them (the lever arm from the GNSS antenna in the
     platform frame: x forward, y left, z up; the camera looking left: roll -90°), and ``[frames]``
     with each frame's GPS time, so that the folder works with the georeferenced trajectory as it is.
+    ``progress`` is called before each frame with the frames rendered so far (``side 1 camera: 3 / 40 frames``).
     """
     folder = out_dir / f"camera_{p.side}"
     folder.mkdir(parents=True, exist_ok=True)
@@ -196,6 +199,8 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
     stamps = times + cam.time_offset_s  # the camera clock's (late by time_offset_s)
     files = []
     for k, t in enumerate(times):
+        if progress is not None:
+            progress(f"side {p.side} camera: {k} / {times.size} frames")
         centre, rot = camera_pose(p, float(t), cam)
         rng = np.random.default_rng([seed, p.side, k, 11])
         rgb, depth, modal, amodal = render_frame(scene, caster, centre, rot, cam, Lighting.draw(cam, rng), rng)

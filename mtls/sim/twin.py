@@ -153,6 +153,8 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
         c_us = int(np.floor(((t_true + mo.clock_offset_s) % 3600.0) * 1e6 + 0.5))
         pos_items.append((float(host[k] + 0.0003), 8308, position_packet(c_us, rmc)))
     merged = sorted(items + pos_items, key=lambda it: it[0])
+    if progress:
+        progress(f"side {p.side}: writing {len(merged):,} packets to side_{p.side}.pcap")
     pcap = write_pcap(out_dir / f"side_{p.side}.pcap", merged)
     # GNSS: true antenna track (local -> UTM) + correlated RTK noise, at gn.rate_hz over the recording (+-1 s)
     dt_g = 1.0 / gn.rate_hz
@@ -227,7 +229,7 @@ def simulate(cfg: TwinConfig, seed: int, out_dir: str | os.PathLike[str], *,
             from mtls.sim.camera import render_pass
 
             cam_files = render_pass(scene, caster, p, cfg.camera, out, utc0, seed=seed,
-                                    antenna_height_m=cfg.motion.antenna_height_m)
+                                    antenna_height_m=cfg.motion.antenna_height_m, progress=progress)
             f[f"camera_{side}"] = cam_files[-1].parent
         files.update(f)
         truths.append(tr)

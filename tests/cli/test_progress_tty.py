@@ -1,0 +1,169 @@
+"""Every long command draws its progress on a terminal, and only there: ``-q`` and a stderr that is not a
+terminal (a pipe, a log file) get nothing but errors.
+
+Each command runs in a child process whose stderr is the slave side of a real pseudo-terminal
+(:func:`os.openpty`, sized 100 x 24 as a terminal window is), on the smallest inputs: the ``tiny`` twin
+with its camera, georeferenced and detected once for the module. Progress is "drawn" when the terminal
+received a carriage return (tqdm redraws its line in place with ``\\r``) and the command's own line
+(``mtls <command>`` of :class:`mtls.cli.status.StageStatus`, or the name of its tqdm bar).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import os
+import select
+import struct
+import subprocess
+import sys
+import termios
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="pseudo-terminals are POSIX")
+
+
+def _terminal_run(args: list, cwd: Path, *, timeout: float = 300) -> tuple[int, str, str]:
+    """Run ``python -m mtls ARGS`` with stderr on a pseudo-terminal: (exit code, what the terminal got, stdout)."""
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    with open(cwd / ".stdout", "w+b") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "mtls", *map(str, args)], stdin=subprocess.DEVNULL,
+                                stdout=out, stderr=slave, cwd=cwd)
+        os.close(slave)
+        chunks = []
+        try:
+            while True:
+                ready, _, _ = select.select([master], [], [], timeout)
+                if not ready:
+                    break
+                try:
+                    data = os.read(master, 65536)
+                except OSError:  # EIO: the child closed the terminal
+                    break
+                if not data:
+                    break
+                chunks.append(data)
+        finally:
+            proc.wait(timeout=timeout)
+            os.close(master)
+        out.seek(0)
+        stdout = out.read().decode("utf-8", "replace")
+    return proc.returncode, b"".join(chunks).decode("utf-8", "replace"), stdout
+
+
+def _piped_run(args: list, cwd: Path) -> tuple[int, str]:
+    """Run ``python -m mtls ARGS`` with stderr on a pipe (not a terminal): (exit code, stderr)."""
+    r = subprocess.run([sys.executable, "-m", "mtls", *map(str, args)], stdin=subprocess.DEVNULL,
+                       capture_output=True, text=True, cwd=cwd, timeout=300)
+    return r.returncode, r.stderr
+
+
+@pytest.fixture(scope="module")
+def row(tmp_path_factory) -> Path:
+    """The tiny twin with a small camera, georeferenced (``georef_side_1.las``) and detected (``det/``)."""
+    from mtls.pipeline.files import detect_file
+    from mtls.pipeline.twincheck import georeference_twin
+    from mtls.sim.config import preset
+    from mtls.sim.twin import simulate
+
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, enabled=True, width_px=320, height_px=240))
+    d = tmp_path_factory.mktemp("progress_row")
+    simulate(cfg, 0, d)
+    georeference_twin(d)
+    detect_file(d / "georef_side_1.las", d / "det")
+    return d
+
+
+def _commands(d: Path, w: Path) -> dict[str, tuple[list, str]]:
+    """Each long command's arguments (writing under ``w``) and the text its progress line starts with."""
+    las, truth = d / "georef_side_1.las", d / "truth_boxes.csv"
+    return {
+        "simulate": (["simulate", "--preset", "tiny", "--seed", "2", "-o", w / "twin"], "mtls simulate"),
+        "georef": (["georef", "--lidar", d / "side_1.pcap", "--gnss", d / "side_1.nmea", "--rig", d / "rig.toml",
+                    "--time-offset-s", "auto", "-o", w / "row.las"], "mtls georef"),
+        "detect": (["detect", las, "-o", w / "det"], "mtls detect"),
+        "steps": (["steps", las, "--truth", truth], "mtls steps"),
+        "train": (["train", las, las, "--truth", truth, truth, "-o", w / "m.skops"], "mtls train"),
+        "sweep": (["sweep", las, "--truth", truth, "--param", "dbscan_eps_m=0.02,0.03", "--workers", "1",
+                   "-o", w / "sweep"], "sweep"),
+        "orchard": (["orchard", las, "--detections", d / "det", "-o", w / "orchard"], "orchard"),
+        "size": (["size", "--detections", d / "det" / "georef_side_1.detections.csv", "--frames", d / "camera_1",
+                  "--gnss", d / "side_1.nmea", "-o", w / "sizes.csv"], "mtls size"),
+        "count-views": (["count-views", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--detections",
+                         d / "det", "-o", w / "tracks.csv"], "mtls count-views"),
+        "report": (["report", d / "det", "-o", w / "report.html"], "mtls report"),
+    }
+
+
+COMMANDS = ["simulate", "georef", "detect", "steps", "train", "sweep", "orchard", "size", "count-views", "report"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", COMMANDS)
+def test_progress_is_drawn_on_a_terminal_and_silenced_by_q_and_off_a_terminal(command, row, tmp_path):
+    args, line = _commands(row, tmp_path / "tty")[command]
+    (tmp_path / "tty").mkdir()
+    rc, tty, stdout = _terminal_run(args, tmp_path)
+    assert rc == 0, tty + stdout
+    assert line in tty, tty
+    assert "\r" in tty, tty  # redrawn in place
+    assert "Traceback" not in tty and "error" not in tty.lower(), tty
+
+    args, _ = _commands(row, tmp_path / "quiet")[command]
+    (tmp_path / "quiet").mkdir()
+    rc, tty, stdout = _terminal_run(["-q", *args], tmp_path)
+    assert rc == 0, tty + stdout
+    assert tty == "", tty  # -q: nothing but errors, even on a terminal
+
+    args, _ = _commands(row, tmp_path / "pipe")[command]
+    (tmp_path / "pipe").mkdir()
+    rc, err = _piped_run(args, tmp_path)
+    assert rc == 0, err
+    assert "\r" not in err and line + ":" not in err, err  # not a terminal: no status line
+    assert all(ln.startswith(("WARNING ", "mtls: error")) for ln in err.splitlines()), err  # log lines at most
+
+
+def test_counted_stages_get_an_eta():
+    """A stage holding ``done / total`` gets the time left from its rate: 10 of 40 in 1 s -> 3 s more."""
+    import io
+
+    from mtls.cli.status import StageStatus
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    with StageStatus("simulate", stream=term, refresh_s=10) as status:
+        status._left("side 1: 0 / 40 rays", 100.0)  # the first count of the stage: no rate yet
+        assert status._left("side 1: 10 / 40 rays", 101.0) == " ETA 0:03"
+        assert status._left("side 2: 1,000 / 4,000 rays", 102.0) == ""  # another stage: its own rate
+        assert status._left("side 2: 2,000 / 4,000 rays", 112.0) == " ETA 0:20"
+        assert status._left("writing", 113.0) == ""
+        status("grid points: 0 / 2 scored")
+    assert "mtls simulate: grid points: 0 / 2 scored" in term.getvalue()
+
+
+@pytest.mark.slow
+def test_the_warm_up_prints_a_line_per_step_with_its_time(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "mtls.pipeline.warm"], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    steps = [ln for ln in lines if ln.startswith("mtls warm: ")]
+    names = [ln[len("mtls warm: "):].rsplit(": ", 1)[0] for ln in steps]
+    from mtls.cluster.split import SplitMethod
+
+    n = len({m.value for m in SplitMethod})  # both detector variants with every split
+    assert names == [f"detector kernels ({2 * n} variants)", "k-NN, VLP-16 decoding, PCD compression",
+                     "simulate (tiny twin with its camera)", "georef", f"detect ({n} splits, sphere fits, tiled)",
+                     "train", "detect with a model", "size"], lines
+    assert all(ln.endswith(" s") and float(ln.rsplit(": ", 1)[1][:-2]) >= 0 for ln in steps), steps
+    assert lines[-1].startswith("mtls: numba kernels compiled and cached in "), lines
+    q = subprocess.run([sys.executable, "-m", "mtls.pipeline.warm", "-q"], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=600)
+    assert q.returncode == 0 and q.stdout == "", q.stdout

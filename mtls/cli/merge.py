@@ -27,12 +27,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from mtls.pipeline.inputs import expand_inputs
     from mtls.pipeline.merge import merge_files
 
     inputs = expand_inputs(args.clouds, recursive=args.recursive)
-    out = merge_files(inputs, args.out, columns=args.columns,
-                      source_column=None if args.no_source_column else "point_source_id")
+    from mtls.cli.status import StageStatus
+
+    with StageStatus("merge", quiet=args.quiet > 0) as status:  # its time so far on a terminal
+        status(f"merging {len(inputs)} cloud(s) into {Path(args.out).name}")
+        out = merge_files(inputs, args.out, columns=args.columns,
+                          source_column=None if args.no_source_column else "point_source_id")
     if args.quiet == 0:
         print(f"wrote {out} from {len(inputs)} cloud(s)")
     return 0

@@ -27,8 +27,12 @@ def run(args: argparse.Namespace) -> int:
     from mtls.pipeline.reflectance import reflectance_files
 
     names = {int(k): v for k, v in (pair.split(":") for pair in args.classes.split(","))}
-    rows = reflectance_files(args.cloud, args.out, names=names, class_column=args.class_column,
-                             threshold_pct=args.threshold, reflectance=reflectance_options(args))
+    from mtls.cli.status import StageStatus
+
+    with StageStatus("reflectance", quiet=args.quiet > 0) as status:  # its time so far on a terminal
+        status("reading and summing the classes")
+        rows = reflectance_files(args.cloud, args.out, names=names, class_column=args.class_column,
+                                 threshold_pct=args.threshold, reflectance=reflectance_options(args))
     for r in rows:
         print(f"{r['class']:<8} {r['n']:>10,}  {r['mean_pct']:6.2f} ± {r['std_pct']:5.2f} %")
     return 0

@@ -25,13 +25,18 @@ import pytest
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="pseudo-terminals are POSIX")
 
 
+#: the children's environment: numba's warning that this machine's TBB is too old (numba's, about the machine,
+#: not a message of mtls) is left out, so that "nothing on stderr" tests mtls alone
+ENV = dict(os.environ, PYTHONWARNINGS="ignore:The TBB threading layer requires")
+
+
 def _terminal_run(args: list, cwd: Path, *, timeout: float = 300) -> tuple[int, str, str]:
     """Run ``python -m mtls ARGS`` with stderr on a pseudo-terminal: (exit code, what the terminal got, stdout)."""
     master, slave = os.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
     with open(cwd / ".stdout", "w+b") as out:
         proc = subprocess.Popen([sys.executable, "-m", "mtls", *map(str, args)], stdin=subprocess.DEVNULL,
-                                stdout=out, stderr=slave, cwd=cwd)
+                                stdout=out, stderr=slave, cwd=cwd, env=ENV)
         os.close(slave)
         chunks = []
         try:
@@ -57,7 +62,7 @@ def _terminal_run(args: list, cwd: Path, *, timeout: float = 300) -> tuple[int, 
 def _piped_run(args: list, cwd: Path) -> tuple[int, str]:
     """Run ``python -m mtls ARGS`` with stderr on a pipe (not a terminal): (exit code, stderr)."""
     r = subprocess.run([sys.executable, "-m", "mtls", *map(str, args)], stdin=subprocess.DEVNULL,
-                       capture_output=True, text=True, cwd=cwd, timeout=300)
+                       capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300)
     return r.returncode, r.stderr
 
 
@@ -88,7 +93,7 @@ def _commands(d: Path, w: Path) -> dict[str, tuple[list, str]]:
         "detect": (["detect", las, "-o", w / "det"], "mtls detect"),
         "steps": (["steps", las, "--truth", truth], "mtls steps"),
         "train": (["train", las, las, "--truth", truth, truth, "-o", w / "m.skops"], "mtls train"),
-        "sweep": (["sweep", las, "--truth", truth, "--param", "dbscan_eps_m=0.02,0.03", "--workers", "1",
+        "sweep": (["sweep", las, "--truth", truth, "--param", "detect.dbscan_eps_m=0.02,0.03", "--workers", "1",
                    "-o", w / "sweep"], "sweep"),
         "orchard": (["orchard", las, "--detections", d / "det", "-o", w / "orchard"], "orchard"),
         "size": (["size", "--detections", d / "det" / "georef_side_1.detections.csv", "--frames", d / "camera_1",

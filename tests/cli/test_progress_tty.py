@@ -18,6 +18,7 @@ import struct
 import subprocess
 import sys
 import termios
+import time
 from pathlib import Path
 
 import pytest
@@ -30,10 +31,16 @@ pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="pseudo-terminal
 ENV = dict(os.environ, PYTHONWARNINGS="ignore:The TBB threading layer requires")
 
 
-def _terminal_run(args: list, cwd: Path, *, timeout: float = 300) -> tuple[int, str, str]:
-    """Run ``python -m mtls ARGS`` with stderr on a pseudo-terminal: (exit code, what the terminal got, stdout)."""
+def _terminal_run(args: list, cwd: Path, *, stop_after_s: float | None = None) -> tuple[int | None, str, str]:
+    """Run ``python -m mtls ARGS`` with stderr on a pseudo-terminal: (exit code, what the terminal got, stdout).
+
+    With ``stop_after_s``, the child is killed (SIGKILL: it says nothing more) after that many seconds and the
+    exit code is None: what a long command drew in its first seconds.
+    """
     master, slave = os.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    deadline = time.monotonic() + (stop_after_s if stop_after_s is not None else 600)
+    stopped = False
     with open(cwd / ".stdout", "w+b") as out:
         proc = subprocess.Popen([sys.executable, "-m", "mtls", *map(str, args)], stdin=subprocess.DEVNULL,
                                 stdout=out, stderr=slave, cwd=cwd, env=ENV)
@@ -41,8 +48,9 @@ def _terminal_run(args: list, cwd: Path, *, timeout: float = 300) -> tuple[int, 
         chunks = []
         try:
             while True:
-                ready, _, _ = select.select([master], [], [], timeout)
+                ready, _, _ = select.select([master], [], [], max(deadline - time.monotonic(), 0))
                 if not ready:
+                    stopped = proc.poll() is None
                     break
                 try:
                     data = os.read(master, 65536)
@@ -52,18 +60,27 @@ def _terminal_run(args: list, cwd: Path, *, timeout: float = 300) -> tuple[int, 
                     break
                 chunks.append(data)
         finally:
-            proc.wait(timeout=timeout)
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(timeout=60)
             os.close(master)
         out.seek(0)
         stdout = out.read().decode("utf-8", "replace")
-    return proc.returncode, b"".join(chunks).decode("utf-8", "replace"), stdout
+    return None if stopped else proc.returncode, b"".join(chunks).decode("utf-8", "replace"), stdout
 
 
-def _piped_run(args: list, cwd: Path) -> tuple[int, str]:
-    """Run ``python -m mtls ARGS`` with stderr on a pipe (not a terminal): (exit code, stderr)."""
-    r = subprocess.run([sys.executable, "-m", "mtls", *map(str, args)], stdin=subprocess.DEVNULL,
-                       capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300)
-    return r.returncode, r.stderr
+def _piped_run(args: list, cwd: Path, *, stop_after_s: float | None = None) -> tuple[int | None, str]:
+    """Run ``python -m mtls ARGS`` with stderr on a pipe (not a terminal): (exit code, stderr); ``stop_after_s``
+    as :func:`_terminal_run`'s."""
+    proc = subprocess.Popen([sys.executable, "-m", "mtls", *map(str, args)], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd, env=ENV)
+    try:
+        _, err = proc.communicate(timeout=stop_after_s if stop_after_s is not None else 600)
+        return proc.returncode, err
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+        return None, err
 
 
 @pytest.fixture(scope="module")
@@ -87,48 +104,54 @@ def _commands(d: Path, w: Path) -> dict[str, tuple[list, str]]:
     """Each long command's arguments (writing under ``w``) and the text its progress line starts with."""
     las, truth = d / "georef_side_1.las", d / "truth_boxes.csv"
     return {
-        "simulate": (["simulate", "--preset", "tiny", "--seed", "2", "-o", w / "twin"], "mtls simulate"),
+        "simulate": (["simulate", "--preset", "tiny", "--seed", "2", "-o", w / "twin"], "mtls simulate: side 1: writing"),
         "georef": (["georef", "--lidar", d / "side_1.pcap", "--gnss", d / "side_1.nmea", "--rig", d / "rig.toml",
-                    "--time-offset-s", "auto", "-o", w / "row.las"], "mtls georef"),
-        "detect": (["detect", las, "-o", w / "det"], "mtls detect"),
-        "steps": (["steps", las, "--truth", truth], "mtls steps"),
-        "train": (["train", las, las, "--truth", truth, truth, "-o", w / "m.skops"], "mtls train"),
+                    "--time-offset-s", "auto", "-o", w / "row.las"], "mtls georef: decoding side_1.pcap"),
+        "detect": (["detect", las, "-o", w / "det"], "mtls detect: georef_side_1.las: dbscan"),
+        "steps": (["steps", las, "--truth", truth], "mtls steps: "),
+        "train": (["train", las, las, "--truth", truth, truth, "-o", w / "m.skops"], "mtls train: reading clouds: 0 / 2"),
         "sweep": (["sweep", las, "--truth", truth, "--param", "detect.dbscan_eps_m=0.02,0.03", "--workers", "1",
                    "-o", w / "sweep"], "sweep"),
         "orchard": (["orchard", las, "--detections", d / "det", "-o", w / "orchard"], "orchard"),
         "size": (["size", "--detections", d / "det" / "georef_side_1.detections.csv", "--frames", d / "camera_1",
-                  "--gnss", d / "side_1.nmea", "-o", w / "sizes.csv"], "mtls size"),
+                  "--gnss", d / "side_1.nmea", "-o", w / "sizes.csv"], "mtls size: sizing"),
         "count-views": (["count-views", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--detections",
-                         d / "det", "-o", w / "tracks.csv"], "mtls count-views"),
-        "report": (["report", d / "det", "-o", w / "report.html"], "mtls report"),
+                         d / "det", "-o", w / "tracks.csv"], "mtls count-views: tracking"),
+        "report": (["report", d / "det", "-o", w / "report.html"], "mtls report: building the report"),
     }
 
 
 COMMANDS = ["simulate", "georef", "detect", "steps", "train", "sweep", "orchard", "size", "count-views", "report"]
 
 
+#: commands that run for minutes even on the smallest inputs: what they draw in their first seconds
+STOP_AFTER_S = {"train": 25.0}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("command", COMMANDS)
 def test_progress_is_drawn_on_a_terminal_and_silenced_by_q_and_off_a_terminal(command, row, tmp_path):
+    stop = STOP_AFTER_S.get(command)
+    ok = (0, None) if stop else (0,)
     args, line = _commands(row, tmp_path / "tty")[command]
     (tmp_path / "tty").mkdir()
-    rc, tty, stdout = _terminal_run(args, tmp_path)
-    assert rc == 0, tty + stdout
+    rc, tty, stdout = _terminal_run(args, tmp_path, stop_after_s=stop)
+    assert rc in ok, tty + stdout
     assert line in tty, tty
     assert "\r" in tty, tty  # redrawn in place
     assert "Traceback" not in tty and "error" not in tty.lower(), tty
 
     args, _ = _commands(row, tmp_path / "quiet")[command]
     (tmp_path / "quiet").mkdir()
-    rc, tty, stdout = _terminal_run(["-q", *args], tmp_path)
-    assert rc == 0, tty + stdout
+    rc, tty, stdout = _terminal_run(["-q", *args], tmp_path, stop_after_s=stop)
+    assert rc in ok, tty + stdout
     assert tty == "", tty  # -q: nothing but errors, even on a terminal
 
     args, _ = _commands(row, tmp_path / "pipe")[command]
     (tmp_path / "pipe").mkdir()
-    rc, err = _piped_run(args, tmp_path)
-    assert rc == 0, err
-    assert "\r" not in err and line + ":" not in err, err  # not a terminal: no status line
+    rc, err = _piped_run(args, tmp_path, stop_after_s=stop)
+    assert rc in ok, err
+    assert "\r" not in err, err  # not a terminal: no status line
     assert all(ln.startswith(("WARNING ", "mtls: error")) for ln in err.splitlines()), err  # log lines at most
 
 

@@ -104,12 +104,14 @@ def _commands(d: Path, w: Path) -> dict[str, tuple[list, str]]:
     """Each long command's arguments (writing under ``w``) and the text its progress line starts with."""
     las, truth = d / "georef_side_1.las", d / "truth_boxes.csv"
     return {
-        "simulate": (["simulate", "--preset", "tiny", "--seed", "2", "-o", w / "twin"], "mtls simulate: side 1: writing"),
+        "simulate": (["simulate", "--preset", "tiny", "--seed", "2", "-o", w / "twin"],
+                     "mtls simulate: side 1: writing"),
         "georef": (["georef", "--lidar", d / "side_1.pcap", "--gnss", d / "side_1.nmea", "--rig", d / "rig.toml",
                     "--time-offset-s", "auto", "-o", w / "row.las"], "mtls georef: decoding side_1.pcap"),
         "detect": (["detect", las, "-o", w / "det"], "mtls detect: georef_side_1.las: dbscan"),
         "steps": (["steps", las, "--truth", truth], "mtls steps: "),
-        "train": (["train", las, las, "--truth", truth, truth, "-o", w / "m.skops"], "mtls train: reading clouds: 0 / 2"),
+        "train": (["train", las, las, "--truth", truth, truth, "-o", w / "m.skops"],
+                  "mtls train: reading clouds: 0 / 2"),
         "sweep": (["sweep", las, "--truth", truth, "--param", "detect.dbscan_eps_m=0.02,0.03", "--workers", "1",
                    "-o", w / "sweep"], "sweep"),
         "orchard": (["orchard", las, "--detections", d / "det", "-o", w / "orchard"], "orchard"),

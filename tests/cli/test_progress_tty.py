@@ -194,6 +194,23 @@ def test_the_warm_up_prints_a_line_per_step_with_its_time(tmp_path):
                      "train", "detect with a model", "size"], lines
     assert all(ln.endswith(" s") and float(ln.rsplit(": ", 1)[1][:-2]) >= 0 for ln in steps), steps
     assert lines[-1].startswith("mtls: numba kernels compiled and cached in "), lines
-    q = subprocess.run([sys.executable, "-m", "mtls.pipeline.warm", "-q"], capture_output=True, text=True,
-                       cwd=tmp_path, timeout=600)
-    assert q.returncode == 0 and q.stdout == "", q.stdout
+
+
+def test_the_warm_up_is_silent_with_q(monkeypatch, capsys):
+    """``python -m mtls.pipeline.warm -q`` prints nothing; without it a line per finished step (the steps told
+    to the callback here, so that the expensive warm-up itself runs once, in the test above)."""
+    from mtls.pipeline import warm
+
+    def steps(progress=None):
+        for name in ("georef", "size"):
+            if progress is not None:
+                progress(name)
+        return 1.0
+
+    monkeypatch.setattr(warm, "warm", steps)
+    assert warm.main(["-q"]) == 0
+    assert capsys.readouterr().out == ""
+    assert warm.main([]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.rsplit(": ", 1)[0] for ln in lines[:2]] == ["mtls warm: georef", "mtls warm: size"], lines
+    assert lines[2] == "mtls: numba kernels compiled and cached in 1 s", lines

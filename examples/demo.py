@@ -5,14 +5,15 @@
 2. the pipeline: georeference both sides' VLP-16 pcaps with their RTK-GNSS logs and the rig into
    one cloud, detect the apples with the paper's detector (S+M2+FPr, Table A1);
 3. label the apples as a person would on that cloud (boxes around each apple's returns);
-4. the pipeline again with those labels: georef and detect are not redone (cached), then
-   evaluate, the per-step table (Table 2) and the report;
-5. add the twin's own figures (reflectance per class against Table 1, points and apples per
-   tree) and, if the real GRAP recording is at hand, georeference it too;
+4. find the trees in the cloud and count per tree the detections and the labelled fruit (what ``mtls orchard``
+   runs, given the labels: one table, ``orchard/row.trees.csv``, tree ids from 0 along the row);
+5. if the real GRAP recording is at hand, georeference it too;
+6. the pipeline again with the labels: georef and detect are not redone (cached), then evaluate, the
+   per-step table (Table 2) and the report, drawn from every table the folder holds;
+7. add the twin's own numbers (reflectance per class against Table 1, points per tree)
 
-6. find the trees in the cloud and count the fruit per tree (``mtls orchard``);
-
-and write ``<out>/report.md`` and ``<out>/report.html`` (self-contained, interactive plots).
+and write ``<out>/report.md`` and ``<out>/report.html`` (self-contained, interactive plots): the
+Markdown's sections are the HTML's, drawn from the same tables.
 """
 
 from __future__ import annotations
@@ -23,16 +24,15 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from mtls import Pipeline, __version__
 from mtls.cli.main import main as mtls_cli
 from mtls.io import read
 from mtls.io.boxes import write_boxes_csv
+from mtls.pipeline.orchard import orchard_file
 from mtls.pipeline.twincheck import points_per_tree, reflectance_table
 from mtls.sim.compare import label_boxes
 from mtls.sim.config import preset
-from mtls.sim.twin import simulate, tree_of_points
+from mtls.sim.twin import simulate
 
 
 def cli(*args: str) -> None:
@@ -86,25 +86,11 @@ def main() -> int:
     truth = read(out / "twin" / "truth.las")
     labels = label_boxes(orchard, truth)
     write_boxes_csv(labels, out / "labelled_boxes.csv")
-    pipe.truth = out / "labelled_boxes.csv"
-    print("mtls pipeline with the labelled boxes: evaluate, per-step table (Table 2), report ...", flush=True)
-    t0 = time.perf_counter()
-    res = pipe.run(progress=say)
-    times["evaluate + per-step table + report"] = time.perf_counter() - t0
-    scores = res.scores
 
-    spacing = cfg.scene.tree_spacing_m
-    table1 = reflectance_table(truth, meta, spacing)
-    per_tree_pts = points_per_tree(orchard, meta, spacing)
-    dets = np.genfromtxt(out / "detect" / "row.detections.csv", delimiter=",", names=True)
-    det_tree = tree_of_points(np.column_stack([dets["x_m"], dets["y_m"], dets["z_m"]]).reshape(-1, 3), cfg,
-                              np.array(meta["tree_x_local_m"]))
-    truth_apples = np.genfromtxt(out / "twin" / "truth_apples.csv", delimiter=",", names=True)
-    label_tree = truth_apples["tree"][np.searchsorted(truth_apples["id"], labels.ids)]
-
-    print("mtls orchard: trees found in the cloud, fruit per tree ...", flush=True)
+    # the trees and their counts (detections and labelled fruit per tree, one table: orchard/row.trees.csv)
+    print("mtls orchard: trees found in the cloud, detections and labelled fruit per tree ...", flush=True)
     t0 = time.perf_counter()
-    cli("orchard", str(cloud_path), "--detections", str(out / "detect"), "-o", str(out / "orchard"))
+    orchard_file(cloud_path, out / "detect" / "row.detections.csv", out / "orchard", truth=out / "labelled_boxes.csv")
     times["orchard (trees, per-tree counts)"] = time.perf_counter() - t0
 
     real_lines: list[str] = []
@@ -118,7 +104,21 @@ def main() -> int:
         from mtls.pipeline.georef import qc_summary
 
         qc = json.loads((out / "grap_sample.qc.json").read_text())["qc"]
-        real_lines = ["## The real GRAP recording (`mtls georef`)", "", "```", qc_summary(qc), "```", ""]
+        real_lines = ["## The real GRAP recording (`mtls georef`)", "",
+                      "Its QC table is under Georeferencing QC (grap_sample.qc.json) above; mtls georef's summary:",
+                      "", "```", qc_summary(qc), "```", ""]
+
+    # the report (report.md and report.html) is drawn last, from every table the folder now holds
+    pipe.truth = out / "labelled_boxes.csv"
+    print("mtls pipeline with the labelled boxes: evaluate, per-step table (Table 2), report ...", flush=True)
+    t0 = time.perf_counter()
+    res = pipe.run(progress=say)
+    times["evaluate + per-step table + report"] = time.perf_counter() - t0
+    scores = res.scores
+
+    spacing = cfg.scene.tree_spacing_m
+    table1 = reflectance_table(truth, meta, spacing)
+    per_tree_pts = points_per_tree(orchard, meta, spacing)
 
     lines = [
         res.report.read_text(encoding="utf-8").rstrip(), "",
@@ -133,13 +133,11 @@ def main() -> int:
     for k, v in table1.items():
         lines.append(f"| {k} | {v['n']:,} | {v['mean']:.1f} ± {v['std']:.1f} | {v['paper_mean']:.1f} ± "
                      f"{v['paper_std']:.1f} |")
-    lines += ["", (f"Points per tree (<= 4 m): {', '.join(f'{n:,}' for n in per_tree_pts)} "
-                   "(paper, Table 4: 438,260 / 460,847 / 526,136). Paper, tree 3 (Table 3): Success_L 87.5 %, "
-                   "Success_ID 82.4 %, F1 0.858."), "",
-              "| tree | labelled apples | detections |", "|---:|---:|---:|"]
-    for k in range(cfg.scene.n_trees):
-        lines.append(f"| {k + 1} | {int((label_tree == k).sum())} | {int((det_tree == k).sum())} |")
-    lines += [""] + real_lines + ["## Time", "", "| step | s |", "|---|---:|"]
+    lines += ["", (f"Points per tree (<= 4 m), trees 0, 1, 2: {', '.join(f'{n:,}' for n in per_tree_pts)} "
+                   "(paper, Table 4: 438,260 / 460,847 / 526,136). The paper's third tree (tree 2 here, Table 3): "
+                   "Success_L 87.5 %, Success_ID 82.4 %, F1 0.858. The detections and labelled fruit per tree "
+                   "are in the table Per tree (row.trees.csv) above."), ""]
+    lines += real_lines + ["## Time", "", "| step | s |", "|---|---:|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in times.items()]
     lines += [f"| total | {time.perf_counter() - t_start:.1f} |", ""]
     report = out / "report.md"

@@ -4,7 +4,9 @@ For each tree of a :class:`~mtls.orchard.trees.TreeRow` (points and fruit assign
 ``tree_of``), one row of:
 
 - ``tree_id``, ``x_m``, ``y_m``: the tree and its trunk (the cloud's CRS, UTM);
-- ``fruit``: detections on the tree; ``fruit_diameter_mean_m`` and ``fruit_diameter_sd_m`` from the
+- ``fruit``: detections on the tree (the fruit the scanner found); with truth boxes, ``truth_fruit``: the
+  labelled fruit whose box centre is on the tree, by the same rule (``tree_of``), so the two counts of a tree
+  are of one and the same tree; ``fruit_diameter_mean_m`` and ``fruit_diameter_sd_m`` from the
   detections' sizes when known (a sphere fit, the scan lines or the cameras), else NaN;
   ``fruit_height_mean_m``: mean height of the fruit above the local ground;
 - the canopy, from the tree's returns more than ``canopy_min_m`` above the ground:
@@ -14,6 +16,8 @@ For each tree of a :class:`~mtls.orchard.trees.TreeRow` (points and fruit assign
   ``volume_voxels_m3`` (occupied ``voxel_m`` cubes, 5 cm by default) and ``volume_hull_m3`` (the
   convex hull of the canopy returns);
 - ``returns``: the tree's returns.
+
+Tree ids count from 0 along the row axis (``tree_of``), in every table (trees, fruit, yield, the report).
 
 The fruit table has one row per detection: ``id`` (as in the detections CSV), ``tree_id`` (-1
 outside every tree), ``x_m``, ``y_m``, ``z_m``, ``height_m`` above the ground and ``diameter_m``
@@ -62,8 +66,10 @@ def fruit_table(trees: TreeRow, ids: npt.ArrayLike, xyz: npt.ArrayLike,
 
 
 def tree_table(trees: TreeRow, cloud_xyz: npt.ArrayLike, fruit: list[dict[str, Any]], *,
-               canopy_min_m: float = 0.5, voxel_m: float = VOXEL_M) -> list[dict[str, Any]]:
-    """One dict per tree (see the module notes), from the row's cloud and its :func:`fruit_table`."""
+               canopy_min_m: float = 0.5, voxel_m: float = VOXEL_M,
+               truth_xyz: npt.ArrayLike | None = None) -> list[dict[str, Any]]:
+    """One dict per tree (see the module notes), from the row's cloud and its :func:`fruit_table`; with
+    ``truth_xyz`` (the labelled fruit's centres) the ``truth_fruit`` column too."""
     p = np.asarray(cloud_xyz, np.float64).reshape(-1, 3)
     tree = trees.tree_of(p)
     s, u = trees.row.along(p), trees.row.across(p)
@@ -71,6 +77,7 @@ def tree_table(trees: TreeRow, cloud_xyz: npt.ArrayLike, fruit: list[dict[str, A
     f_tree = np.array([f["tree_id"] for f in fruit], np.int64)
     f_h = np.array([f["height_m"] for f in fruit], np.float64)
     f_d = np.array([f["diameter_m"] for f in fruit], np.float64)
+    t_tree = None if truth_xyz is None else trees.tree_of(np.asarray(truth_xyz, np.float64).reshape(-1, 3))
     rows = []
     for k, (x, y) in enumerate(trees.trunk_xy):
         mine = tree == k
@@ -80,8 +87,10 @@ def tree_table(trees: TreeRow, cloud_xyz: npt.ArrayLike, fruit: list[dict[str, A
         sil = np.unique(np.floor(np.column_stack([cs, ch]) / voxel_m).astype(np.int64), axis=0)
         on = f_tree == k
         sizes = f_d[on & np.isfinite(f_d)]
-        rows.append({
-            "tree_id": k, "x_m": float(x), "y_m": float(y), "fruit": int(on.sum()),
+        row: dict[str, Any] = {"tree_id": k, "x_m": float(x), "y_m": float(y), "fruit": int(on.sum())}
+        if t_tree is not None:
+            row["truth_fruit"] = int((t_tree == k).sum())
+        rows.append(row | {
             "fruit_diameter_mean_m": float(sizes.mean()) if sizes.size else float("nan"),
             "fruit_diameter_sd_m": float(sizes.std()) if sizes.size > 1 else float("nan"),
             "fruit_height_mean_m": float(f_h[on].mean()) if on.any() else float("nan"),

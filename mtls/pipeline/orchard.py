@@ -6,7 +6,9 @@ For a cloud ``<stem>.<ext>`` and its ``<stem>.detections.csv`` (from ``mtls dete
 :func:`mtls.orchard.yieldmap.yield_grid`) and ``<stem>.orchard.json`` (provenance: inputs with
 their SHA-256, the parameters, how the trees were found, counts). See :mod:`mtls.orchard.tally` for
 the columns. With ``trees_csv`` (columns ``x_m``, ``y_m``, UTM) the trunks are taken from it instead
-of being found in the cloud.
+of being found in the cloud. With ``truth`` (a boxes CSV: the labelled fruit) the trees table gains
+``truth_fruit``, the labelled fruit per tree by the same assignment as the detections, so a report shows the
+two counts of each tree from one table. Tree ids count from 0 along the row axis.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ DIAMETER_COLUMNS = ("diameter_m", "sphere_diameter_m")  #: the detections' diame
 
 def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.PathLike[str],
                  out_dir: str | os.PathLike[str], *, trees_csv: str | os.PathLike[str] | None = None,
-                 voxel_m: float = VOXEL_M) -> dict[str, Any]:
+                 voxel_m: float = VOXEL_M, truth: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """Write the tables of one row (see the module docstring); returns the outputs and the per-tree rows."""
     src, dets_path = Path(cloud_path), Path(detections_csv)
     out = Path(out_dir)
@@ -62,7 +64,12 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
         how = {"trees": "found in the cloud"}
     size = next((dets[c] for c in DIAMETER_COLUMNS if c in dets), None)
     fruit = fruit_table(rows, dets["id"].astype(np.int64), fxyz, size)
-    trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m)
+    truth_xyz = None
+    if truth is not None:
+        from mtls.io.boxes import read_boxes_csv
+
+        truth_xyz = read_boxes_csv(truth).centres
+    trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m, truth_xyz=truth_xyz)
     paths = {
         "trees_csv": write_detections_csv(trees, out / f"{stem}.trees.csv"),
         "trees_geojson": write_detections_geojson(trees, out / f"{stem}.trees.geojson", crs=cloud.crs,
@@ -71,10 +78,13 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
         "fruit_geojson": write_detections_geojson(fruit, out / f"{stem}.fruit.geojson", crs=cloud.crs),
         "yield_csv": write_yield_csv(out / f"{stem}.yield.csv", *yield_grid(fxyz, cell_m=CELL_M), CELL_M),
     }
-    inputs = {"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
+    inputs = ({"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
+              | ({"truth": Path(truth)} if truth is not None else {}))
     record = provenance(inputs=inputs, params={"voxel_m": voxel_m, "yield_cell_m": CELL_M}, command="orchard", **how,
                         counts={"trees": rows.n_trees, "fruit": len(fruit),
-                                "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)},
+                                "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)}
+                        | ({"truth_fruit": len(truth_xyz), "truth_fruit_outside_trees": int(
+                            len(truth_xyz) - sum(t["truth_fruit"] for t in trees))} if truth_xyz is not None else {}),
                         outputs={k: str(v) for k, v in paths.items()})
     with atomic_path(out / f"{stem}.orchard.json") as tmp:
         tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
@@ -88,8 +98,9 @@ class OrchardJob(Job):
     name = "orchard"
 
     def __init__(self, out_dir: str, detections_dir: str, trees_csv: str | None = None,
-                 voxel_m: float = VOXEL_M) -> None:
+                 voxel_m: float = VOXEL_M, truth: str | None = None) -> None:
         self.out_dir, self.detections_dir, self.trees_csv, self.voxel_m = out_dir, detections_dir, trees_csv, voxel_m
+        self.truth = truth
 
     def detections_of(self, path: Path) -> Path:
         return Path(self.detections_dir) / f"{output_stem(path)}.detections.csv"
@@ -115,6 +126,8 @@ class OrchardJob(Job):
         want = {"cloud": path, "detections": self.detections_of(path)}
         if self.trees_csv:
             want["trees"] = Path(self.trees_csv)
+        if self.truth:
+            want["truth"] = Path(self.truth)
         got = rec.get("inputs", {})
         return (set(got) == set(want) and all(got[k].get("sha256") == file_sha256(v) for k, v in want.items())
                 and rec.get("params", {}).get("voxel_m") == self.voxel_m
@@ -122,5 +135,5 @@ class OrchardJob(Job):
 
     def __call__(self, path: Path) -> dict[str, Any]:
         res = orchard_file(path, self.detections_of(path), self.out_dir, trees_csv=self.trees_csv,
-                           voxel_m=self.voxel_m)
+                           voxel_m=self.voxel_m, truth=self.truth)
         return {"detections": int(sum(t["fruit"] for t in res["trees"]))}

@@ -20,6 +20,11 @@ Sections (:mod:`mtls.report.sections`), each present when the folder holds what 
 
 Every random choice is a fixed stride (subsampling takes every k-th point), so the same folder gives
 the same page byte for byte.
+
+One truth: every section draws each number once, into the page and the Markdown together
+(:class:`~mtls.report.context.ReportContext`), from the tables the commands wrote, so the HTML and its
+Markdown twin (:func:`build_markdown`, and the pipeline's ``report.md``: :func:`mtls.report.markdown.pipeline_report`)
+cannot disagree. Tree ids are those of mtls orchard's trees.csv, counted from 0 along the row axis.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from mtls.report.collect import collect
 from mtls.report.context import MAX_VIEW_POINTS, ReportContext
 from mtls.report.sections import SECTIONS
 
-__all__ = ["build_report", "write_report", "MAX_VIEW_POINTS"]
+__all__ = ["build_report", "build_markdown", "write_report", "MAX_VIEW_POINTS"]
 
 log = logging.getLogger(__name__)
 
@@ -46,15 +51,25 @@ def build_report(folder: str | os.PathLike[str], *, title: str | None = None) ->
     ConfigError
         For a folder without results, or a results file of another format (naming the file and key).
     """
+    ctx = _draw(folder, title, figures=True)
+    return ctx.page.render(), "\n".join(ctx.md) + "\n"
+
+
+def build_markdown(folder: str | os.PathLike[str], *, title: str | None = None) -> str:
+    """The Markdown of :func:`build_report` alone (the same sections and tables; no figure is drawn)."""
+    return "\n".join(_draw(folder, title, figures=False).md) + "\n"
+
+
+def _draw(folder: str | os.PathLike[str], title: str | None, *, figures: bool) -> ReportContext:
     res = collect(folder)
     name = title or f"mtls report: {Path(folder).resolve().name}"
-    md = [f"# {name}"]
-    ctx = ReportContext(res, name, md)
+    ctx = ReportContext(res, name, [f"# {name}"])
+    ctx.page.png_fallback = figures
     ctx.page.text(f"Results found: {', '.join(res.kinds)}; the inputs and their provenance are at the end.",
                   css="note")
     for section in SECTIONS:
         section(ctx)
-    return ctx.page.render(), "\n".join(md) + "\n"
+    return ctx
 
 
 def write_report(folder: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *,

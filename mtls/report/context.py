@@ -45,14 +45,20 @@ class ReportContext:
     def note(self, line: str) -> None:
         """A note on the page and its line in the Markdown."""
         self.page.text(line, css="note")
-        self.md.append(line)
+        self._block([line])
 
     def table(self, cols: list[str], rows: list[list[Any]], **kw: Any) -> None:
         """A table on the page and in the Markdown."""
         self.page.table(cols, rows, **kw)
-        self.md.append("| " + " | ".join(cols) + " |")
-        self.md.append("|" + "---|" * len(cols))
-        self.md += ["| " + " | ".join(format_cell(v) for v in r) + " |" for r in rows]
+        self._block(["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+                    + ["| " + " | ".join(format_cell(v) for v in r) + " |" for r in rows])
+
+    def _block(self, lines: list[str]) -> None:
+        """Markdown lines as a block of their own: a blank line before and after (a line right after a table would
+        be read as one of its rows)."""
+        if self.md and self.md[-1].strip() and not self.md[-1].endswith("\n"):
+            self.md.append("")
+        self.md += [*lines, ""]
 
     def labels_clouds(self) -> list[Path]:
         """The labelled clouds the detect runs name, where they exist."""

@@ -4,6 +4,11 @@ A :class:`Figure` holds :class:`Trace` objects of five kinds (``line``, ``scatte
 ``histogram``, ``scatter3d``); :func:`to_plotly` gives the ``{"data", "layout"}`` that
 ``Plotly.newPlot`` takes, :func:`to_png` the same picture drawn by matplotlib (Agg), so a page
 shows its plots without JavaScript too.
+
+A map (``metre_ticks``) labels its axes in full metres: UTM eastings and northings as plain integers
+(``336296``, ``4623497``: no SI suffix, no offset), one tick every :func:`metre_step` metres (1, 2 or 5
+times a power of ten, at least 1 m); ``x_range`` and ``y_range`` fix what the axes show (the cloud's
+extent: :func:`map_ranges`).
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Trace", "Figure", "to_plotly", "to_png"]
+__all__ = ["Trace", "Figure", "to_plotly", "to_png", "to_matplotlib", "metre_step", "map_ranges", "clip_to"]
 
 #: plotly's default colour cycle (also used for the PNGs, so both renderings look alike)
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
@@ -53,10 +58,67 @@ class Figure:
     equal_axes: bool = False
     bar_mode: str = "group"
     vlines: list[tuple[float, str]] = field(default_factory=list)  #: (x, label) marker lines
+    x_range: tuple[float, float] | None = None  #: what the x axis shows (None: the data's extent)
+    y_range: tuple[float, float] | None = None  #: what the y axis shows
+    metre_ticks: bool = False  #: a map: ticks in full metres (see the module notes)
 
     @property
     def is_3d(self) -> bool:
         return any(t.kind == "scatter3d" for t in self.traces)
+
+
+def metre_step(span_m: float, ticks: int = 6) -> float:
+    """The tick spacing of a map axis spanning ``span_m`` metres: 1, 2 or 5 times a power of ten, at least 1 m,
+    giving at most about ``ticks`` ticks."""
+    raw = max(float(span_m) / max(ticks, 1), 1.0) if np.isfinite(span_m) else 1.0
+    p = 10.0 ** np.floor(np.log10(raw))
+    return float(next(m * p for m in (1.0, 2.0, 5.0, 10.0) if m * p >= raw))
+
+
+def map_ranges(x: Sequence[float], y: Sequence[float], *, margin_m: float = 1.0
+               ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The x and y ranges of a map showing the points (``x``, ``y``) with ``margin_m`` around them."""
+    xs, ys = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    return ((float(xs.min()) - margin_m, float(xs.max()) + margin_m),
+            (float(ys.min()) - margin_m, float(ys.max()) + margin_m))
+
+
+def clip_to(x: Sequence[float], y: Sequence[float], x_range: tuple[float, float], y_range: tuple[float, float]
+            ) -> tuple[list[float | None], list[float | None]]:
+    """The points (``x``, ``y``) inside the ranges, in their order: a track clipped to the map, with a gap (None)
+    where it leaves the map, so that a line does not join the two ends."""
+    xs, ys = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    inside = (xs >= x_range[0]) & (xs <= x_range[1]) & (ys >= y_range[0]) & (ys <= y_range[1])
+    out_x: list[float | None] = []
+    out_y: list[float | None] = []
+    for k in np.flatnonzero(inside).tolist():
+        if out_x and not inside[k - 1]:
+            out_x.append(None)
+            out_y.append(None)
+        out_x.append(float(xs[k]))
+        out_y.append(float(ys[k]))
+    return out_x, out_y
+
+
+def _span(fig: Figure, axis: int) -> float:
+    """The metres an axis of ``fig`` spans: its range, else its traces' extent."""
+    rng = fig.x_range if axis == 0 else fig.y_range
+    if rng is not None:
+        return float(rng[1] - rng[0])
+    vals = [float(v) for t in fig.traces for v in (t.x if axis == 0 else t.y)
+            if v is not None and not isinstance(v, str)]
+    return float(max(vals) - min(vals)) if vals else 1.0
+
+
+def _axis(fig: Figure, axis: int, label: str) -> dict[str, Any]:
+    out: dict[str, Any] = {"title": {"text": label}}
+    rng = fig.x_range if axis == 0 else fig.y_range
+    if rng is not None:
+        out["range"] = [float(rng[0]), float(rng[1])]
+    if fig.metre_ticks:  # full metres: "4623497", never "4.623497M"
+        out.update(tickformat="d", tickmode="linear", tick0=0, dtick=metre_step(_span(fig, axis)),
+                   exponentformat="none", separatethousands=False)
+    return out
 
 
 def _num(values: Sequence[Any]) -> list[Any]:
@@ -111,8 +173,8 @@ def to_plotly(fig: Figure) -> dict[str, Any]:
         layout["scene"] = {"xaxis": {"title": {"text": fig.x_label}}, "yaxis": {"title": {"text": fig.y_label}},
                            "zaxis": {"title": {"text": fig.z_label}}, "aspectmode": "data"}
     else:
-        layout["xaxis"] = {"title": {"text": fig.x_label}}
-        layout["yaxis"] = {"title": {"text": fig.y_label}}
+        layout["xaxis"] = _axis(fig, 0, fig.x_label)
+        layout["yaxis"] = _axis(fig, 1, fig.y_label)
         if fig.equal_axes:
             layout["yaxis"].update(scaleanchor="x", scaleratio=1)
         if any(t.kind == "histogram" for t in fig.traces):
@@ -132,10 +194,25 @@ _DASH = {"solid": "-", "dash": "--", "dot": ":", "dashdot": "-."}
 
 def to_png(fig: Figure, *, dpi: int = 80) -> bytes:
     """The figure drawn by matplotlib, as PNG bytes."""
+    import matplotlib.pyplot as plt
+
+    mfig = to_matplotlib(fig, dpi=dpi)
+    try:
+        buf = io.BytesIO()
+        mfig.savefig(buf, format="png", metadata={"Software": None})
+        return buf.getvalue()
+    finally:
+        plt.close(mfig)
+
+
+def to_matplotlib(fig: Figure, *, dpi: int = 80) -> Any:
+    """The figure drawn by matplotlib (Agg): a ``matplotlib.figure.Figure`` the caller closes
+    (``matplotlib.pyplot.close``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MultipleLocator, ScalarFormatter
 
     mfig = plt.figure(figsize=(8.0, fig.height_px / 80.0), dpi=dpi)
     try:
@@ -176,13 +253,24 @@ def to_png(fig: Figure, *, dpi: int = 80) -> bytes:
         ax.set_ylabel(fig.y_label)
         if fig.is_3d:
             ax.set_zlabel(fig.z_label)
-        elif fig.equal_axes:
-            ax.set_aspect("equal", adjustable="datalim")
+        else:
+            if fig.x_range is not None:
+                ax.set_xlim(*fig.x_range)
+            if fig.y_range is not None:
+                ax.set_ylim(*fig.y_range)
+            if fig.equal_axes:  # with both ranges fixed the axes' box takes the shape, else the limits do
+                fixed = fig.x_range is not None and fig.y_range is not None
+                ax.set_aspect("equal", adjustable="box" if fixed else "datalim")
+            if fig.metre_ticks:  # full metres, without matplotlib's offset ("+4.6235e6") or scientific notation
+                for k, axis in enumerate((ax.xaxis, ax.yaxis)):
+                    fmt = ScalarFormatter(useOffset=False)
+                    fmt.set_scientific(False)
+                    axis.set_major_formatter(fmt)
+                    axis.set_major_locator(MultipleLocator(metre_step(_span(fig, k))))
         if any(t.name for t in fig.traces) or fig.vlines:
             ax.legend(fontsize=7)
         mfig.tight_layout()
-        buf = io.BytesIO()
-        mfig.savefig(buf, format="png", metadata={"Software": None})
-        return buf.getvalue()
-    finally:
+        return mfig
+    except BaseException:
         plt.close(mfig)
+        raise

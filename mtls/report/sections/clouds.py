@@ -62,7 +62,7 @@ def features(ctx: ReportContext) -> None:
         if csv_path is None:
             continue
         det = read_detections_csv(csv_path)
-        if not len(det):
+        if not det["id"].size:  # a dict of columns: its len() is the number of columns, not of detections
             continue
         n_fruit, label = None, "fruit in the cluster"
         labels_path = output_of(run_path, doc, "labels")
@@ -116,8 +116,8 @@ def view3d(ctx: ReportContext) -> None:
     if csv_path is not None:
         det = read_detections_csv(csv_path)
         c = np.column_stack([det["x_m"], det["y_m"], det["z_m"]]) - origin
-        traces.append(Trace("scatter3d", *c.T.round(3).tolist(), name=f"detections ({len(det)})", colour="#d62728",
-                            size=4))
+        traces.append(Trace("scatter3d", *c.T.round(3).tolist(), name=f"detections ({det['id'].size})",
+                            colour="#d62728", size=4))
     ctx.page.text(f"Coordinates relative to E {origin[0]:.0f} m, N {origin[1]:.0f} m, h {origin[2]:.0f} m.",
                   css="note")
     ctx.page.figure(Figure(f"Detections over the cloud: {clouds[0].name}", "E [m]", "N [m]", z_label="h [m]",

@@ -1,15 +1,32 @@
-"""Georeferencing QC: per recording the time offset, PPS, dropped counts and heading source, the antenna track over
-a top view of the cloud, and with LiDAR odometry its summary and per rotation the motion, the disagreement with
-the GNSS and the fused roll and pitch."""
+"""Georeferencing QC: per recording the LiDAR-to-GNSS time offset (the one applied and the one measured, two
+columns), PPS, dropped counts and heading source, the antenna track over a top view of the cloud (the map shows the
+cloud's extent, the track clipped to it), and with LiDAR odometry its summary and per rotation the motion, the
+disagreement with the GNSS and the fused roll and pitch."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from mtls.report.context import MAX_VIEW_POINTS, ReportContext, cloud_beside, every_kth, output_of
-from mtls.report.figure import Figure, Trace
+from mtls.report.figure import Figure, Trace, clip_to, map_ranges
 
-__all__ = ["draw", "odometry"]
+__all__ = ["draw", "odometry", "offsets", "OFFSET_NOTE", "MAP_MARGIN_M"]
+
+MAP_MARGIN_M = 2.0  #: metres of the map around the cloud
+
+#: what the two offset columns mean
+OFFSET_NOTE = ("Time offset applied: the LiDAR-to-GNSS clock offset added to the LiDAR's times (mtls georef "
+               "--time-offset-s; 'auto' applies the measured one). Time offset measured: the offset through the "
+               "logging computer's clock (pcap host times against the GNSS log's PC clock, assuming one computer "
+               "logged both), or 'not measurable' without that common clock.")
+
+
+def offsets(q: dict) -> tuple[str, str]:
+    """A recording's QC as (offset applied, offset measured), seconds with four decimals; the measured one is
+    'not measurable' without a common logging clock."""
+    co = q.get("clock_offset")
+    measured = f"{co['offset_s']:+.4f}" if isinstance(co, dict) and "offset_s" in co else "not measurable"
+    return f"{float(q.get('time_offset_s', 0.0)):+.4f}", measured
 
 
 def draw(ctx: ReportContext) -> None:
@@ -22,32 +39,78 @@ def draw(ctx: ReportContext) -> None:
         rows = []
         for k, q in enumerate(recs):
             t, c, d = q.get("time", {}), q.get("counts", {}), q.get("decoder", {})
-            rows.append([k + 1, f"{q.get('time_offset_s', 0.0):+.4f}", ", ".join(f"{a} {b}" for a, b in
-                                                                                t.get("pps_status", {}).items()),
+            rows.append([k + 1, *offsets(q), ", ".join(f"{a} {b}" for a, b in t.get("pps_status", {}).items()),
                          c.get("decoded_points", ""), c.get("output_points", ""), c.get("dropped_range", ""),
                          c.get("dropped_outside_track", ""), c.get("dropped_gnss_gap", ""),
                          d.get("dropped_packets", ""), q.get("heading_source", "")])
         ctx.subheading(path.name)
-        ctx.table(["recording", "time offset s", "PPS", "decoded", "written", "dropped range",
-                   "dropped outside track", "dropped GNSS gap", "dropped packets", "heading"], rows,
+        ctx.table(["recording", "time offset applied s", "time offset measured s", "PPS", "decoded", "written",
+                   "dropped range", "dropped outside track", "dropped GNSS gap", "dropped packets", "heading"], rows,
                   ident="qc-table")
-        traces = []
-        cloud_path = output_of(path, doc, "cloud") or cloud_beside(path)
-        if cloud_path is not None:
-            pc = ctx.cloud(cloud_path)
-            idx = every_kth(pc.n_points, MAX_VIEW_POINTS)
-            traces.append(Trace("scatter", pc.xyz[idx, 0].tolist(), pc.xyz[idx, 1].tolist(), name="cloud (top view)",
-                                colour="#9a9", size=2, opacity=0.5))
-        for k, q in enumerate(recs):
-            tr = q.get("antenna_track")
-            if tr:
-                traces.append(Trace("line", tr["x_m"], tr["y_m"], name=f"antenna track {k + 1}", size=2))
-        if traces:
-            ctx.page.figure(Figure(f"Trajectory over the cloud: {path.name}", "E [m]", "N [m]", traces=traces,
-                                   equal_axes=True, height_px=480))
+        ctx.note(OFFSET_NOTE)
+        _track_map(ctx, path, doc, recs)
         for k, q in enumerate(recs):
             if q.get("odometry"):
                 odometry(ctx, q["odometry"], f"{path.name}, recording {k + 1}" if len(recs) > 1 else path.name)
+
+
+def _track_map(ctx: ReportContext, path, doc: dict, recs: list[dict]) -> None:
+    """The antenna tracks over the cloud's top view: the map shows the cloud with a margin, the tracks clipped
+    to it (a track alone, without its cloud, is shown whole), and in red the antenna while the LiDAR recorded."""
+    traces = []
+    ranges = None
+    cloud_path = output_of(path, doc, "cloud") or cloud_beside(path)
+    if cloud_path is not None:
+        pc = ctx.cloud(cloud_path)
+        if pc.n_points:
+            lo, hi = pc.bounds
+            ranges = map_ranges([lo[0], hi[0]], [lo[1], hi[1]], margin_m=MAP_MARGIN_M)
+        idx = every_kth(pc.n_points, MAX_VIEW_POINTS)
+        traces.append(Trace("scatter", pc.xyz[idx, 0].tolist(), pc.xyz[idx, 1].tolist(), name="cloud (top view)",
+                            colour="#9a9", size=2, opacity=0.5))
+    clipped = 0
+    for k, q in enumerate(recs):
+        tr = q.get("antenna_track")
+        if not tr:
+            continue
+        x, y = (tr["x_m"], tr["y_m"]) if ranges is None else clip_to(tr["x_m"], tr["y_m"], *ranges)
+        clipped += len(tr["x_m"]) - sum(v is not None for v in x)
+        if x:
+            traces.append(Trace("line", x, y, name=f"antenna track {k + 1}", size=2))
+        during = _during(q)
+        if during is not None:
+            traces.append(Trace("line", *during[:2], name=f"antenna during recording {k + 1} ({during[2]:.1f} s)",
+                                colour="#d62728", size=6))
+    if not traces:
+        return
+    if ranges is None:
+        xs = [v for t in traces for v in t.x if v is not None]
+        ys = [v for t in traces for v in t.y if v is not None]
+        if not xs:
+            return
+        ranges = map_ranges(xs, ys, margin_m=MAP_MARGIN_M)
+    if clipped:
+        ctx.note(f"The map shows the cloud with {MAP_MARGIN_M:g} m around it; {clipped} fixes of the antenna track "
+                 "outside it are not drawn.")
+    ctx.page.figure(Figure(f"Trajectory over the cloud: {path.name}", "E [m]", "N [m]", traces=traces,
+                           equal_axes=True, height_px=480, x_range=ranges[0] if ranges else None,
+                           y_range=ranges[1] if ranges else None, metre_ticks=True))
+
+
+def _during(q: dict) -> tuple[list[float], list[float], float] | None:
+    """The antenna's path while the LiDAR recorded (the QC's first and last LiDAR time, GPS s): the track
+    interpolated at both ends and its fixes between; None where the QC lacks the times."""
+    tr, t = q.get("antenna_track") or {}, q.get("time", {})
+    t0, t1 = t.get("start_gps_s"), t.get("end_gps_s")
+    ts = tr.get("time_gps_s")
+    if t0 is None or t1 is None or not ts or len(ts) != len(tr.get("x_m", ())):
+        return None
+    tt, xx, yy = (np.asarray(v, np.float64) for v in (ts, tr["x_m"], tr["y_m"]))
+    if t1 < tt[0] or t0 > tt[-1]:
+        return None
+    keep = (tt > t0) & (tt < t1)
+    at = np.concatenate([[t0], tt[keep], [t1]])
+    return (np.interp(at, tt, xx).round(3).tolist(), np.interp(at, tt, yy).round(3).tolist(), float(t1 - t0))
 
 
 def odometry(ctx: ReportContext, o: dict, name: str) -> None:

@@ -14,7 +14,7 @@ def draw(ctx: ReportContext) -> None:
     res = ctx.res
     if not res.scores and not res.steps:
         return
-    ctx.section("Localisation and identification (Section 2.4)", "scores")
+    ctx.section("Scores (Section 2.4): localisation and identification", "scores")
     if res.scores:
         rows = [[p.parent.name + "/" + p.name if p.name == "scores.json" else str(p), s["gt"],
                  s.get("n_detections", ""), s["tp_l"], s["fp_l"], pct(s["success_l"]), pct(s["fdr_l"]), s["tp_id"],

@@ -20,6 +20,9 @@ from mtls.report.figure import Figure, Trace, clip_to, metre_step, to_matplotlib
 from mtls.report.sections.georef import MAP_MARGIN_M
 from tests.cluster.scene import apple_scene
 from tests.conftest import run_mtls as cli
+from tests.report import test_browser as browser_tests
+
+chromium = browser_tests.browser  # test_browser's fixture (the path of headless Chromium), here as `chromium`
 
 
 class _Tables(HTMLParser):
@@ -208,6 +211,21 @@ def test_the_track_map_shows_the_cloud_with_the_track_clipped_to_it(grap):
     assert all(x0 <= a <= x1 and y0 <= b <= y1 for a, b in zip(during["x"], during["y"], strict=True))
     t = qc["time"]
     assert f"({t['end_gps_s'] - t['start_gps_s']:.1f} s)" in during["name"] and "(2.0 s)" in during["name"]
+
+
+@pytest.mark.browser
+def test_the_browser_draws_the_track_map_s_ticks_in_full_metres(chromium, grap, tmp_path):
+    """plotly's own tick labels, as Chromium drew them: whole metres ('4615914'), no SI suffix ('4.615914M')."""
+    page = tmp_path / "grap.html"
+    assert cli("-q", "report", grap["zero"], "-o", page).returncode == 0
+    dom, _, _ = browser_tests.render(chromium, page, tmp_path)
+    assert 'data-plots-drawn="1"' in dom
+    (x0, x1), (y0, y1) = (figures(page.read_text())["Trajectory over the cloud: grap.qc.json"]["layout"][a]["range"]
+                          for a in ("xaxis", "yaxis"))
+    for cls, lo, hi in (("xtick", x0, x1), ("ytick", y0, y1)):
+        ticks = re.findall(rf'class="{cls}"><text[^>]*>([^<]*)</text>', dom)
+        assert len(ticks) >= 2 and all(re.fullmatch(r"\d{6,7}", t) for t in ticks), ticks
+        assert all(lo - 5 <= int(t) <= hi + 5 for t in ticks)  # on the cloud, not 80 m around it
 
 
 # --- the pipeline's report.md and report.html, the per-tree counts ---------------------------------------------------

@@ -7,7 +7,9 @@ For a cloud ``<stem>.<ext>`` and its ``<stem>.detections.csv`` (from ``mtls dete
 their SHA-256, the parameters, how the trees were found, counts), written as one set
 (:func:`mtls.io.atomic.output_set`: together, the record last). See :mod:`mtls.orchard.tally` for
 the columns. With ``trees_csv`` (columns ``x_m``, ``y_m``, UTM) the trunks are taken from it instead
-of being found in the cloud.
+of being found in the cloud. With ``truth`` (a boxes CSV: the labelled fruit) the trees table gains
+``truth_fruit``, the labelled fruit per tree by the same assignment as the detections, so a report shows the
+two counts of each tree from one table. Tree ids count from 0 along the row axis.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ DIAMETER_COLUMNS = ("diameter_m", "sphere_diameter_m")  #: the detections' diame
 
 def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.PathLike[str],
                  out_dir: str | os.PathLike[str], *, trees_csv: str | os.PathLike[str] | None = None,
-                 voxel_m: float = VOXEL_M) -> dict[str, Any]:
+                 voxel_m: float = VOXEL_M, truth: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """Write the tables of one row (see the module docstring); returns the outputs and the per-tree rows."""
     src, dets_path = Path(cloud_path), Path(detections_csv)
     out = Path(out_dir)
@@ -69,7 +71,12 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
         how = {"trees": "found in the cloud"}
     size = next((dets[c] for c in DIAMETER_COLUMNS if c in dets), None)
     fruit = fruit_table(rows, dets["id"].astype(np.int64), fxyz, size)
-    trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m)
+    truth_xyz = None
+    if truth is not None:
+        from mtls.io.boxes import read_boxes_csv
+
+        truth_xyz = read_boxes_csv(truth).centres
+    trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m, truth_xyz=truth_xyz)
     names = {k: f"{stem}{suffix}" for k, suffix in OUTPUTS.items()}
     paths = {k: out / name for k, name in names.items()}
     with output_set(out, names["record"], members=names.values()) as staged:  # the six appear together
@@ -78,11 +85,15 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
         write_detections_csv(fruit, staged.path(names["fruit_csv"]))
         write_detections_geojson(fruit, staged.path(names["fruit_geojson"]), crs=cloud.crs)
         write_yield_csv(staged.path(names["yield_csv"]), *yield_grid(fxyz, cell_m=CELL_M), CELL_M)
-        inputs = {"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
+        inputs = ({"cloud": src, "detections": dets_path} | ({"trees": Path(trees_csv)} if trees_csv else {})
+                  | ({"truth": Path(truth)} if truth is not None else {}))
+        counts = {"trees": rows.n_trees, "fruit": len(fruit),
+                  "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)}
+        if truth_xyz is not None:
+            counts |= {"truth_fruit": len(truth_xyz),
+                       "truth_fruit_outside_trees": int(len(truth_xyz) - sum(t["truth_fruit"] for t in trees))}
         record = provenance(inputs=inputs, params={"voxel_m": voxel_m, "yield_cell_m": CELL_M}, command="orchard",
-                            **how, counts={"trees": rows.n_trees, "fruit": len(fruit),
-                                           "fruit_outside_trees": sum(f["tree_id"] < 0 for f in fruit)},
-                            outputs={k: str(v) for k, v in paths.items() if k != "record"})
+                            **how, counts=counts, outputs={k: str(v) for k, v in paths.items() if k != "record"})
         staged.path(names["record"]).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return {"paths": paths, "trees": trees, "stem": stem}
 
@@ -93,8 +104,9 @@ class OrchardJob(Job):
     name = "orchard"
 
     def __init__(self, out_dir: str, detections_dir: str, trees_csv: str | None = None,
-                 voxel_m: float = VOXEL_M) -> None:
+                 voxel_m: float = VOXEL_M, truth: str | None = None) -> None:
         self.out_dir, self.detections_dir, self.trees_csv, self.voxel_m = out_dir, detections_dir, trees_csv, voxel_m
+        self.truth = truth
 
     def detections_of(self, path: Path) -> Path:
         return Path(self.detections_dir) / f"{output_stem(path)}.detections.csv"
@@ -123,6 +135,8 @@ class OrchardJob(Job):
         want = {"cloud": path, "detections": self.detections_of(path)}
         if self.trees_csv:
             want["trees"] = Path(self.trees_csv)
+        if self.truth:
+            want["truth"] = Path(self.truth)
         got = rec.get("inputs", {})
         return (set(got) == set(want) and all(got[k].get("sha256") == file_sha256(v) for k, v in want.items())
                 and rec.get("params", {}).get("voxel_m") == self.voxel_m
@@ -130,7 +144,7 @@ class OrchardJob(Job):
 
     def __call__(self, path: Path) -> dict[str, Any]:
         res = orchard_file(path, self.detections_of(path), self.out_dir, trees_csv=self.trees_csv,
-                           voxel_m=self.voxel_m)
+                           voxel_m=self.voxel_m, truth=self.truth)
         return {"detections": int(sum(t["fruit"] for t in res["trees"]))}
 
 

@@ -16,7 +16,9 @@ HELP = "run a pipeline TOML: georef -> detect -> evaluate -> report, each stage 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("run", help=HELP, description=__doc__)
-    p.add_argument("pipeline", metavar="PIPELINE.toml", help="the pipeline (examples/demo.toml, examples/quickstart.toml)")
+    p.add_argument("pipeline", metavar="PIPELINE.toml",
+                   help="the pipeline (examples/quickstart.toml, examples/demo.toml: their paths are relative to "
+                        "their folder, so copy one into a twin's folder made by 'mtls simulate')")
     p.add_argument("-o", "--out", default=None, metavar="OUTDIR", help="output folder (default: the TOML's 'out')")
     p.add_argument("--force", action="store_true", help="redo every stage, current or not")
     return p

@@ -1,6 +1,7 @@
-"""Quick start: raw recordings to scored detections with the Python API, on a small digital twin (~20 s).
+"""Quick start: raw recordings to scored detections with the Python API, on a small digital twin (~15 s).
 
-Run: ``python examples/quickstart.py [OUTDIR]`` (default ``quickstart_out``). It simulates one tree
+Run: ``.venv/bin/python examples/quickstart.py [OUTDIR]`` (default ``quickstart_out``), or ``python ...`` with
+``.venv`` activated: mtls is installed there, not in the system Python. It simulates one tree
 scanned from one side (a pcap, an NMEA log, the rig and the truth), runs the pipeline (georef ->
 detect), labels the apples on the georeferenced cloud as a person would, and runs the pipeline
 again with those labels: georef and detect are cached, evaluate and the report run.

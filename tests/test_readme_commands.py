@@ -60,6 +60,7 @@ INPUTS = {
     "tree3.laz": "laz:georef_side_1.las",
     "row.laz": "laz:merged.las",
     "boxes.csv": "twin:truth_boxes.csv",
+    "truth_boxes.csv": "twin:truth_boxes.csv",  # named by pipeline.toml (examples/quickstart.toml)
     "truth.las": "twin:truth.las",
     "t1.laz": "laz:georef_side_1.las",
     "t2.laz": "laz:georef_side_2.las",

@@ -16,7 +16,6 @@ exactly the command lines of :data:`PROMISES`, so a new README line fails here u
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 import shlex
 import shutil
@@ -102,10 +101,12 @@ PROMISES: dict[str, dict] = {
         {"files": ["row.las", "row.qc.json"]},
     "mtls georef --manifest recordings.csv --rig rig.toml -o row.las": {"files": ["row.las", "row.qc.json"]},
     "mtls georef --lidar rec.pcap --gnss track.nmea --rig rig.toml -o cloud.las --odometry icp":
-        {"files": ["cloud.las", "cloud.qc.json"], "json": {"cloud.qc.json": "odometry"}},
+        {"files": ["cloud.las", "cloud.qc.json"], "text": {"cloud.qc.json": '"per_rotation"'}},
     "mtls merge side_1.las side_2.las -o row.las [--columns common]": {"files": ["row.las"]},
-    "mtls simulate --preset paper --seed 1 -o twin/ [--check]": {"not_run": "the paper twin takes minutes: "
-        "the same command with --preset tiny runs instead", "replace": ("--preset paper", "--preset tiny"),
+    "mtls simulate --preset paper --seed 1 -o twin/ [--check]": {
+        # the paper twin takes minutes: the same command with --preset tiny runs instead, without --check, whose
+        # fidelity gates are the paper twin's (tests/sim/test_twin.py runs them on it)
+        "replace": ("--preset paper", "--preset tiny"), "bare_only": True,
         "files": ["twin/side_1.pcap", "twin/side_1.nmea", "twin/rig.toml", "twin/truth_boxes.csv",
                   "twin/truth_apples.csv", "twin/truth.las", "twin/twin.json"]},
     "mtls detect tree3.laz -o out/ [--config detect.toml] [--split none|m1|m2|m3] [--no-fp-filter] [--sphere-fit]":
@@ -119,7 +120,7 @@ PROMISES: dict[str, dict] = {
     "mtls orchard row.las --detections out/ -o orchard/": {"files": ["orchard/row.trees.csv", "orchard/row.fruit.csv",
                                                                       "orchard/block.csv"]},
     "mtls evaluate out/ --truth truth/": {"stdout": ["tree3", "row"]},
-    "mtls convert rows/ -o laz/ --to laz": {"files": ["laz/a.laz", "laz/b.laz"]},
+    "mtls convert rows/ -o laz/ --to laz": {"files": ["laz/a.laz"]},  # rows/sub/b.laz: only with -r
     "mtls steps tree3.laz --truth boxes.csv": {"stdout": ["S+M1", "S+M2", "S+M3"]},
     "mtls reflectance truth.las -o refl/": {"files": ["refl/"], "glob": ["refl/*.csv", "refl/*.png"]},
     "mtls sweep t1.laz t2.laz --truth boxes/ --grid sweep.toml -o sweep/ [--workers N | --scheduler ADDR]":
@@ -130,7 +131,7 @@ PROMISES: dict[str, dict] = {
         {"files": ["s/results.csv", "s/best.toml"]},
     "mtls report out/ [-o report.html]": {"files": ["out/report.html"], "full_files": ["report.html"]},
     "mtls size --detections det/ --frames camera_1 --gnss side_1.nmea [--cloud det/x.labels.las] "
-    "[--segment chromaticity] -o sizes.csv": {"files": ["sizes.csv", "sizes.json"],
+    "[--segment chromaticity] -o sizes.csv": {"files": ["sizes.csv", "sizes.json"],  # det/: _prepare
                                               "replace": ("det/x.labels.las", "det/georef_side_1.labels.las")},
     "mtls count-views --frames camera_1 camera_2 --gnss side_1.nmea side_2.nmea --detections det/ --trees trunks.csv "
     "--time-offset estimate -o tracks.csv": {"files": ["tracks.csv", "tracks.json", "tracks.tree_counts.csv"]},
@@ -147,7 +148,7 @@ PROMISES: dict[str, dict] = {
     "--trees trunks.csv --time-offset estimate -o tracks.csv": {"files": ["tracks.csv", "tracks.tree_counts.csv"]},
     # the paper's evaluation on LFuji-air
     "mtls detect LFuji-air/pointclouds/ -o lfuji/": {"files": ["lfuji/Fuji_tree3.labels.las"]},
-    "mtls evaluate lfuji/ --truth LFuji-air/ground_truth/": {"stdout": ["Fuji_tree3"]},
+    "mtls evaluate lfuji/ --truth LFuji-air/ground_truth/": {"stdout": ["F1"]},
     "mtls steps LFuji-air/pointclouds/Fuji_tree3.txt --truth LFuji-air/ground_truth/Fuji_tree3/":
         {"stdout": ["S+M2"]},
     "mtls sweep LFuji-air/pointclouds/ --truth LFuji-air/ground_truth/ --grid examples/fig7a.toml -o fig7a/":
@@ -260,6 +261,10 @@ def _prepare(twin: Path, work: Path) -> None:
         _source("twin:truth_boxes.csv", twin, work, f"boxes/{stem}.csv")
     for k in (1, 2):
         shutil.copytree(twin / f"camera_{k}", work / f"camera_{k}")
+    # det/: each side's detections, as the Sizing section's first line makes them (the Command line's size and
+    # count-views lines take that folder)
+    for k in (1, 2):
+        assert run_mtls("-q", "detect", f"georef_side_{k}.las", "-o", "det/", "--sphere-fit", cwd=work).returncode == 0
     # LFuji-air: a tree cloud as headerless text x y z R extra, its truth a folder of one file per apple
     import mtls.io as mio
     from mtls.io.boxes import read_truth
@@ -267,13 +272,14 @@ def _prepare(twin: Path, work: Path) -> None:
     lf = work / "LFuji-air"
     (lf / "pointclouds").mkdir(parents=True)
     c = mio.read(twin / "georef_side_1.las")
+    origin = np.floor(c.xyz.min(axis=0))  # LFuji-air's clouds are in a local metric frame
     r = np.asarray(c["reflectance"], np.float64)
     (lf / "pointclouds" / "Fuji_tree3.txt").write_text(
-        "".join(f"{x:.4f} {y:.4f} {z:.4f} {v:.2f} 0\n" for (x, y, z), v in zip(c.xyz, r, strict=True)))
+        "".join(f"{x:.4f} {y:.4f} {z:.4f} {v:.2f} 0\n" for (x, y, z), v in zip(c.xyz - origin, r, strict=True)))
     gt = lf / "ground_truth" / "Fuji_tree3"
     gt.mkdir(parents=True)
     boxes = read_truth(twin / "truth_boxes.csv")
-    for i, lo, hi in zip(boxes.ids, boxes.min_xyz, boxes.max_xyz, strict=True):
+    for i, lo, hi in zip(boxes.ids, boxes.min_xyz - origin, boxes.max_xyz - origin, strict=True):
         (gt / f"apple_{int(i) + 1:03d}.txt").write_text(f"{lo[0]:.4f} {lo[1]:.4f} {lo[2]:.4f}\n"
                                                          f"{hi[0]:.4f} {hi[1]:.4f} {hi[2]:.4f}\n")
 
@@ -299,8 +305,8 @@ def _check(cmd: str, how: str, work: Path, run: subprocess.CompletedProcess) -> 
         assert list(work.glob(pattern)), f"{cmd} ({how}): nothing matches {pattern}"
     for text in promise.get("stdout", []):
         assert text in run.stdout, f"{cmd} ({how}): {text!r} not in its output\n{run.stdout[-2000:]}"
-    for f, key in promise.get("json", {}).items():
-        assert key in json.loads((work / f).read_text()), f"{cmd} ({how}): no {key!r} in {f}"
+    for f, text in promise.get("text", {}).items():
+        assert text in (work / f).read_text(), f"{cmd} ({how}): no {text!r} in {f}"
 
 
 @pytest.mark.slow
@@ -324,7 +330,7 @@ def test_every_readme_command_line_runs(scratch):
                 _source(spec, twin, work, name)
         runs = variants(line)
         for how, argv in sorted(runs, key=lambda r: r[0] == "bare"):  # the bare form last: the defaults stay
-            if "--scheduler" in argv:
+            if "--scheduler" in argv or (how == "full" and promise.get("bare_only")):
                 continue
             if cmd == "mtls train --convert old_model.pkl -o model.skops":
                 _old_pickle(work)

@@ -261,10 +261,9 @@ def _prepare(twin: Path, work: Path) -> None:
         _source("twin:truth_boxes.csv", twin, work, f"boxes/{stem}.csv")
     for k in (1, 2):
         shutil.copytree(twin / f"camera_{k}", work / f"camera_{k}")
-    # det/: each side's detections, as the Sizing section's first line makes them (the Command line's size and
-    # count-views lines take that folder)
-    for k in (1, 2):
-        assert run_mtls("-q", "detect", f"georef_side_{k}.las", "-o", "det/", "--sphere-fit", cwd=work).returncode == 0
+    # det/: side 1's detections, as the Sizing section's first line makes them (the Command line's size and
+    # count-views lines take that folder; size's --cloud is the labelled cloud of each detections file in it)
+    assert run_mtls("-q", "detect", "georef_side_1.las", "-o", "det/", "--sphere-fit", cwd=work).returncode == 0
     # LFuji-air: a tree cloud as headerless text x y z R extra, its truth a folder of one file per apple
     import mtls.io as mio
     from mtls.io.boxes import read_truth

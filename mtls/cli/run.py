@@ -19,7 +19,8 @@ HELP = "run a pipeline TOML: georef -> detect -> evaluate -> report, each stage 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("run", help=HELP, description=__doc__)
     p.add_argument("pipeline", metavar="PIPELINE.toml",
-                   help="the pipeline (examples/demo.toml, examples/quickstart.toml)")
+                   help="the pipeline (examples/quickstart.toml, examples/demo.toml: their paths are relative to "
+                        "their folder, so copy one into a twin's folder made by 'mtls simulate')")
     add_shared(p, "--out", default=None, metavar="OUTDIR", help="output folder (default: the TOML's 'out')")
     add_shared(p, "--force", action="store_true", help="redo every stage, current or not")
     return p

@@ -130,7 +130,7 @@ PROMISES: dict[str, dict] = {
     "mtls sweep tree3.laz --truth boxes.csv --param detect.dbscan_eps_m=0.02:0.05:0.005 --param split=m1,m2 -o s/":
         {"files": ["s/results.csv", "s/best.toml"]},
     "mtls report out/ [-o report.html]": {"files": ["out/report.html"], "full_files": ["report.html"]},
-    "mtls size --detections det/ --frames camera_1 --gnss side_1.nmea [--cloud det/x.labels.las] "
+    "mtls size --detections det/ --frames camera_1 --gnss side_1.nmea [--labels det/x.labels.las] "
     "[--segment chromaticity] -o sizes.csv": {"files": ["sizes.csv", "sizes.json"],  # det/: _prepare
                                               "replace": ("det/x.labels.las", "det/georef_side_1.labels.las")},
     "mtls count-views --frames camera_1 camera_2 --gnss side_1.nmea side_2.nmea --detections det/ --trees trunks.csv "
@@ -140,7 +140,7 @@ PROMISES: dict[str, dict] = {
     "mtls train --convert old_model.pkl -o model.skops": {"files": ["model.skops"]},
     # Sizing fruit and Counting across views
     "mtls detect georef_side_1.las -o det --sphere-fit": {"files": ["det/georef_side_1.labels.las"]},
-    "mtls size --detections det --frames camera_1 --gnss side_1.nmea --cloud det/georef_side_1.labels.las "
+    "mtls size --detections det --frames camera_1 --gnss side_1.nmea --labels det/georef_side_1.labels.las "
     "-o sizes.csv": {"files": ["sizes.csv", "sizes.json"]},
     "mtls merge georef_side_1.las georef_side_2.las -o merged.las": {"files": ["merged.las"]},
     "mtls detect merged.las -o detm": {"files": ["detm/merged.labels.las"]},
@@ -262,7 +262,7 @@ def _prepare(twin: Path, work: Path) -> None:
     for k in (1, 2):
         shutil.copytree(twin / f"camera_{k}", work / f"camera_{k}")
     # det/: side 1's detections, as the Sizing section's first line makes them (the Command line's size and
-    # count-views lines take that folder; size's --cloud is the labelled cloud of each detections file in it)
+    # count-views lines take that folder; size's --labels is the labelled cloud of each detections file in it)
     assert run_mtls("-q", "detect", "georef_side_1.las", "-o", "det/", "--sphere-fit", cwd=work).returncode == 0
     # LFuji-air: a tree cloud as headerless text x y z R extra, its truth a folder of one file per apple
     import mtls.io as mio

@@ -2,7 +2,8 @@
 
 For each cloud (a georeferenced row) and its ``DIR/<stem>.detections.csv`` from ``mtls detect``: the
 trees are found in the cloud (ground, trunks, boundaries; ``--trees CSV`` gives the trunks instead,
-columns x_m, y_m), every detection gets its tree, and OUTDIR holds ``<stem>.trees.csv/.geojson``,
+columns x_m, y_m), every detection gets its tree (``--truth BOXES``: and every labelled fruit, the
+``truth_fruit`` column), and OUTDIR holds ``<stem>.trees.csv/.geojson``,
 ``<stem>.fruit.csv/.geojson``, ``<stem>.yield.csv`` (fruit per 1 m UTM cell) and
 ``<stem>.orchard.json``; ``block.csv`` sums the rows (trees, fruit,
 fruit per tree) and the block (``block.partial.csv`` when some rows failed).
@@ -31,6 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                        "<stem>.yield.csv, block.csv")
     add_shared(p, "--trees", default=None, metavar="CSV",
                   help="known trunk positions (columns x_m, y_m, UTM) instead of finding them (one cloud)")
+    add_shared(p, "--truth", default=None, metavar="BOXES",
+               help="the labelled fruit (a boxes CSV, one cloud): <stem>.trees.csv gains truth_fruit per tree, "
+                    "assigned as the detections are")
     add_input_options(p)
     add_batch_options(p)
     return p
@@ -49,8 +53,10 @@ def run(args: argparse.Namespace) -> int:
     inputs = expand_inputs(args.clouds, recursive=args.recursive)
     if args.trees and len(inputs) > 1:
         raise UsageError("--trees gives the trunks of one row: give one cloud with it")
+    if args.truth and len(inputs) > 1:
+        raise UsageError("--truth gives the labelled fruit of one row: give one cloud with it")
     check_detections(inputs, args.detections)
-    job = OrchardJob(str(args.out), str(Path(args.detections)), trees_csv=args.trees)
+    job = OrchardJob(str(args.out), str(Path(args.detections)), trees_csv=args.trees, truth=args.truth)
     report = run_batch(inputs, job, out_dir=args.out, workers=args.workers, scheduler=args.scheduler,
                        force=args.force, progress=partial(progress, desc="orchard", quiet=args.quiet > 0))
     code = report_batch(report, args.out, quiet=args.quiet > 0)

@@ -140,6 +140,16 @@ def test_mtls_orchard_tables_on_the_default_twin(paper_twin, tmp_path):
     assert r.returncode == 0, r.stderr
     known = list(csv.DictReader((tmp_path / "known" / "georef_side_1.trees.csv").open()))
     assert abs(sum(int(t["fruit"]) for t in known) - sum(int(t["fruit"]) for t in trees)) <= 3
+    # --truth: the labelled fruit per tree beside the detections, every box counted once (on a tree or outside)
+    r = cli("orchard", cloud, "--detections", tmp_path / "det", "-o", tmp_path / "labelled", "--truth",
+            twin / "truth_boxes.csv")
+    assert r.returncode == 0, r.stderr
+    labelled = list(csv.DictReader((tmp_path / "labelled" / "georef_side_1.trees.csv").open()))
+    rec = json.loads((tmp_path / "labelled" / "georef_side_1.orchard.json").read_text())
+    n_boxes = len((twin / "truth_boxes.csv").read_text().splitlines()) - 1
+    assert [t["fruit"] for t in labelled] == [t["fruit"] for t in trees]
+    assert sum(int(t["truth_fruit"]) for t in labelled) + rec["counts"]["truth_fruit_outside_trees"] == n_boxes
+    assert rec["counts"]["truth_fruit"] == n_boxes and "truth" in rec["inputs"]
     # detections of another cloud: refused, naming them
     other = tmp_path / "det2"
     other.mkdir()

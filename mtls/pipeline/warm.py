@@ -173,8 +173,16 @@ def _warm_commands(d: Path, say: Callable[[str], None]) -> None:
     detect_file(las, d / "tiled", tile_m=1.0, chunk_points=50_000)
     say("train")
     cloud, truth = read(las), read_boxes_csv(d / "truth_boxes.csv")
-    model = train([cloud, cloud], [truth, truth], point_threshold_grid=(0.5,), eps_grid=(0.03,),
-                  min_points_grid=(10,), sor_alpha_grid=(1.0,))
+    # the model only has to exist (its kernels compile whatever it scores): its data's warnings (the twin's
+    # truth boxes sit at the true positions, a few cm off the georeferenced cloud) would mean nothing to a user
+    learn_log = logging.getLogger("mtls.calibrate.learn")
+    level = learn_log.level
+    learn_log.setLevel(logging.ERROR)
+    try:
+        model = train([cloud, cloud], [truth, truth], point_threshold_grid=(0.5,), eps_grid=(0.03,),
+                      min_points_grid=(10,), sor_alpha_grid=(1.0,))
+    finally:
+        learn_log.setLevel(level)
     say("detect with a model")
     detect_file(las, d / "model", model=load_model(save_model(model, d / "model.skops")))  # as --model reads it
     say("size")

@@ -73,9 +73,9 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
     fruit = fruit_table(rows, dets["id"].astype(np.int64), fxyz, size)
     truth_xyz = None
     if truth is not None:
-        from mtls.io.boxes import read_boxes_csv
+        from mtls.io.boxes import read_truth
 
-        truth_xyz = read_boxes_csv(truth).centres
+        truth_xyz = read_truth(truth).centres
     trees = tree_table(rows, cloud.xyz, fruit, voxel_m=voxel_m, truth_xyz=truth_xyz)
     names = {k: f"{stem}{suffix}" for k, suffix in OUTPUTS.items()}
     paths = {k: out / name for k, name in names.items()}

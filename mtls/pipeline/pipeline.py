@@ -52,6 +52,7 @@ from mtls.params import (
     params_to_dict,
 )
 from mtls.pipeline.cache import is_current, record_stage, stage_cache_key
+from mtls.pipeline.evaluate import EVALUATE_DEFAULTS
 
 if TYPE_CHECKING:
     from mtls.cloud import Boxes
@@ -67,7 +68,7 @@ GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "ma
 #: [detect] keys besides the Table A1 parameters: mtls detect's options
 DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points")
 #: [evaluate] keys: mtls evaluate's options
-EVALUATE_OPTIONS = ("assignment", "min_points_in_box", "min_truth_points")
+EVALUATE_OPTIONS = tuple(EVALUATE_DEFAULTS)
 
 
 @dataclass
@@ -224,11 +225,11 @@ class Pipeline:
 
     def _detect_job(self) -> DetectJob:
         """The detect stage's job, which checks every [detect] option (:class:`~mtls.pipeline.detect.DetectJob`)."""
-        from mtls.pipeline.detect import DetectJob
+        from mtls.pipeline.detect import DETECT_DEFAULTS, DetectJob
 
-        d = self.detect
-        return DetectJob(out_dir=str(Path(self.out) / "detect"), params=self._params, split=d.get("split", "m2"),
-                         fp_filter=d.get("fp_filter", True), model_path=d.get("model"),
+        d = {**DETECT_DEFAULTS, **self.detect}
+        return DetectJob(out_dir=str(Path(self.out) / "detect"), params=self._params, split=d["split"],
+                         fp_filter=d["fp_filter"], model_path=d.get("model"),
                          sphere_fit=d.get("sphere_fit", False), tile_m=d.get("tile_m"),
                          memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"))
 

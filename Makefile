@@ -52,9 +52,14 @@ lock:
 demo: setup
 	@$(call timed,demo,$(PY) examples/demo.py --realdata "$(REALDATA)" --out "$(DEMO_OUT)")
 
+# pytest-xdist processes, one a core (`make test WORKERS=0` runs the tests in this process, one after another);
+# the twins and models the tests share are built once whatever the number (tests/conftest.py: built_once)
+WORKERS ?= auto
+XDIST   := $(if $(filter 0,$(WORKERS)),-p no:xdist,-n $(WORKERS) --dist worksteal)
+
 # pytest exit code 5 (no tests collected) is a failure, never a silent pass
 test: setup
-	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q $(XDIST) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 # ruff (pyproject.toml's [tool.ruff]: the rules, no reformatting) and mypy ([tool.mypy]: the package, the public API
@@ -67,7 +72,7 @@ lint: setup
 # and fuzz ones, which `make test` (and CI) runs too
 FAST := not slow and not realdata and not browser and not fuzz
 test-fast: setup
-	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q -m "$(FAST)" $(PYTEST_ARGS); rc=$$?; \
+	@MTLS_REALDATA="$(REALDATA)" MTLS_LOCK="$(LOCK)" $(PY) -m pytest -q -m "$(FAST)" $(XDIST) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 # a long fuzz campaign over every reader (CI runs 60 derandomized mutants per format inside make test)

@@ -4,11 +4,18 @@ test run, ``mtls`` run in this process; the markers of the test tiers."""
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import os
+import pickle
+import re
+import shutil
 import subprocess
 import sys
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,6 +27,37 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def realdata_dir() -> Path:
     return Path(os.environ.get("MTLS_REALDATA", ROOT.parent / "shared" / "realdata")).resolve()
+
+
+#: the environment variable naming the copy of the package taken when the test run started (pytest_configure)
+_TREE_AT_START = "MTLS_TEST_TREE_AT_START"
+
+
+def pytest_configure(config):
+    """Once per test run, before any test (and before pytest-xdist starts its workers, which inherit the
+    environment): a copy of the ``mtls`` package with its numba cache as the run found it, for the tests of the
+    warm-up (:func:`tree_at_start`). In CI, a fresh clone, that cache is exactly what ``make setup`` warmed;
+    the tests themselves then compile more signatures into the tree's cache, which the copy does not see."""
+    if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get(_TREE_AT_START):
+        return
+    from mtls.pipeline import warm
+
+    tmp = Path(tempfile.mkdtemp(prefix="mtls-tree-at-start-"))
+    # copy2 keeps the sources' modification times, which numba's cache index checks
+    shutil.copytree(ROOT / "mtls", tmp / "mtls", ignore=shutil.ignore_patterns("*.pyc"))
+    (tmp / "warm").write_text("yes" if warm.kernels_cached() else "no")
+    os.environ[_TREE_AT_START] = str(tmp)
+    config.add_cleanup(lambda: (shutil.rmtree(tmp, ignore_errors=True), os.environ.pop(_TREE_AT_START, None)))
+
+
+@pytest.fixture
+def tree_at_start(tmp_path) -> tuple[Path, bool]:
+    """(folder, warm): a copy of the package (``folder/mtls``) with its numba cache as the test run found it, and
+    whether its kernels were warm then (:func:`mtls.pipeline.warm.kernels_cached`). A process run with
+    ``PYTHONPATH=folder`` imports that copy and reads and writes that cache, not the tree's."""
+    start = Path(os.environ[_TREE_AT_START])
+    shutil.copytree(start / "mtls", tmp_path / "tree" / "mtls")
+    return tmp_path / "tree", (start / "warm").read_text() == "yes"
 
 
 @pytest.fixture(scope="session")
@@ -53,31 +91,70 @@ def cloud() -> PointCloud:
 
 
 @pytest.fixture(scope="session")
-def twin_factory(tmp_path_factory):
+def built_once(tmp_path_factory) -> Callable[[str, Callable[[Path], Any]], Any]:
+    """``get(name, make)``: ``make(folder)`` run once per test run, whatever the number of pytest-xdist workers.
+
+    The first worker to ask builds into ``folder`` (a folder of its own under the test run's base, which all the
+    workers share) holding a lock file; the others wait on the lock, then read what it built: the folder, and
+    ``make``'s return value (pickled beside it). Within a worker the value is kept in memory. A build that raised
+    leaves nothing: the next to ask builds again (and fails the same way).
+    """
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # each worker's base is <run base>/popen-gwN
+        root = root.parent
+    root = root / "built_once"
+    root.mkdir(exist_ok=True)
+    memo: dict[str, Any] = {}
+
+    def get(name: str, make: Callable[[Path], Any]) -> Any:
+        if name not in memo:
+            from filelock import FileLock
+
+            slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)[:60] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
+            folder, value_file = root / slug, root / f"{slug}.pickle"
+            with FileLock(root / f"{slug}.lock"):
+                if value_file.is_file():
+                    memo[name] = pickle.loads(value_file.read_bytes())
+                else:
+                    shutil.rmtree(folder, ignore_errors=True)
+                    folder.mkdir()
+                    value = make(folder)
+                    value_file.with_suffix(".tmp").write_bytes(pickle.dumps(value))
+                    value_file.with_suffix(".tmp").rename(value_file)
+                    memo[name] = value
+        return memo[name]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def twin_factory(built_once):
     """``get(config, seed, georeference=False)``: :func:`mtls.sim.twin.simulate` of a preset's name or a
-    ``TwinConfig``, once per test run for every module that asks (a twin takes from seconds to minutes).
+    ``TwinConfig``, once per test run for every module and every worker that asks (a twin takes from seconds to
+    minutes).
 
     Returns the ``TwinResult`` (its ``out_dir`` the folder); with ``georeference``, every side is georeferenced
     too (``georef_side_<k>.las``, in a folder of its own). The folder is shared: a test must not write into it
     (it writes under its own ``tmp_path``, copying what it needs).
     """
-    cache: dict = {}
 
     def get(config, seed: int, *, georeference: bool = False):
         from mtls.sim.config import preset
-        from mtls.sim.twin import simulate
 
         cfg = preset(config) if isinstance(config, str) else config
-        key = (repr(cfg), seed, georeference)
-        if key not in cache:
-            name = config if isinstance(config, str) else "custom"
-            res = simulate(cfg, seed, tmp_path_factory.mktemp(f"twin_{name}_{seed}{'_georef' if georeference else ''}"))
+        name = config if isinstance(config, str) else "custom"
+
+        def make(folder: Path):
+            from mtls.sim.twin import simulate
+
+            res = simulate(cfg, seed, folder)
             if georeference:
                 from mtls.pipeline.twincheck import georeference_twin
 
                 georeference_twin(res.out_dir)
-            cache[key] = res
-        return cache[key]
+            return res
+
+        return built_once(f"twin_{name}_{seed}{'_georef' if georeference else ''} {cfg!r}", make)
 
     return get
 

@@ -1,13 +1,14 @@
 """First run = warm run: the kernel modules are found in the code, and after warming nothing compiles.
 
 Issue 23 item 6 and issue 24 item 1. The list of modules with kernels is checked against the numba
-dispatchers the modules define (imported, not read as text); the warm-up is checked by running it into
-an empty numba cache (``NUMBA_CACHE_DIR``), then georef, detect, train, simulate and size in fresh
-processes: the cache's files must be left exactly as they were (a kernel that compiles writes its
-machine code and rewrites its module's index).
+dispatchers the modules define (imported, not read as text); the warm-up is checked on a copy of the package
+with the numba cache that ``make setup`` warmed: georef, detect, train, simulate and size in a fresh process
+must leave the cache's files exactly as they were (a kernel that compiles writes its machine code and
+rewrites its module's index).
 """
 
 import importlib
+import json
 import os
 import pkgutil
 import subprocess
@@ -55,38 +56,63 @@ def test_the_scan_reads_decorators_not_comments(tmp_path):
     assert warm.kernel_modules(pkg) == ("pkg/a.py", "pkg/d.py", "pkg/sub/b.py")
 
 
-def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
-    return {p.relative_to(folder).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
-            for p in folder.rglob("*") if p.is_file()}
+#: georef, detect (every path: plain, m3 with sphere fits, a model), train, simulate and size, as the
+#: README runs them, one after the other in one fresh process (``mtls.cli.main.main``)
+_COMMANDS = r"""
+import sys
+from pathlib import Path
+
+import mtls
+from mtls.cli.main import main
+
+assert Path(mtls.__file__).resolve().parents[1] == Path(sys.argv[1]).resolve(), mtls.__file__  # the copy
+Path("twin.toml").write_text('preset = "tiny"\n[camera]\nenabled = true\n')
+for args in (
+    ["simulate", "--config", "twin.toml", "--seed", "3", "-o", "t"],
+    ["georef", "--lidar", "t/side_1.pcap", "--gnss", "t/side_1.nmea", "--rig", "t/rig.toml",
+     "--time-offset-s", "auto", "-o", "t/row.las"],
+    ["detect", "t/row.las", "-o", "det"],
+    ["detect", "t/row.las", "-o", "det3", "--split", "m3", "--sphere-fit"],
+    ["train", "t/row.las", "t/row.las", "--truth", "t/truth_boxes.csv", "t/truth_boxes.csv", "-o", "m.skops"],
+    ["detect", "t/row.las", "-o", "detm", "--model", "m.skops"],
+    ["size", "--detections", "det/row.detections.csv", "--frames", "t/camera_1", "--gnss", "t/side_1.nmea",
+     "--cloud", "det/row.labels.las", "--segment", "chromaticity", "-o", "sizes.csv"],
+):
+    assert main(["-q", *args]) == 0, args
+"""
+
+
+def _cache_files(tree: Path) -> dict[str, tuple[int, int]]:
+    """The numba cache of a package copy: its index and machine-code files, with their sizes and times."""
+    return {p.relative_to(tree).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in tree.rglob("*") if p.suffix in (".nbi", ".nbc")}
 
 
 @pytest.mark.slow
-def test_after_warming_a_fresh_process_compiles_nothing(tmp_path):
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+def test_after_warming_a_fresh_process_compiles_nothing(tree_at_start, tmp_path):
+    """The package's numba cache as the test run found it (``make setup`` warmed it, in CI a fresh clone) is
+    copied; a fresh process importing the copy runs every command's path; not one cache file of the copy may
+    change (a kernel that compiles writes its machine code and rewrites its module's index). Where the kernels
+    were not warm when the run started, the copy is warmed first (``python -m mtls.pipeline.warm``, minutes)."""
+    tree, was_warm = tree_at_start
+    env = dict(os.environ, PYTHONPATH=str(tree), PYTHONWARNINGS="ignore:The TBB threading layer requires")
+    env.pop("NUMBA_CACHE_DIR", None)
+    work = tmp_path / "work"
+    work.mkdir()
 
     def run(*args):
-        r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, env=env, cwd=tmp_path)
+        r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, env=env, cwd=work)
         assert r.returncode == 0, (args, r.stderr)
         return r
 
-    run("-m", "mtls.pipeline.warm")
-    before = _snapshot(tmp_path / "numba")
-    assert sum(p.endswith(".nbi") for p in before) >= len(warm.KERNEL_MODULES)  # every module's kernels cached
-    assert warm.kernels_cached()
-    cfg = tmp_path / "twin.toml"
-    cfg.write_text('preset = "tiny"\n[camera]\nenabled = true\n')
-    mtls_ = ("-m", "mtls.cli.main", "-q")
-    stderr = [run(*mtls_, "simulate", "--config", cfg, "--seed", "3", "-o", "t").stderr,
-              run(*mtls_, "georef", "--lidar", "t/side_1.pcap", "--gnss", "t/side_1.nmea", "--rig", "t/rig.toml",
-                  "--time-offset-s", "auto", "-o", "t/row.las").stderr,
-              run(*mtls_, "detect", "t/row.las", "-o", "det").stderr,
-              run(*mtls_, "detect", "t/row.las", "-o", "det3", "--split", "m3", "--sphere-fit").stderr,
-              run(*mtls_, "train", "t/row.las", "t/row.las", "--truth", "t/truth_boxes.csv", "t/truth_boxes.csv",
-                  "-o", "m.skops").stderr,
-              run(*mtls_, "detect", "t/row.las", "-o", "detm", "--model", "m.skops").stderr,
-              run(*mtls_, "size", "--detections", "det/row.detections.csv", "--frames", "t/camera_1", "--gnss",
-                  "t/side_1.nmea", "--cloud", "det/row.labels.las", "--segment", "chromaticity",
-                  "-o", "sizes.csv").stderr]
-    assert not any("compiling" in e for e in stderr), stderr
-    after = _snapshot(tmp_path / "numba")
+    if not was_warm:
+        run("-m", "mtls.pipeline.warm", "-q")
+    before = _cache_files(tree)
+    modules = {Path(k).parent.parent.as_posix() + "/" + Path(k).name.split(".")[0] + ".py" for k in before}
+    assert set(warm.KERNEL_MODULES) <= modules, set(warm.KERNEL_MODULES) - modules  # every module's kernels cached
+    assert json.loads((tree / "mtls" / "pipeline" / "__pycache__" / "mtls-kernels-warm.json").read_text()) == \
+        warm._fingerprint()  # and the warm-up's marker for these sources
+    r = run("-c", _COMMANDS, tree)
+    assert "compiling" not in r.stderr, r.stderr
+    after = _cache_files(tree)
     assert {k: v for k, v in after.items() if before.get(k) != v} == {}  # no kernel compiled, no index rewritten

@@ -51,6 +51,7 @@ class StageStatus:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._since = time.perf_counter()
+        self._logged: str | None = None
         self._counted: tuple[str, float, int] | None = None  # (the stage without its count, when, done then)
 
     def __enter__(self) -> StageStatus:
@@ -93,6 +94,10 @@ class StageStatus:
             with self._lock:
                 self._bar.set_description_str(text, refresh=True)
         else:
+            key = _COUNT.sub("#", stage)
+            if key == self._logged:  # a counted stage is logged as it starts, not at every count
+                return
+            self._logged = key
             log.info("%s: %s (%.1f s since the last stage)", self.command, stage, now - self._since)
         self._since = now
 

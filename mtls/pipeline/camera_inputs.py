@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,9 +70,11 @@ class CameraFolder:
 def load_camera_folders(frames: list[str | os.PathLike[str]], gnss: list[str | os.PathLike[str]], *,
                         cameras: list[str | os.PathLike[str]] | None = None,
                         masks: Sequence[str | os.PathLike[str] | None] | None = None, gnss_crs: Any = None,
-                        need_masks: bool = True) -> list[CameraFolder]:
+                        need_masks: bool = True,
+                        progress: Callable[[str], None] | None = None) -> list[CameraFolder]:
     """The folders, one GNSS log each (or one for all), ``cameras`` defaulting to ``<frames>/camera.toml`` and
     ``masks`` to the frames' folders (mask folders, or COCO JSON files). All must share one camera.
+    ``progress`` is told each folder's frames as their masks are read (``"folder 1 / 2: masks: k / n frames"``).
 
     Raises
     ------
@@ -101,7 +103,7 @@ def load_camera_folders(frames: list[str | os.PathLike[str]], gnss: list[str | o
     if len(mlist) != len(frames):
         raise InputError(f"{len(frames)} camera folder(s) but {len(mlist)} mask source(s)")
     out: list[CameraFolder] = []
-    for fdir, cam, track_path, mdir in zip(frames, cams, gnss, mlist):
+    for n_folder, (fdir, cam, track_path, mdir) in enumerate(zip(frames, cams, gnss, mlist), 1):
         intr, mount = load_camera_toml(cam)
         times = load_toml(cam).get("frames", {}).get("time_gps_s")
         if not isinstance(times, list) or not times or not all(isinstance(t, (int, float)) for t in times):
@@ -112,7 +114,11 @@ def load_camera_folders(frames: list[str | os.PathLike[str]], gnss: list[str | o
             raise InputError(f"{cam}: the camera folders must share one camera (intrinsics differ)")
         traj = build_trajectory(read_gnss(track_path, crs=gnss_crs))
         if need_masks:
-            fr = load_frames(fdir, times, intr, masks_dir=mdir)
+            def told(stage: str, n_folder: int = n_folder) -> None:
+                if progress is not None:
+                    progress(f"folder {n_folder} / {len(frames)}: {stage}")
+
+            fr = load_frames(fdir, times, intr, masks_dir=mdir, progress=told)
         else:
             fr = [FrameMasks(k, float(t), []) for k, t in enumerate(times)]
         out.append(CameraFolder(Path(fdir), cam, Path(track_path), [float(t) for t in times], intr, mount, traj, fr))

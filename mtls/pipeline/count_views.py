@@ -144,7 +144,7 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
     say = progress or (lambda stage: None)
     say(f"reading {len(frames)} camera folder(s)")
     folders = load_camera_folders(frames, gnss, cameras=cameras, masks=masks, gnss_crs=gnss_crs,
-                                  need_masks=not boxes)
+                                  need_masks=not boxes, progress=lambda stage: say(f"reading {stage}"))
     intr = folders[0].intr
     dets: list[FrameDetections] = []
     seq_of: list[int] = []
@@ -186,8 +186,9 @@ def count_views_files(frames: list[str | os.PathLike[str]], gnss: list[str | os.
             def err(t: float) -> float:
                 return epipolar_error(dets, poses_for(t), intr, near, far, max_distance_px=params.max_distance_px,
                                       samples=params.segment_samples)
-        say(f"time offset: {kind} error over {len(dets):,} frames")
-        offset, grid, errs = estimate_time_offset(err, bounds_s=offset_bounds_s, step_s=offset_step_s)
+        offset, grid, errs = estimate_time_offset(
+            err, bounds_s=offset_bounds_s, step_s=offset_step_s,
+            progress=lambda stage: say(f"time offset: {kind} error over {len(dets):,} frames: {stage}"))
         curve = {"error": kind, "offset_s": grid.round(6).tolist(), "mean_error_px": errs.round(4).tolist(),
                  "at_zero_px": float(err(0.0)), "at_estimate_px": float(err(offset))}
         log.info("time offset %.4f s (mean %s association error %.2f px; %.2f px at 0)", offset, kind,

@@ -4,6 +4,7 @@ chromaticity segmentation makes from the images, as :class:`~mtls.sizing.size.Fr
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,8 @@ def frame_images(frames_dir: str | os.PathLike[str], n_times: int) -> list[Path]
 
 
 def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], intr: Intrinsics, *,
-                masks_dir: str | os.PathLike[str] | None = None) -> list[FrameMasks]:
+                masks_dir: str | os.PathLike[str] | None = None,
+                progress: Callable[[str], None] | None = None) -> list[FrameMasks]:
     """The frames of a camera folder with their masks.
 
     Masks come from ``masks_dir`` (default ``frames_dir``), one file per frame named like the frame
@@ -48,6 +50,7 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
 
     or, when ``masks_dir`` is a ``.json`` file, from COCO annotations (:mod:`mtls.sizing.coco`: RLE or
     polygons, an optional ``amodal_segmentation``), an image to a frame by its file name's stem.
+    ``progress`` is told ``"masks: k / n frames"`` as the frames are read.
 
     Raises
     ------
@@ -61,6 +64,8 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
         coco = coco_masks(read_coco_json(mdir), intr.width, intr.height, path=mdir)
     out = []
     for k, (png, t) in enumerate(zip(frames, times_gps_s)):
+        if progress is not None:
+            progress(f"masks: {k:,} / {len(frames):,} frames")
         stem = png.stem
         modal = depth = None
         if coco is not None:
@@ -85,7 +90,7 @@ def load_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], in
 
 def chromaticity_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[float], intr: Intrinsics,
                         thresholds: tuple[float, float], *, filter_px: int = 5,
-                        min_area_px: int = 30) -> list[FrameMasks]:
+                        min_area_px: int = 30, progress: Callable[[str], None] | None = None) -> list[FrameMasks]:
     """Masks of every frame of the folder by :func:`mtls.sizing.size.chromaticity_masks`.
 
     Raises
@@ -94,7 +99,10 @@ def chromaticity_frames(frames_dir: str | os.PathLike[str], times_gps_s: list[fl
         When the frames and the times differ in number, or an image is not the camera's size.
     """
     out = []
-    for k, (png, t) in enumerate(zip(frame_images(frames_dir, len(times_gps_s)), times_gps_s)):
+    images = frame_images(frames_dir, len(times_gps_s))
+    for k, (png, t) in enumerate(zip(images, times_gps_s)):
+        if progress is not None:
+            progress(f"chromaticity masks: {k:,} / {len(images):,} frames")
         rgb = read_image(png, rgb=True)
         if rgb.shape[:2] != (intr.height, intr.width):
             raise DataFormatError(f"image is {rgb.shape[1]} x {rgb.shape[0]} px; the camera's is {intr.width} x "

@@ -51,7 +51,8 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
 
     say = progress or (lambda stage: None)
     say(f"reading {len(frames)} camera folder(s)")
-    folders_ = load_camera_folders(frames, gnss, cameras=cameras, masks=masks, gnss_crs=gnss_crs)
+    folders_ = load_camera_folders(frames, gnss, cameras=cameras, masks=masks, gnss_crs=gnss_crs,
+                                   progress=lambda stage: say(f"reading {stage}"))
     cameras = [f.camera_file for f in folders_]
     det_paths, tables, cols = lidar_fruit(detections)
     xyz = np.column_stack([cols["x_m"], cols["y_m"], cols["z_m"]]) if cols else np.zeros((0, 3))
@@ -64,13 +65,13 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
         all_poses += poses
         folders.append((f.frames_dir, f.times, f.intr, f.frames, poses))
     intr0 = folders_[0].intr
-    say(f"sizing {xyz.shape[0]:,} fruit in {len(all_frames):,} frames")
-    res = size_from_masks(centre, all_frames, all_poses, intr0, params)
+    res = size_from_masks(centre, all_frames, all_poses, intr0, params,
+                          progress=lambda stage: say(f"sizing {xyz.shape[0]:,} fruit: {stage}"))
     chroma = np.full(xyz.shape[0], np.nan)
     calibration = None
     if segment == "chromaticity":
         say("chromaticity masks")
-        chroma, calibration = _chromaticity_column(centre, folders, params, calibration_frame)
+        chroma, calibration = _chromaticity_column(centre, folders, params, calibration_frame, say)
     elif segment is not None:
         raise InputError(f"segment must be 'chromaticity' or none; got {segment!r}")
     scan = np.full(xyz.shape[0], np.nan)
@@ -132,8 +133,8 @@ def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def _chromaticity_column(centre: np.ndarray, folders: list, params: SizingParams,
-                         calibration_frame: int | None) -> tuple[np.ndarray, dict[str, Any]]:
+def _chromaticity_column(centre: np.ndarray, folders: list, params: SizingParams, calibration_frame: int | None,
+                         say: Callable[[str], None]) -> tuple[np.ndarray, dict[str, Any]]:
     """Diameters from chromaticity masks, and the calibration (frame, thresholds, pixel F1)."""
     from mtls.io.image import read_image
     from mtls.pipeline.frames import chromaticity_frames, frame_images
@@ -148,10 +149,14 @@ def _chromaticity_column(centre: np.ndarray, folders: list, params: SizingParams
     fruit = lab > (0 if (lab >= 0).all() else -1)
     t1, t2, f1 = calibrate_thresholds(read_image(png, rgb=True), fruit)
     seg_frames, seg_poses = [], []
-    for fdir, times, intr, _, poses in folders:
-        seg_frames += chromaticity_frames(fdir, times, intr, (t1, t2))
+    for n, (fdir, times, intr, _, poses) in enumerate(folders, 1):
+        def told(stage: str, n: int = n) -> None:
+            say(f"folder {n} / {len(folders)}: {stage}")
+
+        seg_frames += chromaticity_frames(fdir, times, intr, (t1, t2), progress=told)
         seg_poses += poses
-    res = size_from_masks(centre, seg_frames, seg_poses, folders[0][2], params)
+    res = size_from_masks(centre, seg_frames, seg_poses, folders[0][2], params,
+                          progress=lambda stage: say(f"sizing from chromaticity masks: {stage}"))
     d = res.diameter_m.copy()
     # segmentation failures (a round piece of a hidden fruit, two fruit taken as one) give sizes far from the
     # row's: beyond 3 scaled MADs of the median they are dropped (NaN) and counted

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import re
 import time
 from collections.abc import Callable
@@ -70,8 +71,6 @@ def kernels_cached() -> bool:
 
 def can_mark() -> bool:
     """True when the marker can be written here (a read-only install cannot record a warm-up)."""
-    import os
-
     folder = _MARKER.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
@@ -82,7 +81,9 @@ def mark_cached() -> None:
     """Record that the kernels of these sources are compiled (after :func:`warm`)."""
     try:
         _MARKER.parent.mkdir(parents=True, exist_ok=True)
-        _MARKER.write_text(json.dumps(_fingerprint()))
+        tmp = _MARKER.with_name(f"{_MARKER.name}.{os.getpid()}.tmp")  # whole or absent to a command reading it
+        tmp.write_text(json.dumps(_fingerprint()))
+        os.replace(tmp, _MARKER)
     except OSError as exc:  # a read-only install: numba caches where it can, there is just no marker
         log.info("could not write %s (%s)", _MARKER, exc)
 

@@ -69,9 +69,11 @@ def lidar_error(dets: Sequence[FrameDetections], poses: Sequence[Pose], intr: In
 
 
 def estimate_time_offset(error: Callable[[float], float], *, bounds_s: tuple[float, float] = (-0.3, 0.3),
-                         step_s: float = 0.01, tol_s: float = 1e-4) -> tuple[float, np.ndarray, np.ndarray]:
+                         step_s: float = 0.01, tol_s: float = 1e-4,
+                         progress: Callable[[str], None] | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """The offset that minimises ``error(offset)``: on a grid of ``step_s`` over ``bounds_s``, then Brent's
     method (SciPy's bounded ``minimize_scalar``) between the grid's neighbours of its minimum, to ``tol_s``.
+    ``progress`` is told ``"k / n offsets"`` along the grid, then ``"refining"``.
     Returns (offset, the grid's offsets, their errors)."""
     from scipy.optimize import minimize_scalar
 
@@ -79,13 +81,19 @@ def estimate_time_offset(error: Callable[[float], float], *, bounds_s: tuple[flo
     if not lo < hi or step_s <= 0:
         raise ConfigError(f"need bounds low < high and a positive step; got {bounds_s}, {step_s}", key="time_offset")
     grid = np.arange(lo, hi + step_s / 2, step_s)
-    errs = np.array([error(float(t)) for t in grid])
+    errs = np.empty(grid.size)
+    for i, t in enumerate(grid):
+        if progress is not None:
+            progress(f"{i:,} / {grid.size:,} offsets")
+        errs[i] = error(float(t))
     if not np.isfinite(errs).any():
         raise ConfigError("no detections to estimate the time offset from", key="time_offset")
     k = int(np.nanargmin(errs))
     a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     best = float(grid[k])
     if b > a:
+        if progress is not None:
+            progress("refining")
         r = minimize_scalar(error, bounds=(float(a), float(b)), method="bounded", options={"xatol": tol_s})
         if np.isfinite(r.fun) and r.fun <= errs[k]:
             best = float(r.x)

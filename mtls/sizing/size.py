@@ -22,6 +22,7 @@ multiplied by a per-cultivar ``correction`` factor (:func:`fit_correction` from 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -139,8 +140,10 @@ def _centroid(m: CropMask) -> tuple[float, float]:
 
 
 def size_from_masks(fruit_xyz: np.ndarray, frames: list[FrameMasks], poses: list[Pose], intr: Intrinsics,
-                    params: SizingParams = SizingParams()) -> FruitSizes:
-    """Diameters of the LiDAR fruit ``fruit_xyz`` (N, 3, world) from the frames' masks (see the module doc)."""
+                    params: SizingParams = SizingParams(),
+                    progress: Callable[[str], None] | None = None) -> FruitSizes:
+    """Diameters of the LiDAR fruit ``fruit_xyz`` (N, 3, world) from the frames' masks (see the module doc);
+    ``progress`` is told ``"k / n frames"`` as the frames are matched."""
     from scipy.optimize import linear_sum_assignment
 
     from mtls.sizing.amodal import diameter_from_masks
@@ -149,7 +152,9 @@ def size_from_masks(fruit_xyz: np.ndarray, frames: list[FrameMasks], poses: list
     p = params
     xyz = np.asarray(fruit_xyz, np.float64).reshape(-1, 3)
     rows: list[dict[str, Any]] = []
-    for frame, pose in zip(frames, poses):
+    for k, (frame, pose) in enumerate(zip(frames, poses)):
+        if progress is not None:
+            progress(f"{k:,} / {len(frames):,} frames")
         if not frame.amodal or not xyz.size:
             continue
         c = pose.to_camera(xyz)

@@ -116,9 +116,9 @@ def _commands(d: Path, w: Path) -> dict[str, tuple[list, str]]:
                    "-o", w / "sweep"], "sweep"),
         "orchard": (["orchard", las, "--detections", d / "det", "-o", w / "orchard"], "orchard"),
         "size": (["size", "--detections", d / "det" / "georef_side_1.detections.csv", "--frames", d / "camera_1",
-                  "--gnss", d / "side_1.nmea", "-o", w / "sizes.csv"], "mtls size: sizing"),
+                  "--gnss", d / "side_1.nmea", "-o", w / "sizes.csv"], "mtls size: reading folder 1 / 1: masks: 0 / "),
         "count-views": (["count-views", "--frames", d / "camera_1", "--gnss", d / "side_1.nmea", "--detections",
-                         d / "det", "-o", w / "tracks.csv"], "mtls count-views: tracking"),
+                         d / "det", "-o", w / "tracks.csv"], "mtls count-views: reading folder 1 / 1: masks: 0 / "),
         "report": (["report", d / "det", "-o", w / "report.html"], "mtls report: building the report"),
     }
 
@@ -179,9 +179,10 @@ def test_counted_stages_get_an_eta():
 
 
 @pytest.mark.slow
-def test_the_warm_up_prints_a_line_per_step_with_its_time(tmp_path):
+def test_the_warm_up_prints_a_line_per_step_with_its_time(tree_at_start, tmp_path):
+    tree, _ = tree_at_start  # a copy of the package: the tree's marker stays as the other tests read it
     r = subprocess.run([sys.executable, "-m", "mtls.pipeline.warm"], capture_output=True, text=True, cwd=tmp_path,
-                       timeout=600)
+                       timeout=600, env=dict(ENV, PYTHONPATH=str(tree)))
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     steps = [ln for ln in lines if ln.startswith("mtls warm: ")]

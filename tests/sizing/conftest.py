@@ -22,7 +22,11 @@ CAMERA_OFFSET_S = 0.11
 
 
 @pytest.fixture(scope="session")
-def camera_twin(tmp_path_factory):
+def camera_twin(built_once):
+    return built_once("camera_twin", _build_camera_twin)
+
+
+def _build_camera_twin(d):
     from mtls.pipeline.twincheck import georeference_twin
     from mtls.sim.config import PAPER_CAMERA, preset
     from mtls.sim.twin import simulate
@@ -30,7 +34,6 @@ def camera_twin(tmp_path_factory):
     cfg = preset("paper")
     cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, **PAPER_CAMERA,
                                                               time_offset_s=CAMERA_OFFSET_S))
-    d = tmp_path_factory.mktemp("camera_twin")
     simulate(cfg, 2, d)
     georeference_twin(d)
     for side in (1, 2):

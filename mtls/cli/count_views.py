@@ -41,7 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                   help="the georeferenced row: the trees are found in it (or, with --trees, its canopy boundaries)")
     add_shared(p, "--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
     add_shared(p, "--time-offset", default=None, words=("estimate",),
-                  help="camera clock minus GNSS clock in seconds, or 'estimate' (default: camera.toml's)")
+                  help="the camera clock minus the GNSS clock, in seconds, or 'estimate' (default: camera.toml's)")
     p.add_argument("--offset-error", choices=("auto", "lidar", "epipolar"), default="auto",
                    help="the association error the estimate minimises (auto: lidar with --detections)")
     p.add_argument("--offset-range", type=float, nargs=2, default=(-0.3, 0.3), metavar=("LOW", "HIGH"),

@@ -39,8 +39,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--date", type=dt.date.fromisoformat, default=None,
                    help="UTC date of the track (default: from the VLP-16's $GPRMC)")
     add_shared(p, "--time-offset", dest="time_offset_s", default=0.0,
-               help="LiDAR-to-GNSS clock offset δ in seconds (the pose of a point taken at LiDAR time t is the "
-                    "track's at t + δ), or 'auto' (measured through the PC clocks; default 0)")
+               help="the LiDAR clock minus the GNSS clock, in seconds (a point taken at LiDAR time t gets the "
+                    "track's pose at t - S), or 'auto' (measured through the PC clocks; default 0)")
     p.add_argument("--max-gap-s", type=float, default=1.0, metavar="S",
                    help="longest GNSS gap to interpolate across, s (default 1)")
     p.add_argument("--smooth-window", type=int, default=1, metavar="N",

@@ -201,8 +201,9 @@ SHARED_OPTIONS: dict[str, SharedOption] = _table(
     SharedOption(("--format",), "read the inputs as this format (las, pcd, ply, text, npz, pcap) instead of by "
                  "extension", metavar="FORMAT"),
     SharedOption(("--markdown",), "also write the result as Markdown to FILE", out_path, metavar="FILE"),
-    SharedOption(("--time-offset",), "the sensor's clock offset to the GNSS clock, in seconds, or a word that finds "
-                 "it", seconds_or_word, metavar="S", deprecated=("--time-offset-s",)),
+    SharedOption(("--time-offset",), "the sensor's clock minus the GNSS clock, in seconds (the one convention of "
+                 "every time offset in mtls), or a word that finds it", seconds_or_word, metavar="S",
+                 deprecated=("--time-offset-s",)),
     SharedOption(("--seed",), "seed of the random choices (the same seed, the same output)", int, metavar="SEED"),
     SharedOption(("--workers",), "run in N local processes (1: all in this process)", int, metavar="N"),
     SharedOption(("--scheduler",), "run on an existing dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (its "

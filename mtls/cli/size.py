@@ -34,7 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                   help="mask folders (label images) or COCO JSON files (RLE or polygons), one per frames folder "
                        "(default: the frames folders' .npz)")
     add_shared(p, "--time-offset", default=None, words=(),
-                  help="camera clock minus GNSS clock, instead of camera.toml's (mtls count-views estimates it)")
+                  help="the camera clock minus the GNSS clock, in seconds, instead of camera.toml's (mtls count-views "
+                       "estimates it)")
     add_shared(p, "--gnss-crs", default=None, metavar="CRS", help="CRS of the tracks (default: their UTM zone)")
     diameter = p.add_argument("--diameter-model", dest="model", choices=("sphere", "pinhole"), default="sphere",
                               help="diameter from the silhouette: the exact sphere (default) or the seed's D = z*d/f")

@@ -22,6 +22,7 @@ failed and the others go on (exit code 1).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from mtls.cli.options import add_input_options, add_reflectance_options, add_shared, reflectance_options
 from mtls.enums import Assignment, SplitMethod
@@ -65,7 +66,6 @@ def run(args: argparse.Namespace) -> int:
     from mtls.errors import UsageError
     from mtls.pipeline.inputs import expand_inputs, match_truth
     from mtls.pipeline.sweep import plan_combinations, run_sweep
-    from mtls.report.sweep import write_sweep_reports
 
     if args.seed is not None and args.random is None:
         raise UsageError("--seed is the seed of --random N; give --random too")
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if bar:
             bar.close()
-    md, html = write_sweep_reports(args.out)
+    html = Path(args.out) / "report.html"  # written with the set
     if result.best is not None:
         b = result.pooled[result.best.index]
         print(f"best of {len(combos)} combination(s) on {len(inputs)} input(s): {result.best.label()}: F1 "

@@ -1,14 +1,14 @@
 """Sensor-frame VLP-16 points + trajectory + rig -> UTM points with absolute time.
 
-For a point p (LiDAR frame) taken at GPS time t:
+For a point p (LiDAR frame) taken at LiDAR time t:
 
-    x_world = a(t + δ) + R(t + δ) · (B · p + l)
+    x_world = a(t - o) + R(t - o) · (B · p + l)
 
 with a the antenna position, R = Rz(yaw)·Ry(pitch)·Rx(roll) the platform attitude,
 B the boresight (LiDAR -> platform), l the lever arm (LiDAR origin minus antenna,
-platform frame) and δ the LiDAR-to-GNSS clock offset (``time_offset_s``; ``"auto"``
-uses the offset measured through the logging computer's clock, see
-:func:`measure_clock_offset`).
+platform frame) and o the LiDAR clock's offset: the LiDAR clock minus the GNSS clock
+(``time_offset_s``, the convention of every time offset in mtls; ``"auto"`` uses the offset
+measured through the logging computer's clock, see :func:`measure_clock_offset`).
 
 Points are first cropped in the LiDAR frame (range, platform box, floor), then those
 whose time falls in a GNSS gap longer than ``max_gap_s`` or outside the track are
@@ -94,12 +94,13 @@ def _fallback(traj: Trajectory, qc: dict[str, Any], why: str) -> tuple[Trajector
 
 
 def measure_clock_offset(rec: Vlp16Recording, lidar_unix: np.ndarray, track: GnssTrack) -> dict[str, Any] | None:
-    """The LiDAR-to-GNSS clock offset δ (s) through the logging computer's clock, when both logs carry it.
+    """The LiDAR clock's offset o (s), the LiDAR clock minus the GNSS clock, through the logging computer's
+    clock, when both logs carry it.
 
-    δ = median(host - LiDAR time) - median(host - GNSS time): the time to add to LiDAR
+    o = median(host - GNSS time) - median(host - LiDAR time): the time to subtract from LiDAR
     times to put them on the GNSS clock, assuming both logs were stamped by one computer.
     A data packet's LiDAR time is taken at its end (it is sent after its last block); the
-    two logs' delivery latencies are not separated from the offset, so δ is exact to
+    two logs' delivery latencies are not separated from the offset, so o is exact to
     their difference.
     """
     if track.host_time_s is None or not np.isfinite(rec.packet_host_time_s).any():
@@ -113,7 +114,7 @@ def measure_clock_offset(rec: Vlp16Recording, lidar_unix: np.ndarray, track: Gns
     hl = hl[np.isfinite(hl)]
     if not hg.size or not hl.size:
         return None
-    offset = float(np.median(hl) - np.median(hg))
+    offset = float(np.median(hg) - np.median(hl))
     return {"offset_s": offset, "host_minus_lidar_s": float(np.median(hl)), "host_minus_gnss_s": float(np.median(hg)),
             "method": "common logging clock (pcap host time and the GNSS log's PC clock)",
             "spread_s": float(np.percentile(hl, 95) - np.percentile(hl, 5) + np.percentile(hg, 95)
@@ -138,13 +139,14 @@ def georeference(
     rec
         Decoded VLP-16 recording (sensor frame).
     track
-        The GNSS track the trajectory was built from (its PC clock, if any, measures δ).
+        The GNSS track the trajectory was built from (its PC clock, if any, measures o).
     traj
         Trajectory from :func:`~mtls.georef.trajectory.build_trajectory`.
     rig
         Rig geometry and crop.
     time_offset_s
-        δ in seconds, or ``"auto"`` for the measured offset (0 when it cannot be measured).
+        o, the LiDAR clock minus the GNSS clock, in seconds, or ``"auto"`` for the measured offset (0 when it
+        cannot be measured).
     crs
         Output CRS; default the trajectory's.
     odometry
@@ -171,12 +173,12 @@ def georeference(
     pkt_unix = pkt[0]
     clock = measure_clock_offset(rec, pkt_unix, track)
     if time_offset_s == "auto":
-        delta = clock["offset_s"] if clock is not None else 0.0
+        offset = clock["offset_s"] if clock is not None else 0.0
         if clock is None:
             log.warning("time_offset_s='auto' but neither log carries a common clock: using 0")
     else:
-        delta = float(time_offset_s)
-    t_gnss = t_gps + delta
+        offset = float(time_offset_s)
+    t_gnss = t_gps - offset  # the LiDAR clock runs `offset` ahead of the GNSS clock
     crop = rig.crop.mask(pc.xyz, pc["range_m"])
     keep = np.ones(pc.n_points, bool)
     counts: dict[str, int] = {"decoded_points": pc.n_points}
@@ -221,7 +223,7 @@ def georeference(
     cloud = PointCloud(xyz, cols, crs=out_crs, frame="utm", time_reference=TimeReference.GPS)
     qc = {
         "time": qc_time,
-        "time_offset_s": delta,
+        "time_offset_s": offset,
         "clock_offset": clock,
         "counts": counts,
         "decoder": dict(rec.counts, return_mode=rec.return_mode, model_byte=hex(rec.model_byte),

@@ -277,15 +277,16 @@ def qc_summary(qc: dict[str, Any]) -> str:
         f"time source: {t['source']}; PPS {t['pps_status']}; hour rollovers {t['hour_rollovers']}",
         f"points: {c['decoded_points']:,} decoded, {c['output_points']:,} written; dropped: "
         + ", ".join(f"{k[8:]} {v:,}" for k, v in c.items() if k.startswith("dropped_")),
-        f"heading: {qc['heading_source']}; LiDAR-to-GNSS offset applied {qc['time_offset_s']:+.6f} s",
+        (f"heading: {qc['heading_source']}; LiDAR clock offset applied {qc['time_offset_s']:+.6f} s "
+         "(LiDAR minus GNSS)"),
     ]
     if "nmea_lag_s" in t:
         lines.append(f"position-packet NMEA lag: median {t['nmea_lag_s']['median']:.3f} s")
     if qc.get("clock_offset"):
         co = qc["clock_offset"]
-        lines.append(f"measured LiDAR-to-GNSS offset {co['offset_s']:+.6f} s ({co['method']}; assumes one computer)")
+        lines.append(f"measured LiDAR clock offset {co['offset_s']:+.6f} s ({co['method']}; assumes one computer)")
     else:
-        lines.append("LiDAR-to-GNSS offset: not measurable (no common logging clock)")
+        lines.append("LiDAR clock offset: not measurable (no common logging clock)")
     if qc.get("odometry"):
         from mtls.georef.fusion import odometry_summary
 

@@ -17,7 +17,9 @@ none, and an earlier sweep's ``best.toml`` and reports go when a new set replace
 - ``best.toml``: the combination with the best pooled F1 (the first of equals), loadable by
   ``mtls detect --config``;
 - ``sweep.json``: the grid, every combination's full settings, the inputs with their SHA-256,
-  the versions, and each task's seconds (the only field that changes between equal runs).
+  the versions, and each task's seconds (the only field that changes between equal runs);
+- ``report.md`` and ``report.html``: the sweep's report (:mod:`mtls.report.sweep`), drawn from the
+  staged files before the set is renamed into place.
 """
 
 from __future__ import annotations
@@ -169,8 +171,9 @@ def run_sweep(inputs: Sequence[str | os.PathLike[str]], truths: Sequence[str | o
               combos: Sequence[Combination], *, out_dir: str | os.PathLike[str], grid: dict[str, Any] | None = None,
               workers: int | None = None, scheduler: str | None = None,
               reflectance: dict[str, Any] | None = None, min_points_in_box: int = 10, assignment: str = "paper",
-              progress: Callable[[int, int], None] | None = None) -> SweepResult:
-    """Run every combination on every input and write ``results.csv``, ``best.toml`` and ``sweep.json``.
+              progress: Callable[[int, int], None] | None = None, reports: bool = True) -> SweepResult:
+    """Run every combination on every input and write ``results.csv``, ``best.toml``, ``sweep.json`` and, with
+    ``reports``, ``report.md`` and ``report.html``, one set.
 
     ``progress`` is called with (runs done, runs in all) as tasks finish.
     """
@@ -213,12 +216,17 @@ def run_sweep(inputs: Sequence[str | os.PathLike[str]], truths: Sequence[str | o
     complete = [(p, c) for p, c in zip(pooled, combos) if p["status"] == "ok"]
     best = max(complete, key=lambda pc: (pc[0]["f1"], -pc[1].index))[1] if complete else None
     result = SweepResult(list(combos), rows, pooled, best, where, sorted(seconds, key=lambda s: s["combinations"][0]))
-    # one set: the three appear together, sweep.json last; an earlier sweep's best.toml and reports go with it
+    # one set: the results, best.toml and the two reports appear together, sweep.json last; an earlier sweep's
+    # best.toml and reports go with it
     with output_set(out, "sweep.json", members=("results.csv", "best.toml", "report.md", "report.html")) as staged:
         _write_results_csv(result, staged.path("results.csv"))
         if best is not None:
             write_best_toml(best, pooled[best.index], staged.path("best.toml"), n_inputs=len(inputs))
         _write_sweep_json(result, grid or {}, inputs, truths, staged.path("sweep.json"))
+        if reports:
+            from mtls.report.sweep import write_sweep_reports
+
+            write_sweep_reports(staged.stage, name=out.name)  # drawn from the staged files
     return result
 
 

@@ -249,3 +249,16 @@ def test_steps_markdown_is_a_file_as_reports_and_the_bare_flag_still_prints_it(t
     r = run_mtls("steps", "--markdown", cloud, cloud, "--truth", truth)  # a cloud taken as FILE: refused
     assert r.returncode == 2 and "looks like a cloud: put --markdown FILE after the clouds" in r.stderr
     assert mio.read(cloud).n_points == 800
+
+
+def test_every_time_offset_is_the_sensor_clock_minus_the_gnss_clock():
+    """One meaning of --time-offset in every command that takes it (georef: the LiDAR's; size and count-views: the
+    camera's), as camera.toml's ``[mount] time_offset_s`` and the twin's clock offsets are: sensor minus GNSS.
+    The behaviour is tested on the twin (tests/sim/test_twin.py: the twin's LiDAR clock_offset_s, given by hand,
+    georeferences as 'auto' does; tests/sizing/test_count_views.py: the camera's 0.11 s)."""
+    cmds = subparsers()
+    helps = {c: a.help for c, p in cmds.items() for a in p._actions if "--time-offset" in a.option_strings}
+    assert set(helps) == {"georef", "size", "count-views"}, helps
+    sensor = {"georef": "the LiDAR clock", "size": "the camera clock", "count-views": "the camera clock"}
+    for command, text in helps.items():
+        assert f"{sensor[command]} minus the GNSS clock, in seconds" in text, (command, text)

@@ -87,7 +87,7 @@ CASES = {
                            d / "twin" / "side_1.nmea", "-o", o / "sizes.csv"], [("sizes.json", ["sizes.csv"])]),
     "sweep": (lambda d, o: ["sweep", d / "det" / "row.labels.las", "--truth", d / "twin" / "truth_boxes.csv",
                             "--param", "detect.reflectance_min_pct=50,60", "-o", o, "--workers", "1"],
-              [("sweep.json", ["results.csv", "best.toml"])]),
+              [("sweep.json", ["results.csv", "best.toml", "report.md", "report.html"])]),
 }
 
 
@@ -122,8 +122,9 @@ def states(out, sets):
 
 
 def digest(out, sets):
-    """The bytes of every member (the markers hold timings and paths)."""
-    return {m: hashlib.sha256((out / m).read_bytes()).hexdigest() for _, members in sets for m in members}
+    """The bytes of every member (the markers hold timings and paths; a sweep's reports name its folder)."""
+    return {m: hashlib.sha256((out / m).read_bytes()).hexdigest() for _, members in sets for m in members
+            if not m.startswith("report.")}
 
 
 @pytest.mark.parametrize("command", list(CASES))

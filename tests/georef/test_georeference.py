@@ -148,7 +148,7 @@ def test_cli_georef(realdata, tmp_path):
     assert pc.crs.to_epsg() == 25831 and pc.time_reference.value == "gps" and "reflectance" in pc
     qc = json.loads((tmp_path / "cloud.qc.json").read_text())
     assert qc["qc"]["counts"]["output_points"] == pc.n_points and len(qc["inputs"]["lidar"]["sha256"]) == 64
-    assert qc["qc"]["clock_offset"]["offset_s"] == pytest.approx(-10.92, abs=0.05)  # if both logs shared one PC
+    assert qc["qc"]["clock_offset"]["offset_s"] == pytest.approx(10.92, abs=0.05)  # if both logs shared one PC
 
 
 def test_paper_rig_keeps_more(grap):

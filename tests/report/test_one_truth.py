@@ -174,15 +174,16 @@ def test_qc_shows_the_offset_applied_and_the_offset_measured(grap):
     page, md = build_report(grap["zero"])
     row = _qc_row(page, md)
     qc = json.loads((grap["zero"] / "grap.qc.json").read_text())["qc"]
-    # applied: mtls georef's default, 0; measured: the issue's -10.92 s through the PC clocks
+    # applied: mtls georef's default, 0; measured: +10.92 s through the PC clocks, the LiDAR clock minus the GNSS
+    # clock (the issue's -10.92 s was GNSS minus LiDAR, mtls georef's convention then)
     assert row["time offset applied s"] == "+0.0000" and qc["time_offset_s"] == 0
     assert row["time offset measured s"] == f"{qc['clock_offset']['offset_s']:+.4f}"
-    assert float(row["time offset measured s"]) == pytest.approx(-10.92, abs=0.005)
-    assert "Time offset applied: the LiDAR-to-GNSS clock offset added" in md
+    assert float(row["time offset measured s"]) == pytest.approx(10.92, abs=0.005)
+    assert "Time offset applied: the LiDAR clock minus the GNSS clock" in md
     page, md = build_report(grap["auto"])
     row = _qc_row(page, md)  # 'auto' applies the measured offset: the two columns agree
     assert row["time offset applied s"] == row["time offset measured s"]
-    assert float(row["time offset applied s"]) == pytest.approx(-10.92, abs=0.005)
+    assert float(row["time offset applied s"]) == pytest.approx(10.92, abs=0.005)
 
 
 def test_the_track_map_shows_the_cloud_with_the_track_clipped_to_it(grap):

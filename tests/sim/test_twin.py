@@ -65,11 +65,23 @@ def test_georeferencing_matches_the_truth(tmp_path, offset_s):
     out, _, qc = georeference_files(res.out_dir / "side_1.pcap", res.out_dir / "side_1.nmea",
                                     res.out_dir / "rig.toml", tmp_path / "geo.las", gnss_crs="EPSG:25831",
                                     time_offset_s="auto")
-    assert abs(qc["clock_offset"]["offset_s"] + offset_s) < 1e-3  # the QC recovers the offset within 1 ms
+    # the twin's clock_offset_s is the LiDAR clock minus the GNSS clock: the convention of --time-offset too
+    assert abs(qc["clock_offset"]["offset_s"] - offset_s) < 1e-3  # the QC recovers the offset within 1 ms
+    assert qc["time_offset_s"] == qc["clock_offset"]["offset_s"]  # and 'auto' applies it
     err = georef_errors(mio.read(out), res.truth)
     assert err["matched_share"] > 0.9
     budget = np.hypot(res.counts["gnss_error_rms_m"]["1"], cfg.scanner.range_noise_m) + 0.005
     assert err["rms_3d_m"] <= budget, (err, budget)
+    if offset_s:  # the true offset given by hand: the same cloud; its opposite: a worse one
+        given, _, _ = georeference_files(res.out_dir / "side_1.pcap", res.out_dir / "side_1.nmea",
+                                         res.out_dir / "rig.toml", tmp_path / "given.las", gnss_crs="EPSG:25831",
+                                         time_offset_s=offset_s)
+        assert georef_errors(mio.read(given), res.truth)["rms_3d_m"] <= budget
+        wrong, _, _ = georeference_files(res.out_dir / "side_1.pcap", res.out_dir / "side_1.nmea",
+                                         res.out_dir / "rig.toml", tmp_path / "wrong.las", gnss_crs="EPSG:25831",
+                                         time_offset_s=-offset_s)
+        # 2 x 12.3 ms off: no point's time is a true return's any more (the truth is matched by time)
+        assert georef_errors(mio.read(wrong), res.truth)["matched_share"] == 0.0
 
 
 def test_config_toml(tmp_path):

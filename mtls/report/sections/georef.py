@@ -1,4 +1,4 @@
-"""Georeferencing QC: per recording the LiDAR-to-GNSS time offset (the one applied and the one measured, two
+"""Georeferencing QC: per recording the LiDAR clock's offset (the one applied and the one measured, two
 columns), PPS, dropped counts and heading source, the antenna track over a top view of the cloud (the map shows the
 cloud's extent, the track clipped to it), and with LiDAR odometry its summary and per rotation the motion, the
 disagreement with the GNSS and the fused roll and pitch."""
@@ -15,8 +15,8 @@ __all__ = ["draw", "odometry", "offsets", "OFFSET_NOTE", "MAP_MARGIN_M"]
 MAP_MARGIN_M = 2.0  #: metres of the map around the cloud
 
 #: what the two offset columns mean
-OFFSET_NOTE = ("Time offset applied: the LiDAR-to-GNSS clock offset added to the LiDAR's times (mtls georef "
-               "--time-offset-s; 'auto' applies the measured one). Time offset measured: the offset through the "
+OFFSET_NOTE = ("Time offset applied: the LiDAR clock minus the GNSS clock, taken from the LiDAR's times (mtls "
+               "georef --time-offset; 'auto' applies the measured one). Time offset measured: the offset through the "
                "logging computer's clock (pcap host times against the GNSS log's PC clock, assuming one computer "
                "logged both), or 'not measurable' without that common clock.")
 

@@ -38,6 +38,14 @@ def pytest_configure(config):
     environment): a copy of the ``mtls`` package with its numba cache as the run found it, for the tests of the
     warm-up (:func:`tree_at_start`). In CI, a fresh clone, that cache is exactly what ``make setup`` warmed;
     the tests themselves then compile more signatures into the tree's cache, which the copy does not see."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # a pytest-xdist worker: one thread for its kernels (numba) and its libraries' pools (OpenMP, BLAS), so
+        # that N workers on N cores run N threads, not N x N (the processes the tests start keep the defaults)
+        import numba
+        from threadpoolctl import threadpool_limits
+
+        numba.set_num_threads(1)
+        threadpool_limits(1)
     if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get(_TREE_AT_START):
         return
     from mtls.pipeline import warm
@@ -207,6 +215,8 @@ def run_mtls_process(*args: object) -> subprocess.CompletedProcess:
 
 #: the fixtures that make a test slow (a paper-sized twin takes minutes to simulate and georeference)
 SLOW_FIXTURES = frozenset({"paper_twin", "calibrated_model", "camera_twin", "scene_model"})
+#: the session's longest builds (minutes each): the modules that use them run first
+SESSION_BUILDS = frozenset({"paper_twin", "calibrated_model", "camera_twin"})
 
 
 def pytest_collection_modifyitems(config, items):
@@ -224,3 +234,15 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.fuzz)
         if used & SLOW_FIXTURES:
             item.add_marker(pytest.mark.slow)
+    # the modules that build the session's twins and models first, then those with the most slow tests, each
+    # module's tests together (its fixtures built once): with pytest-xdist the long work starts at once and the
+    # short tests fill the workers at the end
+    heavy: dict[str, int] = {}
+    slow: dict[str, int] = {}
+    for item in items:
+        name = item.module.__name__
+        heavy[name] = heavy.get(name, 0) + len(set(getattr(item, "fixturenames", ())) & SESSION_BUILDS)
+        slow[name] = slow.get(name, 0) + (item.get_closest_marker("slow") is not None)
+    first = {name: k for k, name in enumerate(dict.fromkeys(item.module.__name__ for item in items))}
+    items.sort(key=lambda item: (-heavy[item.module.__name__], -slow[item.module.__name__],
+                                 first[item.module.__name__]))

@@ -126,8 +126,9 @@ def _commands(d: Path, w: Path) -> dict[str, tuple[list, str]]:
 COMMANDS = ["simulate", "georef", "detect", "steps", "train", "sweep", "orchard", "size", "count-views", "report"]
 
 
-#: commands that run for minutes even on the smallest inputs: what they draw in their first seconds
-STOP_AFTER_S = {"train": 25.0}
+#: commands that run for minutes even on the smallest inputs: what they draw in their first seconds (train's
+#: first line, reading the clouds, comes 3-5 s after the start on two busy cores)
+STOP_AFTER_S = {"train": 12.0}
 
 
 @pytest.mark.slow

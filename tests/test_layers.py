@@ -2,7 +2,8 @@
 
 Bottom up: core -> io -> the stages georef, cluster, sizing (algorithms on in-memory types) ->
 orchard (trees from the cloud, with the detector's DBSCAN) -> evaluate (it runs the detector for
-Table 2 and the sweeps) -> sim -> calibrate -> report -> pipeline (where files meet algorithms) -> cli ->
+Table 2 and the sweeps) -> sim -> calibrate -> report -> pipeline (where files meet algorithms) -> label (the
+review-and-label web application, on the pipeline's inputs) -> cli ->
 ``python -m mtls`` (mtls/__main__.py).
 A module may import its own package and any lower layer, never a higher one or a sibling of its layer.
 Imports inside functions count.
@@ -18,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "mtls"
 CORE = ("errors", "enums", "cloud", "params", "time", "provenance", "describe", "__init__", "testing", "take",
         "rotation")
 LAYERS = [CORE, ("io",), ("georef", "cluster", "sizing"), ("orchard",), ("evaluate",), ("sim",), ("calibrate",),
-          ("report",), ("pipeline",), ("cli",), ("__main__",)]
+          ("report",), ("pipeline",), ("label",), ("cli",), ("__main__",)]
 LEVEL = {name: k for k, names in enumerate(LAYERS) for name in names}
 
 

@@ -114,7 +114,7 @@ def test_kill_mid_write_loses_at_most_the_last_action_and_resumes_to_the_same_st
         resumed = LabelState.replay(candidates(), j.actions)
         j.append({"op": "undo"} if n % 2 else {"op": "reject", "cand": 5}, seen=n)  # and it goes on from there
     # by hand: after an odd count the last reject stands (candidate ((n - 1) // 2) % 6), after an even one none
-    expected = {c: "pending" for c in range(6)}
+    expected = dict.fromkeys(range(6), "pending")
     if n % 2:
         expected[((n - 1) // 2) % 6] = "rejected"
     assert resumed.status == expected

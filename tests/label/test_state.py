@@ -63,7 +63,7 @@ def test_every_action_and_undo():
     assert s.status[0] == s.status[4] == "pending" and 4 not in s.fruit
     for _ in range(3):
         s.apply({"op": "undo"})
-    assert s.status == {c: "pending" for c in range(5)} and s.fruit == {} and s.next_fruit == 1
+    assert s.status == dict.fromkeys(range(5), "pending") and s.fruit == {} and s.next_fruit == 1
     with pytest.raises(ActionError, match="nothing to undo"):
         s.apply({"op": "undo"})
     assert s.counts["undo"] == 8 and s.revision == 16

@@ -104,3 +104,24 @@ def scene(tmp_path_factory):
     r = run_mtls("detect", path, "-o", tmp_path / "det")
     assert r.returncode == 0, r.stderr
     return path, tmp_path / "det", truth
+
+
+#: the detector the twin tests review: looser than Table A1 (R_th 45 %, no false-positive filter), so that the
+#: review meets every kind of candidate: fruit to accept, leaves to reject, touching apples to split
+LOOSE_DETECT = "[detect]\nreflectance_min_pct = 45\n"
+
+
+@pytest.fixture(scope="session")
+def twin_review(twin_factory, built_once):
+    """(cloud, detections folder, truth.las) of the tiny twin's first side, detected loosely once per test run."""
+    twin = twin_factory("tiny", 3, georeference=True).out_dir
+
+    def make(folder: Path) -> Path:
+        cfg = folder / "loose.toml"
+        cfg.write_text(LOOSE_DETECT)
+        r = run_mtls("detect", twin / "georef_side_1.las", "-o", folder / "det", "--config", cfg, "--no-fp-filter")
+        assert r.returncode == 0, r.stderr
+        return folder / "det"
+
+    det = built_once("label_twin_tiny_3_loose", make)
+    return twin / "georef_side_1.las", det, twin / "truth.las"

@@ -36,6 +36,9 @@ CROP_HALF_M = 0.25  #: the crop around a candidate: a cube of 0.5 m
 MAX_CROP_POINTS = 60_000  #: a crop holding more is thinned (every k-th point; the candidate's points all kept)
 OVERVIEW_POINTS = 40_000  #: points of the row's top view (every k-th)
 DEFAULT_FLOOR_PCT = 60.0  #: fruit-like reflectance when the detections do not record theirs (Table A1's R_th)
+#: the fruit are near the detections: misses are looked for, and the top view drawn, within this of their boxes' span
+#: (not on the ground or the next row the cloud also holds)
+CANOPY_MARGIN_M = 0.5
 
 
 def find_labels(cloud: str | os.PathLike[str], detections: str | os.PathLike[str]) -> Path:
@@ -127,13 +130,23 @@ class Session:
             self.journal.close()
             raise
         self.lock = threading.Lock()
-        self._miss_base = miss_sites(self.index, self.detection_id >= 0, [])
+        self.canopy = self._canopy()
+        sites = miss_sites(self.index, self.detection_id >= 0, [])
+        lo, hi = self.canopy
+        self._miss_base = [m for m in sites if np.all((np.asarray(m) >= lo) & (np.asarray(m) <= hi))]
 
     # -- setting up ------------------------------------------------------------------------------------------------
 
     def points_of(self, cand: int) -> np.ndarray:
         """Indices of the points of detection ``cand``."""
         return self._groups[int(cand)]
+
+    def _canopy(self) -> tuple[np.ndarray, np.ndarray]:
+        """The span of the detections' boxes, widened by :data:`CANOPY_MARGIN_M` (the cloud's bounds without any)."""
+        if not self.candidates:
+            return self.xyz.min(axis=0), self.xyz.max(axis=0)
+        b = np.array([c.box for c in self.candidates])
+        return b[:, :3].min(axis=0) - CANOPY_MARGIN_M, b[:, 3:].max(axis=0) + CANOPY_MARGIN_M
 
     def _make_candidates(self) -> list[Candidate]:
         from mtls.cluster.features import cluster_features
@@ -314,14 +327,16 @@ class Session:
                 "fruit": fruit}
 
     def overview(self) -> dict[str, Any]:
-        """The row's top view: every k-th point (x, y relative to the origin, R) and each candidate's position."""
-        n = self.xyz.shape[0]
-        step = max(1, -(-n // OVERVIEW_POINTS))
-        sel = np.arange(0, n, step)
-        origin = self.xyz.min(axis=0) if n else np.zeros(3)
+        """The top view of the canopy (the detections' span, :data:`CANOPY_MARGIN_M` around it): every k-th point
+        (x, y relative to the origin, R) and each candidate's position."""
+        lo, hi = self.canopy
+        inside = np.flatnonzero(np.all((self.xyz[:, :2] >= lo[:2]) & (self.xyz[:, :2] <= hi[:2]), axis=1))
+        step = max(1, -(-inside.size // OVERVIEW_POINTS))
+        sel = inside[::step]
+        origin = np.maximum(lo, self.xyz.min(axis=0)) if self.xyz.size else np.zeros(3)
+        top = np.minimum(hi, self.xyz.max(axis=0)) if self.xyz.size else np.zeros(3)
         pts = np.column_stack([self.xyz[sel, :2] - origin[:2], self.reflectance[sel]])
-        return {"origin": origin.tolist(), "extent": (self.xyz.max(axis=0) - origin).tolist() if n else [0, 0, 0],
-                "n": int(sel.size), "points": _b64(pts),
+        return {"origin": origin.tolist(), "extent": (top - origin).tolist(), "n": int(sel.size), "points": _b64(pts),
                 "candidates": {str(c.id): list(c.centroid) for c in self.state.candidates.values()}}
 
     def misses(self) -> list[list[float]]:

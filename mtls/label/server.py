@@ -139,7 +139,10 @@ def make_app(session: Session, token: str, port: int) -> Any:
             body = await read_json(request)
         except _BadBody as exc:
             return refuse(400, str(exc))
-        return JSONResponse(session.act(body))
+        from starlette.background import BackgroundTask
+
+        # the journal line is fsynced before the answer; the labels set is written right after it is sent
+        return JSONResponse(session.act(body, save=False), background=BackgroundTask(session.save_now))
 
     async def save(request: Request) -> Response:
         with session.lock:
@@ -147,6 +150,7 @@ def make_app(session: Session, token: str, port: int) -> Any:
         return JSONResponse({"saved": sorted(p.name for p in paths.values())})
 
     async def files(request: Request) -> Response:
+        session.save_now()  # the set as of the last action, even if its task after the answer has not run yet
         root = session.out.resolve()
         name = request.path_params["name"]
         target = (root / name).resolve()

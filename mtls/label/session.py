@@ -130,6 +130,7 @@ class Session:
             self.journal.close()
             raise
         self.lock = threading.Lock()
+        self._unsaved = False  #: an action is journalled whose labels set is not written yet
         self.canopy = self._canopy()
         sites = miss_sites(self.index, self.detection_id >= 0, [])
         lo, hi = self.canopy
@@ -271,8 +272,11 @@ class Session:
             a["box"] = list(self.index.fit_box(at, default_edge_m=self._median_edge()))
         return a
 
-    def act(self, body: Mapping[str, Any]) -> dict[str, Any]:
+    def act(self, body: Mapping[str, Any], *, save: bool = True) -> dict[str, Any]:
         """Validate, resolve, journal and apply one action of the page; returns the new summary.
+
+        ``save=False`` leaves writing the labels set to the caller (the server does it right after answering,
+        :meth:`save_now`); the journal line is written and fsynced before this returns either way.
 
         Raises
         ------
@@ -286,8 +290,19 @@ class Session:
             line["t"] = round(time.time(), 3)
             self.journal.append(line, seen=int(body["rev"]))
             self.state.apply(line)
-            self.save()
+            if save:
+                self.save()
+            else:
+                self._unsaved = True
             return self.summary()
+
+    def save_now(self) -> None:
+        """Write the labels set if an action answered with ``save=False`` has not been written yet (under the
+        session's lock: the server's task after the answer, and whatever reads the set before it ran)."""
+        with self.lock:
+            if self._unsaved:
+                self.save()
+                self._unsaved = False
 
     def summary(self) -> dict[str, Any]:
         """The state, with the candidates' positions and review order (the page's model)."""

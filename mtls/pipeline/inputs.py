@@ -57,6 +57,7 @@ MTLS_OUTPUTS: dict[str, tuple[str, ...]] = {
     "steps": ("steps.json",),
     "run": ("stage.json", "report.md", "report.html"),
     "batch": ("batch.json", "failed/*.log"),
+    "label": ("journal.jsonl", "boxes.csv", "reviewed.csv", "label.json", "*/fruit_*.txt"),  # */: ground_truth/<stem>/
 }
 #: the name endings of the per-input outputs (``<stem><ending>``), all commands together
 OUTPUT_SUFFIXES = tuple(p[1:] for pats in MTLS_OUTPUTS.values() for p in pats if p.startswith("*."))

@@ -74,6 +74,7 @@ def single_bad_input_args(command, tmp_path):
         "report": [bad],  # a file, not an output folder
         "size": ["--detections", bad, "--frames", tmp_path, "--gnss", tmp_path / "none.nmea", "-o", tmp_path / "s.csv"],
         "count-views": ["--frames", tmp_path, "--gnss", tmp_path / "none.nmea", "-o", tmp_path / "t.csv"],
+        "label": [bad, "--detections", bad, "-o", tmp_path / "labels", "--no-browser"],
     }[command]
 
 

@@ -146,6 +146,26 @@ PROMISES: dict[str, dict] = {
     "mtls detect merged.las -o detm": {"files": ["detm/merged.labels.las"]},
     "mtls count-views --frames camera_1 camera_2 --gnss side_1.nmea side_2.nmea --detections detm "
     "--trees trunks.csv --time-offset estimate -o tracks.csv": {"files": ["tracks.csv", "tracks.tree_counts.csv"]},
+    # labelling a new orchard: a line that serves the page runs with --export (the page itself is driven in headless
+    # Chromium by tests/label/test_browser.py); the journals of tree1 and tree2 are the scripted labeller's, made
+    # by _prepare through the session's API, so the boxes train reads are real labels
+    "mtls detect tree1.laz tree2.laz -o review/": {"files": ["review/tree1.labels.las", "review/tree2.labels.las"]},
+    "mtls label tree1.laz --detections review/ -o labels/tree1/": {
+        "replace": ("-o labels/tree1/", "-o labels/tree1/ --export"), "stdout": ["fruit", "of"],
+        "files": ["labels/tree1/boxes.csv", "labels/tree1/reviewed.csv", "labels/tree1/ground_truth/tree1",
+                  "labels/tree1/label.json"]},
+    "mtls label tree2.laz --detections review/ -o labels/tree2/": {
+        "replace": ("-o labels/tree2/", "-o labels/tree2/ --export"), "files": ["labels/tree2/boxes.csv"]},
+    "mtls train tree1.laz tree2.laz --truth labels/tree1/boxes.csv labels/tree2/boxes.csv -o orchard.skops":
+        {"files": ["orchard.skops"]},
+    "mtls detect rows/ -r -o season/ --model orchard.skops": {"files": ["season/a.labels.las", "season/b.labels.las"]},
+    "mtls detect tree3.laz -o check/ --model orchard.skops": {"files": ["check/tree3.labels.las"]},
+    "mtls label tree3.laz --detections check/ -o labels/tree3/ --model orchard.skops": {
+        "replace": ("--model orchard.skops", "--model orchard.skops --export"),
+        "files": ["labels/tree3/journal.jsonl", "labels/tree3/reviewed.csv"]},
+    "mtls evaluate check/tree3.labels.las --truth labels/tree3/boxes.csv": {"stdout": ["F1"]},
+    "mtls label tree1.laz --detections review/ -o labels/tree1/ --export": {"files": ["labels/tree1/boxes.csv"],
+                                                                            "stdout": ["fruit"]},
     # the paper's evaluation on LFuji-air
     "mtls detect LFuji-air/pointclouds/ -o lfuji/": {"files": ["lfuji/Fuji_tree3.labels.las"]},
     "mtls evaluate lfuji/ --truth LFuji-air/ground_truth/": {"stdout": ["F1"]},
@@ -264,6 +284,8 @@ def _prepare(twin: Path, work: Path) -> None:
     # det/: side 1's detections, as the Sizing section's first line makes them (the Command line's size and
     # count-views lines take that folder; size's --labels is the labelled cloud of each detections file in it)
     assert run_mtls("-q", "detect", "georef_side_1.las", "-o", "det/", "--sphere-fit", cwd=work).returncode == 0
+    # labels/tree1/, labels/tree2/: the scripted labeller's journals on review/ (the Labelling section's detections)
+    _label_trees(twin, work)
     # LFuji-air: a tree cloud as headerless text x y z R extra, its truth a folder of one file per apple
     import mtls.io as mio
     from mtls.io.boxes import read_truth
@@ -281,6 +303,21 @@ def _prepare(twin: Path, work: Path) -> None:
     for i, lo, hi in zip(boxes.ids, boxes.min_xyz - origin, boxes.max_xyz - origin, strict=True):
         (gt / f"apple_{int(i) + 1:03d}.txt").write_text(f"{lo[0]:.4f} {lo[1]:.4f} {lo[2]:.4f}\n"
                                                          f"{hi[0]:.4f} {hi[1]:.4f} {hi[2]:.4f}\n")
+
+
+def _label_trees(twin: Path, work: Path) -> None:
+    """The journals of labels/tree1/ and labels/tree2/: the scripted labeller who knows the twin's truth reviews
+    review/'s detections of tree1.laz and tree2.laz (sides 1 and 2) through the session's API."""
+    from mtls.label.session import Session
+    from tests.label.labeller import Truth, label_by_api
+
+    assert run_mtls("-q", "detect", "tree1.laz", "tree2.laz", "-o", "review/", cwd=work).returncode == 0
+    for name in ("tree1", "tree2"):
+        session = Session(work / f"{name}.laz", work / "review", work / "labels" / name)
+        try:
+            label_by_api(session, Truth.of(work / f"{name}.laz", twin / "truth.las"))
+        finally:
+            session.close()
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,150 @@
+"""How fast a person labels with ``mtls label``: actions per true apple for the scripted labeller, 2 cores.
+
+On the default twin (the paper preset, seed 1: three trees, both sides), the held-out third tree (the calibrated
+model is trained on the first two, as ``mtls train`` would be on two labelled trees) is labelled by the scripted
+labeller of ``tests/label/labeller.py`` (it knows the twin's truth; it accepts, rejects, splits, merges, fixes
+boxes that do not cover their apple, and adds the apples no detection found), starting from:
+
+- the paper's detector (S+M2+FPr, Table A1);
+- the calibrated model (``mtls train`` on trees 1 and 2, ``mtls detect --model``);
+- nothing: every box drawn from scratch (one add per apple plus its fixes), the work of a box-drawing tool.
+
+Each run is checked: the labels score the twin's truth F1 1.0 (a perfect detector, each return labelled with its
+apple, scored against the boxes). Printed: actions per visible apple (target: at most 1.3 from the calibrated
+model) and the actions by kind. Then the server's time per action on the three-tree cloud (the action journalled
+and applied, the labels set written, the next crop cut out: what the page waits for before it draws), median and
+95th percentile over the labeller's actions. The page's own time per action (requests, decoding, WebGL drawing in
+headless Chromium) is measured by ``tests/label/test_browser.py`` and printed there.
+
+Run: ``python benchmarks/bench_label.py`` (simulates the twin into bench_out/ the first time, as bench_detect).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the scripted labeller lives with the tests
+
+from mtls.cloud import PointCloud  # noqa: E402
+from mtls.io import read, write  # noqa: E402
+
+TWIN = ROOT / "bench_out" / "twin"
+WORK = ROOT / "bench_out" / "label"
+
+
+def twin_trees() -> list[tuple[PointCloud, object]]:
+    from mtls.pipeline.twincheck import georeference_twin, twin_trees
+    from mtls.sim.config import preset
+    from mtls.sim.twin import simulate
+
+    cfg = preset("paper")
+    if not (TWIN / "georef_side_2.las").is_file():
+        simulate(cfg, 1, TWIN)
+        georeference_twin(TWIN)
+    return twin_trees(TWIN, cfg.scene.tree_spacing_m)
+
+
+def model_file(trees) -> Path:
+    from mtls.calibrate.learn import save_model, train
+
+    path = WORK / "model.skops"
+    if not path.is_file():
+        t = time.perf_counter()
+        save_model(train([c for c, _ in trees[:2]], [b for _, b in trees[:2]]), path)
+        print(f"trained the calibrated model on trees 1 and 2 in {time.perf_counter() - t:.0f} s")
+    return path
+
+
+def detections(cloud_path: Path, name: str, model: Path | None) -> Path:
+    from mtls.calibrate.learn import load_model
+    from mtls.pipeline.files import detect_file
+
+    out = WORK / f"det_{name}"
+    if not (out / f"{cloud_path.stem}.run.json").is_file():
+        detect_file(cloud_path, out, model=load_model(model) if model is not None else None)
+    return out
+
+
+def nothing(cloud_path: Path) -> Path:
+    """A detections folder without a detection: every fruit is drawn from scratch."""
+    out = WORK / "det_none"
+    out.mkdir(parents=True, exist_ok=True)
+    pc = read(cloud_path)
+    write(pc.with_columns(detection_id=np.full(pc.n_points, -1, np.int32)), out / f"{cloud_path.stem}.labels.las")
+    return out
+
+
+def label(cloud_path: Path, det: Path, name: str, truth) -> tuple[dict[str, int], float, list[float]]:
+    """(actions by kind, F1 of the truth against the labels, server seconds per action)."""
+    from mtls.evaluate.metrics import evaluate_points
+    from mtls.label.export import fruit_boxes
+    from mtls.label.session import Session
+    from tests.label.labeller import label_by_api
+
+    out = WORK / f"labels_{name}"
+    shutil.rmtree(out, ignore_errors=True)
+    session = Session(cloud_path, det, out)
+    seconds: list[float] = []
+    act = session.act
+
+    def timed(body, **kw):  # the action, then the crop the page fetches next
+        t = time.perf_counter()
+        s = act(body, **kw)
+        nxt = s.get("next")
+        if nxt is not None:
+            session.crop(session.state.candidates[nxt].centroid, nxt)
+        seconds.append(time.perf_counter() - t)
+        return s
+
+    session.act = timed  # type: ignore[method-assign]
+    try:
+        counts = label_by_api(session, truth)
+        boxes = fruit_boxes(session.state)
+    finally:
+        session.close()
+    scores = evaluate_points(truth.xyz, truth.apple, boxes)
+    return counts, scores.f1, seconds
+
+
+def main() -> None:
+    from tests.label.labeller import Truth
+
+    WORK.mkdir(parents=True, exist_ok=True)
+    trees = twin_trees()
+    tree3 = write(trees[2][0], WORK / "tree3.las")
+    row = write(PointCloud.concatenate([c for c, _ in trees]), WORK / "trees.las")
+    model = model_file(trees)
+    truth = Truth.of(tree3, TWIN / "truth.las")
+    n = len(truth.members)
+    print(f"tree 3 of the paper twin (seed 1): {trees[2][0].n_points:,} points, {n} visible apples "
+          f"(>= 10 returns)")
+    print(f"{'start':<22} {'candidates':>10} {'actions':>8} {'per apple':>10}  F1   by kind")
+    results = {}
+    for name, det in (("paper detector", detections(tree3, "paper", None)),
+                      ("calibrated model", detections(tree3, "model", model)),
+                      ("nothing (scratch)", nothing(tree3))):
+        counts, f1, _ = label(tree3, det, name.split()[0], truth)
+        total = sum(counts.values())
+        n_det = len(np.unique(np.asarray(read(det / "tree3.labels.las")["detection_id"]))) - 1
+        results[name] = total / n
+        print(f"{name:<22} {n_det:>10} {total:>8} {total / n:>10.2f}  {f1:.2f} {json.dumps(counts)}")
+    print(f"target: at most 1.3 actions per apple from the calibrated model: "
+          f"{'met' if results['calibrated model'] <= 1.3 else 'NOT met'} ({results['calibrated model']:.2f}); "
+          f"from scratch {results['nothing (scratch)']:.2f}")
+    truth3 = Truth.of(row, TWIN / "truth.las")
+    counts, f1, sec = label(row, detections(row, "paper", None), "row", truth3)
+    ms = np.array(sec) * 1e3
+    print(f"three trees ({read(row).n_points:,} points, {len(truth3.members)} apples, F1 {f1:.2f}): the server "
+          f"answers an action and cuts the next crop in {np.median(ms):.0f} ms median, {np.percentile(ms, 95):.0f} ms "
+          f"95th percentile, {ms.max():.0f} ms max ({ms.size} actions)")
+
+
+if __name__ == "__main__":
+    main()

@@ -28,6 +28,7 @@ _REQUIRED = {
     "scores": ("gt", "tp_l", "fp_l", "tp_id", "fp_id", "success_l", "fdr_l", "success_id", "fdr_id", "f1"),
     "step": ("step", "gt", "success_l", "fdr_l", "success_id", "fdr_id", "f1", "n_detections"),
     "sweep": ("format", "combinations", "inputs", "software"),
+    "label": ("inputs", "revision", "fruit", "candidates", "reviewed", "status"),
 }
 
 
@@ -49,12 +50,14 @@ class Results:
     stages: dict[str, dict[str, Any]] = field(default_factory=dict)  #: a pipeline's stage.json by stage
     sizes: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)  #: mtls size
     views: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)  #: count-views
+    #: mtls label's label.json with the rows of its reviewed.csv
+    labels: list[tuple[Path, dict[str, Any], list[dict[str, str]]]] = field(default_factory=list)
 
     @property
     def kinds(self) -> list[str]:
         out = [k for k, v in (("sweep", self.sweep), ("georef", self.qc), ("detect", self.runs),
                               ("evaluate", self.scores), ("steps", self.steps), ("orchard", self.trees),
-                              ("size", self.sizes), ("count-views", self.views)) if v]
+                              ("size", self.sizes), ("count-views", self.views), ("label", self.labels)) if v]
         return (["pipeline"] if self.stages else []) + out
 
     def truth_path(self) -> Path | None:
@@ -177,7 +180,7 @@ def collect(folder: str | os.PathLike[str]) -> Results:
             res.sweep, res.sweep_rows = (p, doc), rows
         for p in sorted(d.glob("*.json")):  # mtls size: <out>.json beside <out>.csv
             if p.name.endswith((".run.json", ".qc.json", ".orchard.json")) or p.name in (
-                    "scores.json", "steps.json", "sweep.json", "stage.json", "batch.json") or \
+                    "scores.json", "steps.json", "sweep.json", "stage.json", "batch.json", "label.json") or \
                     not p.with_suffix(".csv").is_file():
                 continue
             doc = _load_json(p)
@@ -191,6 +194,14 @@ def collect(folder: str | os.PathLike[str]) -> Results:
                 trees_path = p.with_name(str(trees_name)) if trees_name else None
                 res.views.append((p.with_suffix(".csv"), doc,
                                   read_csv_rows(trees_path) if trees_path and trees_path.is_file() else []))
+        p = d / "label.json"
+        if p.is_file():
+            doc = _load_json(p)
+            _check(doc, "label", p)
+            reviewed = d / "reviewed.csv"
+            if not reviewed.is_file():
+                raise ConfigError("mtls label's record without its reviewed.csv", path=reviewed)
+            res.labels.append((p, doc, read_csv_rows(reviewed)))
         for p in sorted(d.glob("*trees.csv")):
             rows = read_csv_rows(p)
             if rows and not {"tree_id", "fruit"} <= set(rows[0]):
@@ -208,6 +219,7 @@ def collect(folder: str | os.PathLike[str]) -> Results:
                 res.yields[p] = read_yield_csv(d / f"{stem}yield.csv")
     if not res.kinds:
         raise ConfigError("no mtls results here (looked for <stem>.run.json, <stem>.qc.json, scores.json, steps.json, "
-                          "sweep.json, trees.csv and a pipeline's stage.json, in the folder and its subfolders)",
+                          "sweep.json, trees.csv, label.json and a pipeline's stage.json, in the folder and its "
+                          "subfolders)",
                           path=root)
     return res

@@ -31,6 +31,7 @@ tr.failed td{background:#fdd}tr.best td{background:#dfd}.fig{position:relative;m
 details pre{background:#f6f6f6;padding:8px;overflow:auto;max-height:400px;font-size:0.8em}
 .badge{display:inline-block;padding:1px 8px;border-radius:8px;background:#eee;margin-right:4px;font-size:0.85em}
 .badge.failed{background:#f99}
+tr.accepted td{background:#dfd}tr.rejected td{background:#fdd}tr.split td,tr.merged td{background:#eef}
 """
 
 _BOOT = (
@@ -93,14 +94,18 @@ class HtmlPage:
                                            for t, bad in items) + "</p>")
 
     def table(self, columns: Sequence[str], rows: Sequence[Sequence[Any]], *, left: int = 1,
-              row_classes: Sequence[str] | None = None, ident: str | None = None) -> None:
-        """A table; the first ``left`` columns align left; ``row_classes`` (``failed``, ``best``) mark rows."""
+              row_classes: Sequence[str] | None = None, ident: str | None = None,
+              row_ids: Sequence[str] | None = None) -> None:
+        """A table; the first ``left`` columns align left; ``row_classes`` (``failed``, ``best``, a review status)
+        mark rows; ``row_ids`` give each row an element id (a link target, ``#id``)."""
         tid = f' id="{html.escape(ident)}"' if ident else ""
         head = "".join(f'<th class="{"l" if i < left else ""}">{html.escape(str(c))}</th>'
                        for i, c in enumerate(columns))
         body = []
         for k, r in enumerate(rows):
             cls = f' class="{row_classes[k]}"' if row_classes and row_classes[k] else ""
+            if row_ids:
+                cls += f' id="{html.escape(row_ids[k])}"'
             cells = "".join(f'<td class="{"l" if i < left else ""}">{html.escape(format_cell(v))}</td>'
                             for i, v in enumerate(r))
             body.append(f"<tr{cls}>{cells}</tr>")

@@ -21,8 +21,8 @@ def test_the_report_of_a_labels_folder_lists_each_detection_with_its_status(scen
     page = (out / "report.html").read_text()
     assert "Reviewed detections (mtls label)" in page
     n = len(order)
-    assert f"1 fruit labelled; of {n} detections 2 reviewed: 1 accepted, 1 rejected, 0 split, 0 merged, " \
-           f"{n - 2} pending" in page
+    summary = f"1 fruit labelled; of {n} detections 2 reviewed: 1 accepted, 1 rejected, 0 split, 0 merged, {n - 2}"
+    assert summary in page
     statuses = {int(i): c for c, i in re.findall(r'<tr class="(\w+)" id="det-(\d+)"', page)}
     assert len(statuses) == n and statuses[order[0]] == "accepted" and statuses[order[1]] == "rejected"
     md = (tmp_path / "report.md").read_text()

@@ -2,9 +2,10 @@
 scripted labeller who knows the twin's truth. It reviews every detection by keys (accept, reject, split, merge,
 a slip taken back with undo), the server is killed halfway (SIGKILL) and started again, it adds the missed fruit
 by clicks (in the crop of the "look for misses" view and in the top view), fixes boxes in the box form, and at
-the end the exported boxes are the truth (mtls evaluate: F1 1.0), no action was lost, and the page had no
-JavaScript error (caught in the page, and in Chromium's console). The time the page takes to answer each action
-(the request, the next crop fetched and drawn) is measured and reported, not asserted."""
+the end the exported boxes are the truth (mtls evaluate: F1 1.0), no action was lost, a second tab left behind
+is refused and told, and the page had no JavaScript error (caught in the page, and in Chromium's console). The
+time the page takes to answer each action (the request, the next crop fetched and drawn) is measured and
+reported, not asserted."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from tests.conftest import run_mtls
 from tests.label.labeller import Truth, decide, fixes, uncovered
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+pytestmark = pytest.mark.slow  # the tiny twin (built once per run) and about 35 s of labelling
 VIEW = (640, 520)  #: the crop canvas (page.html)
 
 
@@ -120,6 +122,9 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
                     server = server_factory(cloud, det, out)
                     page.open(server)
                     assert page.attr("rev") == str(sent)  # nothing lost
+                    tab2 = Page(b.new_page(viewport={"width": 1400, "height": 1000}), server)  # a second tab
+                    tab2.page.on("pageerror", lambda e: errors.append(f"pageerror (tab 2): {e}"))
+                    tab2.open(server)
                     restarted = True
                     continue
                 points = np.flatnonzero(det_id == cand)
@@ -141,6 +146,12 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
                     for a in apples:
                         claimed.setdefault(a, cand)
             assert restarted and page.state()["reviewed"] == total
+            # the second tab, left at the revision of the restart, takes back an action: refused, and told
+            stale = tab2.attr("rev")
+            tab2.page.keyboard.press("u")
+            tab2.idle(sent)
+            assert int(stale) < sent and "another tab or window changed these labels" in tab2.page.inner_text("#msg")
+            assert page.state()["revision"] == sent  # the stale undo did not reach the journal
 
             # the misses view: a click at the middle of each site's crop adds the fruit there
             press_f = raw.keyboard.press

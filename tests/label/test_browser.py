@@ -77,6 +77,7 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
     sent = 0  # actions the labeller made (each must be in the journal)
     ops: dict[str, int] = {}
     timings: list[float] = []  # ms per action, as the page measured them
+    net: list[float] = []  # of which waiting for the server's answers (the requests one after another, summed)
     ways: dict[str, int] = {"misses view": 0, "top view": 0}  # where the missed fruit were clicked
     with sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=browser, headless=True,
@@ -118,6 +119,7 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
                 st = page.state()
                 if not restarted and st["reviewed"] >= total // 2:  # halfway: the server is killed, then restarted
                     timings += json.loads(page.attr("timings") or "[]")
+                    net += json.loads(page.attr("net-timings") or "[]")
                     assert server.stop(signal.SIGKILL) == -signal.SIGKILL
                     server = server_factory(cloud, det, out)
                     page.open(server)
@@ -190,6 +192,7 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
             page.idle()
             assert page.attr("js-errors") == "0", raw.inner_text("#js-errors")
             timings += json.loads(page.attr("timings") or "[]")
+            net += json.loads(page.attr("net-timings") or "[]")
             shot = tmp_path / "label.png"
             raw.screenshot(path=str(shot))
         finally:
@@ -208,7 +211,8 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
     assert scores["f1"] == 1.0 and scores["gt"] == len(truth.members), scores
     assert timings, "the page recorded no timing"
     print(f"\nmtls label in Chromium: {sent} actions for {len(truth.members)} apples ({ops}); answer per action "
-          f"median {statistics.median(timings):.0f} ms, max {max(timings):.0f} ms ({len(timings)} timed); missed fruit "
+          f"median {statistics.median(timings):.0f} ms, max {max(timings):.0f} ms ({len(timings)} timed; waiting for the "
+          f"server {statistics.median(net):.0f} ms median, the rest drawing); missed fruit "
           f"added in the {ways}")
 
 

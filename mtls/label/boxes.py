@@ -4,8 +4,8 @@ the places where fruit-like returns lie that no box covers (the "look for misses
 All work on arrays (the cloud's ``xyz`` and ``reflectance``); :class:`CloudIndex` answers the neighbourhood
 questions with one SciPy kd-tree over the fruit-like points, built once per session.
 
-- :func:`candidate_box`: the axis-aligned box of a detection's points, padded by :data:`PAD_M` (as a person
-  boxes a fruit around its returns, :func:`mtls.sim.compare.label_boxes`).
+- :func:`candidate_box`: the axis-aligned box of a detection's points and the fruit-like returns connected to
+  them, padded by :data:`PAD_M` (as a person boxes a fruit around its returns, :func:`mtls.sim.compare.label_boxes`).
 - :func:`split_boxes`: the detection's points cut into K by the detector's own splitter (seeded K-means,
   :func:`mtls.cluster.split.split_clusters`), each part boxed.
 - :func:`fit_box`: the fruit-like returns (reflectance at least :data:`FIT_FLOOR_SHARE` of the floor) connected
@@ -31,6 +31,7 @@ FRUIT_RADIUS_M = 0.06  #: the farthest a fitted fruit's returns lie from the cli
 GROW_STEP_M = 0.02  #: returns of one fruit lie within this of each other, m
 DEFAULT_EDGE_M = 0.075  #: the edge of a box added where no fruit-like return lies and no fruit is known yet, m
 MIN_FIT_POINTS = 3  #: fewer fruit-like returns than this: the click's box is the median fruit's size
+CROP_CELL_M = 0.25  #: the cells the cloud is sorted into for crops, m
 #: a return is fruit-like for a fit at this share of the detector's threshold: a missed fruit is one whose returns
 #: fell below it (on the twins the apples' median reflectance is 41 %, the leaves' 26 %, R_th 60 %)
 FIT_FLOOR_SHARE = 0.6
@@ -51,9 +52,30 @@ def in_box(xyz: np.ndarray, box: tuple[float, ...] | list[float]) -> np.ndarray:
     return np.all((xyz >= b[:3]) & (xyz <= b[3:]), axis=1)
 
 
-def candidate_box(xyz: np.ndarray) -> tuple[float, ...]:
-    """The box of one detection's points."""
-    return points_box(xyz)
+def candidate_box(xyz: np.ndarray, index: CloudIndex | None = None, *,
+                  default_edge_m: float = DEFAULT_EDGE_M) -> tuple[float, ...]:
+    """The box proposed for one detection: its points and, with ``index``, the fruit-like returns connected to them.
+
+    A detection holds the returns above the detector's threshold, often the fruit's bright cap; the proposal adds
+    the returns at :data:`FIT_FLOOR_SHARE` of the threshold that connect to the detection's points within
+    :data:`GROW_STEP_M` and lie within :data:`FRUIT_RADIUS_M` of their centre (the fruit's dimmer flanks), and
+    gives each edge at least :data:`MIN_EDGE_SHARE` of ``default_edge_m``, as :func:`fit_box` does for a click.
+    """
+    if index is None or index.tree is None:
+        return points_box(xyz)
+    c = xyz.mean(axis=0)
+    near = np.asarray(index.tree.query_ball_point(c, FRUIT_RADIUS_M), np.int64)
+    p = np.vstack([xyz, index.xyz[index.fit_like[near]]]) if near.size else xyz
+    comp = _components(p)
+    keep = np.isin(comp, comp[: xyz.shape[0]])
+    return _at_least(points_box(p[keep]), MIN_EDGE_SHARE * default_edge_m)
+
+
+def _at_least(box: tuple[float, ...], edge_m: float) -> tuple[float, ...]:
+    """The box widened about its centre so that each edge is at least ``edge_m``."""
+    b = np.asarray(box)
+    mid, half = (b[:3] + b[3:]) / 2, np.maximum((b[3:] - b[:3]) / 2, edge_m / 2)
+    return tuple(float(v) for v in (*(mid - half), *(mid + half)))
 
 
 def split_boxes(xyz: np.ndarray, k: int, *, seed: int = 0) -> list[tuple[float, ...]]:
@@ -79,7 +101,7 @@ def split_boxes(xyz: np.ndarray, k: int, *, seed: int = 0) -> list[tuple[float, 
 
 
 class CloudIndex:
-    """The cloud's points sorted along x (for crops) and a kd-tree of its fruit-like returns (for fits and misses).
+    """The cloud's points sorted into cells (for crops) and a kd-tree of its fruit-like returns (for fits and misses).
 
     Parameters
     ----------
@@ -97,20 +119,30 @@ class CloudIndex:
         self.xyz = np.ascontiguousarray(xyz, np.float64)
         self.reflectance = np.asarray(reflectance_pct, np.float32)
         self.floor_pct = float(floor_pct)
-        self.by_x = np.argsort(self.xyz[:, 0], kind="stable")
-        self.sorted_x = self.xyz[self.by_x, 0]
+        # a grid of CROP_CELL_M cells: a crop gathers the cells it overlaps (one run of keys per x, y column)
+        self.origin = self.xyz.min(axis=0) if self.xyz.size else np.zeros(3)
+        cells = np.floor((self.xyz - self.origin) / CROP_CELL_M).astype(np.int64)
+        self.dims = cells.max(axis=0) + 1 if cells.size else np.ones(3, np.int64)
+        key = (cells[:, 0] * self.dims[1] + cells[:, 1]) * self.dims[2] + cells[:, 2]
+        self.by_cell = np.argsort(key, kind="stable")
+        self.sorted_key = key[self.by_cell]
         self.fruit_like = np.flatnonzero(self.reflectance >= self.floor_pct)
         self.fit_like = np.flatnonzero(self.reflectance >= FIT_FLOOR_SHARE * self.floor_pct)
         self.tree = cKDTree(self.xyz[self.fit_like]) if self.fit_like.size else None
 
     def crop(self, centre: npt.ArrayLike, half_m: float) -> np.ndarray:
-        """Indices of the points within ``half_m`` of ``centre`` along every axis (a cube), in x order."""
+        """Indices of the points within ``half_m`` of ``centre`` along every axis (a cube), ascending."""
         c = np.asarray(centre, np.float64)
-        a = int(np.searchsorted(self.sorted_x, c[0] - half_m, side="left"))
-        b = int(np.searchsorted(self.sorted_x, c[0] + half_m, side="right"))
-        idx = self.by_x[a:b]
-        p = self.xyz[idx]
-        keep = np.all(np.abs(p - c) <= half_m, axis=1)
+        lo = np.maximum(np.floor((c - half_m - self.origin) / CROP_CELL_M).astype(np.int64), 0)
+        hi = np.minimum(np.floor((c + half_m - self.origin) / CROP_CELL_M).astype(np.int64), self.dims - 1)
+        parts = []
+        for ix in range(lo[0], hi[0] + 1):
+            for iy in range(lo[1], hi[1] + 1):
+                base = (ix * self.dims[1] + iy) * self.dims[2]
+                a, b = np.searchsorted(self.sorted_key, [base + lo[2], base + hi[2] + 1])
+                parts.append(self.by_cell[a:b])
+        idx = np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+        keep = np.all(np.abs(self.xyz[idx] - c) <= half_m, axis=1)
         return idx[keep]
 
     def nearest_fruit_like(self, xy: npt.ArrayLike, radius_m: float = 0.1) -> np.ndarray | None:
@@ -145,29 +177,24 @@ def fit_box(index: CloudIndex, at: npt.ArrayLike, *, default_edge_m: float = DEF
         near = np.asarray(index.tree.query_ball_point(c, FRUIT_RADIUS_M), np.int64)
         if near.size >= MIN_FIT_POINTS:
             p = index.xyz[index.fit_like[near]]
-            grown = _grow(p, int(np.argmin(np.linalg.norm(p - c, axis=1))))
+            comp = _components(p)
+            grown = np.flatnonzero(comp == comp[int(np.argmin(np.linalg.norm(p - c, axis=1)))])
             if grown.size >= MIN_FIT_POINTS:
-                box = np.asarray(points_box(p[grown]))
-                mid, half = (box[:3] + box[3:]) / 2, np.maximum((box[3:] - box[:3]) / 2,
-                                                                 MIN_EDGE_SHARE * default_edge_m / 2)
-                return tuple(float(v) for v in (*(mid - half), *(mid + half)))
+                return _at_least(points_box(p[grown]), MIN_EDGE_SHARE * default_edge_m)
     h = default_edge_m / 2
     return tuple(float(v) for v in (*(c - h), *(c + h)))
 
 
-def _grow(p: np.ndarray, seed: int) -> np.ndarray:
-    """Indices of the points of ``p`` connected to ``p[seed]`` by steps of at most :data:`GROW_STEP_M`."""
+def _components(p: np.ndarray) -> np.ndarray:
+    """Component of each point of ``p`` when points within :data:`GROW_STEP_M` of each other are connected."""
+    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
     pairs = cKDTree(p).query_pairs(GROW_STEP_M, output_type="ndarray")
-    if pairs.size == 0:
-        return np.array([seed])
-    from scipy.sparse import coo_matrix
-
-    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(p), len(p)))
-    _, comp = connected_components(g, directed=False)
-    return np.flatnonzero(comp == comp[seed])
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])) if len(pairs) else ([], ([], [])),
+                   shape=(len(p), len(p)))
+    return connected_components(g, directed=False)[1]
 
 
 def miss_sites(index: CloudIndex, claimed: np.ndarray, boxes: list[tuple[float, ...]], *, eps_m: float = 0.015,

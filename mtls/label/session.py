@@ -118,6 +118,8 @@ class Session:
         ends = [*starts[1:], len(self._order_pts)]
         self._groups = {int(i): self._order_pts[s:e] for i, s, e in zip(ids, starts, ends) if i >= 0}
         self.candidates = self._make_candidates()
+        self._cand_ids = [c.id for c in self.candidates]
+        self._cand_boxes = np.array([c.box for c in self.candidates], np.float64).reshape(-1, 6)
         self.inputs = {"cloud": {"path": str(self.cloud_path), "sha256": file_sha256(self.cloud_path)},
                        "detections": {"path": str(self.labels_path), "sha256": file_sha256(self.labels_path)}}
         if self.model_path is not None:
@@ -165,7 +167,7 @@ class Session:
             f = {"n_points": int(feats.n_points[i]), "volume_m3": float(feats.volume_m3[i]),
                  "mean_reflectance_pct": float(feats.mean_reflectance_pct[i]), "psi": float(feats.psi[i])}
             out.append(Candidate(int(cid), tuple(float(v) for v in feats.centroid[i]),
-                                 candidate_box(self.xyz[self.points_of(cid)]), int(feats.n_points[i]), f,
+                                 candidate_box(self.xyz[self.points_of(cid)], self.index), int(feats.n_points[i]), f,
                                  None if prob is None else float(prob[i]), int(k[i])))
         return out
 
@@ -216,15 +218,13 @@ class Session:
 
     def neighbour(self, cand: int) -> int | None:
         """The nearest other candidate that is pending or accepted (by centroid), or None."""
-        c = np.asarray(self.state.candidates[cand].centroid)
-        best, best_d = None, np.inf
-        for other, status in self.state.status.items():
-            if other == cand or status not in ("pending", "accepted"):
-                continue
-            d = float(np.linalg.norm(np.asarray(self.state.candidates[other].centroid) - c))
-            if d < best_d:
-                best, best_d = other, d
-        return best
+        ids = np.array([o for o, st in self.state.status.items() if o != cand and st in ("pending", "accepted")],
+                       np.int64)
+        if ids.size == 0:
+            return None
+        xyz = np.array([self.state.candidates[int(o)].centroid for o in ids])
+        d = np.linalg.norm(xyz - np.asarray(self.state.candidates[cand].centroid), axis=1)
+        return int(ids[np.lexsort((ids, d))[0]])
 
     def _median_edge(self) -> float:
         from mtls.label.boxes import DEFAULT_EDGE_M
@@ -332,10 +332,14 @@ class Session:
             idx, flag, det = idx[keep], flag[keep], det[keep]
         pts = np.column_stack([self.xyz[idx] - c, self.reflectance[idx], flag])
         lo, hi = c - CROP_HALF_M, c + CROP_HALF_M
-        near = [cid for cid, cd in self.state.candidates.items()
-                if np.all((np.asarray(cd.box[3:]) >= lo) & (np.asarray(cd.box[:3]) <= hi))]
-        fruit = [f.id for f in self.state.fruit.values()
-                 if np.all((np.asarray(f.box[3:]) >= lo) & (np.asarray(f.box[:3]) <= hi))]
+
+        def meeting(boxes: np.ndarray) -> np.ndarray:
+            b = boxes.reshape(-1, 6)
+            return np.flatnonzero(np.all((b[:, 3:] >= lo) & (b[:, :3] <= hi), axis=1))
+
+        near = [self._cand_ids[k] for k in meeting(self._cand_boxes)]
+        fr = list(self.state.fruit.values())
+        fruit = [fr[k].id for k in meeting(np.array([f.box for f in fr], np.float64))] if fr else []
         return {"centre": c.tolist(), "n": int(idx.size), "points": _b64(pts), "cand": cand,
                 "candidates": [{"id": k, "box": list(self.state.candidates[k].box), "status": self.state.status[k]}
                                for k in near],

@@ -5,8 +5,8 @@ The truth is the twin's: each return of the georeferenced cloud matched to its t
 cloud holds at least :data:`MIN_VISIBLE` of its returns (fewer cannot be hit by a box: the paper's 10 points).
 
 The decisions, per candidate: its points' apples with at least :data:`MIN_VISIBLE` returns in it are the apples it
-shows; none -> reject (not a fruit); two or more -> split into that many (at most 4); one that an earlier fruit
-already covers -> merge with the candidate that made that fruit; else accept. A fruit box *covers* an apple when
+shows; none -> reject (not a fruit); two or more that no earlier fruit holds -> split into that many (at most 4);
+only apples an earlier fruit holds -> merge with the candidate that made it; else accept. A fruit box *covers* an apple when
 it holds at least half of the apple's returns and at least :data:`MIN_VISIBLE` of them (a detection over the
 apple's returns then has IoD >= 0.5 and hits the box). Boxes that do not cover their apple are set to the apple's
 returns' box (one resize each); apples no box covers at the end are added where they are.
@@ -81,16 +81,26 @@ def decide(truth: Truth, points: np.ndarray, claimed: dict[int, int]) -> tuple[s
     apples = truth.apples_in(points)
     if not apples:
         return "reject", None
-    if len(apples) >= 2:
-        return "split", min(len(apples), 4)
-    if apples[0] in claimed:
+    new = [a for a in apples if a not in claimed]  # an apple an earlier fruit holds gets no second box
+    if len(new) >= 2:
+        return "split", min(len(new), 4)
+    if not new:
         return "merge", claimed[apples[0]]
     return "accept", None
 
 
 def uncovered(truth: Truth, fruit: list[dict]) -> list[int]:
-    """The visible apples no fruit box covers."""
-    return [a for a in truth.members if not any(truth.covers(f["box"], a) for f in fruit)]
+    """The visible apples left without a box of their own: a maximum matching of apples to the boxes that cover
+    them (one box covering two apples counts for one), and the apples it leaves out."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_bipartite_matching
+
+    apples = list(truth.members)
+    if not fruit:
+        return apples
+    cover = np.array([[truth.covers(f["box"], a) for f in fruit] for a in apples], np.int8).reshape(len(apples), -1)
+    match = maximum_bipartite_matching(csr_matrix(cover), perm_type="column")
+    return [a for a, m in zip(apples, match) if m < 0]
 
 
 def fixes(truth: Truth, fruit: list[dict], apples: list[int]) -> list[tuple[int, list[float]]]:
@@ -135,7 +145,7 @@ def label_by_api(session, truth: Truth) -> dict[str, int]:
             act(op=op, cand=cand)
         if op == "reject":
             continue
-        apples = truth.apples_in(session.points_of(cand))
+        apples = [a for a in truth.apples_in(session.points_of(cand)) if a not in claimed]
         made = [f for f in session.summary()["fruit"] if f["cand"] == cand]
         for fid, box in fixes(truth, made, apples):
             act(op="resize", fruit=fid, box=box)

@@ -143,7 +143,7 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
                 key = {"accept": "a", "reject": "r", "merge": "m"}.get(op) or str(arg)
                 press(key, op)
                 if op in ("accept", "split"):
-                    apples = truth.apples_in(points)
+                    apples = [a for a in truth.apples_in(points) if a not in claimed]
                     fix_new(before, apples)
                     for a in apples:
                         claimed.setdefault(a, cand)
@@ -211,8 +211,8 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
     assert scores["f1"] == 1.0 and scores["gt"] == len(truth.members), scores
     assert timings, "the page recorded no timing"
     print(f"\nmtls label in Chromium: {sent} actions for {len(truth.members)} apples ({ops}); answer per action "
-          f"median {statistics.median(timings):.0f} ms, max {max(timings):.0f} ms ({len(timings)} timed; waiting for the "
-          f"server {statistics.median(net):.0f} ms median, the rest drawing); missed fruit "
+          f"median {statistics.median(timings):.0f} ms, max {max(timings):.0f} ms ({len(timings)} timed; waiting "
+          f"for the server {statistics.median(net):.0f} ms median, the rest drawing); missed fruit "
           f"added in the {ways}")
 
 

@@ -13,8 +13,9 @@ Each run is checked: the labels score the twin's truth F1 1.0 (a perfect detecto
 apple, scored against the boxes). Printed: actions per visible apple (target: at most 1.3 from the calibrated
 model) and the actions by kind. Then the server's time per action on the three-tree cloud (the action journalled
 and applied, the labels set written, the next crop cut out: what the page waits for before it draws), median and
-95th percentile over the labeller's actions. The page's own time per action (requests, decoding, WebGL drawing in
-headless Chromium) is measured by ``tests/label/test_browser.py`` and printed there.
+95th percentile over the labeller's actions; and the page's own time per action in headless Chromium (Debian's,
+through Playwright, software WebGL) on the same cloud, its requests, decoding and drawing (target: under 100 ms).
+``tests/label/test_browser.py`` prints the same on the tiny twin.
 
 Run: ``python benchmarks/bench_label.py`` (simulates the twin into bench_out/ the first time, as bench_detect).
 """
@@ -143,7 +144,64 @@ def main() -> None:
     ms = np.array(sec) * 1e3
     print(f"three trees ({read(row).n_points:,} points, {len(truth3.members)} apples, F1 {f1:.2f}): the server "
           f"answers an action and cuts the next crop in {np.median(ms):.0f} ms median, {np.percentile(ms, 95):.0f} ms "
-          f"95th percentile, {ms.max():.0f} ms max ({ms.size} actions)")
+          f"95th percentile, {ms.max():.0f} ms max ({ms.size} actions; the labels set is written after the answer)")
+    page_timings(row, detections(row, "paper", None), truth3)
+
+
+def page_timings(cloud: Path, det: Path, truth, n_actions: int = 40, think_s: float = 0.5) -> None:
+    """The page in headless Chromium on the three-tree cloud: the labeller's first actions by keys, a pause between
+    them as a person makes; the page's own time per action (its requests, decoding and drawing)."""
+    import shutil as sh
+    import signal
+
+    from tests.label.conftest import start_server
+    from tests.label.labeller import decide
+
+    chromium = sh.which("chromium")
+    if chromium is None:
+        print("the page's timings need Debian's chromium (not installed)")
+        return
+    from playwright.sync_api import sync_playwright
+
+    out = WORK / "labels_page"
+    sh.rmtree(out, ignore_errors=True)
+    det_id = np.asarray(read(det / f"{cloud.stem}.labels.las")["detection_id"])
+    server = start_server(cloud, det, out)
+    try:
+        with sync_playwright() as pw:
+            b = pw.chromium.launch(executable_path=chromium, headless=True,
+                                   args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"])
+            try:
+                page = b.new_page(viewport={"width": 1400, "height": 1000})
+                t = time.perf_counter()
+                page.goto(server.url)
+                _wait(page, 0)
+                load_s = time.perf_counter() - t
+                claimed: dict[int, int] = {}
+                for rev in range(1, n_actions + 1):
+                    cand = int(page.get_attribute("body", "data-cand"))
+                    op, _ = decide(truth, np.flatnonzero(det_id == cand), claimed)
+                    page.keyboard.press("a" if op == "accept" else "r")  # accepts and rejects: the review's bulk
+                    _wait(page, rev)
+                    time.sleep(think_s)
+                ms = np.array(json.loads(page.get_attribute("body", "data-timings")))
+                net = np.array(json.loads(page.get_attribute("body", "data-net-timings")))
+            finally:
+                b.close()
+    finally:
+        server.stop(signal.SIGKILL)
+    print(f"the page on the three trees (headless Chromium, software WebGL): loaded in {load_s:.1f} s; answers an "
+          f"action in {np.median(ms):.0f} ms median, {np.percentile(ms, 95):.0f} ms 95th percentile ({ms.size} "
+          f"actions, {think_s} s apart; of which waiting for the server {np.median(net):.0f} ms median)")
+
+
+def _wait(page, rev: int, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if page.get_attribute("body", "data-busy") == "0" and page.get_attribute("body", "data-rev") == str(rev):
+            return
+        time.sleep(0.01)
+    raise TimeoutError(f"the page did not reach revision {rev}")
 
 
 if __name__ == "__main__":

@@ -6,9 +6,9 @@ cloud holds at least :data:`MIN_VISIBLE` of its returns (fewer cannot be hit by 
 
 The decisions, per candidate: its points' apples with at least :data:`MIN_VISIBLE` returns in it are the apples it
 shows; none -> reject (not a fruit); two or more that no earlier fruit holds -> split into that many (at most 4);
-only apples an earlier fruit holds -> merge with the candidate that made it; else accept. A fruit box *covers* an apple when
-it holds at least half of the apple's returns and at least :data:`MIN_VISIBLE` of them (a detection over the
-apple's returns then has IoD >= 0.5 and hits the box). Boxes that do not cover their apple are set to the apple's
+only apples an earlier fruit holds -> merge with the candidate that made it; else accept. A fruit box *covers* an
+apple when it holds at least half of the apple's returns and at least :data:`MIN_VISIBLE` of them (a detection over
+the apple's returns then has IoD >= 0.5 and hits the box). Boxes that do not cover their apple are set to the apple's
 returns' box (one resize each); apples no box covers at the end are added where they are.
 """
 

@@ -27,7 +27,7 @@ __all__ = ["PAD_M", "FRUIT_RADIUS_M", "GROW_STEP_M", "DEFAULT_EDGE_M", "CloudInd
            "split_boxes", "fit_box", "miss_sites", "in_box"]
 
 PAD_M = 0.005  #: padding around a fruit's returns, m (label_boxes' 5 mm)
-FRUIT_RADIUS_M = 0.06  #: the farthest a fitted fruit's returns lie from the click, m (an apple is 6-9 cm across)
+FRUIT_RADIUS_M = 0.08  #: the farthest a fitted fruit's returns lie from the click, m (an apple is 6-9 cm across)
 GROW_STEP_M = 0.02  #: returns of one fruit lie within this of each other, m
 DEFAULT_EDGE_M = 0.075  #: the edge of a box added where no fruit-like return lies and no fruit is known yet, m
 MIN_FIT_POINTS = 3  #: fewer fruit-like returns than this: the click's box is the median fruit's size

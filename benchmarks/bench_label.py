@@ -82,8 +82,8 @@ def nothing(cloud_path: Path) -> Path:
     return out
 
 
-def label(cloud_path: Path, det: Path, name: str, truth) -> tuple[dict[str, int], float, list[float]]:
-    """(actions by kind, F1 of the truth against the labels, server seconds per action)."""
+def label(cloud_path: Path, det: Path, name: str, truth) -> tuple[dict[str, int], float, list[float], list[float]]:
+    """(actions by kind, F1 of the truth against the labels, server seconds per action, seconds per labels set)."""
     from mtls.evaluate.metrics import evaluate_points
     from mtls.label.export import fruit_boxes
     from mtls.label.session import Session
@@ -93,15 +93,19 @@ def label(cloud_path: Path, det: Path, name: str, truth) -> tuple[dict[str, int]
     shutil.rmtree(out, ignore_errors=True)
     session = Session(cloud_path, det, out)
     seconds: list[float] = []
+    saves: list[float] = []
     act = session.act
 
-    def timed(body, **kw):  # the action, then the crop the page fetches next
-        t = time.perf_counter()
-        s = act(body, **kw)
+    def timed(body, **kw):  # the action and the crop the page fetches next, as the server answers them; then the
+        t = time.perf_counter()  # labels set, which the server writes once the user pauses
+        s = act(body, save=False)
         nxt = s.get("next")
         if nxt is not None:
             session.crop(session.state.candidates[nxt].centroid, nxt)
         seconds.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        session.save_now()
+        saves.append(time.perf_counter() - t)
         return s
 
     session.act = timed  # type: ignore[method-assign]
@@ -111,7 +115,7 @@ def label(cloud_path: Path, det: Path, name: str, truth) -> tuple[dict[str, int]
     finally:
         session.close()
     scores = evaluate_points(truth.xyz, truth.apple, boxes)
-    return counts, scores.f1, seconds
+    return counts, scores.f1, seconds, saves
 
 
 def main() -> None:
@@ -131,7 +135,7 @@ def main() -> None:
     for name, det in (("paper detector", detections(tree3, "paper", None)),
                       ("calibrated model", detections(tree3, "model", model)),
                       ("nothing (scratch)", nothing(tree3))):
-        counts, f1, _ = label(tree3, det, name.split()[0], truth)
+        counts, f1, _, _ = label(tree3, det, name.split()[0], truth)
         total = sum(counts.values())
         n_det = len(np.unique(np.asarray(read(det / "tree3.labels.las")["detection_id"]))) - 1
         results[name] = total / n
@@ -140,11 +144,12 @@ def main() -> None:
           f"{'met' if results['calibrated model'] <= 1.3 else 'NOT met'} ({results['calibrated model']:.2f}); "
           f"from scratch {results['nothing (scratch)']:.2f}")
     truth3 = Truth.of(row, TWIN / "truth.las")
-    counts, f1, sec = label(row, detections(row, "paper", None), "row", truth3)
-    ms = np.array(sec) * 1e3
+    counts, f1, sec, saves = label(row, detections(row, "paper", None), "row", truth3)
+    ms, save_ms = np.array(sec) * 1e3, np.array(saves) * 1e3
     print(f"three trees ({read(row).n_points:,} points, {len(truth3.members)} apples, F1 {f1:.2f}): the server "
           f"answers an action and cuts the next crop in {np.median(ms):.0f} ms median, {np.percentile(ms, 95):.0f} ms "
-          f"95th percentile, {ms.max():.0f} ms max ({ms.size} actions; the labels set is written after the answer)")
+          f"95th percentile, {ms.max():.0f} ms max ({ms.size} actions); the labels set, written once the user "
+          f"pauses, takes {np.median(save_ms):.0f} ms median")
     page_timings(row, detections(row, "paper", None), truth3)
 
 

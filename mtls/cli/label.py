@@ -9,9 +9,10 @@ it, u undo, click a point to add a fruit there, f look for misses. With ``--mode
 train) the most uncertain detections come first, with the model's probability; without, along the row.
 
 Every action is appended at once to LABELS_DIR/journal.jsonl (fsynced): stop the server at any time (Ctrl-C)
-and run the same command again to go on where you stopped. On every action LABELS_DIR gets boxes.csv (what
-mtls evaluate --truth, steps, sweep and train read), ground_truth/<stem>/ (an LFuji-air ground-truth folder),
-reviewed.csv (every detection with its status) and label.json. ``--export`` writes them from the journal
+and run the same command again to go on where you stopped. Whenever you pause (a second after the last action),
+save, or stop the server, LABELS_DIR gets boxes.csv (what mtls evaluate --truth, steps, sweep and train read),
+ground_truth/<stem>/ (an LFuji-air ground-truth folder), reviewed.csv (every detection with its status) and
+label.json. ``--export`` writes them from the journal
 without starting the server.
 """
 

@@ -139,18 +139,19 @@ def make_app(session: Session, token: str, port: int) -> Any:
             body = await read_json(request)
         except _BadBody as exc:
             return refuse(400, str(exc))
-        from starlette.background import BackgroundTask
-
-        # the journal line is fsynced before the answer; the labels set is written right after it is sent
-        return JSONResponse(session.act(body, save=False), background=BackgroundTask(session.save_now))
+        # the journal line is fsynced before the answer; the labels set is written once the user pauses
+        summary = session.act(body, save=False)
+        session.save_soon()
+        return JSONResponse(summary)
 
     async def save(request: Request) -> Response:
-        with session.lock:
-            paths = session.save()
-        return JSONResponse({"saved": sorted(p.name for p in paths.values())})
+        from mtls.label.export import EXPORT_NAMES
+
+        session.save_now(force=True)
+        return JSONResponse({"saved": sorted(EXPORT_NAMES)})
 
     async def files(request: Request) -> Response:
-        session.save_now()  # the set as of the last action, even if its task after the answer has not run yet
+        session.save_now()  # the set as of the last action, even if the pause that writes it has not come yet
         root = session.out.resolve()
         name = request.path_params["name"]
         target = (root / name).resolve()

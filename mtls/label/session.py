@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 
 CROP_HALF_M = 0.25  #: the crop around a candidate: a cube of 0.5 m
 MAX_CROP_POINTS = 60_000  #: a crop holding more is thinned (every k-th point; the candidate's points all kept)
+AUTOSAVE_S = 1.0  #: the server writes the labels set this long after the last action (and when anything reads it)
+CROP_UNIT_M = 1e-5  #: a crop's coordinates travel as int16 in this unit about its centre (10 µm; +-0.33 m)
 OVERVIEW_POINTS = 40_000  #: points of the row's top view (every k-th)
 DEFAULT_FLOOR_PCT = 60.0  #: fruit-like reflectance when the detections do not record theirs (Table A1's R_th)
 #: the fruit are near the detections: misses are looked for, and the top view drawn, within this of their boxes' span
@@ -70,6 +72,15 @@ def _floor_pct(labels_path: Path) -> float:
 
 def _b64(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a, np.float32).tobytes()).decode("ascii")
+
+
+def _b64_crop(offset_m: np.ndarray, reflectance_pct: np.ndarray, flag: np.ndarray) -> str:
+    """A crop's points as 8 bytes each (base64): x, y, z as int16 in :data:`CROP_UNIT_M` about the centre, then
+    one int16 holding round(R) (0-255) in its low byte and the flag in its high byte; little-endian."""
+    q = np.empty((offset_m.shape[0], 4), "<i2")
+    q[:, :3] = np.clip(np.round(offset_m / CROP_UNIT_M), -32767, 32767)
+    q[:, 3] = np.clip(np.round(reflectance_pct), 0, 255).astype(np.int16) | (flag.astype(np.int16) << 8)
+    return base64.b64encode(q.tobytes()).decode("ascii")
 
 
 class Session:
@@ -133,6 +144,7 @@ class Session:
             raise
         self.lock = threading.Lock()
         self._unsaved = False  #: an action is journalled whose labels set is not written yet
+        self._timer: threading.Timer | None = None  #: the pending write of :meth:`save_soon`
         self.canopy = self._canopy()
         sites = miss_sites(self.index, self.detection_id >= 0, [])
         lo, hi = self.canopy
@@ -205,7 +217,11 @@ class Session:
     def close(self) -> None:
         """Write the labels and release the journal."""
         try:
-            self.save()
+            with self.lock:
+                if self._timer is not None:
+                    self._timer.cancel()
+                self.save()
+                self._unsaved = False
         finally:
             self.journal.close()
 
@@ -275,8 +291,8 @@ class Session:
     def act(self, body: Mapping[str, Any], *, save: bool = True) -> dict[str, Any]:
         """Validate, resolve, journal and apply one action of the page; returns the new summary.
 
-        ``save=False`` leaves writing the labels set to the caller (the server does it right after answering,
-        :meth:`save_now`); the journal line is written and fsynced before this returns either way.
+        ``save=False`` leaves writing the labels set to the caller (the server writes it once the user pauses,
+        :meth:`save_soon`); the journal line is written and fsynced before this returns either way.
 
         Raises
         ------
@@ -296,11 +312,21 @@ class Session:
                 self._unsaved = True
             return self.summary()
 
-    def save_now(self) -> None:
-        """Write the labels set if an action answered with ``save=False`` has not been written yet (under the
-        session's lock: the server's task after the answer, and whatever reads the set before it ran)."""
+    def save_soon(self, delay_s: float = AUTOSAVE_S) -> None:
+        """Write the labels set ``delay_s`` after the last call (each call restarts the wait): while the user acts
+        faster than that, the answers do not share the machine with the writing; a pause writes it."""
         with self.lock:
-            if self._unsaved:
+            if self._timer is not None:
+                self._timer.cancel()
+            self._timer = threading.Timer(delay_s, self.save_now)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def save_now(self, *, force: bool = False) -> None:
+        """Write the labels set if an action answered with ``save=False`` has not been written yet (or ``force``),
+        under the session's lock: the pause of :meth:`save_soon`, the page's save, whatever reads the set."""
+        with self.lock:
+            if self._unsaved or force:
                 self.save()
                 self._unsaved = False
 
@@ -320,8 +346,9 @@ class Session:
                 "status": self.state.status[cand], "neighbour": self.neighbour(cand)}
 
     def crop(self, centre: Any, cand: int | None = None) -> dict[str, Any]:
-        """The points of the 0.5 m cube around ``centre`` (relative to it, float32 in base64: x y z R flag per
-        point, flag 1 for ``cand``'s points, 2 for another candidate's), and the candidates and fruit in it."""
+        """The points of the 0.5 m cube around ``centre`` (relative to it, 8 bytes each in base64: see
+        :func:`_b64_crop`; flag 1 for ``cand``'s points, 2 for another candidate's, 0 else), and the candidates and
+        fruit in it."""
         c = np.asarray(centre, np.float64).reshape(3)
         idx = self.index.crop(c, CROP_HALF_M)
         det = self.detection_id[idx]
@@ -330,7 +357,7 @@ class Session:
             step = -(-idx.size // MAX_CROP_POINTS)
             keep = (np.arange(idx.size) % step == 0) | (flag == 1)
             idx, flag, det = idx[keep], flag[keep], det[keep]
-        pts = np.column_stack([self.xyz[idx] - c, self.reflectance[idx], flag])
+        pts = _b64_crop(self.xyz[idx] - c, self.reflectance[idx], flag)
         lo, hi = c - CROP_HALF_M, c + CROP_HALF_M
 
         def meeting(boxes: np.ndarray) -> np.ndarray:
@@ -340,7 +367,7 @@ class Session:
         near = [self._cand_ids[k] for k in meeting(self._cand_boxes)]
         fr = list(self.state.fruit.values())
         fruit = [fr[k].id for k in meeting(np.array([f.box for f in fr], np.float64))] if fr else []
-        return {"centre": c.tolist(), "n": int(idx.size), "points": _b64(pts), "cand": cand,
+        return {"centre": c.tolist(), "n": int(idx.size), "points": pts, "unit_m": CROP_UNIT_M, "cand": cand,
                 "candidates": [{"id": k, "box": list(self.state.candidates[k].box), "status": self.state.status[k]}
                                for k in near],
                 "fruit": fruit}

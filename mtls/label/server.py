@@ -176,6 +176,9 @@ def bind(port: int = 0) -> socket.socket:
     """A listening socket on 127.0.0.1:``port`` (0: a free port)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    # no Nagle delay: an answer's head and body are separate writes, and a kept-alive browser connection would
+    # otherwise wait for the delayed ACK of the first (about 40 ms an answer); accepted sockets inherit it
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     try:
         sock.bind(("127.0.0.1", port))
     except OSError as exc:

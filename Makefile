@@ -87,6 +87,7 @@ bench: setup
 	$(PY) benchmarks/bench_detect.py
 	$(PY) benchmarks/bench_knn.py
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_label.py
 
 clean:
 	rm -rf $(VENV) .lock-venv $(DEMO_OUT) bench_out .pytest_cache .hypothesis .ruff_cache .mypy_cache

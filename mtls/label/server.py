@@ -86,7 +86,7 @@ def make_app(session: Session, token: str, port: int) -> Any:
     async def index(request: Request) -> Response:
         return HTMLResponse(page, headers={"Cache-Control": "no-store", "Content-Security-Policy":
                                            "default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; "
-                                           "connect-src 'self'; img-src 'self' data:"})
+                                           "connect-src 'self'; img-src 'self' data:; frame-ancestors 'none'"})
 
     async def state(request: Request) -> Response:
         return JSONResponse(dict(session.summary(), stem=session.stem, model=session.model_path is not None))

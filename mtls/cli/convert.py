@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mtls.cli.options import add_deprecated, add_shared
+from mtls.cli.options import add_deprecated, add_sensor_options, add_shared
 from mtls.errors import UsageError
 
 HELP = "convert a point cloud between formats"
@@ -31,13 +31,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="write OUT as this format (las, pcd, ply, text, npz) instead of by extension")
     p.add_argument("--nonfinite", choices=("error", "drop"), default="error",
                    help="what to do with points whose coordinates are NaN or infinite (default: error)")
+    add_sensor_options(p)
     p.add_argument("--pcd-data", choices=("ascii", "binary", "binary_compressed"), default=None,
                    help="PCD data encoding (default binary)")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from mtls.cli.options import run_inputs
+    from mtls.cli.options import recording_options, run_inputs
     from mtls.io import format_for
     from mtls.pipeline.convert import convert_file
     from mtls.pipeline.inputs import expand_inputs, output_stem
@@ -61,6 +62,6 @@ def run(args: argparse.Namespace) -> int:
 
     def one(src: Path) -> None:
         convert_file(src, targets[src], in_format=args.in_format, out_format=args.out_format,
-                     nonfinite=args.nonfinite, **options)
+                     nonfinite=args.nonfinite, read_options=recording_options(args), **options)
 
     return run_inputs([src for src, _ in pairs], one, desc="convert", quiet=args.quiet > 0)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 
-from mtls.cli.options import add_shared
+from mtls.cli.options import add_sensor_options, add_shared
 from mtls.enums import GnssFormat, Odometry
 
 HELP = "georeference a VLP-16 recording with a GNSS track and the rig geometry"
@@ -49,7 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="fixed heading, degrees counter-clockwise from east (default: from the track)")
     p.add_argument("--imu", default=None, metavar="CSV", help="attitude CSV (time, roll_deg, pitch_deg, yaw_deg)")
     p.add_argument("--rtk-only", action="store_true", help="keep only RTK fixed/float fixes")
-    p.add_argument("--vertical-offsets", action="store_true", help="apply the VLP-16 per-laser vertical offsets")
+    p.add_argument("--vertical-offsets", action="store_true",
+                   help="apply the sensor's per-laser vertical offsets (the manual's, where it gives them)")
+    add_sensor_options(p)
     p.add_argument("--odometry", choices=Odometry.choices(), default="none",
                    help="'icp': register consecutive rotations (LiDAR odometry) and fuse them with the GNSS fixes "
                         "(and --imu): roll, pitch and motion the track misses; GNSS alone, with a warning, where it "
@@ -92,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
                    time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
                    heading_deg=args.heading_deg, imu=args.imu,
                    fix_filter=("rtk_fixed", "rtk_float") if args.rtk_only else None,
-                   vertical_offsets=args.vertical_offsets,
+                   vertical_offsets=args.vertical_offsets, sensor=args.sensor, calibration=args.calibration,
                    odometry=None if args.odometry == "none" else args.odometry,
                    odometry_params=odometry_params_from_toml(args.odometry_config))
     with StageStatus("georef", quiet=args.quiet > 0) as status:

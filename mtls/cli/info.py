@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from mtls.cli.options import add_shared, run_inputs
+from mtls.cli.options import add_sensor_options, add_shared, recording_options, run_inputs
 
 HELP = "describe point-cloud files"
 
@@ -18,6 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "folders or glob patterns")
     add_shared(p, "--format", default=None, metavar="FORMAT",
                   help="read every file as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
+    add_sensor_options(p)
     p.add_argument("--json", action="store_true", help="print JSON (one object per file in a list)")
     add_shared(p, "--recursive", action="store_true", help="search folders given as FILE through their subfolders")
     return p
@@ -54,7 +55,10 @@ def run(args: argparse.Namespace) -> int:
     results = []
 
     def one(path: str) -> None:
-        d = describe(read(path, format=args.format))
+        from mtls.pipeline.convert import recording_read_options
+
+        d = describe(read(path, format=args.format, **recording_read_options(path, args.format,
+                                                                             recording_options(args))))
         d["path"] = path
         results.append(d)
         if not args.json:

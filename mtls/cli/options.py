@@ -15,7 +15,8 @@ from mtls.errors import MtlsError, describe_error
 __all__ = ["add_verbosity", "configure_logging", "progress", "fail", "plain", "add_reflectance_options",
            "add_batch_options", "add_input_options", "report_batch",
            "apply_reflectance_options", "read_cloud", "run_inputs", "INPUT_ERRORS", "SHARED_OPTIONS", "SharedOption",
-           "add_shared", "add_deprecated", "note_deprecated", "out_path", "seconds_or_word"]
+           "add_shared", "add_deprecated", "add_sensor_options", "recording_options", "note_deprecated", "out_path",
+           "seconds_or_word"]
 
 T = TypeVar("T")
 log = logging.getLogger("mtls.cli")
@@ -229,7 +230,29 @@ SHARED_OPTIONS: dict[str, SharedOption] = _table(
     SharedOption(("--labels",), "the labelled clouds of mtls detect (*.labels.las)", metavar="LAS"),
     SharedOption(("--cloud",), "the georeferenced row the trees are found in", metavar="CLOUD"),
     SharedOption(("--model",), "a calibrated detector from mtls train (a .skops file)", metavar="MODEL"),
+    SharedOption(("--sensor",), "the LiDAR of a Velodyne recording: auto (from its packets) or vlp16, puck-lite, "
+                 "puck-hi-res, hdl32e, vlp32c, vls128 (for packets that do not say, or to decode as another model)",
+                 metavar="SENSOR"),
+    SharedOption(("--calibration",), "a VeloView calibration XML of the Velodyne sensor: its laser table replaces "
+                 "the manual's", metavar="XML"),
 )
+
+
+def add_sensor_options(p: argparse.ArgumentParser) -> None:
+    """``--sensor`` and ``--calibration``: how a Velodyne recording is decoded
+    (:func:`mtls.io.velodyne.decode_velodyne`)."""
+    add_shared(p, "--sensor", default="auto")
+    add_shared(p, "--calibration", default=None)
+
+
+def recording_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The reader options ``--sensor`` and ``--calibration`` give (empty when neither is given)."""
+    out: dict[str, Any] = {}
+    if getattr(args, "sensor", "auto") != "auto":
+        out["sensor"] = args.sensor
+    if getattr(args, "calibration", None):
+        out["calibration"] = args.calibration
+    return out
 
 
 class _Deprecated(argparse.Action):

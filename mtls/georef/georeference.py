@@ -107,9 +107,8 @@ def measure_clock_offset(rec: Vlp16Recording, lidar_unix: np.ndarray, track: Gns
     gnss_unix = gps_to_utc(track.time_s)
     hg = track.host_time_s - gnss_unix
     hg = hg[np.isfinite(hg)]
-    # a data packet leaves the sensor after its last block: 12 blocks (6 pairs in dual mode) after its stamp
-    blocks = 6 if rec.return_mode == "dual" else 12
-    hl = rec.packet_host_time_s - (lidar_unix + blocks * 110.592e-6)
+    # a data packet leaves the sensor after its last block: one packet period after its stamp
+    hl = rec.packet_host_time_s - (lidar_unix + rec.packet_period_s)
     hl = hl[np.isfinite(hl)]
     if not hg.size or not hl.size:
         return None
@@ -224,7 +223,7 @@ def georeference(
         "time_offset_s": delta,
         "clock_offset": clock,
         "counts": counts,
-        "decoder": dict(rec.counts, return_mode=rec.return_mode, model_byte=hex(rec.model_byte),
+        "decoder": dict(rec.counts, return_mode=rec.return_mode, model_byte=hex(rec.model_byte), model=rec.model,
                         frames=rec.n_frames, gaps=rec.gaps[:50]),
         "trajectory": traj.report,
         "heading_source": motion.heading_source,

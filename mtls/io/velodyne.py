@@ -1,4 +1,11 @@
-"""Velodyne VLP-16 recordings (pcap, pcapng, raw payload files) to sensor-frame point clouds.
+"""Velodyne recordings (pcap, pcapng, raw payload files, bags) to sensor-frame point clouds.
+
+:func:`read_velodyne` finds the model from the packets (:mod:`mtls.io.velodyne_models`: the product
+byte checked against the packet cadence; ``sensor=`` where the packets do not say) and refuses one
+it does not decode, by name. The VLP-16 is decoded by :func:`decode_vlp16` below; the other models,
+and any sensor with a VeloView calibration file, by :mod:`mtls.io.velodyne_blocks`.
+
+The VLP-16 decoder:
 
 Decoded here, vectorised with NumPy, to reproduce VeloView's export exactly (the
 tests compare it with a VeloView 3.5 CSV of the same packets) and to handle what
@@ -47,7 +54,8 @@ from mtls.cloud import PointCloud, TimeReference
 from mtls.errors import DataFormatError
 from mtls.io.pcap import UdpPackets, read_raw_payloads, read_udp_packets
 
-__all__ = ["Vlp16Recording", "PositionPacket", "decode_vlp16", "read_velodyne", "ELEVATION_DEG", "VERTICAL_OFFSET_MM",
+__all__ = ["Vlp16Recording", "VelodyneRecording", "PositionPacket", "decode_vlp16", "decode_velodyne",
+           "read_velodyne", "ELEVATION_DEG", "VERTICAL_OFFSET_MM",
            "DATA_PACKET_SIZE", "POSITION_PACKET_SIZE", "RETURN_STRONGEST", "RETURN_LAST", "RETURN_BOTH"]
 
 log = logging.getLogger(__name__)
@@ -64,7 +72,6 @@ SEQUENCE_US = 55.296
 CHANNEL_US = 2.304
 RETURN_STRONGEST, RETURN_LAST, RETURN_BOTH = 1, 2, 3
 _MODES = {0x37: "strongest", 0x38: "last", 0x39: "dual"}
-_VLP16_MODELS = {0x21, 0x22, 0x24}  # 0x21: early firmware (HDL-32E code); 0x24: Puck Hi-Res (same layout)
 
 
 @dataclass(frozen=True)
@@ -93,6 +100,13 @@ class Vlp16Recording:
     n_frames: int
     counts: dict[str, int] = field(default_factory=dict)  #: skipped frames, truncated packets, drops, ...
     gaps: list[dict] = field(default_factory=list)  #: data-packet time gaps longer than 1.5 packet periods
+    model: str = "VLP-16"  #: the model decoded (:data:`mtls.io.velodyne_models.MODELS` names)
+    packet_period_s: float = 12 * 110.592e-6  #: time from a data packet's stamp to its end (its period)
+    calibration: str = "manual"  #: where the laser table came from: "manual" or the calibration file
+
+
+#: a decoded recording of any model (the VLP-16's class serves them all)
+VelodyneRecording = Vlp16Recording
 
 
 def _parse_position(payload: bytes, announced: int, host: float, sequence: int) -> PositionPacket:
@@ -218,6 +232,37 @@ def _gather_returns(arr, az, gap, ratio, offs_us, ts, frame_of_block, mode_code,
     return xyz, rng, chan, ring, azimuth, t_s, t_round, refl, rtype, frame, packet, dups.sum()
 
 
+def _data_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port: int, position_port: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PositionPacket], dict[str, int]]:
+    """The whole data packets as (P, 1206) rows, their host times and capture indices, the position packets,
+    and the counts of what was set aside; the block flags are left to the decoder of the model."""
+    counts: dict[str, int] = {"frames_skipped_non_udp": packets.n_skipped, "other_ports": 0,
+                              "data_packets_truncated": 0, "position_packets_truncated": 0,
+                              "capture_cut_at_byte": packets.cut_at_end}
+    ports = np.asarray(packets.dst_port)
+    is_data = ports == data_port
+    whole = is_data & (packets.captured_lengths() == DATA_PACKET_SIZE)
+    counts["data_packets_truncated"] = int(np.count_nonzero(is_data & ~whole))
+    is_position = ~is_data & (ports == position_port)
+    counts["other_ports"] = int(np.count_nonzero(~is_data & ~is_position))
+    positions = []
+    for i in np.flatnonzero(is_position).tolist():
+        pos = _parse_position(packets.payloads[i], int(packets.udp_length[i]), float(packets.host_time_s[i]), i)
+        counts["position_packets_truncated"] += int(pos.truncated)
+        positions.append(pos)
+    data_idx = np.flatnonzero(whole)
+    if not data_idx.size:
+        raise DataFormatError(f"no {DATA_PACKET_SIZE}-byte data packets on UDP port {data_port}", path=source)
+    arr = packets.rows(data_idx, DATA_PACKET_SIZE)
+    host = packets.host_time_s[data_idx]
+    return arr, host, data_idx, positions, counts
+
+
+def _block_flags(arr: np.ndarray) -> np.ndarray:
+    blocks = arr[:, :1200].reshape(-1, 12, 100)
+    return blocks[:, :, 0].astype(np.uint16) | (blocks[:, :, 1].astype(np.uint16) << 8)
+
+
 def decode_vlp16(
     packets: UdpPackets,
     *,
@@ -245,45 +290,40 @@ def decode_vlp16(
     keep_partial_first_frame
         Keep the returns before the first rotation wrap (frame -1).
     model
-        ``"auto"`` accepts model bytes 0x22, 0x24 and 0x21 (early firmware, logged);
+        ``"auto"`` decodes the packets only when they are a VLP-16's (product byte 0x22, or 0x21 of early
+        firmware at the VLP-16's cadence: :func:`~mtls.io.velodyne_models.identify_model`);
         ``"vlp16"`` decodes whatever the byte says.
 
     Raises
     ------
     DataFormatError
         When no data packet is found, a data packet lacks the block flags, or the model
-        byte is not a VLP-16's (with ``model="auto"``).
+        byte and cadence are not a VLP-16's (with ``model="auto"``).
     """
-    counts: dict[str, int] = {"frames_skipped_non_udp": packets.n_skipped, "other_ports": 0,
-                              "data_packets_truncated": 0, "position_packets_truncated": 0,
-                              "capture_cut_at_byte": packets.cut_at_end}
-    ports = np.asarray(packets.dst_port)
-    is_data = ports == data_port
-    whole = is_data & (packets.captured_lengths() == DATA_PACKET_SIZE)
-    counts["data_packets_truncated"] = int(np.count_nonzero(is_data & ~whole))
-    is_position = ~is_data & (ports == position_port)
-    counts["other_ports"] = int(np.count_nonzero(~is_data & ~is_position))
-    positions = []
-    for i in np.flatnonzero(is_position).tolist():
-        pos = _parse_position(packets.payloads[i], int(packets.udp_length[i]), float(packets.host_time_s[i]), i)
-        counts["position_packets_truncated"] += int(pos.truncated)
-        positions.append(pos)
-    data_idx = np.flatnonzero(whole)
-    if not data_idx.size:
-        raise DataFormatError(f"no {DATA_PACKET_SIZE}-byte data packets on UDP port {data_port}", path=source)
-    arr = packets.rows(data_idx, DATA_PACKET_SIZE)
-    host = packets.host_time_s[data_idx]
-    blocks = arr[:, :1200].reshape(-1, 12, 100)
-    flags = blocks[:, :, 0].astype(np.uint16) | (blocks[:, :, 1].astype(np.uint16) << 8)
+    arr, host, data_idx, positions, counts = _data_packets(packets, source, data_port, position_port)
+    flags = _block_flags(arr)
     bad = np.argwhere(flags != 0xEEFF)
     if bad.size:
         k, b = bad[0]
         raise DataFormatError(f"data packet {k} block {b}: flag {flags[k, b]:#06x}, expected 0xEEFF",
                               path=source, offset=int(packets.file_offset[data_idx[k]]))
     models = np.unique(arr[:, 1205])
-    if model == "auto" and not set(models.tolist()) <= _VLP16_MODELS:
-        raise DataFormatError(f"model byte(s) {[hex(m) for m in models]} are not a VLP-16's (0x22; early firmware "
-                              "0x21); pass model='vlp16' to decode them as VLP-16 anyway", path=source)
+    if model == "auto":
+        from mtls.io.velodyne_models import identify_model
+
+        ts0 = arr[:, 1200:1204].copy().view("<u4")[:, 0]
+        found = identify_model(arr[:, 1205], flags, ts0, int(arr[0, 1204]), source=source)
+        if found.key != "vlp16":
+            raise DataFormatError(f"the packets are a {found.name}'s, not a VLP-16's; decode them with "
+                                  "decode_velodyne (or read_velodyne)", path=source)
+    return _decode_vlp16_rows(arr, host, data_idx, positions, counts, models, vertical_offsets=vertical_offsets,
+                              keep_partial_first_frame=keep_partial_first_frame, source=source)
+
+
+def _decode_vlp16_rows(arr, host, data_idx, positions, counts, models, *, vertical_offsets, keep_partial_first_frame,
+                       source) -> Vlp16Recording:
+    """:func:`decode_vlp16` of the selected data packets (VeloView's conventions, the module docstring)."""
+    blocks = arr[:, :1200].reshape(-1, 12, 100)
     if 0x21 in models:
         log.info("%s: model byte 0x21 (early VLP-16 firmware writes the HDL-32E code); decoding as VLP-16", source)
     modes = np.unique(arr[:, 1204])
@@ -351,15 +391,99 @@ def decode_vlp16(
     counts["position_packets"] = len(positions)
     n_frames = int(frame_of_block.max()) + 1 if frame_of_block.size else 0
     return Vlp16Recording(cloud, ts, host, np.asarray(data_idx, np.int64), mode, int(models[0]), positions, n_frames,
-                          counts, gaps)
+                          counts, gaps, packet_period_s=period * 1e-6)
+
+
+def decode_velodyne(
+    packets: UdpPackets,
+    *,
+    source: str | os.PathLike[str] = "",
+    sensor: str = "auto",
+    calibration: str | os.PathLike[str] | None = None,
+    data_port: int = 2368,
+    position_port: int = 8308,
+    vertical_offsets: bool = False,
+    keep_partial_first_frame: bool = False,
+) -> Vlp16Recording:
+    """Decode the data and position packets of any model mtls knows (:mod:`mtls.io.velodyne_models`).
+
+    Parameters
+    ----------
+    packets, source, data_port, position_port, vertical_offsets, keep_partial_first_frame
+        As :func:`decode_vlp16` (``vertical_offsets``: the model's table, where its manual gives one).
+    sensor
+        ``"auto"``: the model from the packets (product byte and cadence); else a model name
+        (``vlp16``, ``puck-lite``, ``puck-hi-res``, ``hdl32e``, ``vlp32c``, ``vls128``) to decode as,
+        whatever the packets say.
+    calibration
+        A VeloView calibration XML of the sensor: its laser table replaces the manual's.
+
+    Raises
+    ------
+    DataFormatError
+        For a model mtls does not decode (named), packets that contradict their model byte or do not
+        say it (without ``sensor``), bad block flags, or no data packets.
+    ConfigError
+        For an unknown ``sensor``.
+    """
+    from mtls.io.velodyne_blocks import decode_blocks
+    from mtls.io.velodyne_calibration import default_table, read_calibration_xml
+    from mtls.io.velodyne_models import channel_us, identify_model, model_by_name, packet_period_us
+
+    if sensor != "auto":
+        model_by_name(sensor)  # an unknown name fails before the file is read
+    arr, host, data_idx, positions, counts = _data_packets(packets, source, data_port, position_port)
+    flags = _block_flags(arr)
+    ts = arr[:, 1200:1204].copy().view("<u4")[:, 0]
+    model = identify_model(arr[:, 1205], flags, ts, int(arr[0, 1204]), sensor=sensor, source=source)
+    products = np.unique(arr[:, 1205])
+    if model.key == "vlp16" and calibration is None:
+        bad = np.argwhere(flags != 0xEEFF)
+        if bad.size:
+            k, b = bad[0]
+            raise DataFormatError(f"data packet {k} block {b}: flag {flags[k, b]:#06x}, expected 0xEEFF",
+                                  path=source, offset=int(packets.file_offset[data_idx[k]]))
+        return _decode_vlp16_rows(arr, host, data_idx, positions, counts, products, vertical_offsets=vertical_offsets,
+                                  keep_partial_first_frame=keep_partial_first_frame, source=source)
+    modes = np.unique(arr[:, 1204])
+    if not set(modes.tolist()) <= set(_MODES):
+        odd = [f"0x{m:02x}" for m in modes.tolist() if m not in _MODES]
+        raise DataFormatError(f"return mode byte(s) {odd}: mtls decodes 0x37 (strongest), 0x38 (last) and 0x39 "
+                              f"(dual) for the {model.name}", path=source)
+    mode = _MODES[int(modes[0])]
+    if modes.size > 1:
+        log.warning("%s: return mode changes within the recording (%s); using %s", source, modes.tolist(), mode)
+    table = (read_calibration_xml(calibration, model) if calibration is not None
+             else default_table(model, vertical_offsets=vertical_offsets))
+    cols, n_frames, n_dup = decode_blocks(arr, ts, model, table, mode, keep_partial=bool(keep_partial_first_frame),
+                                          source=source)
+    if not cols:
+        raise DataFormatError(f"no return in the {arr.shape[0]} data packets", path=source)
+    xyz = cols.pop("xyz")
+    cloud = PointCloud(xyz, cols, frame="sensor", time_reference=TimeReference.RELATIVE)
+    dual = mode == "dual"
+    if dual:
+        counts["dual_duplicates_removed"] = n_dup
+    period = packet_period_us(model, dual, channel_us(model, ts, dual))
+    dt = np.diff(ts.astype(np.int64)) % 3_600_000_000
+    gaps = [{"after_packet": int(i), "timestamp_us": int(ts[i]), "gap_us": int(dt[i]),
+             "missing_packets": int(round(dt[i] / period)) - 1} for i in np.flatnonzero(dt > 1.5 * period)]
+    counts["dropped_packets"] = int(sum(g["missing_packets"] for g in gaps))
+    counts["data_packets"] = int(arr.shape[0])
+    counts["position_packets"] = len(positions)
+    return Vlp16Recording(cloud, ts, host, np.asarray(data_idx, np.int64), mode, int(products[0]), positions,
+                          n_frames, counts, gaps, model=model.name, packet_period_s=period * 1e-6,
+                          calibration=table.source)
 
 
 def read_velodyne(path: str | os.PathLike[str], **options) -> Vlp16Recording:
-    """Read a VLP-16 recording: pcap/pcapng, a ROS 1 bag (``velodyne_msgs/VelodyneScan``), or a raw payload
+    """Read a Velodyne recording: pcap/pcapng, a ROS 1 bag (``velodyne_msgs/VelodyneScan``), or a raw payload
     file (``.bin``, ``.raw``, or no capture magic).
 
-    Options are those of :func:`decode_vlp16`.
+    Options are those of :func:`decode_velodyne` (``model`` is accepted as a synonym of ``sensor``).
     """
+    if "model" in options:
+        options["sensor"] = options.pop("model")
     p = Path(path)
     with p.open("rb") as fh:
         magic = fh.read(13)
@@ -371,7 +495,7 @@ def read_velodyne(path: str | os.PathLike[str], **options) -> Vlp16Recording:
         packets = read_raw_payloads(p)
     else:
         packets = read_udp_packets(p)
-    return decode_vlp16(packets, source=p, **options)
+    return decode_velodyne(packets, source=p, **options)
 
 
 def read_velodyne_cloud(path: str | os.PathLike[str], *, nonfinite: str = "error", **options) -> PointCloud:

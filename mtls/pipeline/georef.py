@@ -48,6 +48,8 @@ def georeference_files(
     vertical_offsets: bool = False,
     odometry: str | None = None,
     odometry_params: OdometryParams | None = None,
+    sensor: str = "auto",
+    calibration: str | os.PathLike[str] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[Path, Path, dict[str, Any]]:
     """Decode, georeference and write a UTM LAS plus its QC report (``<out stem>.qc.json``); ``progress``
@@ -62,7 +64,8 @@ def georeference_files(
                                           date=date, time_offset_s=time_offset_s, max_gap_s=max_gap_s,
                                           smooth_window=smooth_window, heading_deg=heading_deg, imu=imu,
                                           fix_filter=fix_filter, vertical_offsets=vertical_offsets,
-                                          odometry=odometry, odometry_params=odometry_params, progress=progress)
+                                          odometry=odometry, odometry_params=odometry_params, sensor=sensor,
+                                          calibration=calibration, progress=progress)
     if progress is not None:
         progress(f"writing {Path(out).name}")
     return _write([cloud], qc, record, Path(out))
@@ -100,12 +103,14 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
                       max_gap_s: float, smooth_window: int, heading_deg: float | None,
                       imu: str | os.PathLike[str] | None, fix_filter: tuple[str, ...] | None, vertical_offsets: bool,
                       odometry: str | None = None, odometry_params: OdometryParams | None = None,
+                      sensor: str = "auto", calibration: str | os.PathLike[str] | None = None,
                       progress: Callable[[str], None] | None = None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
-    hash_in_background(*[p for p in (lidar, gnss, imu, None if isinstance(rig, Rig) else rig) if p is not None])
+    hash_in_background(*[p for p in (lidar, gnss, imu, calibration, None if isinstance(rig, Rig) else rig)
+                         if p is not None])
     say(f"decoding {Path(lidar).name}")
-    rec = read_velodyne(lidar, vertical_offsets=vertical_offsets)
+    rec = read_velodyne(lidar, vertical_offsets=vertical_offsets, sensor=sensor, calibration=calibration)
     say(f"reading {Path(gnss).name}")
     day = date or recording_date(rec)
     track = read_gnss(gnss, format=gnss_format, date=day, crs=gnss_crs)
@@ -124,10 +129,13 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
         inputs["rig"] = rig
     if imu:
         inputs["imu"] = imu
+    if calibration:
+        inputs["calibration"] = calibration
     params = {"crs": None if crs is None else str(crs), "gnss_format": gnss_format, "date": str(day),
               "time_offset_s": time_offset_s, "max_gap_s": max_gap_s, "smooth_window": smooth_window,
               "heading_deg": heading_deg, "fix_filter": fix_filter, "vertical_offsets": vertical_offsets,
-              "rig": rig_obj.as_dict(), "odometry": odometry}
+              "rig": rig_obj.as_dict(), "odometry": odometry, "sensor": rec.model,
+              "calibration": rec.calibration}
     if odometry:
         import dataclasses
 

@@ -148,8 +148,8 @@ def test_early_firmware_model_byte(realdata, tmp_path):
     assert rec.model_byte == 0x21 and rec.cloud.n_points == 403431
     q = tmp_path / "other.pcap"
     q.write_bytes(_with_model(raw, 0x28))
-    with pytest.raises(DataFormatError, match="not a VLP-16"):
-        read_velodyne(q)
+    with pytest.raises(DataFormatError, match=r"0x28 \(VLP-32C\) but the data packets come every 1327"):
+        read_velodyne(q)  # a VLP-16's cadence under a VLP-32C's byte: decoded as neither
     assert read_velodyne(q, model="vlp16").cloud.n_points == 403431
 
 

@@ -95,6 +95,19 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
         s["bag"] = (folder / "seed.bag", lambda p: read_velodyne(p, keep_partial_first_frame=True))
     except ImportError:  # rosbags missing: the rosbag tests say so
         pass
+    from tests.io import velodyne_synth as vs
+    from tests.io.test_velodyne_models import write_calibration_xml
+
+    for key in ("vlp32c", "vls128", "hdl32e"):  # the other models' decoders, from hand-built packets
+        pls, stamps = vs.build(key, 6, mode="dual" if key == "hdl32e" else "strongest", az0_deg=359.0, seed=1)
+        vs.write_pcap(folder / f"seed_{key}.pcap", pls, stamps, 1_699_999_200.0)
+        s[f"pcap_{key}"] = (folder / f"seed_{key}.pcap", lambda p: read_velodyne(p, keep_partial_first_frame=True))
+    xml = folder / "seed_calibration.xml"
+    write_calibration_xml(xml, [(0.5 * k, -10.0 + k, 0.001 * k, 0.002, 0.01) for k in range(32)], dist_lsb_cm=0.4)
+    from mtls.io.velodyne_calibration import read_calibration_xml
+    from mtls.io.velodyne_models import MODELS
+
+    s["calibration_xml"] = (xml, lambda p: read_calibration_xml(p, MODELS["vlp32c"]))
     nmea = folder / "seed.nmea"
     def sentence(body: str) -> str:
         check = 0
@@ -134,7 +147,7 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
 #: every seed make_seeds writes (the ROS bag needs rosbags, in the test install)
 FORMATS = ("las", "laz", "pcd_ascii", "pcd_binary", "pcd_binary_compressed", "ply_ascii", "ply_binary", "csv", "xyz",
            "txt", "txt_headerless", "npz", "pcap", "pcapng", "bag", "nmea", "grap_track", "gnss_csv", "boxes_csv",
-           "detect_toml", "rig_toml", "twin_toml")
+           "detect_toml", "rig_toml", "twin_toml", "pcap_vlp32c", "pcap_vls128", "pcap_hdl32e", "calibration_xml")
 #: the text formats, which also get number-level mutations
 TEXT_FORMATS = frozenset({"pcd_ascii", "ply_ascii", "csv", "xyz", "txt", "txt_headerless", "nmea", "grap_track",
-                          "gnss_csv", "boxes_csv", "detect_toml", "rig_toml", "twin_toml"})
+                          "gnss_csv", "boxes_csv", "detect_toml", "rig_toml", "twin_toml", "calibration_xml"})

@@ -14,15 +14,17 @@ import datetime as dt
 from mtls.cli.options import add_sensor_options, add_shared
 from mtls.enums import GnssFormat, Odometry
 
-HELP = "georeference a VLP-16 recording with a GNSS track and the rig geometry"
+HELP = "georeference a LiDAR recording with a GNSS track and the rig geometry"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("georef", help=HELP, description=__doc__)
     p.add_argument("--lidar", nargs="+", metavar="REC",
-                   help="VLP-16 recordings: pcap, pcapng, ROS bag or raw payloads (several: one cloud)")
+                   help="Velodyne recordings (pcap, pcapng, raw payloads) or ROS 1/2 bags (.bag, .db3, .mcap: "
+                        "Velodyne packets or any driver's PointCloud2); several: one cloud")
     add_shared(p, "--gnss", nargs="+", metavar="TRACK",
-                  help="NMEA log, GRAP track text or CSV: one per recording, or one for all")
+                  help="NMEA log, GRAP track text, CSV or a bag (NavSatFix or NMEA sentences): one per recording, "
+                       "or one for all")
     p.add_argument("--manifest", metavar="CSV",
                    help="instead of --lidar/--gnss: a CSV with columns lidar,gnss, one recording per row (paths "
                         "relative to the manifest's folder)")
@@ -47,11 +49,19 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="moving average over N fixes (default 1: none; GRAP: 15)")
     p.add_argument("--heading-deg", type=float, default=None, metavar="DEG",
                    help="fixed heading, degrees counter-clockwise from east (default: from the track)")
-    p.add_argument("--imu", default=None, metavar="CSV", help="attitude CSV (time, roll_deg, pitch_deg, yaw_deg)")
+    p.add_argument("--imu", default=None, metavar="CSV",
+                   help="attitude CSV (time, roll_deg, pitch_deg, yaw_deg) or a bag of sensor_msgs/Imu")
     p.add_argument("--rtk-only", action="store_true", help="keep only RTK fixed/float fixes")
     p.add_argument("--vertical-offsets", action="store_true",
                    help="apply the sensor's per-laser vertical offsets (the manual's, where it gives them)")
     add_sensor_options(p)
+    p.add_argument("--lidar-topic", default=None, metavar="TOPIC",
+                   help="the LiDAR topic of a bag (Velodyne packets or PointCloud2; default: its only one)")
+    p.add_argument("--gnss-topic", default=None, metavar="TOPIC",
+                   help="the GNSS topic of a bag given as --gnss (NavSatFix or nmea_msgs/Sentence; default: its only "
+                        "one)")
+    p.add_argument("--imu-topic", default=None, metavar="TOPIC",
+                   help="the sensor_msgs/Imu topic of the --imu bag, or of the --lidar bag when --imu is not given")
     p.add_argument("--odometry", choices=Odometry.choices(), default="none",
                    help="'icp': register consecutive rotations (LiDAR odometry) and fuse them with the GNSS fixes "
                         "(and --imu): roll, pitch and motion the track misses; GNSS alone, with a warning, where it "
@@ -86,15 +96,18 @@ def run(args: argparse.Namespace) -> int:
     GeorefOptions(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
                   time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
                   heading_deg=args.heading_deg, imu=args.imu, odometry=args.odometry)
+    from mtls.io.bags import is_bag
     from mtls.io.gnss import check_gnss_file
 
     for track in args.gnss:  # a recording given as a log is named now, not after every recording is read
-        check_gnss_file(track)
+        if not is_bag(track):
+            check_gnss_file(track)
     options = dict(crs=args.crs, gnss_format=args.gnss_format, gnss_crs=args.gnss_crs, date=args.date,
                    time_offset_s=offset, max_gap_s=args.max_gap_s, smooth_window=args.smooth_window,
                    heading_deg=args.heading_deg, imu=args.imu,
                    fix_filter=("rtk_fixed", "rtk_float") if args.rtk_only else None,
                    vertical_offsets=args.vertical_offsets, sensor=args.sensor, calibration=args.calibration,
+                   lidar_topic=args.lidar_topic, gnss_topic=args.gnss_topic, imu_topic=args.imu_topic,
                    odometry=None if args.odometry == "none" else args.odometry,
                    odometry_params=odometry_params_from_toml(args.odometry_config))
     with StageStatus("georef", quiet=args.quiet > 0) as status:

@@ -1,4 +1,6 @@
-"""``mtls info FILE...``: points, bounds, columns with min/max, CRS, time span, reflectance scale."""
+"""``mtls info FILE...``: points, bounds, columns with min/max, CRS, time span, reflectance scale; for a ROS 1/2
+bag (.bag, .db3, .mcap), its topics, message types, counts and time spans (with --sensor or --calibration: its
+LiDAR topic decoded, as a cloud)."""
 
 from __future__ import annotations
 
@@ -48,6 +50,28 @@ def _text(path: str, d: dict) -> str:
     return "\n".join(lines)
 
 
+def _bag(path: str) -> dict:
+    """A bag's topics: type, message count, first and last stamp (ROS time, s)."""
+    import dataclasses
+
+    from mtls.io.bags import bag_topics
+
+    return {"path": path, "kind": "bag", "topics": [dataclasses.asdict(t) for t in bag_topics(path)]}
+
+
+def _bag_text(d: dict) -> str:
+    import datetime as dt
+
+    lines = [d["path"], f"  bag with {len(d['topics'])} topic(s):"]
+    for t in d["topics"]:
+        span = ""
+        if t["start_s"] is not None:
+            start = dt.datetime.fromtimestamp(t["start_s"], dt.timezone.utc).isoformat(timespec="milliseconds")
+            span = f"  {start} + {t['end_s'] - t['start_s']:.3f} s"
+        lines.append(f"    {t['topic']:<28} {t['msgtype']:<34} {t['count']:>8,} msgs{span}")
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     from mtls.describe import describe
     from mtls.io import read
@@ -55,6 +79,14 @@ def run(args: argparse.Namespace) -> int:
     results = []
 
     def one(path: str) -> None:
+        from mtls.io.bags import is_bag
+
+        if is_bag(path) and not recording_options(args):
+            d = _bag(path)
+            results.append(d)
+            if not args.json:
+                print(_bag_text(d), flush=True)
+            return
         from mtls.pipeline.convert import recording_read_options
 
         d = describe(read(path, format=args.format, **recording_read_options(path, args.format,
@@ -67,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     from mtls.pipeline.inputs import CLOUD_EXTENSIONS, expand_inputs
 
     files = [str(p) for p in expand_inputs(args.files, recursive=args.recursive,
-                                           extensions=CLOUD_EXTENSIONS + (".pcap", ".pcapng", ".bag"))]
+                                           extensions=CLOUD_EXTENSIONS + (".pcap", ".pcapng", ".bag", ".db3",
+                                                                          ".mcap"))]
     code = run_inputs(files, one, desc="info", quiet=args.quiet > 0)
     if args.json:
         json.dump(results, sys.stdout, indent=2)

@@ -8,7 +8,9 @@ format      extensions                  module
 ``ply``     ``.ply``                    :mod:`mtls.io.ply`
 ``text``    ``.txt``, ``.xyz``, ``.csv``  :mod:`mtls.io.text`
 ``npz``     ``.npz``                    :mod:`mtls.io.npz`
-velodyne    ``.pcap``, ``.pcapng``      :mod:`mtls.io.velodyne` (read only: VLP-16 recordings)
+velodyne    ``.pcap``, ``.pcapng``,     :mod:`mtls.io.velodyne` (read only: Velodyne recordings;
+            ``.bag``, ``.db3``,         ROS 1/2 bags of packets or PointCloud2, :mod:`mtls.io.bags`)
+            ``.mcap``
 ==========  ==========================  ======================================
 """
 
@@ -37,7 +39,7 @@ FORMATS: dict[str, tuple[str, str, str]] = {
 EXTENSIONS: dict[str, str] = {
     ".las": "las", ".laz": "las", ".pcd": "pcd", ".ply": "ply",
     ".txt": "text", ".xyz": "text", ".csv": "text", ".asc": "text", ".npz": "npz",
-    ".pcap": "velodyne", ".pcapng": "velodyne", ".bag": "velodyne",
+    ".pcap": "velodyne", ".pcapng": "velodyne", ".bag": "velodyne", ".db3": "velodyne", ".mcap": "velodyne",
 }
 
 

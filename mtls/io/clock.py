@@ -98,7 +98,10 @@ def packet_times(rec: Vlp16Recording, *, gnss: GnssTrack | None = None) -> tuple
     """
     counter = rec.packet_timestamp_us.astype(np.float64)
     seq_idx, refs, qc = _position_references(rec)
-    if refs.size:
+    if rec.time_base == "ros":  # a driver's points, stamped on the ROS clock: absolute already
+        source = "ros_stamps"
+        ref = rec.packet_host_time_s
+    elif refs.size:
         source = "position_packets"
         nearest = np.clip(np.searchsorted(seq_idx, rec.packet_sequence), 0, refs.size - 1)
         prev = np.clip(nearest - 1, 0, refs.size - 1)

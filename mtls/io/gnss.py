@@ -34,8 +34,9 @@ from mtls.io._files import check_readable, decode_text, report_if_cut
 from mtls.io.text import is_number
 from mtls.time import unix_from_datetime, utc_to_gps
 
-__all__ = ["GnssTrack", "NmeaStats", "parse_nmea_sentence", "read_nmea", "read_gnss_csv", "read_grap_track",
-           "read_gnss", "check_gnss_file", "utm_crs_for", "FIX_QUALITY"]
+__all__ = ["nmea_track", "GnssTrack", "NmeaStats", "parse_nmea_sentence", "read_nmea", "read_gnss_csv",
+           "read_grap_track", "read_gnss", "project_lonlat", "check_gnss_file", "utm_crs_for",
+           "FIX_QUALITY"]
 
 log = logging.getLogger(__name__)
 
@@ -168,7 +169,8 @@ def utm_crs_for(lon: float, lat: float):
     return pyproj.CRS.from_epsg((32600 if lat >= 0 else 32700) + zone)
 
 
-def _project(lon: np.ndarray, lat: np.ndarray, crs) -> tuple[np.ndarray, np.ndarray, Any]:
+def project_lonlat(lon: np.ndarray, lat: np.ndarray, crs) -> tuple[np.ndarray, np.ndarray, Any]:
+    """WGS 84 longitudes and latitudes (degrees) to (easting, northing, CRS) in ``crs`` (None: their UTM zone)."""
     import pyproj
 
     finite = np.isfinite(lon) & np.isfinite(lat)
@@ -203,13 +205,20 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
         When the file holds no valid fix, or GGA fixes but no date.
     """
     p = check_readable(path)
+    text = p.read_bytes().decode("ascii", errors="replace")
+    report_if_cut(p, text)
+    return nmea_track(text, source=p, crs=crs, date=date)
+
+
+def nmea_track(text: str, *, source: str | os.PathLike[str], crs=None, date: dt.date | None = None) -> GnssTrack:
+    """:func:`read_nmea` of a log's text (``source`` names it in messages): the lines of a file, or the
+    sentences of a bag's ``nmea_msgs/Sentence`` messages, each prefixed with its stamp as the logging clock."""
+    p = source
     stats = NmeaStats()
     rows: list[dict[str, Any]] = []
     rmc_dates: list[tuple[float, dt.date]] = []
     sigma_by_sod: dict[float, tuple] = {}
     course_by_sod: dict[float, float] = {}
-    text = p.read_bytes().decode("ascii", errors="replace")
-    report_if_cut(p, text)
     with io.StringIO(text, newline=None) as fh:
         for line_no, line in enumerate(fh, start=1):
             stats.lines += 1
@@ -278,7 +287,7 @@ def read_nmea(path: str | os.PathLike[str], *, crs=None, date: dt.date | None = 
     lat = np.array([r["lat"] for r in fixes])
     lon = np.array([r["lon"] for r in fixes])
     h = np.array([r.get("h", float("nan")) for r in fixes])
-    e, n, crs_out = _project(lon, lat, crs)
+    e, n, crs_out = project_lonlat(lon, lat, crs)
     quality = np.array([r.get("quality", -1) for r in fixes], dtype=np.int8)
     host_s = np.array([np.nan if r["host"] is None else r["host"] for r in fixes])
     course = np.array([course_by_sod.get(s, np.nan) for s in sod])
@@ -357,7 +366,7 @@ def read_gnss_csv(
         raise ValueError(f"time_format must be 'gps_s', 'unix_s' or 'iso'; got {time_format!r}")
     xa, ya = np.array(x), np.array(y)
     if geographic:
-        xa, ya, crs = _project(xa, ya, crs)
+        xa, ya, crs = project_lonlat(xa, ya, crs)
     elif crs is None:
         raise ValueError("a projected CSV track needs its crs")
     import pyproj

@@ -103,6 +103,7 @@ class Vlp16Recording:
     model: str = "VLP-16"  #: the model decoded (:data:`mtls.io.velodyne_models.MODELS` names)
     packet_period_s: float = 12 * 110.592e-6  #: time from a data packet's stamp to its end (its period)
     calibration: str = "manual"  #: where the laser table came from: "manual" or the calibration file
+    time_base: str = "sensor"  #: "sensor" (µs past the hour, the hour to resolve) or "ros" (ROS stamps, absolute)
 
 
 #: a decoded recording of any model (the VLP-16's class serves them all)
@@ -480,18 +481,25 @@ def read_velodyne(path: str | os.PathLike[str], **options) -> Vlp16Recording:
     """Read a Velodyne recording: pcap/pcapng, a ROS 1 bag (``velodyne_msgs/VelodyneScan``), or a raw payload
     file (``.bin``, ``.raw``, or no capture magic).
 
-    Options are those of :func:`decode_velodyne` (``model`` is accepted as a synonym of ``sensor``).
+    Options are those of :func:`decode_velodyne` (``model`` is accepted as a synonym of ``sensor``), and
+    ``lidar_topic`` for a bag: ROS 1 or ROS 2 (``.db3``, ``.mcap``), Velodyne packets or any driver's
+    PointCloud2 (:mod:`mtls.io.bags`).
     """
     if "model" in options:
         options["sensor"] = options.pop("model")
+    topic = options.pop("lidar_topic", None)
     p = Path(path)
+    from mtls.io.bags import bag_lidar_recording, is_bag
+
+    if is_bag(p):
+        return bag_lidar_recording(p, topic=topic, **options)
+    if topic is not None:
+        raise DataFormatError("a LiDAR topic was given, but the recording is no bag", path=p)
     with p.open("rb") as fh:
         magic = fh.read(13)
-    if magic.startswith(b"#ROSBAG V2.0") or p.suffix.lower() == ".bag":
-        from mtls.io.rosbag import read_bag_packets
-
-        packets = read_bag_packets(p)
-    elif magic[:2] == b"\xff\xee" or p.suffix.lower() in (".bin", ".raw"):
+    if magic.startswith(b"#ROSBAG V2.0"):
+        return bag_lidar_recording(p, **options)
+    if magic[:2] == b"\xff\xee" or p.suffix.lower() in (".bin", ".raw"):
         packets = read_raw_payloads(p)
     else:
         packets = read_udp_packets(p)

@@ -50,11 +50,18 @@ def georeference_files(
     odometry_params: OdometryParams | None = None,
     sensor: str = "auto",
     calibration: str | os.PathLike[str] | None = None,
+    lidar_topic: str | None = None,
+    gnss_topic: str | None = None,
+    imu_topic: str | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[Path, Path, dict[str, Any]]:
     """Decode, georeference and write a UTM LAS plus its QC report (``<out stem>.qc.json``); ``progress``
     is called with the name of each step. ``odometry="icp"`` fuses LiDAR odometry with the GNSS
     (:func:`mtls.georef.georeference.georeference`).
+
+    ``lidar``, ``gnss`` and ``imu`` may be ROS 1/2 bags (:mod:`mtls.io.bags`), the same one or several;
+    ``lidar_topic``, ``gnss_topic`` and ``imu_topic`` choose their topics where a bag has several
+    (``imu_topic`` alone takes the attitude from the LiDAR bag).
 
     Returns
     -------
@@ -65,7 +72,8 @@ def georeference_files(
                                           smooth_window=smooth_window, heading_deg=heading_deg, imu=imu,
                                           fix_filter=fix_filter, vertical_offsets=vertical_offsets,
                                           odometry=odometry, odometry_params=odometry_params, sensor=sensor,
-                                          calibration=calibration, progress=progress)
+                                          calibration=calibration, lidar_topic=lidar_topic, gnss_topic=gnss_topic,
+                                          imu_topic=imu_topic, progress=progress)
     if progress is not None:
         progress(f"writing {Path(out).name}")
     return _write([cloud], qc, record, Path(out))
@@ -104,19 +112,31 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
                       imu: str | os.PathLike[str] | None, fix_filter: tuple[str, ...] | None, vertical_offsets: bool,
                       odometry: str | None = None, odometry_params: OdometryParams | None = None,
                       sensor: str = "auto", calibration: str | os.PathLike[str] | None = None,
+                      lidar_topic: str | None = None, gnss_topic: str | None = None, imu_topic: str | None = None,
                       progress: Callable[[str], None] | None = None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
     hash_in_background(*[p for p in (lidar, gnss, imu, calibration, None if isinstance(rig, Rig) else rig)
                          if p is not None])
     say(f"decoding {Path(lidar).name}")
-    rec = read_velodyne(lidar, vertical_offsets=vertical_offsets, sensor=sensor, calibration=calibration)
+    from mtls.io.bags import bag_gnss, bag_imu, is_bag
+
+    topic = {"lidar_topic": lidar_topic} if lidar_topic else {}
+    rec = read_velodyne(lidar, vertical_offsets=vertical_offsets, sensor=sensor, calibration=calibration, **topic)
     say(f"reading {Path(gnss).name}")
     day = date or recording_date(rec)
-    track = read_gnss(gnss, format=gnss_format, date=day, crs=gnss_crs)
+    if is_bag(gnss):
+        track = bag_gnss(gnss, topic=gnss_topic, crs=gnss_crs)
+    else:
+        track = read_gnss(gnss, format=gnss_format, date=day, crs=gnss_crs)
     if fix_filter:
         track = track.filter_fix(fix_filter)
-    attitude = read_imu_csv(imu) if imu else None
+    if imu:
+        attitude = bag_imu(imu, topic=imu_topic) if is_bag(imu) else read_imu_csv(imu)
+    elif imu_topic:
+        attitude = bag_imu(lidar, topic=imu_topic)
+    else:
+        attitude = None
     traj = build_trajectory(track, smooth_window=smooth_window, max_gap_s=max_gap_s, heading_deg=heading_deg,
                             attitude=attitude)
     rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
@@ -135,7 +155,8 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
               "time_offset_s": time_offset_s, "max_gap_s": max_gap_s, "smooth_window": smooth_window,
               "heading_deg": heading_deg, "fix_filter": fix_filter, "vertical_offsets": vertical_offsets,
               "rig": rig_obj.as_dict(), "odometry": odometry, "sensor": rec.model,
-              "calibration": rec.calibration}
+              "calibration": rec.calibration, "lidar_topic": lidar_topic, "gnss_topic": gnss_topic,
+              "imu_topic": imu_topic}
     if odometry:
         import dataclasses
 

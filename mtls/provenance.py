@@ -64,7 +64,12 @@ def file_sha256(path: str | os.PathLike[str], *, chunk: int = 1 << 20) -> str:
 
 
 def _sha256(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
+    """The file's SHA-256; of a folder (a rosbag2 bag), that of its files' names and hashes, in name order."""
     h = hashlib.sha256()
+    if Path(path).is_dir():
+        for f in sorted(q for q in Path(path).rglob("*") if q.is_file()):
+            h.update(f"{f.relative_to(path).as_posix()}\0{_sha256(f, chunk)}\n".encode())
+        return h.hexdigest()
     with Path(path).open("rb") as fh:
         while block := fh.read(chunk):
             h.update(block)

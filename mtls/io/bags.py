@@ -98,6 +98,48 @@ def bag_typestore(ros1: bool = False):
     return ts
 
 
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_mcap_records(path: Path) -> None:
+    """Walk an MCAP file's records (opcode u8, length u64) against the file size, and the offsets its footer and
+    chunk indexes point at against the record starts.
+
+    rosbags reads a record's announced length in one call, which allocates it whole before it finds the
+    file too short: the walk refuses such a file first, naming the byte.
+    """
+    import struct
+
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        if fh.read(8) != _MCAP_MAGIC:
+            raise DataFormatError("not an MCAP file (expected its magic)", path=path, offset=0)
+        pos, starts, pointers = 8, set(), []
+        while pos < size - 8:
+            head = fh.read(9)
+            if len(head) < 9:
+                raise DataFormatError("an MCAP record is cut", path=path, offset=pos)
+            op, length = head[0], struct.unpack_from("<Q", head, 1)[0]
+            if length > size - pos - 9:
+                raise DataFormatError(f"an MCAP record of {length} bytes overruns the file", path=path, offset=pos)
+            starts.add(pos)
+            if op == 0x02 and length >= 16:  # footer: summary start, summary offset start
+                pointers += [(v, pos) for v in struct.unpack("<QQ", fh.read(16)) if v]
+            elif op == 0x06 and length >= 24:  # chunk: its uncompressed size against what it stores
+                (usize,) = struct.unpack_from("<Q", fh.read(24), 16)
+                if usize > 1100 * length + 4096:
+                    raise DataFormatError(f"an MCAP chunk announces {usize} bytes from {length}", path=path,
+                                          offset=pos)
+            elif op == 0x08 and length >= 32:  # chunk index: where its chunk starts
+                (start,) = struct.unpack_from("<Q", fh.read(32), 16)
+                pointers.append((start, pos))
+            pos += 9 + length
+            fh.seek(pos)
+    for target, at in pointers:
+        if target not in starts:
+            raise DataFormatError(f"an MCAP offset {target} is not the start of a record", path=path, offset=at)
+
+
 @contextmanager
 def _open(path: str | os.PathLike[str]) -> Iterator[Any]:
     """An open ``rosbags`` AnyReader; the errors of a damaged bag as DataFormatError naming it."""
@@ -113,6 +155,9 @@ def _open(path: str | os.PathLike[str]) -> Iterator[Any]:
         from mtls.io.rosbag import check_bag_records
 
         check_bag_records(p)
+    for f in [p] if p.is_file() else sorted(p.glob("*.mcap")):
+        if f.suffix.lower() == ".mcap":
+            check_mcap_records(f)
     reader = AnyReader([p], default_typestore=bag_typestore(ros1))
     try:
         reader.open()

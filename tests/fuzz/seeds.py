@@ -108,6 +108,26 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
     from mtls.io.velodyne_models import MODELS
 
     s["calibration_xml"] = (xml, lambda p: read_calibration_xml(p, MODELS["vlp32c"]))
+    try:  # ROS 2 bags (mcap, sqlite3) and a ROS 1 bag of PointCloud2 + NavSatFix messages
+        from mtls.io.bags import bag_gnss
+        from tests.io.test_bags import TIME_CASES, _cloud_bag
+
+        for storage in ("mcap", "sqlite3"):
+            from tests.io.bag_writer import Ros2Bag
+
+            with Ros2Bag(folder / f"bag2_{storage}", storage) as w:
+                pts = np.zeros(6, np.dtype({"names": ["x", "y", "z", "intensity", "t"],
+                                            "formats": ["<f4", "<f4", "<f4", "<f4", "<u4"]}))
+                pts["x"], pts["t"] = np.arange(1, 7), np.arange(6) * 1000
+                for k in range(2):
+                    w.pointcloud2("/points", 1.5e9 + 0.1 * k, pts)
+                    w.navsatfix("/fix", 1.5e9 + 0.1 * k, 41.7, 1.03, 300.0)
+            inner = next(p for p in (folder / f"bag2_{storage}").iterdir() if p.suffix in (".mcap", ".db3"))
+            s[f"bag2_{storage}"] = (inner, lambda p: (read_velodyne(p), bag_gnss(p)))
+        ros1 = _cloud_bag(folder / "seed_pc2.bag", ("t", "<u4"), TIME_CASES[0][2], ros1=True)
+        s["bag1_pointcloud2"] = (ros1, lambda p: (read_velodyne(p), bag_gnss(p)))
+    except ImportError:  # rosbags missing: the bag tests say so
+        pass
     nmea = folder / "seed.nmea"
     def sentence(body: str) -> str:
         check = 0
@@ -147,7 +167,8 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
 #: every seed make_seeds writes (the ROS bag needs rosbags, in the test install)
 FORMATS = ("las", "laz", "pcd_ascii", "pcd_binary", "pcd_binary_compressed", "ply_ascii", "ply_binary", "csv", "xyz",
            "txt", "txt_headerless", "npz", "pcap", "pcapng", "bag", "nmea", "grap_track", "gnss_csv", "boxes_csv",
-           "detect_toml", "rig_toml", "twin_toml", "pcap_vlp32c", "pcap_vls128", "pcap_hdl32e", "calibration_xml")
+           "detect_toml", "rig_toml", "twin_toml", "pcap_vlp32c", "pcap_vls128", "pcap_hdl32e", "calibration_xml", "bag2_mcap", "bag2_sqlite3",
+           "bag1_pointcloud2")
 #: the text formats, which also get number-level mutations
 TEXT_FORMATS = frozenset({"pcd_ascii", "ply_ascii", "csv", "xyz", "txt", "txt_headerless", "nmea", "grap_track",
                           "gnss_csv", "boxes_csv", "detect_toml", "rig_toml", "twin_toml", "calibration_xml"})

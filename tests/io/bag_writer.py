@@ -13,7 +13,10 @@ def _time(ts, t: float):
 
 
 def _header(ts, t: float, frame: str = "sensor"):
-    return ts.types["std_msgs/msg/Header"](stamp=_time(ts, t), frame_id=frame)
+    header = ts.types["std_msgs/msg/Header"]
+    if "seq" in header.__dataclass_fields__:  # ROS 1
+        return header(seq=0, stamp=_time(ts, t), frame_id=frame)
+    return header(stamp=_time(ts, t), frame_id=frame)
 
 
 class Ros2Bag:
@@ -90,6 +93,23 @@ class Ros2Bag:
         self.write(topic, "sensor_msgs/msg/PointCloud2", t if log_t is None else log_t, msg)
 
 
+class Ros1Bag(Ros2Bag):
+    """The same messages in a ROS 1 bag (rosbags.rosbag1)."""
+
+    def __init__(self, path):
+        from rosbags.rosbag1 import Writer
+
+        from mtls.io.bags import bag_typestore
+
+        self.ts = bag_typestore(ros1=True)
+        self.writer = Writer(path)
+        self.conns = {}
+
+    def write(self, topic: str, msgtype: str, t: float, msg) -> None:
+        conn = self._conn(topic, msgtype)
+        self.writer.write(conn, int(round(t * 1e9)), self.ts.serialize_ros1(msg, msgtype))
+
+
 def twin_bag(path, twin_dir, *, storage: str = "mcap", per_scan: int = 76) -> None:
     """The twin's side 1 as a ROS 2 bag: its pcap's data packets as VelodyneScan messages on /velodyne_packets
     (the capture times as stamps) and its NMEA log as nmea_msgs/Sentence on /nmea_sentence (the log's PC clock as
@@ -107,3 +127,41 @@ def twin_bag(path, twin_dir, *, storage: str = "mcap", per_scan: int = 76) -> No
                 bag.velodyne_scan("/velodyne_packets", data[k:k + per_scan])
             else:
                 bag.sentence("/nmea_sentence", t, lines[k].split(None, 1)[1])
+
+
+def twin_pointcloud_bag(path, twin_dir, *, storage: str = "mcap", imu: list[tuple[float, tuple]] | None = None):
+    """The twin's side 1 as a driver that decodes on board would log it: one PointCloud2 per rotation on /points
+    (x, y, z float32 in the sensor frame, intensity float32, ring uint16 and ``time`` float32 s after the stamp,
+    the rotation's first point; the velodyne ROS 2 driver's layout), the points and their absolute times those
+    of mtls's own decode of the pcap; its NMEA log on /nmea_sentence; and ``imu`` (UTC s, quaternion) on /imu."""
+    from mtls.io.clock import point_times
+    from mtls.io.velodyne import read_velodyne
+    from mtls.time import gps_to_utc
+
+    rec = read_velodyne(twin_dir / "side_1.pcap")
+    unix = gps_to_utc(point_times(rec)[0])
+    lines = [ln for ln in (twin_dir / "side_1.nmea").read_text().splitlines() if "$" in ln]
+    frames = rec.cloud["frame"]
+    dtype = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
+                      "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"], "offsets": [0, 4, 8, 16, 20, 24],
+                      "itemsize": 32})
+    with Ros2Bag(path, storage) as bag:
+        events = []
+        for f in np.unique(frames):
+            idx = np.flatnonzero(frames == f)
+            events.append((float(unix[idx].min()), "points", idx))
+        events += [(float(ln.split()[0]), "nmea", k) for k, ln in enumerate(lines)]
+        events += [(t, "imu", q) for t, q in (imu or [])]
+        for t, kind, what in sorted(events, key=lambda e: e[0]):
+            if kind == "points":
+                pts = np.zeros(what.size, dtype)
+                for k, axis in enumerate("xyz"):
+                    pts[axis] = rec.cloud.xyz[what, k]
+                pts["intensity"] = rec.cloud["reflectance"][what]
+                pts["ring"] = rec.cloud["ring"][what]
+                pts["time"] = unix[what] - t
+                bag.pointcloud2("/points", t, pts)
+            elif kind == "nmea":
+                bag.sentence("/nmea_sentence", t, lines[what].split(None, 1)[1])
+            else:
+                bag.imu("/imu", t, what)

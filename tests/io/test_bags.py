@@ -16,7 +16,7 @@ from mtls.errors import DataFormatError, UsageError
 from mtls.io.bags import bag_gnss, bag_imu, bag_pointcloud_recording, bag_topics
 from mtls.io.velodyne import read_velodyne, read_velodyne_cloud
 from mtls.time import utc_to_gps
-from tests.io.bag_writer import Ros2Bag, twin_bag
+from tests.io.bag_writer import Ros1Bag, Ros2Bag, twin_bag, twin_pointcloud_bag
 
 pytest.importorskip("rosbags")
 
@@ -76,9 +76,9 @@ def test_info_lists_topics_types_counts_and_spans(tmp_path, capsys):
     assert "/imu" in capsys.readouterr().out
 
 
-def _cloud_bag(path, fields, times, *, stamps=(T0, T0 + 0.1), topic="/points", extra_topic=None):
+def _cloud_bag(path, fields, times, *, stamps=(T0, T0 + 0.1), topic="/points", extra_topic=None, ros1=False):
     """Two PointCloud2 messages of 4 points each at known places; ``times(k)`` the time field of message k."""
-    with Ros2Bag(path) as w:
+    with (Ros1Bag(path) if ros1 else Ros2Bag(path)) as w:
         for k, stamp in enumerate(stamps):
             names = ["x", "y", "z", "intensity"] + ([fields[0]] if fields else [])
             fmts = ["<f4", "<f4", "<f4", "<f4"] + ([fields[1]] if fields else [])
@@ -92,7 +92,9 @@ def _cloud_bag(path, fields, times, *, stamps=(T0, T0 + 0.1), topic="/points", e
             w.pointcloud2(topic, stamp, pts, log_t=T0 + k)  # logged in order, whatever the stamps
             if extra_topic:
                 w.pointcloud2(extra_topic, stamp, pts)
-    return next(path.glob("*.mcap"))
+        if ros1:
+            w.navsatfix("/fix", T0, 41.7463, 1.0311, 315.5)
+    return path if ros1 else next(path.glob("*.mcap"))
 
 
 REL = np.array([0.0, 0.01, 0.02, 0.03])  # s after the stamp
@@ -116,6 +118,15 @@ def test_pointcloud2_time_fields(tmp_path, field, dtype, values, rule):
     np.testing.assert_allclose(cloud.xyz[:4], np.column_stack([[1, 2, 3, 4], [0.5] * 4, [0] * 4]))
     np.testing.assert_array_equal(cloud["intensity"][:4], [10, 20, 30, 40])
     assert cloud.time_reference.value == "gps"
+
+
+def test_ros1_bags_hold_the_same_messages(tmp_path):
+    path = _cloud_bag(tmp_path / "r1.bag", ("t", "<u4"), TIME_CASES[0][2], ros1=True)
+    cloud = read_velodyne_cloud(path)
+    np.testing.assert_allclose(cloud["time"], utc_to_gps(np.concatenate([T0 + REL, T0 + 0.1 + REL])), atol=2e-6)
+    track = bag_gnss(path, crs="EPSG:25831")
+    assert len(track) == 1 and track.fix_quality[0] == 4
+    assert {t.topic for t in bag_topics(path)} == {"/points", "/fix"}
 
 
 def test_pointcloud2_without_time_field_warns_of_the_blur(tmp_path, caplog):
@@ -185,3 +196,55 @@ def test_bag_topics_of_the_twin_bag(tiny, tmp_path):
     n_nmea = sum("$" in ln for ln in (tiny.out_dir / "side_1.nmea").read_text().splitlines())
     assert topics["/nmea_sentence"].count == n_nmea
     assert topics["/velodyne_packets"].msgtype == "velodyne_msgs/msg/VelodyneScan"
+
+
+@pytest.mark.slow
+def test_a_pointcloud2_bag_georeferences_as_the_pcap(tiny, pcap_route, tmp_path):
+    """A driver's PointCloud2 (float32 points, float32 time after the stamp) of the twin's pass, through the
+    same georeferencing: the points of the pcap route, to float32's rounding."""
+    from scipy.spatial import cKDTree
+
+    from mtls.pipeline.georef import georeference_files
+
+    bag = tmp_path / "pc"
+    twin_pointcloud_bag(bag, tiny.out_dir)
+    out = tmp_path / "geo.las"
+    _, _, qc = georeference_files(bag, bag, tiny.out_dir / "rig.toml", out, gnss_crs="EPSG:25831")
+    cloud = mio.read(out)
+    assert qc["time"]["source"] == "ros_stamps" and qc["decoder"]["model"] == "PointCloud2 /points"
+    assert 0 <= pcap_route.n_points - cloud.n_points <= 1e-3 * pcap_route.n_points
+    d, i = cKDTree(pcap_route.xyz).query(cloud.xyz)
+    missing = np.setdiff1d(np.arange(pcap_route.n_points), i)
+    assert np.abs(pcap_route["range_m"][missing] - 4.0).max() < 1e-6  # on the rig's 4 m range crop: float32 ranges
+    assert np.percentile(d, 99.9) < 1e-4 and d.max() < 1e-3
+    assert np.abs(cloud["time"] - pcap_route["time"][i]).max() < 1e-5
+
+
+@pytest.mark.slow
+def test_imu_from_a_bag_is_the_imu_csv(tiny, tmp_path):
+    """The attitude read from sensor_msgs/Imu quaternions georeferences as the same attitude in the IMU CSV."""
+    from scipy.spatial.transform import Rotation
+
+    from mtls.pipeline.georef import georeference_files
+    from mtls.rotation import rpy_matrices
+    from mtls.time import gps_to_utc
+
+    track = mio.gnss.read_nmea(tiny.out_dir / "side_1.nmea")
+    t = np.linspace(track.time_s[0], track.time_s[-1], 200)
+    rpy = np.deg2rad(np.column_stack([2.0 * np.sin(t - t[0]), np.full(t.size, -1.5), 70 + 0.1 * (t - t[0])]))
+    csv = tmp_path / "imu.csv"
+    csv.write_text("time,roll_deg,pitch_deg,yaw_deg\n" + "".join(
+        f"{a:.17g},{r:.17g},{p:.17g},{y:.17g}\n" for a, (r, p, y) in zip(t, np.rad2deg(rpy))))
+    quats = Rotation.from_matrix(rpy_matrices(rpy)).as_quat()  # mtls's own rotation convention, as quaternions
+    bag = tmp_path / "imu"
+    with Ros2Bag(bag) as w:
+        for a, q in zip(gps_to_utc(t), quats):
+            w.imu("/imu", float(a), tuple(float(v) for v in q))
+    rig = tiny.out_dir / "rig.toml"
+    a, _, _ = georeference_files(tiny.out_dir / "side_1.pcap", tiny.out_dir / "side_1.nmea", rig, tmp_path / "a.las",
+                                 gnss_crs="EPSG:25831", imu=csv)
+    b, _, _ = georeference_files(tiny.out_dir / "side_1.pcap", tiny.out_dir / "side_1.nmea", rig, tmp_path / "b.las",
+                                 gnss_crs="EPSG:25831", imu=next(bag.glob("*.mcap")))
+    ca, cb = mio.read(a), mio.read(b)
+    assert ca.n_points == cb.n_points > 10000
+    np.testing.assert_allclose(cb.xyz, ca.xyz, atol=1e-6)  # quaternions and the GPS/UTC round trip: sub-µm

@@ -167,8 +167,8 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
 #: every seed make_seeds writes (the ROS bag needs rosbags, in the test install)
 FORMATS = ("las", "laz", "pcd_ascii", "pcd_binary", "pcd_binary_compressed", "ply_ascii", "ply_binary", "csv", "xyz",
            "txt", "txt_headerless", "npz", "pcap", "pcapng", "bag", "nmea", "grap_track", "gnss_csv", "boxes_csv",
-           "detect_toml", "rig_toml", "twin_toml", "pcap_vlp32c", "pcap_vls128", "pcap_hdl32e", "calibration_xml", "bag2_mcap", "bag2_sqlite3",
-           "bag1_pointcloud2")
+           "detect_toml", "rig_toml", "twin_toml", "pcap_vlp32c", "pcap_vls128", "pcap_hdl32e", "calibration_xml",
+           "bag2_mcap", "bag2_sqlite3", "bag1_pointcloud2")
 #: the text formats, which also get number-level mutations
 TEXT_FORMATS = frozenset({"pcd_ascii", "ply_ascii", "csv", "xyz", "txt", "txt_headerless", "nmea", "grap_track",
                           "gnss_csv", "boxes_csv", "detect_toml", "rig_toml", "twin_toml", "calibration_xml"})

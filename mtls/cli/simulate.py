@@ -23,6 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_shared(p, "--seed", type=int, default=1, help="seed of every random choice of the twin (default 1)")
     add_shared(p, "--out", required=True, metavar="OUTDIR",
                help="output folder (created): side_k.pcap, side_k.nmea, rig.toml, truth files, twin.json")
+    p.add_argument("--ros2-bag", action="store_true",
+                   help="also write each side as a ROS 2 bag, side_k_ros2/ (PointCloud2 + NavSatFix + Imu, as a rig "
+                        "whose drivers decode on board records it)")
     p.add_argument("--check", action="store_true",
                    help="then georeference, detect and print the fidelity gates (Table 1, Table 4, detector band)")
     return p
@@ -36,6 +39,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_twin_config(args.config, preset_name=args.preset)
     with StageStatus("simulate", quiet=args.quiet > 0) as status:
         res = simulate(cfg, args.seed, args.out, progress=status)
+    if args.ros2_bag:
+        from mtls.sim.rosbag2 import write_pass_bag
+
+        for side in range(1, cfg.motion.sides + 1):
+            bag = write_pass_bag(res.out_dir, side, crs=f"EPSG:{cfg.site.epsg}")
+            if args.quiet == 0:
+                print(f"wrote {bag}")
     if args.quiet == 0:
         print(f"wrote {len(res.files)} files to {res.out_dir}: {res.counts['apples']} apples, "
               f"{res.counts['returns']:,} returns in the truth cloud")

@@ -224,6 +224,7 @@ def georeference(
         "clock_offset": clock,
         "counts": counts,
         "decoder": dict(rec.counts, return_mode=rec.return_mode, model_byte=hex(rec.model_byte), model=rec.model,
+                        reflectance=rec.reflectance_meaning,
                         frames=rec.n_frames, gaps=rec.gaps[:50]),
         "trajectory": traj.report,
         "heading_source": motion.heading_source,

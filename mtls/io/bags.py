@@ -352,7 +352,10 @@ def bag_pointcloud_recording(path: str | os.PathLike[str], *, topic: str | None 
     period = float(np.median(np.diff(stamp_arr))) if stamp_arr.size > 1 else 0.0
     rec = Vlp16Recording(cloud, (stamp_arr - hour) * 1e6, stamp_arr, np.arange(len(stamps)), "strongest", 0, [],
                          len(stamps), counts, [], model=f"PointCloud2 {conns[0].topic}", packet_period_s=period,
-                         calibration="driver", time_base="ros")
+                         calibration="driver", time_base="ros",
+                         reflectance_meaning=(f"the driver's {intensity_name!r} field as it is (its scale is the "
+                                              "driver's)" if intensity_name else "none: the messages have no "
+                                              "intensity or reflectivity field (0)"))
     rec.counts["time_field"] = sorted(how)[0] if len(how) == 1 else (sorted(how) or "none")  # type: ignore[assignment]
     rec.counts["intensity_field"] = intensity_name or "none"  # type: ignore[assignment]
     return rec

@@ -74,6 +74,11 @@ RETURN_STRONGEST, RETURN_LAST, RETURN_BOTH = 1, 2, 3
 _MODES = {0x37: "strongest", 0x38: "last", 0x39: "dual"}
 
 
+#: the ``reflectance`` of every Velodyne model mtls decodes (their manuals' calibrated reflectivity)
+VELODYNE_REFLECTIVITY = ("calibrated reflectivity: 0-100 the diffuse reflectance in %, 101-255 retro-reflectors "
+                         "(Velodyne manuals)")
+
+
 @dataclass(frozen=True)
 class PositionPacket:
     """One VLP-16 position (telemetry) packet."""
@@ -104,6 +109,8 @@ class Vlp16Recording:
     packet_period_s: float = 12 * 110.592e-6  #: time from a data packet's stamp to its end (its period)
     calibration: str = "manual"  #: where the laser table came from: "manual" or the calibration file
     time_base: str = "sensor"  #: "sensor" (µs past the hour, the hour to resolve) or "ros" (ROS stamps, absolute)
+    #: what the ``reflectance`` column means, as the reader knows it (kept in the QC report and provenance)
+    reflectance_meaning: str = VELODYNE_REFLECTIVITY
 
 
 #: a decoded recording of any model (the VLP-16's class serves them all)

@@ -123,6 +123,10 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
 
     topic = {"lidar_topic": lidar_topic} if lidar_topic else {}
     rec = read_velodyne(lidar, vertical_offsets=vertical_offsets, sensor=sensor, calibration=calibration, **topic)
+    if rec.time_base == "ros":
+        log.warning("%s: the reflectance of %s is %s: the detector's reflectance threshold, in %% of a calibrated "
+                    "Velodyne's reflectivity, may not mean the same; map it with --reflectance-from and "
+                    "--reflectance-scale", lidar, rec.model, rec.reflectance_meaning)
     say(f"reading {Path(gnss).name}")
     day = date or recording_date(rec)
     if is_bag(gnss):
@@ -155,7 +159,8 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
               "time_offset_s": time_offset_s, "max_gap_s": max_gap_s, "smooth_window": smooth_window,
               "heading_deg": heading_deg, "fix_filter": fix_filter, "vertical_offsets": vertical_offsets,
               "rig": rig_obj.as_dict(), "odometry": odometry, "sensor": rec.model,
-              "calibration": rec.calibration, "lidar_topic": lidar_topic, "gnss_topic": gnss_topic,
+              "calibration": rec.calibration, "reflectance": rec.reflectance_meaning, "lidar_topic": lidar_topic,
+              "gnss_topic": gnss_topic,
               "imu_topic": imu_topic}
     if odometry:
         import dataclasses

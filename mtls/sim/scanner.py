@@ -43,7 +43,13 @@ class FiringSchedule:
 
 
 def firing_schedule(duration_s: float, cfg: ScannerConfig, *, start_azimuth_deg: float = 0.0) -> FiringSchedule:
-    """Firings of a strongest-return VLP-16 over ``duration_s`` seconds from time 0."""
+    """Firings of a strongest-return VLP-16 (or ``cfg.model``) over ``duration_s`` seconds from time 0.
+
+    Another model fires by its manual's timing table (:func:`~mtls.io.velodyne_models.firing_offsets_us`);
+    ``channel`` is then the laser id of each slot, and each laser points at the firing azimuth minus its
+    azimuth offset (what the decoder adds back)."""
+    if cfg.model != "vlp16":
+        return _model_schedule(duration_s, cfg, start_azimuth_deg)
     packet_us = 12 * BLOCK_US
     n = int(np.ceil(duration_s * 1e6 / packet_us))
     seq = np.repeat([0, 1], 16)
@@ -55,6 +61,27 @@ def firing_schedule(duration_s: float, cfg: ScannerConfig, *, start_azimuth_deg:
     az_fire = (start_azimuth_deg + rate * t_fire) % 360.0
     az_blk = np.floor(((start_azimuth_deg + rate * t_blk) % 360.0) * 100.0 + 0.5).astype(np.int64) % 36000
     return FiringSchedule(t_pkt, az_blk, t_fire, az_fire, chan)
+
+
+def _model_schedule(duration_s: float, cfg: ScannerConfig, start_azimuth_deg: float) -> FiringSchedule:
+    from mtls.io.velodyne_models import firing_offsets_us, laser_of_slot, model_by_name, packet_period_us
+
+    model = model_by_name(cfg.model)
+    if model.layout == "128":
+        from mtls.errors import ConfigError
+
+        raise ConfigError("the twin simulates the 16- and 32-laser Velodynes, not the VLS-128", key="model")
+    packet_us = packet_period_us(model, False)
+    n = int(np.ceil(duration_s * 1e6 / packet_us))
+    offs = firing_offsets_us(model, False)  # (12, 32) µs after the packet
+    t_pkt = np.arange(n) * packet_us * 1e-6
+    t_fire = t_pkt[:, None, None] + offs[None] * 1e-6
+    rate = 360.0 * cfg.rpm / 60.0
+    t_blk = t_pkt[:, None] + offs[None, :, 0] * 1e-6
+    az_blk = np.floor(((start_azimuth_deg + rate * t_blk) % 360.0) * 100.0 + 0.5).astype(np.int64) % 36000
+    laser = laser_of_slot(model)
+    az_fire = (start_azimuth_deg + rate * t_fire - model.azimuth_offset_deg[laser][None, None, :]) % 360.0
+    return FiringSchedule(t_pkt, az_blk, t_fire, az_fire, laser)
 
 
 def _hash_normal(obj: np.ndarray, seed: int) -> np.ndarray:

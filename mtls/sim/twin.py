@@ -88,6 +88,11 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     sc, mo, gn = cfg.scanner, cfg.motion, cfg.gnss
     rng = np.random.default_rng([seed, p.side, 1])
     sched = firing_schedule(p.duration_s, sc, start_azimuth_deg=float(rng.uniform(0, 360)))
+    from mtls.io.velodyne_models import model_by_name, packet_period_us
+
+    vmodel = model_by_name(sc.model)
+    elevation = ELEVATION_DEG if sc.model == "vlp16" else vmodel.elevation_deg
+    unit_m = 0.002 if sc.model == "vlp16" else vmodel.distance_unit_m
     npk = sched.packet_time_s.size
     chan = np.broadcast_to(sched.channel[None, None, :], sched.firing_time_s.shape)
     half = sc.fov_width_deg / 2
@@ -106,7 +111,7 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
         sel = idx[s:s + chunk]
         t = sched.firing_time_s.ravel()[sel]
         az = np.deg2rad(sched.firing_azimuth_deg.ravel()[sel])
-        om = np.deg2rad(ELEVATION_DEG[chan.ravel()[sel]])
+        om = np.deg2rad(elevation[chan.ravel()[sel]])
         d_l = np.column_stack([np.cos(om) * np.sin(az), np.cos(om) * np.cos(az), np.sin(om)])
         if p.rocks:  # the platform's attitude at each firing
             att = p.attitude(t)
@@ -118,7 +123,7 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
         rng_hit, tri, fn = caster.cast(origin, d)
         ok = np.isfinite(rng_hit) & (rng_hit >= sc.min_range_m) & (rng_hit <= sc.max_range_m)
         r_meas = rng_hit[ok] + sc.range_noise_m * rng.standard_normal(int(ok.sum()))
-        q = np.clip(np.floor(r_meas / 0.002 + 0.5), 1, 65535).astype(np.uint16)
+        q = np.clip(np.floor(r_meas / unit_m + 0.5), 1, 65535).astype(np.uint16)
         hit_pts = origin[ok] + d[ok] * rng_hit[ok, None]
         tri_ok = tri[ok]
         normals = object_normals(scene, tri_ok, hit_pts, fn[ok])
@@ -138,8 +143,9 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     utc_pkt = utc0 + sched.packet_time_s
     lidar_clock = utc_pkt + mo.clock_offset_s
     counter_us = np.floor((lidar_clock % 3600.0) * 1e6 + 0.5).astype(np.int64) % 3_600_000_000
-    data = encode_data_packets(sched.block_azimuth_cdeg, dist, refl, counter_us)
-    host = utc_pkt + gn.pc_clock_offset_s + gn.pcap_latency_s + 12 * 110.592e-6
+    data = encode_data_packets(sched.block_azimuth_cdeg, dist, refl, counter_us, model=vmodel.product_id)
+    period_s = 12 * 110.592e-6 if sc.model == "vlp16" else packet_period_us(vmodel, False) * 1e-6
+    host = utc_pkt + gn.pc_clock_offset_s + gn.pcap_latency_s + period_s
     items = [(float(host[k]), 2368, data[k].tobytes()) for k in range(npk)]
     # position packets: ~ 1 per 7 data packets, carrying the LiDAR GPS's $GPRMC of the last full second
     import pyproj

@@ -199,7 +199,7 @@ def test_bag_topics_of_the_twin_bag(tiny, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_pointcloud2_bag_georeferences_as_the_pcap(tiny, pcap_route, tmp_path):
+def test_a_pointcloud2_bag_georeferences_as_the_pcap(tiny, pcap_route, tmp_path, caplog):
     """A driver's PointCloud2 (float32 points, float32 time after the stamp) of the twin's pass, through the
     same georeferencing: the points of the pcap route, to float32's rounding."""
     from scipy.spatial import cKDTree
@@ -209,8 +209,12 @@ def test_a_pointcloud2_bag_georeferences_as_the_pcap(tiny, pcap_route, tmp_path)
     bag = tmp_path / "pc"
     twin_pointcloud_bag(bag, tiny.out_dir)
     out = tmp_path / "geo.las"
-    _, _, qc = georeference_files(bag, bag, tiny.out_dir / "rig.toml", out, gnss_crs="EPSG:25831")
+    with caplog.at_level(logging.WARNING):
+        _, _, qc = georeference_files(bag, bag, tiny.out_dir / "rig.toml", out, gnss_crs="EPSG:25831")
     cloud = mio.read(out)
+    # the reflectance's meaning is said, and the detector's threshold is said not to be known to apply
+    assert qc["decoder"]["reflectance"].startswith("the driver's 'intensity' field")
+    assert "PointCloud2 /points" in caplog.text and "--reflectance-from" in caplog.text
     assert qc["time"]["source"] == "ros_stamps" and qc["decoder"]["model"] == "PointCloud2 /points"
     assert 0 <= pcap_route.n_points - cloud.n_points <= 1e-3 * pcap_route.n_points
     d, i = cKDTree(pcap_route.xyz).query(cloud.xyz)

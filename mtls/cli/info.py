@@ -1,4 +1,6 @@
-"""``mtls info FILE...``: points, bounds, columns with min/max, CRS, time span, reflectance scale."""
+"""``mtls info FILE...``: points, bounds, columns with min/max, CRS, time span, reflectance scale; for a ROS 1/2
+bag (.bag, .db3, .mcap), its topics, message types, counts and time spans (with --sensor or --calibration: its
+LiDAR topic decoded, as a cloud)."""
 
 from __future__ import annotations
 
@@ -6,7 +8,7 @@ import argparse
 import json
 import sys
 
-from mtls.cli.options import add_shared, run_inputs
+from mtls.cli.options import add_sensor_options, add_shared, recording_options, run_inputs
 
 HELP = "describe point-cloud files"
 
@@ -18,6 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "folders or glob patterns")
     add_shared(p, "--format", default=None, metavar="FORMAT",
                   help="read every file as this format (las, pcd, ply, text, npz, pcap) instead of by extension")
+    add_sensor_options(p)
     p.add_argument("--json", action="store_true", help="print JSON (one object per file in a list)")
     add_shared(p, "--recursive", action="store_true", help="search folders given as FILE through their subfolders")
     return p
@@ -47,6 +50,28 @@ def _text(path: str, d: dict) -> str:
     return "\n".join(lines)
 
 
+def _bag(path: str) -> dict:
+    """A bag's topics: type, message count, first and last stamp (ROS time, s)."""
+    import dataclasses
+
+    from mtls.io.bags import bag_topics
+
+    return {"path": path, "kind": "bag", "topics": [dataclasses.asdict(t) for t in bag_topics(path)]}
+
+
+def _bag_text(d: dict) -> str:
+    import datetime as dt
+
+    lines = [d["path"], f"  bag with {len(d['topics'])} topic(s):"]
+    for t in d["topics"]:
+        span = ""
+        if t["start_s"] is not None:
+            start = dt.datetime.fromtimestamp(t["start_s"], dt.timezone.utc).isoformat(timespec="milliseconds")
+            span = f"  {start} + {t['end_s'] - t['start_s']:.3f} s"
+        lines.append(f"    {t['topic']:<28} {t['msgtype']:<34} {t['count']:>8,} msgs{span}")
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     from mtls.describe import describe
     from mtls.io import read
@@ -54,7 +79,18 @@ def run(args: argparse.Namespace) -> int:
     results = []
 
     def one(path: str) -> None:
-        d = describe(read(path, format=args.format))
+        from mtls.io.bags import is_bag
+
+        if is_bag(path) and not recording_options(args):
+            d = _bag(path)
+            results.append(d)
+            if not args.json:
+                print(_bag_text(d), flush=True)
+            return
+        from mtls.pipeline.convert import recording_read_options
+
+        d = describe(read(path, format=args.format, **recording_read_options(path, args.format,
+                                                                             recording_options(args))))
         d["path"] = path
         results.append(d)
         if not args.json:
@@ -63,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     from mtls.pipeline.inputs import CLOUD_EXTENSIONS, expand_inputs
 
     files = [str(p) for p in expand_inputs(args.files, recursive=args.recursive,
-                                           extensions=CLOUD_EXTENSIONS + (".pcap", ".pcapng", ".bag"))]
+                                           extensions=CLOUD_EXTENSIONS + (".pcap", ".pcapng", ".bag", ".db3",
+                                                                          ".mcap"))]
     code = run_inputs(files, one, desc="info", quiet=args.quiet > 0)
     if args.json:
         json.dump(results, sys.stdout, indent=2)

@@ -1,7 +1,10 @@
 """``mtls merge CLOUD... -o OUT``: clouds that share a CRS into one file (both sides of a row, a row in parts).
 
-Each point's source is kept in ``point_source_id`` (1, 2, ... in the order of the inputs) unless the
-clouds have that column already. Clouds in different CRSs are refused (reproject first); clouds with
+Each point's source is kept in ``point_source_id`` (1, 2, ... in the order of the inputs). Clouds that all
+have that column keep it when it tells them apart (no value in two of them: files of mtls georef of
+different recordings); a column that does not (LAS files of another tool, all 0) is replaced by the
+input's number (one number per input and former value where an input holds several), with a warning.
+Clouds in different CRSs are refused (reproject first); clouds with
 different columns are refused unless ``--columns common`` keeps the columns they share.
 """
 

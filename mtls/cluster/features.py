@@ -26,7 +26,7 @@ from mtls.cloud import DetectionTable
 from mtls.cluster.hull import convex_hull_volume, convex_hull_volumes
 
 __all__ = ["ClusterFeatures", "cluster_features", "convex_hull_volume", "alpha_shape_volume", "group_slices",
-           "detection_table"]
+           "detection_table", "pass_columns"]
 
 
 @dataclass(frozen=True)
@@ -256,3 +256,40 @@ def detection_table(f: ClusterFeatures, extra: dict[str, np.ndarray] | None = No
             row[k] = v[i].item() if hasattr(v[i], "item") else v[i]
         rows.append(row)
     return DetectionTable(rows)
+
+
+def pass_columns(source: np.ndarray, labels: np.ndarray, ids: np.ndarray) -> dict[str, np.ndarray]:
+    """Which passes (recordings: the cloud's ``point_source_id``) each detection's points come from.
+
+    Parameters
+    ----------
+    source
+        (N,) the pass of each point.
+    labels
+        (N,) each point's detection id (< 0: none).
+    ids
+        The detections' ids, in the order of the table's rows.
+
+    Returns
+    -------
+    dict
+        ``pass_id`` (int64: the pass holding most of the detection's points, the lowest on a tie; -1 for an id
+        without points) and ``n_passes`` (int64: how many passes hold any of them; 2 for a fruit seen from
+        both sides of a row).
+    """
+    lab = np.asarray(labels, np.int64)
+    src = np.asarray(source, np.int64)
+    pos = {int(d): i for i, d in enumerate(np.asarray(ids, np.int64))}
+    pass_id = np.full(len(pos), -1, np.int64)
+    n_passes = np.zeros(len(pos), np.int64)
+    best: dict[int, int] = {}
+    keep = lab >= 0
+    pairs, counts = np.unique(np.column_stack([lab[keep], src[keep]]), axis=0, return_counts=True)
+    for (det, pas), n in zip(pairs.tolist(), counts.tolist()):  # sorted by detection, then pass
+        i = pos.get(det)
+        if i is None:
+            continue
+        if n > best.get(i, 0):
+            pass_id[i], best[i] = pas, n
+        n_passes[i] += 1
+    return {"pass_id": pass_id, "n_passes": n_passes}

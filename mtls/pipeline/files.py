@@ -2,7 +2,8 @@
 
 For an input ``<stem>.<ext>`` the outputs in the output folder are:
 
-- ``<stem>.detections.csv``: one row per detected fruit;
+- ``<stem>.detections.csv``: one row per detected fruit (with ``pass_id`` and ``n_passes``, the passes its
+  points come from, when the cloud has ``point_source_id``: :func:`mtls.cluster.features.pass_columns`);
 - ``<stem>.detections.geojson``: one point feature per fruit (properties = the row);
 - ``<stem>.labels.las``: every input point, every input column, plus ``detection_id``
   (int32, -1 for none), with the provenance record in a VLR;
@@ -43,7 +44,7 @@ import numpy as np
 
 from mtls.cloud import PointCloud
 from mtls.cluster.detect import DetectionResult, check_reflectance, check_reflectance_scale, detect
-from mtls.cluster.features import detection_table
+from mtls.cluster.features import detection_table, pass_columns
 from mtls.cluster.split import SplitMethod
 from mtls.describe import reflectance_scale_from
 from mtls.errors import DataFormatError
@@ -289,7 +290,10 @@ def detect_file(
     record = provenance(inputs=inputs, params=params_to_dict(det.params),
                         split=method.value if model is None else "model", fp_filter=fp_filter, sphere_fit=sphere_fit,
                         command="detect", **extra_prov, **(extra_provenance or {}))
-    rows = detection_table(det.feats, _sphere_columns(pc, det) if sphere_fit else None)
+    extra_cols = _sphere_columns(pc, det) if sphere_fit else {}
+    if "point_source_id" in pc:  # the pass of each fruit's points, for a join of the views of one fruit
+        extra_cols.update(pass_columns(pc["point_source_id"], det.labels, det.feats.ids))
+    rows = detection_table(det.feats, extra_cols or None)
     names = {k: f"{stem}{suffix}" for k, suffix in DETECT_OUTPUTS.items()}
     paths = {k: out / name for k, name in names.items()}
     with output_set(out, names["run"], members=names.values()) as staged:  # the four appear together

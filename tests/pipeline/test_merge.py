@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import mtls.io as mio
+from mtls.io.detections import read_detections_csv
 from tests.conftest import make_cloud, run_mtls
 
 
@@ -37,6 +38,61 @@ def test_merge_refuses_other_crs_and_other_columns_unless_told(tmp_path):
     assert r.returncode == 2 and "different columns" in r.stderr and "ring" in r.stderr
     r = cli("merge", pa, fewer, "-o", tmp_path / "x.las", "--columns", "common")
     assert r.returncode == 0 and "ring" not in mio.read(tmp_path / "x.las").column_names
+
+
+def _foreign_las(path, xyz, reflectance):
+    """A LAS 1.4 file as another tool writes it (laspy, point format 6): point_source_id all 0."""
+    import laspy
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales, header.offsets = np.array([1e-4] * 3), xyz.min(axis=0)
+    header.add_extra_dim(laspy.ExtraBytesParams("reflectance", np.float32))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    las.reflectance = reflectance.astype(np.float32)
+    las.write(str(path))
+    return path
+
+
+def test_merge_of_foreign_las_numbers_each_input_and_detections_keep_the_pass(tmp_path):
+    from tests.cluster.scene import apple_scene
+
+    cloud, _ = apple_scene(seed=3, n_apples=12, pairs=0, leaves=3000)
+    x_cut = cloud.xyz[:, 0].min() + 1.5
+    left = cloud.xyz[:, 0] < x_cut  # the first file holds the points left of the cut, the second the others
+    pa = _foreign_las(tmp_path / "a.las", cloud.xyz[left], cloud["reflectance"][left])
+    pb = _foreign_las(tmp_path / "b.las", cloud.xyz[~left], cloud["reflectance"][~left])
+    import laspy
+
+    assert not laspy.read(pa).point_source_id.any() and not laspy.read(pb).point_source_id.any()
+    r = cli("merge", pa, pb, "-o", tmp_path / "ab.las")
+    assert r.returncode == 0, r.stderr
+    assert "point_source_id does not tell the inputs apart" in r.stderr and "a.las: all 0" in r.stderr
+    m = mio.read(tmp_path / "ab.las")
+    np.testing.assert_array_equal(m["point_source_id"], [1] * int(left.sum()) + [2] * int((~left).sum()))
+    # the pass survives into the detections: each fruit's file, known from where the test split the points
+    r = cli("detect", tmp_path / "ab.las", "-o", tmp_path / "det")
+    assert r.returncode == 0, r.stderr
+    det = read_detections_csv(tmp_path / "det" / "ab.detections.csv")
+    labels = mio.read(tmp_path / "det" / "ab.labels.las")
+    assert det["id"].size >= 8
+    for d, pass_id, n_passes in zip(det["id"], det["pass_id"], det["n_passes"]):
+        in_a = labels.xyz[labels["detection_id"] == d, 0] < x_cut
+        assert n_passes == 1 + bool(in_a.any() and not in_a.all())
+        assert pass_id == (1 if in_a.sum() >= (~in_a).sum() else 2)
+
+
+def test_merge_keeps_a_source_column_that_tells_the_inputs_apart_and_renumbers_one_that_does_not():
+    from mtls.pipeline.merge import source_ids
+
+    a, b = np.array([1, 1, 2], np.uint16), np.array([3, 3], np.uint16)
+    kept, renumbered = source_ids([a, b], [3, 2])  # two georef outputs of different recordings: kept
+    assert not renumbered and [k.tolist() for k in kept] == [[1, 1, 2], [3, 3]]
+    # two clouds of mtls georef of two recordings each (1, 2 and 1, 2): one number per input and recording
+    ids, renumbered = source_ids([np.array([1, 2, 2]), np.array([2, 1])], [3, 2])
+    assert renumbered and [k.tolist() for k in ids] == [[1, 2, 2], [4, 3]]
+    ids, _ = source_ids([None, np.array([7, 7])], [2, 2])  # a cloud without the column is one source
+    assert [k.tolist() for k in ids] == [[1, 1], [2, 2]]
 
 
 @pytest.mark.slow

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mtls.cloud import PointCloud
 
-__all__ = ["match_to_truth", "georef_errors", "label_boxes", "sphere_size_errors"]
+__all__ = ["match_to_truth", "georef_errors", "label_boxes", "sphere_size_errors", "between_pass_offset"]
 
 
 def match_to_truth(cloud: PointCloud, truth: PointCloud, *, tol_s: float = 1.5e-6) -> tuple[np.ndarray, np.ndarray]:
@@ -81,3 +83,55 @@ def sphere_size_errors(xyz: np.ndarray, labels: np.ndarray, boxes, diameter_m: d
         return {"n": 0, "mae_m": float("nan"), "bias_m": float("nan"), "rms_m": float("nan")}
     return {"n": int(e.size), "mae_m": float(np.abs(e).mean()), "bias_m": float(e.mean()),
             "rms_m": float(np.sqrt((e ** 2).mean()))}
+
+
+def between_pass_offset(cloud_a: PointCloud, cloud_b: PointCloud, truth: PointCloud, *, radius_m: float = 0.01,
+                        max_pairs: int = 500_000, seed: int = 0) -> dict[str, Any]:
+    """How far apart two passes put the same surface: the mean offset between them, from the twin's truth.
+
+    Each point of both georeferenced passes is matched to its true return (:func:`match_to_truth`); its error
+    is its position minus the true one. A point of pass A whose true position has a true return of pass B
+    within ``radius_m`` is a point of a surface both passes saw (the ground, a trunk's flank, a leaf seen from
+    both sides of the row); for those pairs the offset is ``error_A - error_B``: where pass A puts that surface
+    relative to pass B.
+
+    Parameters
+    ----------
+    cloud_a, cloud_b
+        Two georeferenced passes of one twin (with ``laser_id`` and ``time``, as written by mtls georef).
+    truth
+        The twin's ``truth.las``.
+    radius_m
+        How near two true returns must be to be one surface point.
+    max_pairs, seed
+        At most this many pairs, drawn with ``seed`` (the mean of a random half million is exact to 0.1 mm).
+
+    Returns
+    -------
+    dict
+        ``offset_m`` (the mean offset, A minus B, x y z), ``offset_norm_m`` (its length: the number the README
+        reports), ``pairs``, ``rms_m`` (the RMS length of the per-pair offsets: noise and the offset's change
+        along the pass included), ``offset_above_ground_m`` and its norm (the pairs more than 0.1 m above the
+        lowest true return: the canopy, where the fruit are).
+    """
+    from scipy.spatial import cKDTree
+
+    ia, oka = match_to_truth(cloud_a, truth)
+    ib, okb = match_to_truth(cloud_b, truth)
+    ta, tb = truth.xyz[ia[oka]], truth.xyz[ib[okb]]
+    ea, eb = cloud_a.xyz[oka] - ta, cloud_b.xyz[okb] - tb
+    dist, j = cKDTree(tb).query(ta, distance_upper_bound=radius_m) if tb.size else (np.full(len(ta), np.inf), None)
+    pair = np.flatnonzero(np.isfinite(dist))
+    if pair.size > max_pairs:
+        pair = np.sort(np.random.default_rng(seed).choice(pair, max_pairs, replace=False))
+    nan3 = [float("nan")] * 3
+    if pair.size == 0:
+        return {"pairs": 0, "offset_m": nan3, "offset_norm_m": float("nan"), "rms_m": float("nan"),
+                "offset_above_ground_m": nan3, "offset_above_ground_norm_m": float("nan")}
+    assert j is not None
+    diff = ea[pair] - eb[j[pair]]
+    above = ta[pair, 2] > truth.xyz[:, 2].min() + 0.1
+    mean, mean_up = diff.mean(axis=0), diff[above].mean(axis=0) if above.any() else np.full(3, np.nan)
+    return {"pairs": int(pair.size), "offset_m": mean.tolist(), "offset_norm_m": float(np.linalg.norm(mean)),
+            "rms_m": float(np.sqrt((diff ** 2).sum(axis=1).mean())), "offset_above_ground_m": mean_up.tolist(),
+            "offset_above_ground_norm_m": float(np.linalg.norm(mean_up))}

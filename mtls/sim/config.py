@@ -102,6 +102,12 @@ class GnssConfig:
     sigma_h_m: float = 0.014  # per horizontal axis: about 20 mm horizontally (paper: "approx. 20 mm")
     sigma_v_m: float = 0.02
     tau_s: float = 30.0  # Gauss-Markov correlation time of the RTK error
+    # a pass-long RTK bias: one constant offset per pass (per horizontal axis / vertical, 1-sigma), drawn from the
+    # seed and the side, added to the Gauss-Markov error (real fixes drift by 1-3 cm between passes minutes apart,
+    # a new fix or a base-station change between them); 0: none (the default: the Gauss-Markov error alone already
+    # puts the paper preset's two sides about 1.3 cm apart, mtls.sim.compare.between_pass_offset)
+    pass_bias_h_m: float = 0.0
+    pass_bias_v_m: float = 0.0
     latency_s: float = 0.0005  # delivery delay of each NMEA line to the logging PC (network receiver)
     pc_clock_offset_s: float = 1.5  # logging PC clock minus UTC
     pcap_latency_s: float = 0.0005  # LiDAR packet delivery delay to the PC

@@ -3,7 +3,9 @@
 The platform stands for ``standstill_s`` and then drives at ``speed_mps`` parallel to
 the row (row on its left). The RTK error is a first-order Gauss-Markov process per
 axis (σ ``sigma_h_m`` / ``sigma_v_m``, correlation time ``tau_s``): successive fixes
-are correlated, as RTK errors are. The log holds GGA, RMC and GST (the configured σ) sentences with real
+are correlated, as RTK errors are. A pass-long bias (``pass_bias_h_m`` / ``pass_bias_v_m``, off by default) adds one
+constant offset per pass, drawn from the seed and the side (:func:`pass_bias`): the drift of RTK fixes between
+passes minutes apart. The log holds GGA, RMC and GST (the configured σ) sentences with real
 checksums, each line prefixed with the logging PC's clock (UTC + ``pc_clock_offset_s``
 + ``latency_s``), the way loggers record them.
 """
@@ -23,7 +25,7 @@ from mtls.rotation import rpy_matrices
 from mtls.sim.config import GnssConfig, MotionConfig
 from mtls.sim.packets import gga_sentence, gst_sentence, rmc_sentence
 
-__all__ = ["Pass", "plan_pass", "gauss_markov", "write_nmea_log"]
+__all__ = ["Pass", "plan_pass", "gauss_markov", "pass_bias", "write_nmea_log"]
 
 
 @dataclass
@@ -95,6 +97,15 @@ def gauss_markov(n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random
     for k in range(1, n):
         out[k] = phi * out[k - 1] + drive[k]
     return out
+
+
+def pass_bias(cfg: GnssConfig, seed: int, side: int) -> np.ndarray:
+    """The pass-long RTK bias of one pass (x, y, z in m): N(0, ``pass_bias_h_m``) per horizontal axis and
+    N(0, ``pass_bias_v_m``) vertically, drawn from ``(seed, side)``; zeros when both are 0."""
+    if not (cfg.pass_bias_h_m or cfg.pass_bias_v_m):
+        return np.zeros(3)
+    draw = np.random.default_rng([seed, side, 4]).normal(0.0, 1.0, 3)
+    return draw * np.array([cfg.pass_bias_h_m, cfg.pass_bias_h_m, cfg.pass_bias_v_m])
 
 
 def write_nmea_log(path: str | os.PathLike[str], utc_unix: np.ndarray, lat: np.ndarray, lon: np.ndarray,

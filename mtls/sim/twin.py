@@ -40,7 +40,7 @@ from mtls.io.las import write_las
 from mtls.io.velodyne import ELEVATION_DEG
 from mtls.provenance import software_versions
 from mtls.sim.config import TwinConfig
-from mtls.sim.gnss import Pass, gauss_markov, plan_pass, write_nmea_log
+from mtls.sim.gnss import Pass, gauss_markov, pass_bias, plan_pass, write_nmea_log
 from mtls.sim.packets import encode_data_packets, position_packet, rmc_sentence, write_pcap
 from mtls.sim.scanner import Raycaster, firing_schedule, object_normals, reflectance_model
 from mtls.sim.scene import CLASS_APPLE, Scene, build_scene
@@ -173,6 +173,7 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     noise = np.column_stack([gauss_markov(t_g.size, dt_g, gn.sigma_h_m, gn.tau_s, grng),
                              gauss_markov(t_g.size, dt_g, gn.sigma_h_m, gn.tau_s, grng),
                              gauss_markov(t_g.size, dt_g, gn.sigma_v_m, gn.tau_s, grng)])
+    noise = noise + pass_bias(gn, seed, p.side)  # one offset for the whole pass (GnssConfig.pass_bias_h_m)
     meas = ant + noise
     rec_window = (t_g >= 0) & (t_g <= p.duration_s)
     gnss_rms = float(np.sqrt((noise[rec_window] ** 2).sum(axis=1).mean()))

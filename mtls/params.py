@@ -248,6 +248,8 @@ class GeorefOptions:
     heading_deg: float | None = None
     imu: str | None = None
     odometry: str = "none"  #: :class:`~mtls.enums.Odometry`
+    #: several recordings: register each onto the first (mtls.georef.align); False: the paper's exact chain
+    align_passes: bool = True
 
     def __post_init__(self) -> None:
         import datetime as dt
@@ -271,14 +273,17 @@ class GeorefOptions:
         check_range(self, "heading_deg", optional=True)
         check_type(self, "imu", (str, os.PathLike), optional=True)
         check_choice(self, "odometry", Odometry)
+        check_type(self, "align_passes", bool)
 
     def kwargs(self, keys: Any = None) -> dict[str, Any]:
-        """Keyword arguments of :func:`mtls.pipeline.georef.georeference_files` (only ``keys``, if given):
-        ``odometry="none"`` as None."""
+        """Keyword arguments of :func:`mtls.pipeline.georef.georeference_inputs` (only ``keys``, if given):
+        ``odometry="none"`` as None, ``align_passes`` as ``align``."""
         names = [f.name for f in dataclasses.fields(self)] if keys is None else list(keys)
         out = {k: getattr(self, k) for k in names}
         if out.get("odometry") == Odometry.NONE.value:
             out["odometry"] = None
+        if "align_passes" in out:
+            out["align"] = out.pop("align_passes")
         return out
 
 

@@ -4,6 +4,12 @@ Several recordings (both sides of a row, a row in parts) go into one cloud:
 ``--lidar side_1.pcap side_2.pcap --gnss side_1.nmea side_2.nmea`` (one GNSS log per recording, or one
 for all), or ``--manifest recordings.csv`` (columns ``lidar,gnss``, a row per recording). Each point's
 recording is its LAS ``point_source_id`` (1, 2, ... in the order given); the QC report has one entry per recording.
+
+Several recordings of one row are aligned by default (``--align-passes``): every pass after the first is
+registered onto the first on what both see (ground, trunks, the canopy's outline and the leaves seen from both
+sides), a smooth correction along the row bounded by the GNSS's stated accuracy (the tracks' GST σ, or
+``--gnss-sigma-m``); the QC report gives each pass's correction, the residual before and after and the overlap
+used, or why a pass was left as it was. ``--no-align-passes`` keeps the paper's exact chain.
 """
 
 from __future__ import annotations
@@ -57,6 +63,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--odometry-config", metavar="TOML", default=None,
                    help="registration and fusion settings: an [odometry] table of mtls.georef.odometry.OdometryParams "
                         "fields")
+    p.add_argument("--align-passes", action=argparse.BooleanOptionalAction, default=None,
+                   help="register each recording onto the first (default: on for several recordings)")
+    p.add_argument("--gnss-sigma-m", type=float, nargs=2, metavar=("H", "V"), default=None,
+                   help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
+                        "(default: from the tracks' GST sentences)")
     return p
 
 
@@ -95,6 +106,12 @@ def run(args: argparse.Namespace) -> int:
                    vertical_offsets=args.vertical_offsets,
                    odometry=None if args.odometry == "none" else args.odometry,
                    odometry_params=odometry_params_from_toml(args.odometry_config))
+    if args.align_passes is not None:
+        options["align"] = args.align_passes
+    if args.gnss_sigma_m is not None:
+        from mtls.georef.align import AlignParams
+
+        options["align_params"] = AlignParams(sigma_h_m=args.gnss_sigma_m[0], sigma_v_m=args.gnss_sigma_m[1])
     with StageStatus("georef", quiet=args.quiet > 0) as status:
         out, qc_path, qc = georeference_inputs(args.lidar, args.gnss, args.rig, args.out, progress=status, **options)
     if args.quiet == 0:

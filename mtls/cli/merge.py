@@ -4,6 +4,11 @@ Each point's source is kept in ``point_source_id`` (1, 2, ... in the order of th
 have that column keep it when it tells them apart (no value in two of them: files of mtls georef of
 different recordings); a column that does not (LAS files of another tool, all 0) is replaced by the
 input's number (one number per input and former value where an input holds several), with a warning.
+``--align-passes`` (off by default: the clouds may be parts of a row rather than passes of it) registers each
+cloud after the first onto the first, as ``mtls georef`` does with several recordings of one row, and prints
+each pass's correction, residual before and after and overlap, or why a pass was left as it was; the report
+goes into the merged file's provenance.
+
 Clouds in different CRSs are refused (reproject first); clouds with
 different columns are refused unless ``--columns common`` keeps the columns they share.
 """
@@ -25,6 +30,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="same: every cloud must have the same columns (default); common: keep the shared ones")
     p.add_argument("--no-source-column", action="store_true",
                    help="do not add point_source_id (the number of each point's input)")
+    p.add_argument("--align-passes", action=argparse.BooleanOptionalAction, default=False,
+                   help="the clouds are passes of one row: register each onto the first before merging (default off)")
+    p.add_argument("--gnss-sigma-m", type=float, nargs=2, metavar=("H", "V"), default=None,
+                   help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
+                        "(default 0.02 0.03: RTK fixed)")
     add_input_options(p)
     return p
 
@@ -40,8 +50,18 @@ def run(args: argparse.Namespace) -> int:
 
     with StageStatus("merge", quiet=args.quiet > 0) as status:  # its time so far on a terminal
         status(f"merging {len(inputs)} cloud(s) into {Path(args.out).name}")
-        out = merge_files(inputs, args.out, columns=args.columns,
-                          source_column=None if args.no_source_column else "point_source_id")
+        params = None
+        if args.gnss_sigma_m is not None:
+            from mtls.georef.align import AlignParams
+
+            params = AlignParams(sigma_h_m=args.gnss_sigma_m[0], sigma_v_m=args.gnss_sigma_m[1])
+        out, report = merge_files(inputs, args.out, columns=args.columns,
+                                  source_column=None if args.no_source_column else "point_source_id",
+                                  align=args.align_passes, align_params=params)
     if args.quiet == 0:
         print(f"wrote {out} from {len(inputs)} cloud(s)")
+        if report is not None:
+            from mtls.georef.align import alignment_summary
+
+            print(alignment_summary(report))
     return 0

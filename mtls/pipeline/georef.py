@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 import logging
@@ -10,6 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from mtls.georef.align import AlignParams, align_passes
 from mtls.georef.georeference import georeference
 from mtls.georef.odometry import OdometryParams
 from mtls.georef.rig import Rig
@@ -24,7 +26,7 @@ from mtls.pipeline.rigfiles import load_rig
 from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["georeference_files", "georeference_recordings", "georeference_inputs", "odometry_params_from_toml",
-           "qc_summary"]
+           "qc_summary", "align_recordings", "stated_sigma"]
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +97,36 @@ def antenna_track(traj: Any, max_points: int = 600) -> dict[str, Any]:
             "y_m": [round(float(v), 3) for v in traj.xyz[idx, 1]]}
 
 
+def stated_sigma(track: Any) -> dict[str, float] | None:
+    """The track's stated 1-σ accuracy from its GST sentences: the median horizontal σ per axis (the mean of
+    the latitude and longitude σ) and the vertical, m; None without GST."""
+    import numpy as np
+
+    sig = getattr(track, "sigma_m", None)
+    if sig is None or not np.isfinite(sig).any():
+        return None
+    with np.errstate(all="ignore"):
+        h = float(np.nanmedian(np.nanmean(sig[:, :2], axis=1)))
+        v = float(np.nanmedian(sig[:, 2]))
+    return {"horizontal": h, "vertical": v} if np.isfinite(h) and np.isfinite(v) else None
+
+
+def _sigmas(qcs: list[dict[str, Any]]) -> list[tuple[float, float] | None]:
+    out: list[tuple[float, float] | None] = []
+    for q in qcs:
+        s = q.get("gnss_track", {}).get("stated_sigma_m")
+        out.append((s["horizontal"], s["vertical"]) if s else None)
+    return out
+
+
+def align_recordings(clouds: list[Any], qcs: list[dict[str, Any]], params: AlignParams | None = None,
+                     progress: Callable[[str], None] | None = None) -> tuple[list[Any], dict[str, Any]]:
+    """:func:`mtls.georef.align.align_passes` of georeferenced recordings, bounded by their tracks' stated σ."""
+    if progress is not None:
+        progress(f"aligning {len(clouds)} passes onto the first")
+    return align_passes(clouds, sigmas_m=_sigmas(qcs), params=params)
+
+
 def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str], rig: str | os.PathLike[str] | Rig,
                       *, crs: Any, gnss_format: str, gnss_crs: Any, date: dt.date | None, time_offset_s: float | str,
                       max_gap_s: float, smooth_window: int, heading_deg: float | None,
@@ -119,6 +151,7 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
     cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs, odometry=odometry,
                              odometry_params=odometry_params)
     qc["antenna_track"] = antenna_track(traj)
+    qc["gnss_track"]["stated_sigma_m"] = stated_sigma(track)
     inputs = {"lidar": lidar, "gnss": gnss}
     if not isinstance(rig, Rig):
         inputs["rig"] = rig
@@ -129,8 +162,6 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
               "heading_deg": heading_deg, "fix_filter": fix_filter, "vertical_offsets": vertical_offsets,
               "rig": rig_obj.as_dict(), "odometry": odometry}
     if odometry:
-        import dataclasses
-
         params["odometry_params"] = dataclasses.asdict(odometry_params or OdometryParams())
     return cloud, qc, provenance(inputs=inputs, params=params, command="georef")
 
@@ -139,6 +170,9 @@ def georeference_recordings(
     recordings: list[tuple[str | os.PathLike[str], str | os.PathLike[str]]],
     rig: str | os.PathLike[str] | Rig,
     out: str | os.PathLike[str],
+    *,
+    align: bool = True,
+    align_params: AlignParams | None = None,
     **options: Any,
 ) -> tuple[Path, Path, dict[str, Any]]:
     """Several recordings (both sides of a row, a row in parts), each with its GNSS log, into one cloud.
@@ -146,6 +180,9 @@ def georeference_recordings(
     Every point gets ``point_source_id``, the 1-based number of its recording in ``recordings``
     (LAS's own per-point recording field). The QC report holds one entry per recording and the
     summed counts. The options are those of :func:`georeference_files`, the same for every recording.
+    With ``align`` (the default) every recording after the first is registered onto the first
+    (:func:`mtls.georef.align.align_passes`, ``align_params``; bounded by the tracks' stated GST σ) and the QC
+    report's ``alignment`` says what was corrected, or why not; ``align=False`` is the paper's exact chain.
 
     Returns
     -------
@@ -173,6 +210,9 @@ def georeference_recordings(
         PointCloud.check_joinable(clouds)
     except InputError as exc:
         raise InputError(f"the recordings cannot share one cloud: {exc}") from None
+    alignment = None
+    if align:
+        clouds, alignment = align_recordings(clouds, qcs, align_params, progress)
     first = clouds[0]
     if all(c.column_names == first.column_names and all(c[k].dtype == first[k].dtype for k in first.column_names)
            for c in clouds[1:]):
@@ -183,13 +223,17 @@ def georeference_recordings(
     for k, (lidar, gnss) in enumerate(recordings, start=1):
         inputs[f"lidar_{k}"] = lidar
         inputs[f"gnss_{k}"] = gnss
+    params = dict(params or {}, align_passes=align,
+                  align_params=dataclasses.asdict(align_params or AlignParams()) if align else None)
     record = provenance(inputs=inputs, params=params, command="georef",
                         recordings=[{"point_source_id": k, "lidar": str(a), "gnss": str(b)}
                                     for k, (a, b) in enumerate(recordings, start=1)])
     counts = {key: sum(q["counts"][key] for q in qcs) for key in qcs[0]["counts"]}
     if progress is not None:
         progress(f"writing {Path(out).name}")
-    return _write(merged, {"recordings": qcs, "counts": counts}, record, Path(out))
+    report: dict[str, Any] = {"recordings": qcs, "counts": counts}
+    report["alignment"] = alignment if alignment is not None else {"status": "off"}
+    return _write(merged, report, record, Path(out))
 
 
 def georeference_inputs(
@@ -208,7 +252,9 @@ def georeference_inputs(
     gnss
         Their GNSS logs: one per recording, or one for all.
     rig, out, **options
-        As :func:`georeference_files` (``progress`` included).
+        As :func:`georeference_files` (``progress`` included), and for several recordings ``align`` and
+        ``align_params`` of :func:`georeference_recordings`. ``align=None`` (the default): on for several
+        recordings; ``align=True`` with one recording is a warning and a QC entry (nothing to align onto).
 
     Raises
     ------
@@ -223,9 +269,28 @@ def georeference_inputs(
     logs = list(gnss) * len(lidar) if len(gnss) == 1 else list(gnss)
     if len(lidar) > 1 and options.get("imu"):
         raise UsageError("--imu takes one attitude log: georeference several recordings with an IMU one by one")
+    align = options.pop("align", None)
+    align_params = options.pop("align_params", None)
     if len(lidar) == 1:
+        if align:
+            log.warning("pass alignment: one recording given, nothing to align onto: the cloud is as georeferenced")
+            return _one_pass_noted(georeference_files(lidar[0], logs[0], rig, out, **options))
         return georeference_files(lidar[0], logs[0], rig, out, **options)
-    return georeference_recordings(list(zip(lidar, logs, strict=True)), rig, out, **options)
+    return georeference_recordings(list(zip(lidar, logs, strict=True)), rig, out, align=align is not False,
+                                   align_params=align_params, **options)
+
+
+def _one_pass_noted(written: tuple[Path, Path, dict[str, Any]]) -> tuple[Path, Path, dict[str, Any]]:
+    """The QC report of one recording with ``alignment: one pass`` (alignment asked for, nothing to align onto)."""
+    out, qc_path, qc = written
+    qc["alignment"] = {"status": "one pass", "passes": []}
+    doc = json.loads(qc_path.read_text())
+    doc["qc"] = qc
+    from mtls.io.atomic import atomic_path
+
+    with atomic_path(qc_path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    return out, qc_path, qc
 
 
 def odometry_params_from_toml(path: str | os.PathLike[str] | None) -> OdometryParams | None:
@@ -269,8 +334,11 @@ def qc_summary(qc: dict[str, Any]) -> str:
         c = qc["counts"]
         head = (f"{len(qc['recordings'])} recordings, one cloud (point_source_id 1..{len(qc['recordings'])}): "
                 f"{c['decoded_points']:,} points decoded, {c['output_points']:,} written")
-        return "\n".join([head] + [f"recording {k}:\n  " + qc_summary(q).replace("\n", "\n  ")
-                                   for k, q in enumerate(qc["recordings"], start=1)])
+        lines = [head] + [f"recording {k}:\n  " + qc_summary(q).replace("\n", "\n  ")
+                          for k, q in enumerate(qc["recordings"], start=1)]
+        if qc.get("alignment"):
+            lines.append(_alignment_line(qc["alignment"]))
+        return "\n".join(lines)
     t = qc["time"]
     c = qc["counts"]
     lines = [
@@ -291,8 +359,18 @@ def qc_summary(qc: dict[str, Any]) -> str:
         from mtls.georef.fusion import odometry_summary
 
         lines.append(odometry_summary(qc["odometry"]))
+    if qc.get("alignment"):
+        lines.append(_alignment_line(qc["alignment"]))
     d = qc["decoder"]
     lines.append(f"decoder: {d['data_packets']} data packets, {d['dropped_packets']} dropped, "
                  f"{d['position_packets']} position packets ({d['position_packets_truncated']} truncated)")
     return "\n".join(lines)
 
+
+
+def _alignment_line(report: dict[str, Any]) -> str:
+    if report.get("status") == "off":
+        return "pass alignment: off (--no-align-passes: each pass as its GNSS placed it)"
+    from mtls.georef.align import alignment_summary
+
+    return alignment_summary(report)

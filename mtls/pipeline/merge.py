@@ -12,6 +12,7 @@ import numpy as np
 
 from mtls.cloud import PointCloud, crs_equal
 from mtls.errors import InputError, UsageError
+from mtls.georef.align import AlignParams, align_passes
 from mtls.io import read, write
 from mtls.provenance import provenance
 
@@ -133,13 +134,28 @@ def _values(v: np.ndarray) -> str:
 
 
 def merge_files(inputs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], *, columns: str = "same",
-                source_column: str | None = "point_source_id") -> Path:
-    """Read, merge (:func:`merge_clouds`) and write one file with the provenance of every input."""
+                source_column: str | None = "point_source_id", align: bool = False,
+                align_params: AlignParams | None = None) -> tuple[Path, dict[str, Any] | None]:
+    """Read, merge (:func:`merge_clouds`) and write one file with the provenance of every input.
+
+    With ``align`` the clouds are passes of one row: each after the first is registered onto the first
+    (:func:`mtls.georef.align.align_passes`, bounded by ``align_params``' σ or its defaults) before the merge.
+
+    Returns
+    -------
+    (the written file, the alignment report or None; it is in the file's provenance too)
+    """
     paths = [Path(p) for p in inputs]
-    merged = merge_clouds([read(p) for p in paths], [str(p) for p in paths], columns=columns,
-                          source_column=source_column)
+    clouds = [read(p) for p in paths]
+    report = None
+    if align:
+        clouds, report = align_passes(clouds, params=align_params)
+    merged = merge_clouds(clouds, [str(p) for p in paths], columns=columns, source_column=source_column)
     target = Path(out)
-    record = provenance(inputs={f"cloud_{k}": p for k, p in enumerate(paths, start=1)},
-                        params={"columns": columns, "source_column": source_column}, command="merge")
+    params: dict[str, Any] = {"columns": columns, "source_column": source_column, "align_passes": align}
+    if report is not None:
+        params["alignment"] = report
+    record = provenance(inputs={f"cloud_{k}": p for k, p in enumerate(paths, start=1)}, params=params,
+                        command="merge")
     options: dict[str, Any] = {"provenance": record} if target.suffix.lower() in (".las", ".laz") else {}
-    return write(merged, target, **options)
+    return write(merged, target, **options), report

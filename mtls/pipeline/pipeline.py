@@ -14,6 +14,7 @@ dashes as underscores::
     [georef]                                      # mtls georef's options
     time_offset_s = "auto"
     odometry = "icp"                              # LiDAR odometry fused with the GNSS (default "none")
+    align_passes = true                           # several recordings: each registered onto the first (default)
     [detect]                                      # mtls detect's options and any Table A1 key
     split = "m2"
     fp_filter = true
@@ -64,7 +65,7 @@ log = logging.getLogger(__name__)
 
 #: [georef] keys: mtls georef's options
 GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "max_gap_s", "smooth_window",
-                  "heading_deg", "imu", "odometry")
+                  "heading_deg", "imu", "odometry", "align_passes")
 #: [detect] keys besides the Table A1 parameters: mtls detect's options
 DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points")
 #: [evaluate] keys: mtls evaluate's options
@@ -214,7 +215,10 @@ class Pipeline:
         def work() -> dict[str, Path]:
             dst = folder / "row.las"
             if len(self.lidar) == 1:
-                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], rig, dst, progress=status, **opts)
+                one = {k: v for k, v in opts.items() if k != "align"}
+                if opts.get("align"):
+                    log.info("pass alignment: one recording, nothing to align onto")
+                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], rig, dst, progress=status, **one)
             else:
                 cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), rig, dst, progress=status,
                                                        **opts)

@@ -109,8 +109,10 @@ def test_georef_of_both_sides_gives_one_cloud(tmp_path):
         assert cli("georef", "--lidar", twin / f"side_{k}.pcap", "--gnss", twin / f"side_{k}.nmea", "--rig",
                    twin / "rig.toml", "-o", tmp_path / f"s{k}.las", "--gnss-crs", "EPSG:25831").returncode == 0
     r = cli("georef", "--lidar", twin / "side_1.pcap", twin / "side_2.pcap", "--gnss", twin / "side_1.nmea",
-            twin / "side_2.nmea", "--rig", twin / "rig.toml", "-o", tmp_path / "row.las", "--gnss-crs", "EPSG:25831")
+            twin / "side_2.nmea", "--rig", twin / "rig.toml", "-o", tmp_path / "row.las", "--gnss-crs", "EPSG:25831",
+            "--no-align-passes")  # the paper's exact chain: each side as georeferenced alone
     assert r.returncode == 0, r.stderr
+    assert "pass alignment: off" in r.stdout
     row = mio.read(tmp_path / "row.las")
     s1, s2 = mio.read(tmp_path / "s1.las"), mio.read(tmp_path / "s2.las")
     assert row.n_points == s1.n_points + s2.n_points
@@ -126,7 +128,7 @@ def test_georef_of_both_sides_gives_one_cloud(tmp_path):
     manifest = twin / "recordings.csv"
     manifest.write_text("lidar,gnss,note\nside_1.pcap,side_1.nmea,east side\nside_2.pcap,side_2.nmea,west side\n")
     r = cli("georef", "--manifest", manifest, "--rig", twin / "rig.toml", "-o", tmp_path / "m.las",
-            "--gnss-crs", "EPSG:25831")
+            "--gnss-crs", "EPSG:25831", "--no-align-passes")
     assert r.returncode == 0, r.stderr
     m = mio.read(tmp_path / "m.las")
     np.testing.assert_array_equal(m.xyz, row.xyz)

@@ -10,7 +10,7 @@ import numpy as np
 from mtls.report.context import MAX_VIEW_POINTS, ReportContext, cloud_beside, every_kth, output_of
 from mtls.report.figure import Figure, Trace, clip_to, map_ranges
 
-__all__ = ["draw", "odometry", "offsets", "OFFSET_NOTE", "MAP_MARGIN_M"]
+__all__ = ["draw", "odometry", "offsets", "alignment", "OFFSET_NOTE", "MAP_MARGIN_M"]
 
 MAP_MARGIN_M = 2.0  #: metres of the map around the cloud
 
@@ -48,10 +48,44 @@ def draw(ctx: ReportContext) -> None:
                    "dropped range", "dropped outside track", "dropped GNSS gap", "dropped packets", "heading"], rows,
                   ident="qc-table")
         ctx.note(OFFSET_NOTE)
+        if doc["qc"].get("alignment"):
+            alignment(ctx, doc["qc"]["alignment"])
         _track_map(ctx, path, doc, recs)
         for k, q in enumerate(recs):
             if q.get("odometry"):
                 odometry(ctx, q["odometry"], f"{path.name}, recording {k + 1}" if len(recs) > 1 else path.name)
+
+
+def _cm(v: object) -> str:
+    return f"{v * 100:.2f}" if isinstance(v, (int, float)) else ""
+
+
+def alignment(ctx: ReportContext, report: dict) -> None:
+    """The pass-to-pass alignment: per pass its correction, the residual before and after, the overlap used,
+    or why it was left as the GNSS placed it."""
+    status = report.get("status", "")
+    if status == "off":
+        ctx.note("Pass alignment: off (--no-align-passes): each pass as its GNSS placed it.")
+        return
+    if status == "one pass":
+        ctx.note("Pass alignment: one pass, nothing to align onto.")
+        return
+    rows = []
+    for e in report.get("passes", []):
+        mean = e.get("correction_mean_m")
+        big = e.get("correction_max_m") or {}
+        rows.append([e["pass"], "yes" if e["applied"] else "no",
+                     " ".join(f"{v * 100:+.2f}" for v in mean) if mean else "",
+                     _cm(big.get("horizontal")), _cm(big.get("vertical")), _cm(e.get("residual_before_m")),
+                     _cm(e.get("residual_after_m")) if e["applied"] else "", f"{e.get('overlap_points', 0):,}",
+                     e.get("reason") or ""])
+    ctx.subheading(f"Pass alignment: {status}")
+    ctx.table(["pass", "corrected", "mean correction x y z cm", "largest horizontal cm", "largest vertical cm",
+               "residual before cm", "residual after cm", "overlap points", "why not"], rows, ident="align-table")
+    ctx.note("Each pass after the first is registered onto the first on what both see (point-to-plane ICP, "
+             "Tukey kernel, in windows along the row); the residual is the median point-to-plane distance of "
+             "its overlap to the first pass. A pass with too little overlap, or a correction beyond the GNSS's "
+             "stated accuracy, is left as the GNSS placed it.")
 
 
 def _track_map(ctx: ReportContext, path, doc: dict, recs: list[dict]) -> None:

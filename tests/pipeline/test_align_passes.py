@@ -1,0 +1,74 @@
+"""mtls georef and mtls merge with pass alignment on a two-sided twin: QC, terminal, bad input."""
+
+import dataclasses
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import mtls.io as mio
+from mtls.sim.compare import between_pass_offset
+from mtls.sim.config import preset
+from tests.conftest import run_mtls
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def twin(twin_factory):
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, motion=dataclasses.replace(cfg.motion, sides=2))
+    return twin_factory(cfg, 4, georeference=True).out_dir
+
+
+def georef(twin, out, *extra, sides=(1, 2)):
+    return run_mtls("georef", "--lidar", *[twin / f"side_{k}.pcap" for k in sides], "--gnss",
+                    *[twin / f"side_{k}.nmea" for k in sides], "--rig", twin / "rig.toml", "-o", out,
+                    "--gnss-crs", "EPSG:25831", *extra)
+
+
+def test_georef_aligns_the_second_side_onto_the_first_and_says_so(twin, tmp_path):
+    r = georef(twin, tmp_path / "row.las")
+    assert r.returncode == 0, r.stderr
+    assert "pass alignment: aligned" in r.stdout and "pass 2: corrected by" in r.stdout
+    qc = json.loads((tmp_path / "row.qc.json").read_text())
+    al = qc["qc"]["alignment"]
+    e = al["passes"][0]
+    assert al["status"] == "aligned" and e["applied"] and e["overlap_points"] > 2000
+    assert e["residual_after_m"] < e["residual_before_m"]
+    # bounded by the tracks' stated accuracy: the twin's GST says 14 mm and 20 mm
+    assert e["bound_m"]["sigma_source"] == "gnss"
+    assert e["bound_m"]["horizontal"] == pytest.approx(3 * np.sqrt(2) * 0.014, rel=0.01)
+    assert qc["params"]["align_passes"] is True
+    truth = mio.read(twin / "truth.las")
+    row = mio.read(tmp_path / "row.las")
+    src = row["point_source_id"]
+    raw = [mio.read(twin / f"georef_side_{k}.las") for k in (1, 2)]
+    np.testing.assert_allclose(row.xyz[src == 1], raw[0].xyz, atol=1e-4)  # the first pass is the reference
+    before = between_pass_offset(raw[0], raw[1], truth)
+    after = between_pass_offset(row[src == 1], row[src == 2], truth)
+    # the twin's truth: the offset between the sides falls (this tiny twin, seed 4: 5.5 cm -> 2.8 cm, the height
+    # 4.8 -> 1.3 cm; its one sparse tree leaves the across-row offset to thick trunks and apples, whose two faces
+    # pull together: the across-row part is not corrected)
+    assert after["offset_norm_m"] < 0.7 * before["offset_norm_m"]
+    assert abs(after["offset_m"][2]) < 0.4 * abs(before["offset_m"][2])
+
+
+def test_one_pass_and_a_pass_that_does_not_overlap(twin, tmp_path):
+    r = georef(twin, tmp_path / "one.las", "--align-passes", sides=(1,))
+    assert r.returncode == 0, r.stderr
+    assert "nothing to align onto" in r.stderr and "pass alignment: one pass" in r.stdout
+    qc = json.loads((tmp_path / "one.qc.json").read_text())["qc"]
+    assert qc["alignment"]["status"] == "one pass"
+    np.testing.assert_array_equal(mio.read(tmp_path / "one.las").xyz, mio.read(twin / "georef_side_1.las").xyz)
+    # mtls merge of a pass and one 50 m away: a warning, the unaligned cloud, the reason printed
+    side1 = mio.read(twin / "georef_side_1.las")
+    far = side1.with_xyz(side1.xyz + [50.0, 0.0, 0.0])
+    mio.write(far, tmp_path / "far.las")
+    shutil.copy(twin / "georef_side_1.las", tmp_path / "near.las")
+    r = run_mtls("merge", tmp_path / "near.las", tmp_path / "far.las", "-o", tmp_path / "m.las", "--align-passes")
+    assert r.returncode == 0, r.stderr
+    assert "too little overlap" in r.stderr and "pass 2: not corrected: too little overlap" in r.stdout
+    m = mio.read(tmp_path / "m.las")
+    np.testing.assert_allclose(m.xyz[m["point_source_id"] == 2], far.xyz, atol=1e-4)

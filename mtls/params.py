@@ -248,8 +248,8 @@ class GeorefOptions:
     heading_deg: float | None = None
     imu: str | None = None
     odometry: str = "none"  #: :class:`~mtls.enums.Odometry`
-    #: several recordings: register each onto the first (mtls.georef.align); False: the paper's exact chain
-    align_passes: bool = True
+    #: several recordings: register each onto the first (mtls.georef.align); False (the default): the paper's chain
+    align_passes: bool = False
 
     def __post_init__(self) -> None:
         import datetime as dt

@@ -5,11 +5,12 @@ Several recordings (both sides of a row, a row in parts) go into one cloud:
 for all), or ``--manifest recordings.csv`` (columns ``lidar,gnss``, a row per recording). Each point's
 recording is its LAS ``point_source_id`` (1, 2, ... in the order given); the QC report has one entry per recording.
 
-Several recordings of one row are aligned by default (``--align-passes``): every pass after the first is
+With ``--align-passes`` several recordings of one row are aligned: every pass after the first is
 registered onto the first on what both see (ground, trunks, the canopy's outline and the leaves seen from both
 sides), a smooth correction along the row bounded by the GNSS's stated accuracy (the tracks' GST σ, or
 ``--gnss-sigma-m``); the QC report gives each pass's correction, the residual before and after and the overlap
-used, or why a pass was left as it was. ``--no-align-passes`` keeps the paper's exact chain.
+used, or why a pass was left as it was. Off by default (``--no-align-passes``, the paper's exact chain): on the
+paper twin the alignment does not yet meet its targets (README, Pass alignment).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="registration and fusion settings: an [odometry] table of mtls.georef.odometry.OdometryParams "
                         "fields")
     p.add_argument("--align-passes", action=argparse.BooleanOptionalAction, default=None,
-                   help="register each recording onto the first (default: on for several recordings)")
+                   help="register each recording onto the first (default off: the paper's exact chain)")
     p.add_argument("--gnss-sigma-m", type=float, nargs=2, metavar=("H", "V"), default=None,
                    help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
                         "(default: from the tracks' GST sentences)")

@@ -18,6 +18,9 @@ see the same surfaces and removes it:
    position (held at the ends): a smooth correction along the pass, as the RTK error is. A window whose
    surfaces do not fix an axis (the ground alone says nothing of x and y, ``min_constraint_share``)
    gives no correction along it; an axis no window fixes is not corrected (QC: ``axes_corrected``).
+   Across the row the correction is dropped unless ``correct_across_row``: there the two passes see
+   opposite faces of trunks, fruit and leaf clusters, and registration pulls those together (a bias of
+   about 0.7 cm on the paper twin with perfect positions).
 
 A correction is applied only when it is believable: a pass with fewer than ``min_overlap_points``
 overlap points or no window with ``min_window_points`` is left as it is ("too little overlap"), so is
@@ -70,6 +73,10 @@ class AlignParams:
     #: a window fixes a horizontal axis when its weakest horizontal direction holds this share of its surfaces'
     #: normal weight (and z likewise); an axis no window fixes is not corrected
     min_constraint_share: float = 0.02
+    #: correct across the row too: off by default, as there the two passes see opposite faces of trunks, fruit and
+    #: leaf clusters, which point-to-plane registration pulls together (on the twin with perfect positions it moves
+    #: the second side 0.74 cm across the row, where no offset is)
+    correct_across_row: bool = False
     bound_sigmas: float = 3.0  #: the bound, in σ of the difference of two fixes
     sigma_h_m: float | None = None  #: the GNSS's horizontal 1-σ per axis (None: from the track's GST)
     sigma_v_m: float | None = None  #: and vertical
@@ -245,6 +252,9 @@ def align_passes(clouds: Sequence[PointCloud], *, sigmas_m: Sequence[tuple[float
             log.warning("pass %d: %s: left unaligned", k, entry["reason"])
             continue
         shifts = np.where(fixed, shifts, 0.0)  # an axis a window's surfaces do not fix: from the others, or 0
+        if not p.correct_across_row:  # along the row and in height only
+            across = np.array([-axis[1], axis[0]])
+            shifts[:, :2] -= np.outer(shifts[:, :2] @ across, across)
         horiz, vert = np.linalg.norm(shifts[:, :2], axis=1), np.abs(shifts[:, 2])
         entry["correction_mean_m"] = [float(v) for v in shifts.mean(axis=0)]
         entry["correction_max_m"] = {"horizontal": float(horiz.max()), "vertical": float(vert.max())}

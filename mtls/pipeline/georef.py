@@ -171,7 +171,7 @@ def georeference_recordings(
     rig: str | os.PathLike[str] | Rig,
     out: str | os.PathLike[str],
     *,
-    align: bool = True,
+    align: bool = False,
     align_params: AlignParams | None = None,
     **options: Any,
 ) -> tuple[Path, Path, dict[str, Any]]:
@@ -180,9 +180,11 @@ def georeference_recordings(
     Every point gets ``point_source_id``, the 1-based number of its recording in ``recordings``
     (LAS's own per-point recording field). The QC report holds one entry per recording and the
     summed counts. The options are those of :func:`georeference_files`, the same for every recording.
-    With ``align`` (the default) every recording after the first is registered onto the first
+    With ``align`` every recording after the first is registered onto the first
     (:func:`mtls.georef.align.align_passes`, ``align_params``; bounded by the tracks' stated GST σ) and the QC
-    report's ``alignment`` says what was corrected, or why not; ``align=False`` is the paper's exact chain.
+    report's ``alignment`` says what was corrected, or why not; ``align=False`` (the default) is the paper's exact
+    chain. The alignment is off by default because on the paper twin it does not yet meet its targets (the README's
+    Pass alignment section: seeds 1-5 from 1.7 to 1.0 cm on average, a twin with perfect positions made worse).
 
     Returns
     -------
@@ -253,8 +255,8 @@ def georeference_inputs(
         Their GNSS logs: one per recording, or one for all.
     rig, out, **options
         As :func:`georeference_files` (``progress`` included), and for several recordings ``align`` and
-        ``align_params`` of :func:`georeference_recordings`. ``align=None`` (the default): on for several
-        recordings; ``align=True`` with one recording is a warning and a QC entry (nothing to align onto).
+        ``align_params`` of :func:`georeference_recordings` (``align`` off by default); ``align=True`` with one
+        recording is a warning and a QC entry (nothing to align onto).
 
     Raises
     ------
@@ -276,7 +278,7 @@ def georeference_inputs(
             log.warning("pass alignment: one recording given, nothing to align onto: the cloud is as georeferenced")
             return _one_pass_noted(georeference_files(lidar[0], logs[0], rig, out, **options))
         return georeference_files(lidar[0], logs[0], rig, out, **options)
-    return georeference_recordings(list(zip(lidar, logs, strict=True)), rig, out, align=align is not False,
+    return georeference_recordings(list(zip(lidar, logs, strict=True)), rig, out, align=bool(align),
                                    align_params=align_params, **options)
 
 

@@ -14,7 +14,7 @@ dashes as underscores::
     [georef]                                      # mtls georef's options
     time_offset_s = "auto"
     odometry = "icp"                              # LiDAR odometry fused with the GNSS (default "none")
-    align_passes = true                           # several recordings: each registered onto the first (default)
+    align_passes = true                           # several recordings: each registered onto the first (default false)
     [detect]                                      # mtls detect's options and any Table A1 key
     split = "m2"
     fp_filter = true

@@ -29,7 +29,8 @@ def surfaces(seed: int, *, trees_y_m: float = 0.0) -> PointCloud:
 
 def test_a_shift_between_two_passes_of_the_same_surfaces_is_removed():
     a, b = surfaces(1), surfaces(2)
-    out, rep = align_passes([a, b.with_xyz(b.xyz + SHIFT)], sigmas_m=[(0.014, 0.02)] * 2)
+    across = AlignParams(correct_across_row=True)  # thin panels: both passes see the same surfaces, no bias across
+    out, rep = align_passes([a, b.with_xyz(b.xyz + SHIFT)], sigmas_m=[(0.014, 0.02)] * 2, params=across)
     e = rep["passes"][0]
     assert rep["status"] == "aligned" and e["applied"] and e["axes_corrected"] == ["x", "y", "z"]
     assert out[0] is a  # the first pass is the reference: not moved
@@ -39,8 +40,11 @@ def test_a_shift_between_two_passes_of_the_same_surfaces_is_removed():
     assert e["residual_after_m"] < e["residual_before_m"] / 2 and e["overlap_points"] > 5_000
     assert alignment_summary(rep).split("\n")[1].startswith("  pass 2: corrected by -1.")
     # no shift: nothing moves by more than a millimetre
-    out, rep = align_passes([a, b], sigmas_m=[(0.014, 0.02)] * 2)
+    out, rep = align_passes([a, b], sigmas_m=[(0.014, 0.02)] * 2, params=across)
     assert np.abs(out[1].xyz - b.xyz).max() < 1e-3
+    # by default the correction across the row (here: along y, the panels' row runs along x) is left out
+    out, rep = align_passes([a, b.with_xyz(b.xyz + SHIFT)], sigmas_m=[(0.014, 0.02)] * 2)
+    np.testing.assert_allclose((out[1].xyz - b.xyz).mean(axis=0), [0.0, SHIFT[1], 0.0], atol=1e-3)
 
 
 def test_a_correction_beyond_the_gnss_bound_is_a_warning_and_no_correction(caplog):

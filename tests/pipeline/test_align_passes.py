@@ -29,7 +29,7 @@ def georef(twin, out, *extra, sides=(1, 2)):
 
 
 def test_georef_aligns_the_second_side_onto_the_first_and_says_so(twin, tmp_path):
-    r = georef(twin, tmp_path / "row.las")
+    r = georef(twin, tmp_path / "row.las", "--align-passes")
     assert r.returncode == 0, r.stderr
     assert "pass alignment: aligned" in r.stdout and "pass 2: corrected by" in r.stdout
     qc = json.loads((tmp_path / "row.qc.json").read_text())

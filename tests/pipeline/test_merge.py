@@ -110,7 +110,7 @@ def test_georef_of_both_sides_gives_one_cloud(tmp_path):
                    twin / "rig.toml", "-o", tmp_path / f"s{k}.las", "--gnss-crs", "EPSG:25831").returncode == 0
     r = cli("georef", "--lidar", twin / "side_1.pcap", twin / "side_2.pcap", "--gnss", twin / "side_1.nmea",
             twin / "side_2.nmea", "--rig", twin / "rig.toml", "-o", tmp_path / "row.las", "--gnss-crs", "EPSG:25831",
-            "--no-align-passes")  # the paper's exact chain: each side as georeferenced alone
+            "--no-align-passes")  # the paper's exact chain (the default): each side as georeferenced alone
     assert r.returncode == 0, r.stderr
     assert "pass alignment: off" in r.stdout
     row = mio.read(tmp_path / "row.las")

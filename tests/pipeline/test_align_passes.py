@@ -37,6 +37,17 @@ def test_georef_aligns_the_second_side_onto_the_first_and_says_so(twin, tmp_path
     e = al["passes"][0]
     assert al["status"] == "aligned" and e["applied"] and e["overlap_points"] > 2000
     assert e["residual_after_m"] < e["residual_before_m"]
+    # the HTML report and its Markdown twin: the alignment table, the same numbers as qc.json
+    from mtls.report.build import build_report
+    from tests.report.test_one_truth import html_tables, md_tables
+
+    page, md = build_report(tmp_path)
+    tables = html_tables(page)
+    assert md_tables(md) == tables
+    table = next(t for t in tables if t[0][0] == "pass")
+    row = dict(zip(table[0], table[1], strict=True))
+    assert row["corrected"] == "yes" and row["overlap points"] == f"{e['overlap_points']:,}"
+    assert row["residual after cm"] == f"{e['residual_after_m'] * 100:.2f}"
     # bounded by the tracks' stated accuracy: the twin's GST says 14 mm and 20 mm
     assert e["bound_m"]["sigma_source"] == "gnss"
     assert e["bound_m"]["horizontal"] == pytest.approx(3 * np.sqrt(2) * 0.014, rel=0.01)

@@ -43,7 +43,8 @@ ALLOWED = {
 BAD_DETECT_OPTIONS = {"split": "m4", "fp_filter": "yes", "sphere_fit": "no", "tile_m": -1.0, "memory_gb": 0.0,
                       "chunk_points": 0, "model": 5}
 BAD_GEOREF = {"crs": 1.5, "gnss_format": "gpx", "gnss_crs": [25831], "date": "yesterday", "time_offset_s": "soon",
-              "max_gap_s": 0.0, "smooth_window": 0, "heading_deg": "north", "imu": 3, "odometry": "lidar"}
+              "max_gap_s": 0.0, "smooth_window": 0, "heading_deg": "north", "imu": 3, "odometry": "lidar",
+              "align_passes": "yes"}
 BAD_EVALUATE = {"assignment": "greedy", "min_points_in_box": -1, "min_truth_points": 1.5}
 
 

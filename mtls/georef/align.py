@@ -255,6 +255,8 @@ def align_passes(clouds: Sequence[PointCloud], *, sigmas_m: Sequence[tuple[float
         if not p.correct_across_row:  # along the row and in height only
             across = np.array([-axis[1], axis[0]])
             shifts[:, :2] -= np.outer(shifts[:, :2] @ across, across)
+        for w, applied in zip(entry["windows"], shifts):  # the registration's and the one to apply
+            w["registered_m"], w["correction_m"] = w["correction_m"], [float(v) for v in applied]
         horiz, vert = np.linalg.norm(shifts[:, :2], axis=1), np.abs(shifts[:, 2])
         entry["correction_mean_m"] = [float(v) for v in shifts.mean(axis=0)]
         entry["correction_max_m"] = {"horizontal": float(horiz.max()), "vertical": float(vert.max())}

@@ -76,10 +76,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--odometry-config", metavar="TOML", default=None,
                    help="registration and fusion settings: an [odometry] table of mtls.georef.odometry.OdometryParams "
                         "fields")
-    p.add_argument("--align-passes", action=argparse.BooleanOptionalAction, default=None,
-                   help="register each recording onto the first (default off: the paper's exact chain)")
-    p.add_argument("--gnss-sigma-m", type=float, nargs=2, metavar=("H", "V"), default=None,
-                   help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
+    add_shared(p, "--align-passes", default=None,
+               help="register each recording onto the first (default off: the paper's exact chain)")
+    add_shared(p, "--gnss-sigma-m", nargs=2, metavar=("H", "V"), default=None,
+               help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
                         "(default: from the tracks' GST sentences)")
     return p
 

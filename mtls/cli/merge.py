@@ -30,10 +30,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="same: every cloud must have the same columns (default); common: keep the shared ones")
     p.add_argument("--no-source-column", action="store_true",
                    help="do not add point_source_id (the number of each point's input)")
-    p.add_argument("--align-passes", action=argparse.BooleanOptionalAction, default=False,
-                   help="the clouds are passes of one row: register each onto the first before merging (default off)")
-    p.add_argument("--gnss-sigma-m", type=float, nargs=2, metavar=("H", "V"), default=None,
-                   help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
+    add_shared(p, "--align-passes", default=False,
+               help="the clouds are passes of one row: register each onto the first before merging (default off)")
+    add_shared(p, "--gnss-sigma-m", nargs=2, metavar=("H", "V"), default=None,
+               help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
                         "(default 0.02 0.03: RTK fixed)")
     add_input_options(p)
     return p

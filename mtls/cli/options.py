@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import builtins
 import logging
 import re
 import sys
@@ -177,9 +178,10 @@ class SharedOption:
     flags: tuple[str, ...]  #: the option strings (the first long one names it)
     meaning: str  #: what it means in every command (the default help; a command may add its own details)
     type: Callable[[str], Any] | None = None
-    metavar: str | None = None  #: None: a flag, or the choices as argparse shows them
+    metavar: str | tuple[str, ...] | None = None  #: None: a flag, or the choices as argparse shows them
     metavars: tuple[str, ...] = ()  #: for -o only: a file or a folder
-    action: str | None = None  #: "store_true" for a flag
+    #: "store_true" for a flag; argparse.BooleanOptionalAction for a flag with its --no- form
+    action: str | builtins.type[argparse.Action] | None = None
     deprecated: tuple[str, ...] = ()  #: old spellings, accepted for one release with a warning naming the new one
 
     @property
@@ -205,6 +207,10 @@ SHARED_OPTIONS: dict[str, SharedOption] = _table(
     SharedOption(("--time-offset",), "the sensor's clock minus the GNSS clock, in seconds (the one convention of "
                  "every time offset in mtls), or a word that finds it", seconds_or_word, metavar="S",
                  deprecated=("--time-offset-s",)),
+    SharedOption(("--align-passes",), "register each pass of one row onto the first before merging them (off by "
+                 "default: the paper's exact chain)", action=argparse.BooleanOptionalAction),
+    SharedOption(("--gnss-sigma-m",), "the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding "
+                 "the pass alignment", float, metavar=("H", "V")),
     SharedOption(("--seed",), "seed of the random choices (the same seed, the same output)", int, metavar="SEED"),
     SharedOption(("--workers",), "run in N local processes (1: all in this process)", int, metavar="N"),
     SharedOption(("--scheduler",), "run on an existing dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (its "
@@ -293,7 +299,8 @@ class _Words(argparse._StoreAction):
 
 
 def add_shared(p: argparse.ArgumentParser | argparse._ArgumentGroup, name: str, *, help: str | None = None,
-               metavar: str | None = None, words: tuple[str, ...] | None = None, **kwargs: Any) -> argparse.Action:
+               metavar: str | tuple[str, ...] | None = None, words: tuple[str, ...] | None = None,
+               **kwargs: Any) -> argparse.Action:
     """Add the shared option ``name`` as :data:`SHARED_OPTIONS` defines it (and its deprecated spellings).
 
     ``help`` gives the command's own wording (default: the table's meaning); ``metavar`` picks one of the

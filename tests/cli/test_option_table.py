@@ -60,7 +60,10 @@ def test_an_option_of_several_commands_is_in_the_table_and_added_from_it():
         spec = SHARED_OPTIONS[name]
         for command, a in uses:
             assert getattr(a, "shared", None) == name, f"mtls {command} {name} is not added from the table"
-            assert tuple(a.option_strings) == spec.flags, (command, a.option_strings)
+            flags = spec.flags
+            if spec.action is argparse.BooleanOptionalAction:  # --x and its --no-x
+                flags += tuple("--no-" + f[2:] for f in spec.flags if f.startswith("--"))
+            assert tuple(a.option_strings) == flags, (command, a.option_strings)
             assert a.type is spec.type, (command, name, a.type)
             if spec.action == "store_true":
                 assert isinstance(a, argparse._StoreTrueAction), (command, name)

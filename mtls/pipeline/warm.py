@@ -134,7 +134,7 @@ def _warm_kernels(tmp: Path, say: Callable[[str], None]) -> None:
     for params in (DetectionParams(), ester):
         for split in splits:
             detect(cloud, params, split=split)
-    say("k-NN, VLP-16 decoding, PCD compression")
+    say("k-NN, VLP-16 decoding, PCD compression, another tool's LAS")
     mean_knn_distance(xyz, k=20)
     kd_tree_mean(xyz[:100], xyz[:5], 3)  # the kd-tree path of far or dense points
     block = bytes([0xFF, 0xEE, 0x10, 0x27]) + bytes([0xF4, 0x01, 0x30]) * 32  # 1000 counts = 2 m, azimuth 100 deg
@@ -142,6 +142,13 @@ def _warm_kernels(tmp: Path, say: Callable[[str], None]) -> None:
     decode_vlp16(UdpPackets(np.zeros(1), np.array([2368]), [packet], np.array([1206]), np.zeros(1, np.int64), 0),
                  keep_partial_first_frame=True)
     read(write(cloud, tmp / "w.pcd", data="binary_compressed"))
+    import laspy  # a LAS that mtls did not write (laspy's, as other tools write them) is read on the general path
+
+    foreign = laspy.LasData(laspy.LasHeader(point_format=3, version="1.2"))
+    foreign.header.scales, foreign.header.offsets = np.full(3, 0.001), np.zeros(3)
+    foreign.x, foreign.y, foreign.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    foreign.write(tmp / "foreign.las")
+    read(tmp / "foreign.las")
 
 
 def _warm_commands(d: Path, say: Callable[[str], None]) -> None:

@@ -191,7 +191,8 @@ def test_the_warm_up_prints_a_line_per_step_with_its_time(tree_at_start, tmp_pat
     from mtls.cluster.split import SplitMethod
 
     n = len({m.value for m in SplitMethod})  # both detector variants with every split
-    assert names == [f"detector kernels ({2 * n} variants)", "k-NN, VLP-16 decoding, PCD compression",
+    assert names == [f"detector kernels ({2 * n} variants)",
+                     "k-NN, VLP-16 decoding, PCD compression, another tool's LAS",
                      "simulate (tiny twin with its camera)", "georef", f"detect ({n} splits, sphere fits, tiled)",
                      "train", "detect with a model", "size"], lines
     assert all(ln.endswith(" s") and float(ln.rsplit(": ", 1)[1][:-2]) >= 0 for ln in steps), steps

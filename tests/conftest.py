@@ -77,6 +77,20 @@ def realdata() -> Path:
     return path
 
 
+#: Debian's headless Chromium (the report and label tests render pages in it)
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+
+
+@pytest.fixture(scope="session")
+def browser() -> str:
+    """The Chromium executable; missing, the test fails in CI (``.ci/run`` installs it) and is skipped elsewhere."""
+    if CHROMIUM is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing in CI: .ci/run installs Debian's chromium")
+        pytest.skip("chromium is not installed (outside CI the browser tests are skipped; apt-get install chromium)")
+    return CHROMIUM
+
+
 def make_cloud(n: int = 500, seed: int = 0, *, utm: bool = True) -> PointCloud:
     """A cloud with the columns mtls cares about, at realistic UTM coordinates."""
     rng = np.random.default_rng(seed)

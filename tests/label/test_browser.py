@@ -10,8 +10,6 @@ reported, not asserted."""
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import signal
 import statistics
 import time
@@ -23,18 +21,8 @@ from mtls.io import read
 from tests.conftest import run_mtls
 from tests.label.labeller import Truth, decide, fixes, uncovered
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.slow  # the tiny twin (built once per run) and about 35 s of labelling
 VIEW = (640, 520)  #: the crop canvas (page.html)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if CHROMIUM is None:
-        if os.environ.get("CI"):
-            pytest.fail("chromium is missing in CI: .ci/run installs Debian's chromium")
-        pytest.skip("chromium is not installed (outside CI the browser tests are skipped; apt-get install chromium)")
-    return CHROMIUM
 
 
 class Page:

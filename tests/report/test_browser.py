@@ -3,8 +3,6 @@ error, a screenshot that is not blank; one test per kind of output folder (pipel
 steps, sweep)."""
 
 import json
-import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -16,20 +14,9 @@ import mtls.io as mio
 from tests.cluster.scene import apple_scene
 from tests.conftest import run_mtls
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
-
 
 def cli(*args, cwd=None):
     return run_mtls(*args, cwd=cwd)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if CHROMIUM is None:
-        if os.environ.get("CI"):
-            pytest.fail("chromium is missing in CI: .ci/run installs Debian's chromium")
-        pytest.skip("chromium is not installed (outside CI the browser tests are skipped; apt-get install chromium)")
-    return CHROMIUM
 
 
 def _chromium(browser, *args, timeout=120):

@@ -22,8 +22,6 @@ from tests.cluster.scene import apple_scene
 from tests.conftest import run_mtls as cli
 from tests.report import test_browser as browser_tests
 
-chromium = browser_tests.browser  # test_browser's fixture (the path of headless Chromium), here as `chromium`
-
 
 class _Tables(HTMLParser):
     """Every <table> of a page as rows of cell texts (the header row first)."""
@@ -215,11 +213,11 @@ def test_the_track_map_shows_the_cloud_with_the_track_clipped_to_it(grap):
 
 
 @pytest.mark.browser
-def test_the_browser_draws_the_track_map_s_ticks_in_full_metres(chromium, grap, tmp_path):
+def test_the_browser_draws_the_track_map_s_ticks_in_full_metres(browser, grap, tmp_path):
     """plotly's own tick labels, as Chromium drew them: whole metres ('4615914'), no SI suffix ('4.615914M')."""
     page = tmp_path / "grap.html"
     assert cli("-q", "report", grap["zero"], "-o", page).returncode == 0
-    dom, _, _ = browser_tests.render(chromium, page, tmp_path)
+    dom, _, _ = browser_tests.render(browser, page, tmp_path)
     assert 'data-plots-drawn="1"' in dom
     (x0, x1), (y0, y1) = (figures(page.read_text())["Trajectory over the cloud: grap.qc.json"]["layout"][a]["range"]
                           for a in ("xaxis", "yaxis"))

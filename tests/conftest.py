@@ -260,3 +260,49 @@ def pytest_collection_modifyitems(config, items):
     first = {name: k for k, name in enumerate(dict.fromkeys(item.module.__name__ for item in items))}
     items.sort(key=lambda item: (-heavy[item.module.__name__], -slow[item.module.__name__],
                                  first[item.module.__name__]))
+
+
+#: the environment variable naming a file that gets one line per test phase: its CPU seconds (this process and the
+#: processes it waited for), its wall seconds and its node id, tab-separated (where the suite's time goes, whatever
+#: else the machine runs: ``benchmarks/suite_time.py`` sums it per module and per fixture)
+CPU_LOG = "MTLS_TEST_CPU_LOG"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_setup(item):
+    with _cpu_logged(item, "setup"):
+        yield
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    with _cpu_logged(item, "call"):
+        yield
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item):
+    with _cpu_logged(item, "teardown"):
+        yield
+
+
+@contextlib.contextmanager
+def _cpu_logged(item, phase: str):
+    path = os.environ.get(CPU_LOG)
+    if not path:
+        yield
+        return
+    import resource
+    import time
+
+    def cpu() -> float:
+        own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+    c0, w0 = cpu(), time.perf_counter()
+    try:
+        yield
+    finally:
+        line = f"{cpu() - c0:.3f}\t{time.perf_counter() - w0:.3f}\t{phase}\t{item.nodeid}\n"
+        with open(path, "a") as fh:  # one short append a line: the workers' lines do not interleave
+            fh.write(line)

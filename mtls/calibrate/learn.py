@@ -54,8 +54,8 @@ from mtls.evaluate.metrics import evaluate_points
 from mtls.params import DetectionParams
 
 __all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment_points", "cluster_table", "cluster_targets", "train",
-           "detect_with_model", "ablate", "save_model", "load_model", "convert_legacy_model", "merge_close",
-           "MODEL_FORMAT"]
+           "detect_with_model", "detect_with_models", "ablate", "save_model", "load_model", "convert_legacy_model",
+           "merge_close", "MODEL_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -416,18 +416,42 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
 def detect_with_model(cloud: PointCloud, model: DetectorModel, *, tile_m: float | None = None) -> np.ndarray:
     """Per-point detection ids (-1 none) from a calibrated detector; its neighbourhood stages tile by tile along
     the row with ``tile_m`` (the same answer, :mod:`mtls.cluster.tiles`)."""
-    labels = np.full(cloud.n_points, -1, np.int64)
-    cand, x, plan = _point_data(cloud, model.params.reflectance_min_pct, tile_m)
+    return detect_with_models(cloud, [model], tile_m=tile_m)[0]
+
+
+def detect_with_models(cloud: PointCloud, models: list[DetectorModel], *,
+                       tile_m: float | None = None) -> list[np.ndarray]:
+    """:func:`detect_with_model` of each of ``models``, which differ only in their cluster stages (the
+    false-positive, split and merge models, as :func:`ablate` gives them): the point model, the outlier removal,
+    DBSCAN and the cluster table run once for all of them, and each gets the labels it would get alone.
+
+    Raises
+    ------
+    ValueError
+        When the models do not share their point model, point threshold and parameters.
+    """
+    if not models:
+        return []
+    first = models[0]
+    if any(m.point_model is not first.point_model or m.point_threshold != first.point_threshold
+           or m.params != first.params for m in models[1:]):
+        raise ValueError("detect_with_models: the models must share their point model, point threshold and "
+                         "parameters (ablate() gives such models)")
+    empty = [np.full(cloud.n_points, -1, np.int64) for _ in models]
+    cand, x, plan = _point_data(cloud, first.params.reflectance_min_pct, tile_m)
     if cand.size == 0:
-        return labels
-    prob = model.point_model.predict_proba(x)[:, 1]
-    idx, seg = segment_points(cloud, model.params, cand[prob >= model.point_threshold], plan)
+        return empty
+    prob = first.point_model.predict_proba(x)[:, 1]
+    idx, seg = segment_points(cloud, first.params, cand[prob >= first.point_threshold], plan)
     if idx.size == 0:
-        return labels
-    ids, xc, _ = cluster_table(cloud.xyz[idx], np.asarray(cloud["reflectance"], np.float64)[idx], seg, model.params)
-    lab = _split(cloud, idx, seg, xc, ids, model.params, model.fp_model, model.k_model, model.k_threshold)
-    labels[idx] = _merge(cloud, idx, lab, model.merge_model, model.uses_time)
-    return labels
+        return empty
+    ids, xc, _ = cluster_table(cloud.xyz[idx], np.asarray(cloud["reflectance"], np.float64)[idx], seg, first.params)
+    out = []
+    for model, labels in zip(models, empty):
+        lab = _split(cloud, idx, seg, xc, ids, model.params, model.fp_model, model.k_model, model.k_threshold)
+        labels[idx] = _merge(cloud, idx, lab, model.merge_model, model.uses_time)
+        out.append(labels)
+    return out
 
 
 class _KeepAll:

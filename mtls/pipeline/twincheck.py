@@ -71,16 +71,15 @@ def ablation_scores(trees: list[tuple[PointCloud, Any]], model: Any) -> tuple[di
     each detector to ``{"f1", "precision", "recall"}`` arrays, one value per tree (what
     :func:`calibration_gate` reads).
     """
-    from mtls.calibrate.learn import ablate, detect_with_model
+    from mtls.calibrate.learn import ablate, detect_with_models
     from mtls.cluster.detect import detect
     from mtls.evaluate.metrics import evaluate_points
 
     rows: dict[str, dict[str, list[float]]] = {k: {"f1": [], "precision": [], "recall": []} for k in ABLATIONS}
     labels = []
     for t, b in trees:
-        runs = {"paper": detect(t).labels, "calibrated": detect_with_model(t, model),
-                "no_split": detect_with_model(t, ablate(model, "split")),
-                "no_fp": detect_with_model(t, ablate(model, "fp"))}
+        calibrated = detect_with_models(t, [model, ablate(model, "split"), ablate(model, "fp")])
+        runs = {"paper": detect(t).labels, **dict(zip(("calibrated", "no_split", "no_fp"), calibrated))}
         for key, lab in runs.items():
             s = evaluate_points(t.xyz, lab, b)
             for m in ("f1", "precision", "recall"):

@@ -1,5 +1,7 @@
 """The detector's answer does not depend on the order of its input points (tiles and workers rely on it)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -56,3 +58,20 @@ def test_permuted_input_gives_the_same_calibrated_detections(scene, model, seed)
     b = detect_with_model(cloud[perm], model)
     assert len(np.unique(a[a >= 0])) > 30
     np.testing.assert_array_equal(b, a[perm])
+
+
+def test_ablated_models_detected_together_give_what_each_gives_alone(scene, model):
+    """The ablation study's three detectors share their point and segmentation stages (``detect_with_models``):
+    each one's labels are those of its own run, and switching a stage off changes them."""
+    from mtls.calibrate.learn import ablate, detect_with_models
+
+    cloud, _ = scene
+    variants = [model, ablate(model, "split"), ablate(model, "fp")]
+    together = detect_with_models(cloud, variants)
+    alone = [detect_with_model(cloud, m) for m in variants]
+    for a, b in zip(together, alone):
+        np.testing.assert_array_equal(a, b)
+    counts = [len(np.unique(lab[lab >= 0])) for lab in together]
+    assert counts[1] < counts[0] <= counts[2], counts  # no split: fewer detections; no FP model: more
+    with pytest.raises(ValueError, match="share their point model"):
+        detect_with_models(cloud, [model, dataclasses.replace(model, point_threshold=model.point_threshold + 0.1)])

@@ -30,6 +30,26 @@ def _algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
     return c, float(np.sqrt(r2)) if r2 > 0 else float("nan")
 
 
+#: distances computed at once when scoring the samples (samples x points)
+_SCORE_BLOCK = 1 << 20
+
+
+def _exact_spheres(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centres (S, 3), radii (S,)) of the spheres through each sample of 4 points (S, 4, 3): the algebraic fit's
+    system solved exactly; a degenerate sample (4 points on a plane) gives the least-squares answer, as
+    :func:`_algebraic` does, and a radius of NaN when it has none."""
+    a = np.concatenate([2 * samples, np.ones(samples.shape[:2] + (1,))], axis=2)
+    b = (samples * samples).sum(axis=2)
+    try:
+        sol = np.linalg.solve(a, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:  # one singular sample: each on its own
+        sol = np.stack([np.linalg.lstsq(a[i], b[i], rcond=None)[0] for i in range(len(a))])
+    c = sol[:, :3]
+    r2 = sol[:, 3] + (c * c).sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        return c, np.where(r2 > 0, np.sqrt(np.where(r2 > 0, r2, 0.0)), np.nan)
+
+
 def fit_sphere(points: np.ndarray, *, seed: int = 0, iterations: int = 200, inlier_m: float = 0.01,
                radius_range_m: tuple[float, float] = (0.015, 0.08)) -> SphereFit | None:
     """RANSAC sphere fit of ``points`` (N, 3); None when no plausible sphere is found."""
@@ -39,15 +59,20 @@ def fit_sphere(points: np.ndarray, *, seed: int = 0, iterations: int = 200, inli
     origin = p.mean(axis=0)
     q = p - origin
     rng = np.random.default_rng(seed)
-    best_in = None
-    for _ in range(iterations):
-        s = q[rng.choice(len(q), 4, replace=False)]
-        c, r = _algebraic(s)
-        if not (radius_range_m[0] <= r <= radius_range_m[1]):
-            continue
-        inl = np.abs(np.linalg.norm(q - c, axis=1) - r) <= inlier_m
-        if best_in is None or inl.sum() > best_in.sum():
-            best_in = inl
+    # the 4-point samples drawn one by one, as a loop would draw them; their spheres solved and scored together
+    samples = q[np.stack([rng.choice(len(q), 4, replace=False) for _ in range(iterations)])]
+    centres, radii = _exact_spheres(samples)
+    plausible = np.flatnonzero((radii >= radius_range_m[0]) & (radii <= radius_range_m[1]))
+    best_in, best_n = None, -1
+    step = max(1, _SCORE_BLOCK // len(q))
+    for a in range(0, plausible.size, step):  # the first sample with the most inliers, in blocks of samples
+        k = plausible[a:a + step]
+        d = np.linalg.norm(q[None, :, :] - centres[k, None, :], axis=2)
+        inl = np.abs(d - radii[k, None]) <= inlier_m
+        n = inl.sum(axis=1)
+        j = int(np.argmax(n))
+        if n[j] > best_n:
+            best_in, best_n = inl[j], int(n[j])
     if best_in is None or best_in.sum() < 8:
         return None
     c, r = _algebraic(q[best_in])

@@ -27,6 +27,61 @@ def test_sphere_fit_known_answer():
     assert fit_sphere(pts[:5]) is None
 
 
+def _ransac_one_sample_at_a_time(points, seed, iterations=200, inlier_m=0.01, radius_range_m=(0.015, 0.08)):
+    """The sphere fit as a plain loop (a sample drawn, its sphere solved by least squares, its inliers counted), as
+    mtls fitted it before its samples were scored together: (centre, radius, inliers) or None."""
+    p = np.asarray(points, np.float64)
+    origin = p.mean(axis=0)
+    q = p - origin
+    rng = np.random.default_rng(seed)
+
+    def algebraic(s):
+        sol = np.linalg.lstsq(np.column_stack([2 * s, np.ones(len(s))]), (s * s).sum(axis=1), rcond=None)[0]
+        r2 = sol[3] + sol[:3] @ sol[:3]
+        return sol[:3], np.sqrt(r2) if r2 > 0 else np.nan
+
+    best = None
+    for _ in range(iterations):
+        c, r = algebraic(q[rng.choice(len(q), 4, replace=False)])
+        if radius_range_m[0] <= r <= radius_range_m[1]:
+            inl = np.abs(np.linalg.norm(q - c, axis=1) - r) <= inlier_m
+            if best is None or inl.sum() > best.sum():
+                best = inl
+    if best is None or best.sum() < 8:
+        return None
+    c, r = algebraic(q[best])
+    return (c + origin, r, int(best.sum())) if radius_range_m[0] <= r <= radius_range_m[1] else None
+
+
+def test_sphere_fit_scores_its_samples_as_a_loop_would():
+    """The fit draws the same samples as a one-at-a-time RANSAC loop and keeps the same one (the first with the
+    most inliers): caps, whole spheres, two touching fruit, leaf clutter and a flat patch with no sphere."""
+    rng = np.random.default_rng(4)
+    clouds = []
+    for k in range(40):
+        d = rng.normal(size=(rng.integers(20, 600), 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        r = rng.uniform(0.02, 0.05)
+        pts = r * d[d[:, 1] < rng.uniform(-0.5, 1.0)] + rng.normal(0, rng.uniform(0.0005, 0.004), (1, 3))
+        if k % 4 == 1:  # a second fruit beside it
+            pts = np.vstack([pts, pts + [2 * r, 0, 0]])
+        if k % 4 == 2:  # leaves around it
+            pts = np.vstack([pts, rng.uniform(-0.08, 0.08, (len(pts) // 2, 3))])
+        if k % 4 == 3:  # a flat patch
+            pts = np.column_stack([rng.uniform(-0.05, 0.05, (len(pts), 2)), np.zeros(len(pts))])
+        clouds.append(np.array([336297.0, 4623494.0, 313.0]) + pts)
+    found = 0
+    for k, pts in enumerate(clouds):
+        fit, ref = fit_sphere(pts, seed=k), _ransac_one_sample_at_a_time(pts, seed=k) if len(pts) >= 8 else None
+        assert (fit is None) == (ref is None), k
+        if fit is not None:
+            found += 1
+            assert fit.inliers == ref[2], k
+            np.testing.assert_allclose(fit.centre, ref[0], rtol=0, atol=1e-9)
+            assert abs(fit.radius_m - ref[1]) < 1e-9, k
+    assert found >= 25
+
+
 def test_merge_close():
     xyz = np.array([[0, 0, 0], [0.01, 0, 0], [0.03, 0, 0], [0.04, 0, 0], [1, 0, 0], [1.01, 0, 0]], float)
     labels = np.array([0, 0, 1, 1, 2, 2])

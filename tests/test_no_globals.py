@@ -79,19 +79,17 @@ def test_the_log_level_reaches_the_workers(clouds, tmp_path, flag):
         assert sum(line.startswith("INFO mtls.pipeline.files: ") for line in lines) == 2
 
 
-def test_a_changed_model_file_is_read_again(tmp_path):
+def test_a_changed_model_file_is_read_again(tmp_path, scene_model):
     """The model cache was per process and keyed by path: a model retrained under the same name was not
     read again (a long-lived Dask worker, a notebook); the run recorded the old model's hash."""
     import dataclasses
 
-    from mtls.calibrate.learn import save_model, train
+    from mtls.calibrate.learn import save_model
     from mtls.pipeline.batch import run_batch
     from mtls.pipeline.detect import DetectJob
 
-    trees = [apple_scene(seed=s, n_apples=12, pairs=2, leaves=4000) for s in (21, 22)]
-    model = train([c for c, _ in trees], [b for _, b in trees], point_threshold_grid=(0.5,), eps_grid=(0.03,),
-                  min_points_grid=(10,), sor_alpha_grid=(1.0,))
-    src = mio.write(trees[0][0], tmp_path / "tree.las")
+    model = scene_model  # trained once per test run (tests/conftest.py)
+    src = mio.write(apple_scene(seed=21, n_apples=12, pairs=2, leaves=4000)[0], tmp_path / "tree.las")
     path = tmp_path / "m.mtlsmodel"
     for threshold in (0.5, 0.9):
         save_model(dataclasses.replace(model, point_threshold=threshold), path)

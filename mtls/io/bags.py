@@ -28,6 +28,7 @@ giving how far that can be off (the interval between messages).
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from collections.abc import Iterator
@@ -80,8 +81,13 @@ def is_bag(path: str | os.PathLike[str]) -> bool:
     return p.suffix.lower() in (".bag", ".db3", ".mcap") or (p.is_dir() and (p / "metadata.yaml").exists())
 
 
+@functools.cache
 def bag_typestore(ros1: bool = False):
-    """A typestore that knows the common messages and the driver messages above."""
+    """A typestore that knows the common messages and the driver messages above.
+
+    Built once per process (a memo of a pure function: building one registers some 300 message types, about half
+    a second), and never changed after: ``AnyReader`` copies its definitions, the bag writers only serialize.
+    """
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     if ros1:

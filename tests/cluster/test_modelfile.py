@@ -83,10 +83,5 @@ def test_convert_a_legacy_pickle_model(tmp_path, trained_model):
 
 
 @pytest.fixture(scope="module")
-def trained_model():
-    from mtls.calibrate.learn import train
-    from tests.cluster.scene import apple_scene
-
-    trees = [apple_scene(seed=s, n_apples=20, pairs=4, leaves=10_000) for s in (21, 22)]
-    return train([c for c, _ in trees], [b for _, b in trees], point_threshold_grid=(0.5,), eps_grid=(0.03,),
-                 min_points_grid=(10,), sor_alpha_grid=(1.0,))
+def trained_model(scene_model):
+    return scene_model  # trained once per test run (tests/conftest.py)

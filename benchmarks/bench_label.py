@@ -191,6 +191,7 @@ def page_timings(cloud: Path, det: Path, truth, n_actions: int = 40, think_s: fl
                     time.sleep(think_s)
                 ms = np.array(json.loads(page.get_attribute("body", "data-timings")))
                 net = np.array(json.loads(page.get_attribute("body", "data-net-timings")))
+                phases = json.loads(page.get_attribute("body", "data-phase-timings"))
             finally:
                 b.close()
     finally:
@@ -198,6 +199,8 @@ def page_timings(cloud: Path, det: Path, truth, n_actions: int = 40, think_s: fl
     print(f"the page on the three trees (headless Chromium, software WebGL): loaded in {load_s:.1f} s; answers an "
           f"action in {np.median(ms):.0f} ms median, {np.percentile(ms, 95):.0f} ms 95th percentile ({ms.size} "
           f"actions, {think_s} s apart; of which waiting for the server {np.median(net):.0f} ms median)")
+    print("  the page's own work per action, median ms: " + ", ".join(
+        f"{k} {np.median([p[k] for p in phases]):.1f}" for k in ("decode", "scene", "overview")))
 
 
 def _wait(page, rev: int, timeout_s: float = 60.0) -> None:

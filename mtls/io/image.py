@@ -18,8 +18,9 @@ from mtls.io._files import atomic_path
 __all__ = ["write_image", "read_image"]
 
 
-def write_image(path: str | os.PathLike[str], image: np.ndarray) -> Path:
-    """Write an (H, W, 3) uint8, (H, W) uint8 or (H, W) uint16 array as PNG (Pillow, compress level 6)."""
+def write_image(path: str | os.PathLike[str], image: np.ndarray, *, compress_level: int = 6) -> Path:
+    """Write an (H, W, 3) uint8, (H, W) uint8 or (H, W) uint16 array as PNG (Pillow's zlib ``compress_level``, 0-9:
+    the same pixels whatever the level; 1 writes a noisy camera frame about twice as fast as 6, 14 % larger)."""
     from PIL import Image
 
     img = np.asarray(image)
@@ -28,7 +29,7 @@ def write_image(path: str | os.PathLike[str], image: np.ndarray) -> Path:
         raise ValueError(f"expected uint8 (H, W) or (H, W, 3), or uint16 (H, W); got {img.dtype} {img.shape}")
     out = Path(path)
     with atomic_path(out) as tmp:
-        Image.fromarray(np.ascontiguousarray(img)).save(tmp, format="PNG", compress_level=6)
+        Image.fromarray(np.ascontiguousarray(img)).save(tmp, format="PNG", compress_level=compress_level)
     return out
 
 

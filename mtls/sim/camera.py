@@ -204,7 +204,7 @@ def render_pass(scene: Scene, caster: Raycaster, p: Pass, cam: CameraConfig, out
         centre, rot = camera_pose(p, float(t), cam)
         rng = np.random.default_rng([seed, p.side, k, 11])
         rgb, depth, modal, amodal = render_frame(scene, caster, centre, rot, cam, Lighting.draw(cam, rng), rng)
-        files.append(write_image(folder / f"frame_{k:04d}.png", rgb))
+        files.append(write_image(folder / f"frame_{k:04d}.png", rgb, compress_level=1))  # noisy frames: speed
         with atomic_path(folder / f"frame_{k:04d}.npz") as tmp:
             with tmp.open("wb") as fh:
                 masks: dict[str, Any] = pack_masks(amodal)  # as savez's **kwds

@@ -33,13 +33,20 @@ from typing import Any
 
 import numpy as np
 
-from mtls.georef.odometry import OdometryParams, Registration, Rotation, matrix_to_rotvec, rotvec_to_matrix
+from mtls.georef.odometry import (
+    OdometryParams,
+    Registration,
+    Rotation,
+    _out_of_plane,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+)
 from mtls.georef.rig import Rig
 from mtls.georef.trajectory import Attitude, Trajectory
 from mtls.io.gnss import FIX_QUALITY, GnssTrack
 from mtls.rotation import rpy_matrices
 
-__all__ = ["fuse_odometry", "FusedPoses", "FIX_SIGMA_M", "odometry_qc", "odometry_summary"]
+__all__ = ["fuse_odometry", "FusedPoses", "FIX_SIGMA_M", "odometry_qc", "odometry_summary", "axial_check"]
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +81,10 @@ class FusedPoses:
     gnss_disagreement_m: np.ndarray  #: (N,) fused antenna minus the GNSS-only trajectory's, horizontal + vertical
     cost: float
     iterations: int
+    #: (N - 1,) per registration: its motion along the LiDAR's axis agreed with the GNSS's (:func:`axial_check`)
+    axial_trusted: np.ndarray | None = None
+    #: (N - 1,) the odometry's minus the GNSS's displacement along the axis, summed over the check's window, m
+    axial_excess_m: np.ndarray | None = None
 
     def trajectory(self, base: Trajectory, rotations: list[Rotation], rig: Rig, samples: int = 5) -> Trajectory:
         """A :class:`Trajectory` through these poses: within each rotation the pose at its mid-time moved
@@ -129,24 +140,32 @@ def fuse_odometry(node_time_s: np.ndarray, registrations: list[Registration], tr
     imu = gnss_traj.attitude is not None
     tilt_prior, yaw_prior = prior[:, :2], prior[:, 2]
     x0 = np.concatenate([(x0_a - origin).ravel(), prior.ravel()])
-    # odometry constraints
+    fix = np.flatnonzero((track.time_s >= t[0]) & (track.time_s <= t[-1]))
+    g_sig = _fix_sigmas(track, fix)
+    sigma_h = float(np.median(g_sig[:, :2])) if fix.size else FIX_SIGMA_M["rtk_fixed"][0]
+    trusted, excess = axial_check(registrations, x0_a + rpy_matrices(prior) @ lever, rpy_matrices(prior) @ b,
+                                  sigma_h, p)
+    # odometry constraints: the guard on the motion out of the scan plane, or the smaller trusted variance
+    info = [_out_of_plane(r.icp_information, p.trusted_axial_sigma_m, np.deg2rad(p.trusted_out_of_plane_sigma_deg))
+            if trusted[k] and r.icp_information is not None else r.information for k, r in enumerate(registrations)]
     pairs = [(k, k + 1, r) for k, r in enumerate(registrations) if r.ok]
     oi = np.array([i for i, _, _ in pairs], np.int64)
     oj = np.array([j for _, j, _ in pairs], np.int64)
     r_meas = np.array([r.transform[:3, :3] for *_, r in pairs]).reshape(-1, 3, 3)
     t_meas = np.array([r.transform[:3, 3] for *_, r in pairs]).reshape(-1, 3)
-    whiten = np.array([np.linalg.cholesky(r.information + 1e-9 * np.eye(6) * max(np.trace(r.information), 1.0)).T
-                       for *_, r in pairs]).reshape(-1, 6, 6)
+    whiten = np.array([np.linalg.cholesky(info[k] + 1e-9 * np.eye(6) * max(np.trace(info[k]), 1.0)).T
+                       for k, *_ in pairs]).reshape(-1, 6, 6)
     # GNSS fixes inside the span
-    fix = np.flatnonzero((track.time_s >= t[0]) & (track.time_s <= t[-1]))
     g_xyz = track.xyz[fix] - origin
-    g_sig = _fix_sigmas(track, fix)
     j1 = np.clip(np.searchsorted(t, track.time_s[fix], side="right"), 1, n - 1)
     j0 = j1 - 1
     w = ((track.time_s[fix] - t[j0]) / np.maximum(t[j1] - t[j0], 1e-9))[:, None]
     tilt_s = np.deg2rad(p.imu_sigma_deg if imu else p.tilt_sigma_deg)
     yaw_s = np.deg2rad(p.imu_sigma_deg if imu else p.yaw_sigma_deg)
-    sm_a, sm_t = p.smooth_sigma_m, np.deg2rad(p.smooth_sigma_deg)
+    # the second difference at rotation k + 1 spans registrations k and k + 1: looser where both are trusted
+    both = trusted[:-1] & trusted[1:] if n >= 3 else np.zeros(0, bool)
+    sm_a = np.where(both, p.trusted_smooth_sigma_m, p.smooth_sigma_m)[:, None]
+    sm_t = np.deg2rad(np.where(both, p.trusted_smooth_sigma_deg, p.smooth_sigma_deg))[:, None]
 
     def residuals(x: np.ndarray) -> np.ndarray:
         a = x[:3 * n].reshape(n, 3)
@@ -189,7 +208,48 @@ def fuse_odometry(node_time_s: np.ndarray, registrations: list[Registration], tr
     a = x[:3 * n].reshape(n, 3) + origin
     th = x[3 * n:].reshape(n, 3)
     disagreement = np.linalg.norm(a - x0_a, axis=1)
-    return FusedPoses(t, a, th, disagreement, cost, iterations)
+    return FusedPoses(t, a, th, disagreement, cost, iterations, trusted, excess)
+
+
+def axial_check(registrations: list[Registration], lidar_xyz: np.ndarray, lidar_r: np.ndarray, sigma_h_m: float,
+                params: OdometryParams) -> tuple[np.ndarray, np.ndarray]:
+    """Which registrations' motion along the LiDAR's axis (and out of its scan plane) to trust.
+
+    A VLP-16 sees the direction of its axis only through its 16 rings, and point-to-plane ICP can hold
+    the rings of one rotation on those of the last: on the rocking twin, driving along the axis at
+    12 mm per rotation, the registrations give 38 % of the true axial motion (and 42 % of the rotation
+    tilting the scan plane about its X); on the GRAP sample, starting to move, 27 mm where the GNSS
+    says 30 mm. So the registrations' axial motions, summed over ``axial_check_window`` registrations
+    each side, are compared with the GNSS-only trajectory's displacement along the axis over the same
+    registrations; where they differ by more than ``axial_check_sigmas`` times that displacement's
+    standard deviation (√2 ``sigma_h_m``), the guard (``axial_sigma_m``, ``out_of_plane_sigma_deg``,
+    ``smooth_sigma_*``) stays, else the ``trusted_*`` values replace it.
+
+    Parameters
+    ----------
+    registrations
+        ``N - 1`` results, rotation k + 1 onto k; failed ones are never trusted and are left out of the sums.
+    lidar_xyz, lidar_r
+        (N, 3) LiDAR origins and (N, 3, 3) orientations of the GNSS-only trajectory at the rotations.
+    sigma_h_m
+        Horizontal 1-σ of one fix.
+
+    Returns
+    -------
+    (N - 1,) trusted flags and (N - 1,) the odometry's minus the GNSS's axial displacement over the window, m.
+    """
+    m = len(registrations)
+    ok = np.array([r.ok for r in registrations], bool)
+    if m == 0 or params.axial_check_sigmas <= 0:
+        return np.zeros(m, bool), np.full(m, np.nan)
+    odo = np.array([r.transform[2, 3] for r in registrations]) * ok
+    step = np.einsum("ki,ki->k", lidar_r[:-1, :, 2], lidar_xyz[1:] - lidar_xyz[:-1]) * ok
+    c_odo, c_gnss = np.concatenate([[0.0], np.cumsum(odo)]), np.concatenate([[0.0], np.cumsum(step)])
+    k = np.arange(m)
+    lo, hi = np.clip(k - params.axial_check_window, 0, m), np.clip(k + params.axial_check_window + 1, 0, m)
+    excess = (c_odo[hi] - c_odo[lo]) - (c_gnss[hi] - c_gnss[lo])
+    trusted = ok & (np.abs(excess) <= params.axial_check_sigmas * np.sqrt(2.0) * sigma_h_m)
+    return trusted, excess
 
 
 def _jacobian(fun, x: np.ndarray, f0: np.ndarray, first: np.ndarray, span: np.ndarray, n: int,
@@ -269,6 +329,11 @@ def odometry_qc(rotations: list[Any], registrations: list[Registration], fused: 
                          rotation_deg=[round(float(v), 4) for v in np.rad2deg(w)])
             if not reg.ok:
                 entry["failure"] = reg.reason
+        if (reg is not None and fused is not None and fused.axial_trusted is not None
+                and fused.axial_excess_m is not None):
+            entry["axial_trusted"] = bool(fused.axial_trusted[k - 1])
+            ex = float(fused.axial_excess_m[k - 1])
+            entry["axial_excess_m"] = round(ex, 5) if np.isfinite(ex) else None
         if fused is not None:
             entry["gnss_disagreement_m"] = round(float(fused.gnss_disagreement_m[k]), 5)
             entry["rpy_deg"] = [round(float(v), 4) for v in np.rad2deg(fused.rpy_rad[k])]
@@ -291,6 +356,8 @@ def odometry_qc(rotations: list[Any], registrations: list[Registration], fused: 
         summary["median_gnss_disagreement_m"] = round(float(np.median(fused.gnss_disagreement_m)), 5)
         summary["max_tilt_deg"] = round(float(np.rad2deg(np.abs(fused.rpy_rad[:, :2]).max())), 4)
         summary["solver_iterations"] = fused.iterations
+        if fused.axial_trusted is not None:
+            summary["axial_trusted"] = int(fused.axial_trusted.sum())
     summary["per_rotation"] = per
     return summary
 

@@ -54,8 +54,8 @@ class OdometryParams:
     voxel_m: float = 0.06  #: voxel size of the downsampled rotation
     normal_neighbours: int = 10  #: neighbours a normal is fitted to
     source_points_per_voxel: float = 1.0  #: returns registered per map voxel (every k-th return)
-    max_correspondence_m: tuple[float, ...] = (0.1,)  #: ICP stages (coarse to fine when several)
-    max_iterations: int = 10  #: per ICP stage
+    max_correspondence_m: tuple[float, ...] = (0.1, 0.05, 0.03)  #: ICP stages (coarse to fine when several)
+    max_iterations: int = 20  #: per ICP stage
     convergence: float = 1e-5  #: ICP stops when fitness and residual change less than this (relative)
     min_points: int = 300  #: cropped returns a rotation needs to be registered
     min_fitness: float = 0.5  #: least share of source points with a correspondence
@@ -63,8 +63,16 @@ class OdometryParams:
     decorrelation: float = 100.0  #: returns counted as one independent observation
     deskew: bool = True  #: motion-compensate each rotation with the last estimated motion
     estimation: str = "point_to_plane"  #: or "point_to_point"
-    axial_sigma_m: float = 1.0  #: added uncertainty of the motion along the LiDAR's axis, per rotation
-    out_of_plane_sigma_deg: float = 10.0  #: added uncertainty of rotations tilting the scan plane, per rotation
+    axial_sigma_m: float = 1.0  #: added uncertainty of the motion along the LiDAR's axis, per rotation (guard)
+    out_of_plane_sigma_deg: float = 10.0  #: added uncertainty of rotations tilting the scan plane (guard)
+    #: where the odometry's motion along the axis agrees with the GNSS's (:mod:`mtls.georef.fusion`), the smaller
+    #: added uncertainties and the looser smoothness below replace the guard and the smoothness above
+    trusted_axial_sigma_m: float = 0.005
+    trusted_out_of_plane_sigma_deg: float = 0.02
+    trusted_smooth_sigma_m: float = 0.03
+    trusted_smooth_sigma_deg: float = 1.0
+    axial_check_window: int = 10  #: registrations each side summed for the axial check
+    axial_check_sigmas: float = 3.0  #: agreement needed, in σ of the GNSS's displacement (0: never trusted)
     map_rotations: int = 3  #: rotations in the local map a rotation is registered onto (1: scan-to-scan)
     # fusion (mtls.georef.fusion)
     tilt_sigma_deg: float = 0.5  #: prior on roll and pitch (level ground on average)
@@ -82,10 +90,13 @@ class OdometryParams:
 
             raise ConfigError("The 'estimation' parameter must be 'point_to_point' or 'point_to_plane'; got "
                               f"{self.estimation!r}", key="estimation")
-        check_range(self, "axial_sigma_m", low=0.0)
-        check_range(self, "out_of_plane_sigma_deg", low=0.0)
+        for name in ("axial_sigma_m", "out_of_plane_sigma_deg", "trusted_axial_sigma_m",
+                     "trusted_out_of_plane_sigma_deg", "axial_check_sigmas"):
+            check_range(self, name, low=0.0)
+        check_range(self, "axial_check_window", low=0, integer=True)
         for name in ("voxel_m", "source_points_per_voxel", "decorrelation", "tilt_sigma_deg", "yaw_sigma_deg",
-                     "imu_sigma_deg", "smooth_sigma_m", "smooth_sigma_deg", "max_disagreement_m"):
+                     "imu_sigma_deg", "smooth_sigma_m", "smooth_sigma_deg", "trusted_smooth_sigma_m",
+                     "trusted_smooth_sigma_deg", "max_disagreement_m"):
             check_range(self, name, low=0.0, low_open=True)
         check_range(self, "min_fitness", low=0.0, high=1.0)
         check_range(self, "max_failed_share", low=0.0, high=1.0)
@@ -125,9 +136,11 @@ class Registration:
     fitness: float
     rmse_m: float  #: point-to-plane RMS residual of the correspondences
     n_correspondences: int
-    information: np.ndarray = field(repr=False)  #: (6, 6), δ = (ω rad, v m)
+    information: np.ndarray = field(repr=False)  #: (6, 6), δ = (ω rad, v m), with the out-of-plane guard
     ok: bool = True
     reason: str | None = None
+    #: (6, 6) the normal equations' information before any added variance (None: ``information``)
+    icp_information: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def translation_m(self) -> float:
@@ -257,9 +270,9 @@ def _register(source, target, guess: np.ndarray, p: OdometryParams, frame: int) 
         rms = float(np.sqrt(np.mean(np.einsum("ij,ij->i", np.asarray(source.points)[corr[:, 0]] @ t[:3, :3].T + t[:3, 3]
                                               - np.asarray(target.points)[corr[:, 1]],
                                               np.asarray(target.normals)[corr[:, 1]]) ** 2))) if corr.size else rms
-    info = _out_of_plane(h / (max(rms, 1e-4) ** 2 * p.decorrelation), p.axial_sigma_m,
-                         np.deg2rad(p.out_of_plane_sigma_deg))
-    out = Registration(frame, t, float(result.fitness), rms, int(corr.shape[0]), info)
+    raw = h / (max(rms, 1e-4) ** 2 * p.decorrelation)
+    info = _out_of_plane(raw, p.axial_sigma_m, np.deg2rad(p.out_of_plane_sigma_deg))
+    out = Registration(frame, t, float(result.fitness), rms, int(corr.shape[0]), info, icp_information=raw)
     if out.fitness < p.min_fitness:
         out.ok, out.reason = False, f"low fitness ({out.fitness:.2f} < {p.min_fitness})"
     else:

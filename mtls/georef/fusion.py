@@ -19,6 +19,16 @@ than the LiDAR, and the fixes see it. Residuals, each divided by its standard de
   They hold the poses where a registration failed (GNSS alone there) and what relative
   motions cannot see (the attitude's mean, the motion out of the scan plane).
 
+Where the registrations' motion along the LiDAR's axis agrees with the GNSS's over a window of
+rotations (:func:`axial_check`), the registrations are trusted in all six degrees of freedom
+(``trusted_axial_sigma_m``, ``trusted_out_of_plane_sigma_deg``) and the smoothness between them is
+loosened (``trusted_smooth_sigma_m``, ``trusted_smooth_sigma_deg``), so the platform may start, stop
+and turn as the LiDAR saw it; elsewhere the motion out of the scan plane stays with the GNSS and a
+smoothly moving platform. On the GRAP sample (the platform starts to move in its last rotation) this
+places frame 19 at 1.69 cm from frame 0 (median nearest neighbour; GNSS alone 2.56 cm, the guard
+everywhere 2.10 cm, a rigid placement 1.67 cm); on the rocking twin, driving along the axis, the
+check fails almost everywhere and the guard holds.
+
 Solved by Levenberg-Marquardt on the sparse normal equations (a forward-difference Jacobian
 coloured by rotation), starting from the GNSS-only trajectory. Within a rotation the pose moves as the rotation was
 deskewed (constant velocity), so that each return is placed as its registration placed it; between
@@ -37,8 +47,8 @@ from mtls.georef.odometry import (
     OdometryParams,
     Registration,
     Rotation,
-    _out_of_plane,
     matrix_to_rotvec,
+    out_of_plane,
     rotvec_to_matrix,
 )
 from mtls.georef.rig import Rig
@@ -146,7 +156,7 @@ def fuse_odometry(node_time_s: np.ndarray, registrations: list[Registration], tr
     trusted, excess = axial_check(registrations, x0_a + rpy_matrices(prior) @ lever, rpy_matrices(prior) @ b,
                                   sigma_h, p)
     # odometry constraints: the guard on the motion out of the scan plane, or the smaller trusted variance
-    info = [_out_of_plane(r.icp_information, p.trusted_axial_sigma_m, np.deg2rad(p.trusted_out_of_plane_sigma_deg))
+    info = [out_of_plane(r.icp_information, p.trusted_axial_sigma_m, np.deg2rad(p.trusted_out_of_plane_sigma_deg))
             if trusted[k] and r.icp_information is not None else r.information for k, r in enumerate(registrations)]
     pairs = [(k, k + 1, r) for k, r in enumerate(registrations) if r.ok]
     oi = np.array([i for i, _, _ in pairs], np.int64)

@@ -14,7 +14,10 @@ point-to-plane residual and an information matrix: the point-to-plane normal equ
 H = Σ JᵢᵀJᵢ, Jᵢ = [(pᵢ × nᵢ)ᵀ, nᵢᵀ], divided by σ² · ``decorrelation`` (σ the residual's RMS;
 neighbouring returns' errors are not independent, so ``decorrelation`` returns count as
 one observation), with the motion out of the scan plane given extra variance
-(:func:`_out_of_plane`). A registration fails, and is reported with its reason, when a rotation
+(:func:`out_of_plane`: ``axial_sigma_m`` and ``out_of_plane_sigma_deg`` as a guard, the much smaller
+``trusted_*`` values where :func:`mtls.georef.fusion.axial_check` finds the registrations' axial motion
+in agreement with the GNSS; the unguarded information is kept as ``icp_information``).
+A registration fails, and is reported with its reason, when a rotation
 has fewer than ``min_points`` cropped returns, when the fitness is below ``min_fitness``,
 or when the scene constrains the translation in only one or two directions (a wall, the
 open ground: the smallest eigenvalue of H's translation block under ``min_conditioning``
@@ -42,7 +45,7 @@ import numpy as np
 from mtls.params import check_range
 
 __all__ = ["OdometryParams", "Registration", "Rotation", "split_rotations", "register_rotations", "deskew",
-           "rotvec_to_matrix", "matrix_to_rotvec"]
+           "rotvec_to_matrix", "matrix_to_rotvec", "out_of_plane"]
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +57,8 @@ class OdometryParams:
     voxel_m: float = 0.06  #: voxel size of the downsampled rotation
     normal_neighbours: int = 10  #: neighbours a normal is fitted to
     source_points_per_voxel: float = 1.0  #: returns registered per map voxel (every k-th return)
-    max_correspondence_m: tuple[float, ...] = (0.1, 0.05, 0.03)  #: ICP stages (coarse to fine when several)
-    max_iterations: int = 20  #: per ICP stage
+    max_correspondence_m: tuple[float, ...] = (0.1, 0.03)  #: ICP stages (coarse to fine when several)
+    max_iterations: int = 10  #: per ICP stage
     convergence: float = 1e-5  #: ICP stops when fitness and residual change less than this (relative)
     min_points: int = 300  #: cropped returns a rotation needs to be registered
     min_fitness: float = 0.5  #: least share of source points with a correspondence
@@ -67,7 +70,7 @@ class OdometryParams:
     out_of_plane_sigma_deg: float = 10.0  #: added uncertainty of rotations tilting the scan plane (guard)
     #: where the odometry's motion along the axis agrees with the GNSS's (:mod:`mtls.georef.fusion`), the smaller
     #: added uncertainties and the looser smoothness below replace the guard and the smoothness above
-    trusted_axial_sigma_m: float = 0.005
+    trusted_axial_sigma_m: float = 0.002
     trusted_out_of_plane_sigma_deg: float = 0.02
     trusted_smooth_sigma_m: float = 0.03
     trusted_smooth_sigma_deg: float = 1.0
@@ -271,7 +274,7 @@ def _register(source, target, guess: np.ndarray, p: OdometryParams, frame: int) 
                                               - np.asarray(target.points)[corr[:, 1]],
                                               np.asarray(target.normals)[corr[:, 1]]) ** 2))) if corr.size else rms
     raw = h / (max(rms, 1e-4) ** 2 * p.decorrelation)
-    info = _out_of_plane(raw, p.axial_sigma_m, np.deg2rad(p.out_of_plane_sigma_deg))
+    info = out_of_plane(raw, p.axial_sigma_m, np.deg2rad(p.out_of_plane_sigma_deg))
     out = Registration(frame, t, float(result.fitness), rms, int(corr.shape[0]), info, icp_information=raw)
     if out.fitness < p.min_fitness:
         out.ok, out.reason = False, f"low fitness ({out.fitness:.2f} < {p.min_fitness})"
@@ -283,7 +286,7 @@ def _register(source, target, guess: np.ndarray, p: OdometryParams, frame: int) 
     return out
 
 
-def _out_of_plane(info: np.ndarray, axial_sigma_m: float, tilt_sigma_rad: float) -> np.ndarray:
+def out_of_plane(info: np.ndarray, axial_sigma_m: float, tilt_sigma_rad: float) -> np.ndarray:
     """The information once the motions out of the scan plane have more standard deviation: the translation
     along the LiDAR's rotation axis (its Z, ``axial_sigma_m``) and the rotations about its X and Y, which tilt
     the scan plane (``tilt_sigma_rad``).

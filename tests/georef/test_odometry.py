@@ -23,9 +23,9 @@ from mtls.georef.odometry import (
     OdometryParams,
     Registration,
     Rotation,
-    _out_of_plane,
     deskew,
     matrix_to_rotvec,
+    out_of_plane,
     register_rotations,
     rotvec_to_matrix,
     split_rotations,
@@ -71,7 +71,7 @@ def test_out_of_plane_adds_variance():
     rng = np.random.default_rng(2)
     a = rng.normal(size=(6, 6))
     info = a @ a.T + 6 * np.eye(6)
-    out = _out_of_plane(info, 0.05, np.deg2rad(1.0))
+    out = out_of_plane(info, 0.05, np.deg2rad(1.0))
     extra = np.linalg.inv(out) - np.linalg.inv(info)
     np.testing.assert_allclose(np.diag(extra), [np.deg2rad(1.0) ** 2] * 2 + [0, 0, 0, 0.05 ** 2], atol=1e-9)
     np.testing.assert_allclose(extra - np.diag(np.diag(extra)), 0, atol=1e-9)
@@ -169,8 +169,8 @@ def grap_odometry(grap):
 def test_grap_frames_coincide_with_odometry(grap_odometry):
     """Item 2 on the GRAP sample (the rig's crop): frames 1-18 within 1.0 cm of frame 0 (GNSS only: frame 18 at
     1.11 cm). Frame 19 (issue 25 item 7): GNSS only 2.56 cm, the fusion before the axial check 2.10 cm (the
-    motion along the LiDAR's axis and out of its scan plane left to the GNSS, a stiff platform), now 1.70 cm
-    measured, within 0.05 cm of the 1.67 cm floor of a rigid placement (next test)."""
+    motion along the LiDAR's axis and out of its scan plane left to the GNSS, a stiff platform), now 1.69 cm
+    measured, within 0.03 cm of the 1.67 cm floor of a rigid placement (next test)."""
     (gnss_cloud, _), (cloud, qc) = grap_odometry
     gnss_d, d = _nn_median_cm(gnss_cloud), _nn_median_cm(cloud)
     assert gnss_d[18] > 1.05 and gnss_d[19] > 2.4

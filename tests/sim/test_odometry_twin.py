@@ -6,8 +6,10 @@ log's GST), so that the error of GNSS-only georeferencing is the rocking's and n
 dominates both). ``rocking``: roll and pitch 0.5 deg, a 0.2 deg yaw wobble, at 0.7 Hz, about the ground
 point below the LiDAR, the antenna on its 3.5 m mast. Errors are the RMS 3D distance of every
 georeferenced return to its true position (matched by laser and firing time).
-Measured (seed 3): rocking 3.83 cm GNSS only, 1.62 cm with odometry; smooth 1.389 and 1.399 cm; with
-the twin's IMU, rocking 1.45 and 1.42 cm.
+Measured (seed 3): rocking 3.83 cm GNSS only, 1.61 cm with odometry; smooth 1.389 and 1.399 cm; with
+the twin's IMU, rocking 1.45 and 1.42 cm. Driving along the LiDAR's axis, the registrations give only a
+third of the axial motion, and the axial check (mtls.georef.fusion.axial_check) trusts 1 of 530 (rocking)
+and 2 of 530 (smooth) registrations in all six degrees of freedom: the guard holds the rest.
 """
 
 import pytest

@@ -384,4 +384,5 @@ def odometry_summary(o: dict[str, Any]) -> str:
             f"{o['median_rmse_m'] * 1e3:.1f} mm, motion {o['median_motion_m'] * 1e3:.1f} mm per rotation; antenna vs "
             f"GNSS median {o['median_gnss_disagreement_m'] * 1e3:.1f} mm, "
             f"max {o['max_gnss_disagreement_m'] * 1e3:.1f} mm;"
-            f" tilt up to {o['max_tilt_deg']:.2f} deg")
+            f" tilt up to {o['max_tilt_deg']:.2f} deg"
+            + (f"; axial motion trusted in {o['axial_trusted']} of {o['registered']}" if "axial_trusted" in o else ""))

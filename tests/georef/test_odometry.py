@@ -268,6 +268,7 @@ def test_cli_odometry(realdata, tmp_path):
     r = cli(*base)
     assert r.returncode == 0, r.stderr
     assert "odometry (icp): fused with the GNSS; 19 of 19 rotations registered" in r.stdout
+    assert "axial motion trusted in 19 of 19" in r.stdout
     qc = json.loads((tmp_path / "g.qc.json").read_text())
     assert qc["qc"]["odometry"]["registered"] == 19 and qc["params"]["odometry"] == "icp"
     assert qc["params"]["odometry_params"]["voxel_m"] == OdometryParams().voxel_m

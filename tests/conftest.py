@@ -41,11 +41,7 @@ def pytest_configure(config):
     if os.environ.get("PYTEST_XDIST_WORKER"):
         # a pytest-xdist worker: one thread for its kernels (numba) and its libraries' pools (OpenMP, BLAS), so
         # that N workers on N cores run N threads, not N x N (the processes the tests start keep the defaults)
-        import numba
-        from threadpoolctl import threadpool_limits
-
-        numba.set_num_threads(1)
-        threadpool_limits(1)
+        _one_thread_per_worker()
     if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get(_TREE_AT_START):
         return
     from mtls.pipeline import warm
@@ -56,6 +52,32 @@ def pytest_configure(config):
     (tmp / "warm").write_text("yes" if warm.kernels_cached() else "no")
     os.environ[_TREE_AT_START] = str(tmp)
     config.add_cleanup(lambda: (shutil.rmtree(tmp, ignore_errors=True), os.environ.pop(_TREE_AT_START, None)))
+
+
+def _one_thread_per_worker() -> None:
+    """This worker's kernels and pools on one thread. The OpenMP and BLAS libraries that scikit-learn, SciPy and
+    Open3D bundle are loaded here, with ``OMP_NUM_THREADS=1`` and ``OPENBLAS_NUM_THREADS=1`` set while they load
+    (their default for every thread), and ``threadpoolctl`` limits those loaded before: a pool loaded later on
+    its own default (scikit-learn's libgomp: 2 threads a worker on 2 cores) spins its idle threads against the
+    other worker's. The variables are put back for the processes the tests start."""
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    saved = {k: os.environ.get(k) for k in names}
+    os.environ.update(dict.fromkeys(names, "1"))
+    try:
+        import numba
+        import open3d  # noqa: F401 - its libgomp
+        import scipy.linalg  # noqa: F401 - its OpenBLAS
+        import sklearn.ensemble  # noqa: F401 - its libgomp (HistGradientBoosting, k-means)
+        from threadpoolctl import threadpool_limits
+
+        numba.set_num_threads(1)
+        threadpool_limits(1)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 @pytest.fixture

@@ -9,6 +9,9 @@ STAMP  := $(VENV)/.mtls-installed
 LOCK   ?= requirements-lock.txt
 REALDATA ?= $(if $(MTLS_REALDATA),$(MTLS_REALDATA),../shared/realdata)
 DEMO_OUT ?= demo_out
+# installed after mtls[test] without their dependencies: ouster-sdk pins rosbags==0.9.23, mtls needs rosbags>=0.11
+# (see pyproject.toml's `ouster` extra); mtls uses only the parts of ouster-sdk that run on what mtls[test] installs
+NODEPS := "ouster-sdk>=1.0,<2" "more-itertools>=8.6"
 # Debian libraries the Open3D wheel links against
 DEB_LIBS := libusb-1.0-0 libgomp1 libgl1
 
@@ -33,7 +36,8 @@ timed = t0=$$(date +%s); echo "$(1)..."; $(2) && echo "  $(1): $$(( $$(date +%s)
 $(STAMP): pyproject.toml $(LOCK)
 	@$(call timed,virtual environment $(VENV),test -x $(PY) || $(PYTHON) -m venv $(VENV))
 	@$(call timed,installing packages ($(if $(LOCK),$$(grep -c '^[^#]' $(LOCK)) of them,the newest pyproject.toml allows)),\
-	  $(PIP) install -q $(if $(LOCK),-c $(LOCK) pip,--upgrade pip) && $(PIP) install -q $(if $(LOCK),-c $(LOCK)) -e ".[test]")
+	  $(PIP) install -q $(if $(LOCK),-c $(LOCK) pip,--upgrade pip) && $(PIP) install -q $(if $(LOCK),-c $(LOCK)) -e ".[test]" \
+	  && $(PIP) install -q --no-deps $(if $(LOCK),-c $(LOCK)) $(NODEPS))
 	@$(call timed,compiling the numba kernels,$(PY) -m mtls.pipeline.warm)
 	@touch $(STAMP)
 
@@ -43,6 +47,7 @@ lock:
 	$(PYTHON) -m venv .lock-venv
 	.lock-venv/bin/python -m pip install -q --upgrade pip
 	.lock-venv/bin/python -m pip install -q -e ".[test]"
+	.lock-venv/bin/python -m pip install -q --no-deps $(NODEPS)
 	{ echo "# pip constraints: every package of mtls[test], exactly. Written by 'make lock' with"; \
 	  echo "# $$(.lock-venv/bin/python -c 'import platform; print(platform.python_implementation(), platform.python_version(), platform.system(), platform.machine())')."; \
 	  .lock-venv/bin/python -m pip freeze --all --exclude-editable; } > $(LOCK).tmp

@@ -54,6 +54,27 @@ def test_lock_pins_every_package_the_tests_need():
     assert not missing, f"{LOCK.name} lacks {missing}: run `make lock`"
 
 
+def nodeps_packages() -> set[str]:
+    """The Makefile's NODEPS: installed after mtls[test] without their dependencies (ouster-sdk's pins conflict)."""
+    line = next(ln for ln in (ROOT / "Makefile").read_text().splitlines() if ln.startswith("NODEPS"))
+    return {canonicalize_name(Requirement(spec).name) for spec in re.findall(r'"([^"]+)"', line)}
+
+
+def test_lock_pins_the_packages_installed_without_their_dependencies():
+    nodeps = nodeps_packages()
+    assert "ouster-sdk" in nodeps
+    missing = sorted(nodeps - set(read_lock(LOCK)))
+    assert not missing, f"{LOCK.name} lacks {missing} (the Makefile's NODEPS)"
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    extra = [Requirement(r) for r in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]["ouster"]]
+    assert [r.name for r in extra] == ["ouster-sdk"] and extra[0].specifier.contains(read_lock(LOCK)["ouster-sdk"])
+
+
 def test_pyproject_keeps_ranges_for_library_users():
     text = (ROOT / "pyproject.toml").read_text()
     assert "==" not in text.split("[project.scripts]")[0], "pyproject.toml pins a version; pins belong in the lock"
@@ -64,7 +85,7 @@ def test_make_test_runs_on_the_locked_versions():
     lock = ROOT / os.environ["MTLS_LOCK"]
     pins = read_lock(lock)
     wrong = {}
-    for name in required_closure("mtls", {"test"}):
+    for name in required_closure("mtls", {"test"}) | nodeps_packages():
         have = metadata.version(name)
         if pins.get(name) != have:
             wrong[name] = (have, pins.get(name))

@@ -119,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
                    heading_deg=args.heading_deg, imu=args.imu,
                    fix_filter=("rtk_fixed", "rtk_float") if args.rtk_only else None,
                    vertical_offsets=args.vertical_offsets, sensor=args.sensor, calibration=args.calibration,
+                   metadata=args.metadata,
                    lidar_topic=args.lidar_topic, gnss_topic=args.gnss_topic, imu_topic=args.imu_topic,
                    odometry=None if args.odometry == "none" else args.odometry,
                    odometry_params=odometry_params_from_toml(args.odometry_config))

@@ -242,19 +242,24 @@ SHARED_OPTIONS: dict[str, SharedOption] = _table(
                  metavar="SENSOR"),
     SharedOption(("--calibration",), "a VeloView calibration XML of the Velodyne sensor: its laser table replaces "
                  "the manual's", metavar="XML"),
+    SharedOption(("--metadata",), "the metadata JSON of an Ouster pcap (default: X.json beside X.pcap)",
+                 metavar="JSON"),
 )
 
 
 def add_sensor_options(p: argparse.ArgumentParser) -> None:
     """``--sensor`` and ``--calibration``: how a Velodyne recording is decoded
-    (:func:`mtls.io.velodyne.decode_velodyne`)."""
+    (:func:`mtls.io.velodyne.decode_velodyne`); ``--metadata``: an Ouster's metadata JSON (:mod:`mtls.io.ouster`)."""
     add_shared(p, "--sensor", default="auto")
     add_shared(p, "--calibration", default=None)
+    add_shared(p, "--metadata", default=None)
 
 
 def recording_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The reader options ``--sensor`` and ``--calibration`` give (empty when neither is given)."""
+    """The reader options ``--sensor``, ``--calibration`` and ``--metadata`` give (empty when none is given)."""
     out: dict[str, Any] = {}
+    if getattr(args, "metadata", None):
+        out["metadata"] = args.metadata
     if getattr(args, "sensor", "auto") != "auto":
         out["sensor"] = args.sensor
     if getattr(args, "calibration", None):

@@ -76,7 +76,9 @@ def _rmc_unix(sentence: str) -> float | None:
 
 
 def recording_date(rec: Vlp16Recording) -> dt.date | None:
-    """UTC date of the recording from its first valid ``$GPRMC``, or None."""
+    """UTC date of the recording from its first valid ``$GPRMC`` (or the sensor's absolute clock), or None."""
+    if rec.packet_unix_s is not None and rec.packet_unix_s.size:
+        return dt.datetime.fromtimestamp(float(rec.packet_unix_s[0]), dt.timezone.utc).date()
     for pos in rec.positions:
         if pos.nmea.startswith("$") and "RMC" in pos.nmea[:6]:
             try:
@@ -98,7 +100,10 @@ def packet_times(rec: Vlp16Recording, *, gnss: GnssTrack | None = None) -> tuple
     """
     counter = rec.packet_timestamp_us.astype(np.float64)
     seq_idx, refs, qc = _position_references(rec)
-    if rec.time_base == "ros":  # a driver's points, stamped on the ROS clock: absolute already
+    if rec.packet_unix_s is not None:  # the sensor's clock is absolute (an Ouster on PTP or a sync pulse)
+        source = "sensor_clock"
+        ref = rec.packet_unix_s
+    elif rec.time_base == "ros":  # a driver's points, stamped on the ROS clock: absolute already
         source = "ros_stamps"
         ref = rec.packet_host_time_s
     elif refs.size:

@@ -46,6 +46,7 @@ import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
@@ -61,6 +62,8 @@ __all__ = ["Vlp16Recording", "VelodyneRecording", "PositionPacket", "decode_vlp1
 log = logging.getLogger(__name__)
 
 DATA_PACKET_SIZE = 1206
+#: an Ouster's default lidar UDP port (its captures are refused by name here: :mod:`mtls.io.ouster` reads them)
+OUSTER_LIDAR_PORT = 7502
 POSITION_PACKET_SIZE = 512
 #: elevation of each firing channel, degrees
 ELEVATION_DEG = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15], dtype=np.float64)
@@ -108,9 +111,16 @@ class Vlp16Recording:
     model: str = "VLP-16"  #: the model decoded (:data:`mtls.io.velodyne_models.MODELS` names)
     packet_period_s: float = 12 * 110.592e-6  #: time from a data packet's stamp to its end (its period)
     calibration: str = "manual"  #: where the laser table came from: "manual" or the calibration file
-    time_base: str = "sensor"  #: "sensor" (µs past the hour, the hour to resolve) or "ros" (ROS stamps, absolute)
+    #: "sensor" (µs past the hour, the hour to resolve), "ros" (ROS stamps, absolute) or "absolute" (the sensor's
+    #: clock gives the UTC: ``packet_unix_s``)
+    time_base: str = "sensor"
     #: what the ``reflectance`` column means, as the reader knows it (kept in the QC report and provenance)
     reflectance_meaning: str = VELODYNE_REFLECTIVITY
+    #: its scale (:data:`mtls.reflectance.SCALES`): the statement the cloud carries to the detector
+    reflectance_scale: str = "calibrated_reflectivity"
+    #: per data packet, the UTC (Unix s) of its stamp when the sensor's own clock is absolute (an Ouster on PTP
+    #: or a sync pulse; ``time_base`` "absolute"), else None
+    packet_unix_s: np.ndarray | None = None
 
 
 #: a decoded recording of any model (the VLP-16's class serves them all)
@@ -260,6 +270,11 @@ def _data_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port
         positions.append(pos)
     data_idx = np.flatnonzero(whole)
     if not data_idx.size:
+        if np.count_nonzero(ports == OUSTER_LIDAR_PORT) and not np.count_nonzero(is_data):
+            raise DataFormatError(f"no Velodyne data packets (UDP port {data_port}), but "
+                                  f"{int(np.count_nonzero(ports == OUSTER_LIDAR_PORT))} on port {OUSTER_LIDAR_PORT}, "
+                                  "an Ouster's lidar port: an Ouster capture is read with the sensor's metadata JSON "
+                                  "(--metadata, or X.json beside X.pcap)", path=source)
         raise DataFormatError(f"no {DATA_PACKET_SIZE}-byte data packets on UDP port {data_port}", path=source)
     arr = packets.rows(data_idx, DATA_PACKET_SIZE)
     host = packets.host_time_s[data_idx]
@@ -490,12 +505,18 @@ def read_velodyne(path: str | os.PathLike[str], **options) -> Vlp16Recording:
 
     Options are those of :func:`decode_velodyne` (``model`` is accepted as a synonym of ``sensor``), and
     ``lidar_topic`` for a bag: ROS 1 or ROS 2 (``.db3``, ``.mcap``), Velodyne packets or any driver's
-    PointCloud2 (:mod:`mtls.io.bags`).
+    PointCloud2 (:mod:`mtls.io.bags`). A pcap with ``metadata`` (an Ouster's metadata JSON), or with such a
+    JSON beside it (``X.json`` for ``X.pcap``), is an Ouster recording (:func:`mtls.io.ouster.read_ouster`).
     """
     if "model" in options:
         options["sensor"] = options.pop("model")
     topic = options.pop("lidar_topic", None)
+    metadata = options.pop("metadata", None)
     p = Path(path)
+    from mtls.io.ouster import ouster_metadata_path
+
+    if metadata is not None or (p.suffix.lower() in (".pcap", ".pcapng") and ouster_metadata_path(p) is not None):
+        return _read_ouster(p, metadata, topic, options)
     from mtls.io.bags import bag_lidar_recording, is_bag
 
     if is_bag(p):
@@ -511,6 +532,19 @@ def read_velodyne(path: str | os.PathLike[str], **options) -> Vlp16Recording:
     else:
         packets = read_udp_packets(p)
     return decode_velodyne(packets, source=p, **options)
+
+
+def _read_ouster(p: Path, metadata: Any, topic: str | None, options: dict[str, Any]) -> Vlp16Recording:
+    """An Ouster capture (:func:`mtls.io.ouster.read_ouster`); the Velodyne decoder's options do not apply."""
+    from mtls.errors import UsageError
+    from mtls.io.ouster import read_ouster
+
+    given = sorted(k for k, v in options.items() if v not in (None, "auto", False))
+    if topic is not None or given:
+        raise UsageError(f"{p.name} is an Ouster capture (metadata {'given' if metadata else 'beside it'}): "
+                         f"{', '.join(['lidar_topic'] * (topic is not None) + given)} apply to Velodyne recordings "
+                         "and bags only")
+    return read_ouster(p, metadata=metadata)
 
 
 def read_velodyne_cloud(path: str | os.PathLike[str], *, nonfinite: str = "error", **options) -> PointCloud:

@@ -28,7 +28,7 @@ def recording_read_options(path: str | os.PathLike[str], format: str | None,
     if not options:
         return {}
     if format_for(path, format) != "velodyne":
-        raise UsageError(f"--sensor and --calibration apply to LiDAR recordings, not to {Path(path).name}")
+        raise UsageError(f"--sensor, --calibration and --metadata apply to LiDAR recordings, not to {Path(path).name}")
     return dict(options)
 
 

@@ -55,6 +55,7 @@ def georeference_files(
     lidar_topic: str | None = None,
     gnss_topic: str | None = None,
     imu_topic: str | None = None,
+    metadata: str | os.PathLike[str] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[Path, Path, dict[str, Any]]:
     """Decode, georeference and write a UTM LAS plus its QC report (``<out stem>.qc.json``); ``progress``
@@ -63,7 +64,8 @@ def georeference_files(
 
     ``lidar``, ``gnss`` and ``imu`` may be ROS 1/2 bags (:mod:`mtls.io.bags`), the same one or several;
     ``lidar_topic``, ``gnss_topic`` and ``imu_topic`` choose their topics where a bag has several
-    (``imu_topic`` alone takes the attitude from the LiDAR bag).
+    (``imu_topic`` alone takes the attitude from the LiDAR bag). ``metadata`` is an Ouster's metadata JSON
+    (default: ``X.json`` beside ``X.pcap``, when there is one: :mod:`mtls.io.ouster`).
 
     Returns
     -------
@@ -75,7 +77,7 @@ def georeference_files(
                                           fix_filter=fix_filter, vertical_offsets=vertical_offsets,
                                           odometry=odometry, odometry_params=odometry_params, sensor=sensor,
                                           calibration=calibration, lidar_topic=lidar_topic, gnss_topic=gnss_topic,
-                                          imu_topic=imu_topic, progress=progress)
+                                          imu_topic=imu_topic, metadata=metadata, progress=progress)
     if progress is not None:
         progress(f"writing {Path(out).name}")
     return _write([cloud], qc, record, Path(out))
@@ -145,15 +147,19 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
                       odometry: str | None = None, odometry_params: OdometryParams | None = None,
                       sensor: str = "auto", calibration: str | os.PathLike[str] | None = None,
                       lidar_topic: str | None = None, gnss_topic: str | None = None, imu_topic: str | None = None,
+                      metadata: str | os.PathLike[str] | None = None,
                       progress: Callable[[str], None] | None = None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
-    hash_in_background(*[p for p in (lidar, gnss, imu, calibration, None if isinstance(rig, Rig) else rig)
+    hash_in_background(*[p for p in (lidar, gnss, imu, calibration, metadata,
+                                     None if isinstance(rig, Rig) else rig)
                          if p is not None])
     say(f"decoding {Path(lidar).name}")
     from mtls.io.bags import bag_gnss, bag_imu, is_bag
 
-    topic = {"lidar_topic": lidar_topic} if lidar_topic else {}
+    topic: dict[str, Any] = {"lidar_topic": lidar_topic} if lidar_topic else {}
+    if metadata is not None:
+        topic["metadata"] = metadata
     rec = read_velodyne(lidar, vertical_offsets=vertical_offsets, sensor=sensor, calibration=calibration, **topic)
     if rec.time_base == "ros":
         log.warning("%s: the reflectance of %s is %s: the detector's reflectance threshold, in %% of a calibrated "
@@ -188,6 +194,8 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
         inputs["imu"] = imu
     if calibration:
         inputs["calibration"] = calibration
+    if metadata is not None:
+        inputs["metadata"] = metadata
     params = {"crs": None if crs is None else str(crs), "gnss_format": gnss_format, "date": str(day),
               "time_offset_s": time_offset_s, "max_gap_s": max_gap_s, "smooth_window": smooth_window,
               "heading_deg": heading_deg, "fix_filter": fix_filter, "vertical_offsets": vertical_offsets,

@@ -46,9 +46,9 @@ MTLS_OUTPUTS: dict[str, tuple[str, ...]] = {
     "georef": ("*.qc.json",),  # the cloud beside it is an input (of mtls detect), never skipped
     "orchard": ("*.trees.csv", "*.trees.geojson", "*.fruit.csv", "*.fruit.geojson", "*.yield.csv", "*.orchard.json",
                 "block.csv", "block.partial.csv"),
-    "simulate": ("side_*.pcap", "side_*.nmea", "side_*.imu.csv", "rig.toml", "truth_boxes.csv", "truth_apples.csv",
-                 "truth.las", "twin.json", "checks.json", "labelled_boxes.csv", "camera_*/frame_*.png",
-                 "camera_*/frame_*.npz", "camera_*/camera.toml"),
+    "simulate": ("side_*.pcap", "side_*.json", "side_*.nmea", "side_*.imu.csv", "rig.toml", "truth_boxes.csv",
+                 "truth_apples.csv", "truth.las", "twin.json", "checks.json", "labelled_boxes.csv",
+                 "camera_*/frame_*.png", "camera_*/frame_*.npz", "camera_*/camera.toml"),
     "sweep": ("results.csv", "best.toml", "sweep.json", "report.md", "report.html"),
     "size": ("sizes.csv", "sizes.json"),
     "count-views": ("tracks.csv", "tracks.json", "*.tree_counts.csv"),

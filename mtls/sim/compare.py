@@ -12,10 +12,13 @@ __all__ = ["match_to_truth", "georef_errors", "label_boxes", "sphere_size_errors
 
 
 def match_to_truth(cloud: PointCloud, truth: PointCloud, *, tol_s: float = 1.5e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Index of each cloud point's truth return (same laser, time within ``tol_s``), -1 when none."""
-    key_t = truth["laser_id"].astype(np.float64) * 1e10 + (truth["time"] - truth["time"].min())
+    """Index of each cloud point's truth return (same laser, time within ``tol_s``), -1 when none.
+
+    The key is laser id × 10⁶ s + time since the first return: one float64 that keeps 10 ns steps for 255
+    lasers over recordings up to 10⁶ s (at laser × 10¹⁰ a 64-beam sensor's key lost its 98 µs columns)."""
     base = truth["time"].min()
-    key_c = cloud["laser_id"].astype(np.float64) * 1e10 + (cloud["time"] - base)
+    key_t = truth["laser_id"].astype(np.float64) * 1e6 + (truth["time"] - base)
+    key_c = cloud["laser_id"].astype(np.float64) * 1e6 + (cloud["time"] - base)
     order = np.argsort(key_t, kind="stable")
     ks = key_t[order]
     pos = np.clip(np.searchsorted(ks, key_c), 1, ks.size - 1)

@@ -53,7 +53,9 @@ class SceneConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class ScannerConfig:
-    model: str = "vlp16"  # the Velodyne simulated (mtls.io.velodyne_models: vlp16, puck-hi-res, hdl32e, vlp32c)
+    # the scanner simulated: a Velodyne (mtls.io.velodyne_models: vlp16, puck-hi-res, hdl32e, vlp32c) or an Ouster
+    # (mtls.sim.ouster: os1-64)
+    model: str = "vlp16"
     rpm: float = 600.0  # 10 Hz
     fov_center_deg: float = 90.0  # LiDAR azimuth facing the row (LiDAR +X, the platform's left)
     fov_width_deg: float = 150.0

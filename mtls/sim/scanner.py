@@ -28,7 +28,8 @@ from mtls.io.velodyne import BLOCK_US, CHANNEL_US, SEQUENCE_US
 from mtls.sim.config import ScannerConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD, Scene
 
-__all__ = ["FiringSchedule", "firing_schedule", "Raycaster", "reflectance_model", "object_normals"]
+__all__ = ["FiringSchedule", "firing_schedule", "Raycaster", "reflectance_model", "object_normals", "Returns",
+           "cast_returns"]
 
 
 @dataclass
@@ -169,3 +170,34 @@ class Raycaster:
             tri[s:s + chunk] = np.where(hit, prim, -1)
             nrm[s:s + chunk] = ans["primitive_normals"].numpy()
         return dist, tri, nrm
+
+
+@dataclass
+class Returns:
+    """What the rays that returned measured: ``ok`` selects them among the rays cast."""
+
+    ok: np.ndarray  #: bool (N,): a hit within the scanner's range limits
+    true_range_m: np.ndarray  #: (M,) the distance to the hit along the ray
+    measured_range_m: np.ndarray  #: (M,) with the range noise
+    hit: np.ndarray  #: (M, 3) where the rays hit (the frame of the origins)
+    cls: np.ndarray  #: (M,) class of the surface hit
+    obj: np.ndarray  #: (M,) object id of the surface hit
+    reflectance_pct: np.ndarray  #: (M,) uint8, the reflectance model's integers
+
+
+def cast_returns(caster: Raycaster, origin: np.ndarray, direction: np.ndarray, cfg: ScannerConfig,
+                 rng: np.random.Generator, seed: int) -> Returns:
+    """Cast rays and measure what returns: range noise, smooth normals, incidence and reflectance."""
+    scene = caster.scene
+    rng_hit, tri, fn = caster.cast(origin, direction)
+    ok = np.isfinite(rng_hit) & (rng_hit >= cfg.min_range_m) & (rng_hit <= cfg.max_range_m)
+    r_true = rng_hit[ok]
+    r_meas = r_true + cfg.range_noise_m * rng.standard_normal(int(ok.sum()))
+    hit_pts = origin[ok] + direction[ok] * r_true[:, None]
+    tri_ok = tri[ok]
+    normals = object_normals(scene, tri_ok, hit_pts, fn[ok])
+    cos_inc = np.abs(np.sum(normals * direction[ok], axis=1))
+    cls = scene.tri_class[tri_ok]
+    obj = scene.tri_object[tri_ok]
+    rf = reflectance_model(cls, obj, cos_inc, cfg, rng, seed).astype(np.uint8)
+    return Returns(ok, r_true, r_meas, hit_pts, cls, obj, rf)

@@ -41,6 +41,7 @@ from mtls.io.velodyne import ELEVATION_DEG
 from mtls.provenance import software_versions
 from mtls.sim.config import TwinConfig
 from mtls.sim.gnss import Pass, gauss_markov, pass_bias, plan_pass, write_nmea_log
+from mtls.sim.ouster import is_ouster_model
 from mtls.sim.packets import encode_data_packets, position_packet, rmc_sentence, write_pcap
 from mtls.sim.scanner import Raycaster, firing_schedule, object_normals, reflectance_model
 from mtls.sim.scene import CLASS_APPLE, Scene, build_scene
@@ -83,10 +84,11 @@ def _rig_toml(cfg: TwinConfig) -> str:
     )
 
 
-def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, seed: int, utc0: float,
-                   rot: np.ndarray, trans: np.ndarray, out_dir: Path, progress) -> tuple[dict, dict]:
+def _velodyne_pass(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, seed: int, utc0: float,
+                   rot: np.ndarray, trans: np.ndarray, out_dir: Path, rng: np.random.Generator,
+                   progress) -> tuple[dict[str, Path], list[tuple]]:
+    """One pass recorded by the Velodyne of ``cfg.scanner.model``: ``side_<k>.pcap`` (data and position packets)."""
     sc, mo, gn = cfg.scanner, cfg.motion, cfg.gnss
-    rng = np.random.default_rng([seed, p.side, 1])
     sched = firing_schedule(p.duration_s, sc, start_azimuth_deg=float(rng.uniform(0, 360)))
     from mtls.io.velodyne_models import model_by_name, packet_period_us
 
@@ -166,6 +168,23 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     if progress:
         progress(f"side {p.side}: writing {len(merged):,} packets to side_{p.side}.pcap")
     pcap = write_pcap(out_dir / f"side_{p.side}.pcap", merged)
+    return {f"pcap_{p.side}": pcap}, truth_parts
+
+
+def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, seed: int, utc0: float,
+                   rot: np.ndarray, trans: np.ndarray, out_dir: Path, progress) -> tuple[dict, dict]:
+    sc, mo, gn = cfg.scanner, cfg.motion, cfg.gnss
+    rng = np.random.default_rng([seed, p.side, 1])
+    if is_ouster_model(sc.model):
+        from mtls.sim.ouster import simulate_ouster_pass
+
+        lidar_files, truth_parts = simulate_ouster_pass(p, cfg, caster, seed, utc0, out_dir, rng, progress)
+    else:
+        lidar_files, truth_parts = _velodyne_pass(p, cfg, scene, caster, seed, utc0, rot, trans, out_dir, rng,
+                                                  progress)
+    import pyproj
+
+    to_geo = pyproj.Transformer.from_crs(f"EPSG:{cfg.site.epsg}", "EPSG:4326", always_xy=True)
     # GNSS: true antenna track (local -> UTM) + correlated RTK noise, at gn.rate_hz over the recording (+-1 s)
     dt_g = 1.0 / gn.rate_hz
     # receivers output at whole epochs of UTC (multiples of 1/rate); recording time = UTC - utc0
@@ -189,7 +208,7 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     course = (90.0 - (cfg.motion.heading_deg + np.rad2deg(p.yaw_local_rad))) % 360.0
     nmea = write_nmea_log(out_dir / f"side_{p.side}.nmea", utc0 + t_g, np.asarray(lat), np.asarray(lon),
                           meas[:, 2], speed, np.full(t_g.size, course), gn)
-    files = {f"pcap_{p.side}": pcap, f"nmea_{p.side}": nmea, f"gnss_error_rms_m_{p.side}": gnss_rms}
+    files = {**lidar_files, f"nmea_{p.side}": nmea, f"gnss_error_rms_m_{p.side}": gnss_rms}
     if gn.imu:  # attitude at 100 Hz: the platform's (heading of the pass and any rocking), 0.05° noise
         t_i = np.arange(-1.0, p.duration_s + 1.0, 0.01)
         irng = np.random.default_rng([seed, p.side, 3])

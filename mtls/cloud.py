@@ -67,6 +67,10 @@ class PointCloud:
         The frame ``xyz`` is expressed in.
     time_reference
         What the ``time`` column counts from.
+    metadata
+        What the readers state about the cloud as a whole, JSON-ready (kept by selections and by the mtls
+        formats: LAS, PCD, PLY): ``reflectance``, the statement of what the ``reflectance`` column means
+        (:mod:`mtls.reflectance`), which the detector reads back.
     validate
         Check shapes and finiteness (default). Only internal code that has
         already validated its inputs turns this off.
@@ -85,7 +89,7 @@ class PointCloud:
     1
     """
 
-    __slots__ = ("_xyz", "_columns", "crs", "frame", "time_reference")
+    __slots__ = ("_xyz", "_columns", "crs", "frame", "time_reference", "metadata")
 
     def __init__(
         self,
@@ -95,6 +99,7 @@ class PointCloud:
         crs: Any = None,
         frame: Frame | str = Frame.UNKNOWN,
         time_reference: TimeReference | str = TimeReference.UNKNOWN,
+        metadata: Mapping[str, Any] | None = None,
         validate: bool = True,
     ) -> None:
         arr = np.asarray(xyz, dtype=np.float64)
@@ -108,6 +113,7 @@ class PointCloud:
         self.crs = _as_crs(crs)
         self.frame = Frame.parse(frame)
         self.time_reference = TimeReference.parse(time_reference)
+        self.metadata: dict[str, Any] = dict(metadata or {})
 
     @staticmethod
     def _validate(xyz: np.ndarray, cols: dict[str, np.ndarray]) -> None:
@@ -198,7 +204,8 @@ class PointCloud:
     # -- building new clouds ------------------------------------------------------------
     def _like(self, xyz: np.ndarray, columns: dict[str, np.ndarray]) -> PointCloud:
         return PointCloud(
-            xyz, columns, crs=self.crs, frame=self.frame, time_reference=self.time_reference, validate=False
+            xyz, columns, crs=self.crs, frame=self.frame, time_reference=self.time_reference, metadata=self.metadata,
+            validate=False
         )
 
     def select(self, index: npt.ArrayLike | slice) -> PointCloud:
@@ -247,6 +254,7 @@ class PointCloud:
             crs=self.crs if crs is None else crs,
             frame=self.frame if frame is None else frame,
             time_reference=self.time_reference,
+            metadata=self.metadata,
         )
 
     @staticmethod
@@ -270,7 +278,8 @@ class PointCloud:
         """Join clouds end to end.
 
         All clouds must have the same column names (dtypes are promoted), the same
-        CRS and the same frame.
+        CRS and the same frame. The joined cloud keeps the ``metadata`` entries all of them agree on (clouds
+        whose reflectance means different things state none).
 
         Raises
         ------
@@ -285,7 +294,8 @@ class PointCloud:
         cols = {k: np.concatenate([pc[k] for pc in clouds]) for k in names}
         refs = {pc.time_reference for pc in clouds}
         ref = first.time_reference if len(refs) == 1 else TimeReference.UNKNOWN
-        return cls(xyz, cols, crs=first.crs, frame=first.frame, time_reference=ref, validate=False)
+        meta = {k: v for k, v in first.metadata.items() if all(pc.metadata.get(k) == v for pc in clouds[1:])}
+        return cls(xyz, cols, crs=first.crs, frame=first.frame, time_reference=ref, metadata=meta, validate=False)
 
     def equals(self, other: PointCloud) -> bool:
         """True when coordinates, columns (names, dtypes, values), CRS and frame are identical."""

@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "mtls"
 
 CORE = ("errors", "enums", "cloud", "params", "time", "provenance", "describe", "__init__", "testing", "take",
-        "rotation")
+        "rotation", "reflectance")
 LAYERS = [CORE, ("io",), ("georef", "cluster", "sizing"), ("orchard",), ("evaluate",), ("sim",), ("calibrate",),
           ("report",), ("pipeline",), ("label",), ("cli",), ("__main__",)]
 LEVEL = {name: k for k, names in enumerate(LAYERS) for name in names}

@@ -36,6 +36,7 @@ from mtls.cluster.tiles import TilePlan, plan_tiles, tiled_dbscan
 from mtls.describe import guess_reflectance_scale
 from mtls.errors import DataFormatError
 from mtls.params import DetectionParams
+from mtls.reflectance import threshold_warning
 
 __all__ = ["DetectionResult", "detect", "check_reflectance", "check_reflectance_scale", "cluster_points",
            "STAGE_PARAMS", "stage_key", "DetectorPoints", "DetectorSegments", "DetectorSplit", "detector_points",
@@ -286,6 +287,9 @@ def detector_points(cloud: PointCloud, params: DetectionParams, *, tile_m: float
     """Stage 1 of :func:`detect`: the reflectance threshold and the sparse outlier removal."""
     n = cloud.n_points
     r = _checked_reflectance(cloud) if n else np.zeros(0)
+    why = threshold_warning(cloud, float(params.reflectance_min_pct))  # the reader's statement, read back
+    if why is not None:
+        log.warning("%s", why)
     if progress is not None:
         progress("threshold")
     t = time.perf_counter()

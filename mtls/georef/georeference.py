@@ -39,6 +39,7 @@ from mtls.georef.transform import transform_points, valid_times
 from mtls.io.clock import packet_times, point_times
 from mtls.io.gnss import GnssTrack
 from mtls.io.velodyne import Vlp16Recording
+from mtls.reflectance import reflectance_statement
 from mtls.take import take
 from mtls.time import gps_to_utc
 
@@ -219,7 +220,9 @@ def georeference(
     cols = {"time": take(t_gnss, sel)}  # on the GNSS clock: the best estimate of the true time
     for name in OUTPUT_COLUMNS[1:]:
         cols[name] = take(pc[name], sel)
-    cloud = PointCloud(xyz, cols, crs=out_crs, frame="utm", time_reference=TimeReference.GPS)
+    statement = reflectance_statement(rec.reflectance_scale, sensor=rec.model, meaning=rec.reflectance_meaning)
+    cloud = PointCloud(xyz, cols, crs=out_crs, frame="utm", time_reference=TimeReference.GPS,
+                       metadata={"reflectance": statement})
     qc = {
         "time": qc_time,
         "time_offset_s": offset,

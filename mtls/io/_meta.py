@@ -45,12 +45,17 @@ def meta_json(cloud: PointCloud, *, max_line: int | None = None) -> str:
         "time_reference": cloud.time_reference.value,
         "dtypes": {k: v.dtype.str for k, v in cloud.columns.items()},
     }
+    if cloud.metadata:
+        meta["metadata"] = cloud.metadata
     text = json.dumps(meta, separators=(",", ":"))
     if max_line is None:
         return text
     if len(text) > max_line and meta["crs"] is not None:
         log.warning("CRS has no authority code and its WKT is too long for a header comment; not stored")
         meta["crs"] = None
+        text = json.dumps(meta, separators=(",", ":"))
+    if len(text) > max_line:
+        meta.pop("metadata", None)
         text = json.dumps(meta, separators=(",", ":"))
     if len(text) > max_line:
         meta["dtypes"] = {}
@@ -70,7 +75,8 @@ def apply_meta(cloud: PointCloud, text: str | None) -> PointCloud:
         cols = {k: (v.astype(dtypes[k]) if k in dtypes else v) for k, v in cloud.columns.items()}
         return PointCloud(
             cloud.xyz, cols, crs=meta.get("crs"), frame=meta.get("frame", "unknown"),
-            time_reference=meta.get("time_reference", "unknown"), validate=False,
+            time_reference=meta.get("time_reference", "unknown"),
+            metadata=meta.get("metadata") if isinstance(meta.get("metadata"), dict) else None, validate=False,
         )
     except (ValueError, KeyError, TypeError, AttributeError, SyntaxError):
         return cloud

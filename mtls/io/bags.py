@@ -353,6 +353,7 @@ def bag_pointcloud_recording(path: str | os.PathLike[str], *, topic: str | None 
     rec = Vlp16Recording(cloud, (stamp_arr - hour) * 1e6, stamp_arr, np.arange(len(stamps)), "strongest", 0, [],
                          len(stamps), counts, [], model=f"PointCloud2 {conns[0].topic}", packet_period_s=period,
                          calibration="driver", time_base="ros",
+                         reflectance_scale="raw" if intensity_name else "none",
                          reflectance_meaning=(f"the driver's {intensity_name!r} field as it is (its scale is the "
                                               "driver's)" if intensity_name else "none: the messages have no "
                                               "intensity or reflectivity field (0)"))

@@ -247,6 +247,13 @@ def _mtls_meta(header: Any) -> dict[str, Any] | None:
     return None
 
 
+def _cloud_metadata(header: Any) -> dict[str, Any]:
+    """The cloud's ``metadata`` recorded in the mtls VLR (a reader's reflectance statement); {} without one."""
+    meta = _mtls_meta(header)
+    found = meta.get("metadata") if isinstance(meta, dict) else None
+    return dict(found) if isinstance(found, dict) else {}
+
+
 def _mtls_specs(header: Any, path: Path) -> tuple[Frame, TimeReference, list[tuple[str, str, np.dtype]]] | None:
     """(frame, time reference, [(column, dimension, dtype)]) from the mtls VLR, None without one."""
     meta = _mtls_meta(header)
@@ -312,7 +319,8 @@ def _read_mtls_columns(path: Path, header: Any, plan: tuple, first: int = 0, cou
             values = values + GPS_STANDARD_OFFSET_S
         columns[name] = values.astype(dtype, copy=False)
     # scaled 32-bit integers with finite scale and offset: finite by construction (see _las_to_cloud)
-    return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref, validate=False)
+    return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref, metadata=_cloud_metadata(header),
+                      validate=False)
 
 
 def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
@@ -366,9 +374,10 @@ def _las_to_cloud(las: Any, path: Path, nonfinite: str) -> PointCloud:
     if np.isfinite(header.scales).all() and np.isfinite(header.offsets).all():
         # scaled 32-bit integers with finite scale and offset: finite by construction, and every
         # column has one value per point record, so the full validation is skipped (it is 20 % of a read)
-        return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref, validate=False)
+        return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref,
+                          metadata=_cloud_metadata(header), validate=False)
     xyz, columns = keep_rows(xyz, columns, ensure_finite_xyz(xyz, path, nonfinite=nonfinite))
-    return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref)
+    return PointCloud(xyz, columns, crs=crs, frame=frame, time_reference=time_ref, metadata=_cloud_metadata(header))
 
 
 @njit(cache=True, parallel=True)
@@ -415,6 +424,7 @@ class LasLayout:
     frame: str
     time_reference: str
     crs: Any
+    metadata: dict[str, Any] = dataclasses.field(default_factory=dict)  #: the cloud's (its first chunk's)
 
     @classmethod
     def of(cls, cloud: PointCloud) -> LasLayout:
@@ -425,7 +435,7 @@ class LasLayout:
         return cls(tuple(cloud.column_names), {n: v.dtype.str for n, v in cols.items()}, lossless,
                    {n: _finite_range(v) for n, v in cols.items()}, np.asarray(lo, np.float64),
                    np.asarray(hi, np.float64), cloud.n_points, cloud.frame.value, cloud.time_reference.value,
-                   cloud.crs)
+                   cloud.crs, dict(cloud.metadata))
 
     def merged(self, other: LasLayout) -> LasLayout:
         """The layout of this cloud followed by ``other`` (same columns)."""
@@ -583,7 +593,10 @@ def _plan_las(layout: LasLayout, compress: bool, xyz_scale_m: float, provenance:
                                                    else np.dtype(layout.dtypes[c])))
             for dim, c in extra.items()
         ])
-    meta = {"mtls_las_vlr": 1, "frame": layout.frame, "time_reference": time_ref.value, "columns": specs}
+    meta: dict[str, Any] = {"mtls_las_vlr": 1, "frame": layout.frame, "time_reference": time_ref.value,
+                            "columns": specs}
+    if layout.metadata:
+        meta["metadata"] = layout.metadata
     header.vlrs.append(
         laspy.VLR(
             user_id=_MTLS_USER_ID,

@@ -567,4 +567,8 @@ def read_velodyne_cloud(path: str | os.PathLike[str], *, nonfinite: str = "error
     pc = rec.cloud.without_columns("time_past_hour_s", "packet")
     cols = {"time": t}
     cols.update(pc.columns)
-    return PointCloud(pc.xyz, cols, frame="sensor", time_reference=ref, validate=False)
+    from mtls.reflectance import reflectance_statement
+
+    statement = reflectance_statement(rec.reflectance_scale, sensor=rec.model, meaning=rec.reflectance_meaning)
+    return PointCloud(pc.xyz, cols, frame="sensor", time_reference=ref, metadata={"reflectance": statement},
+                      validate=False)

@@ -161,7 +161,9 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
     if metadata is not None:
         topic["metadata"] = metadata
     rec = read_velodyne(lidar, vertical_offsets=vertical_offsets, sensor=sensor, calibration=calibration, **topic)
-    if rec.time_base == "ros":
+    from mtls.reflectance import COMPARABLE
+
+    if rec.reflectance_scale not in COMPARABLE:
         log.warning("%s: the reflectance of %s is %s: the detector's reflectance threshold, in %% of a calibrated "
                     "Velodyne's reflectivity, may not mean the same; map it with --reflectance-from and "
                     "--reflectance-scale", lidar, rec.model, rec.reflectance_meaning)

@@ -258,7 +258,16 @@ def map_reflectance(cloud: Any, *, column: str | None = None, scale: float | Non
             log.warning("%s: %d reflectance value(s) in (100, %g] %% (retro-reflectors) clipped to 100 %%",
                         path or "cloud", int(over.sum()), max_pct)
             r = np.minimum(r, 100.0)
-    return cloud.with_columns(reflectance=r.astype(np.float32))
+    out = cloud.with_columns(reflectance=r.astype(np.float32))
+    if column is not None or scale is not None:  # the user has said what the values are: % from now on
+        from mtls.reflectance import reflectance_statement, statement_of
+
+        was = statement_of(cloud)
+        sensor = was["sensor"] if was else "the cloud"
+        out.metadata["reflectance"] = reflectance_statement(
+            "percent", sensor=sensor, meaning=f"% of diffuse reflectance: {name} × {1.0 if scale is None else scale:g}"
+                                              " (--reflectance-from/--reflectance-scale)")
+    return out
 
 
 def read_manifest(path: str | os.PathLike[str]) -> tuple[list[Path], list[Path]]:

@@ -84,17 +84,35 @@ def _sensor_info(meta: Path) -> Any:
         info = core.SensorInfo(text)
     except (OSError, UnicodeDecodeError) as exc:
         raise DataFormatError(f"cannot read the Ouster metadata: {exc}", path=meta) from None
-    except RuntimeError as exc:  # ouster-sdk's validator: the critical issues, one a line
+    except (RuntimeError, ValueError) as exc:  # ouster-sdk's validator: the critical issues, one a line
         raise DataFormatError(f"not valid Ouster metadata: {' '.join(str(exc).split())}", path=meta) from None
-    if str(info.format.udp_profile_lidar) in ("OFF", "UNKNOWN") or info.format.pixels_per_column <= 0:
-        raise DataFormatError(f"the Ouster metadata gives no usable lidar packet format (udp_profile_lidar "
-                              f"{info.format.udp_profile_lidar}, {info.format.pixels_per_column} beams)", path=meta)
+    fmt = info.format
+    if (str(fmt.udp_profile_lidar) in ("OFF", "UNKNOWN") or not 1 <= fmt.pixels_per_column <= 256
+            or fmt.columns_per_frame not in (512, 1024, 2048, 4096) or not 1 <= fmt.columns_per_packet <= 64
+            or fmt.columns_per_frame % fmt.columns_per_packet or not fmt.fps > 0):
+        raise DataFormatError(f"the Ouster metadata gives no usable lidar data format (udp_profile_lidar "
+                              f"{fmt.udp_profile_lidar}, {fmt.pixels_per_column} beams, {fmt.columns_per_frame} "
+                              f"columns in packets of {fmt.columns_per_packet}; expected up to 256 beams, 512-4096 "
+                              f"columns, {fmt.fps} rotations a second)", path=meta)
+    alt, az = np.asarray(info.beam_altitude_angles, float), np.asarray(info.beam_azimuth_angles, float)
+    if (alt.size != fmt.pixels_per_column or az.size != alt.size or not np.isfinite(np.r_[alt, az]).all()
+            or np.abs(alt).max() > 90 or np.abs(az).max() > 180
+            or not np.isfinite(np.asarray(info.beam_to_lidar_transform, float)).all()
+            or not np.isfinite(np.asarray(info.lidar_to_sensor_transform, float)).all()):
+        raise DataFormatError(f"the Ouster metadata's beam intrinsics are not {fmt.pixels_per_column} finite "
+                              "altitudes (|°| <= 90) and azimuths (|°| <= 180) with finite transforms", path=meta)
     return info, json.loads(text)
+
+
+def _table(doc: Any, name: str) -> dict[str, Any]:
+    """A table of the metadata JSON, {} where it is missing or not a table."""
+    value = doc.get(name) if isinstance(doc, dict) else None
+    return value if isinstance(value, dict) else {}
 
 
 def _clock(info: Any, doc: dict[str, Any]) -> str:
     """The sensor's timestamp mode, from the metadata."""
-    mode = doc.get("config_params", {}).get("timestamp_mode") or str(info.config.timestamp_mode or "")
+    mode = _table(doc, "config_params").get("timestamp_mode") or str(info.config.timestamp_mode or "")
     return str(mode).split(".")[-1] or "TIME_FROM_INTERNAL_OSC"
 
 
@@ -106,17 +124,18 @@ def _utc_shift_s(mode: str, doc: dict[str, Any], first_ns: int) -> float:
     if mode == "TIME_FROM_PTP_1588":
         approx_utc = first_ns * 1e-9 - 37.0
         return float(leap_seconds(np.array([approx_utc]))[0]) + _TAI_MINUS_GPS_S
-    return float(doc.get("config_params", {}).get("nmea_leap_seconds", 0) or 0)
+    leap = _table(doc, "config_params").get("nmea_leap_seconds", 0)
+    return float(leap) if isinstance(leap, (int, float)) else 0.0
 
 
 def _reflectance(info: Any, doc: dict[str, Any]) -> tuple[str, str]:
     """(scale, meaning) of the REFLECTIVITY channel by the metadata."""
-    cal = doc.get("calibration_status", {}).get("reflectivity", {})
+    cal = _table(_table(doc, "calibration_status"), "reflectivity")
     profile = str(info.format.udp_profile_lidar)
     if cal.get("valid") is False:
         return "raw", ("Ouster REFLECTIVITY without a valid reflectivity calibration (calibration_status): the "
                        "sensor's own scale, not % of diffuse reflectance")
-    if profile.endswith("LEGACY") and "calibration_status" not in doc:
+    if profile.endswith("LEGACY") and not _table(doc, "calibration_status"):
         return "raw", ("Ouster REFLECTIVITY of a firmware before 2.1 (LEGACY profile, no calibration status): "
                        "the sensor's own scale, not % of diffuse reflectance")
     return "calibrated_reflectivity", OUSTER_REFLECTIVITY
@@ -161,10 +180,10 @@ def read_ouster(path: str | os.PathLike[str], *, metadata: str | os.PathLike[str
     mode = _clock(info, doc)
     h, w = int(info.format.pixels_per_column), int(info.format.columns_per_frame)
     cpp = int(info.format.columns_per_packet)
-    lut = core.XYZLut(info)
     try:
+        lut = core.XYZLut(info)
         src = opcap.PcapFrameSetSource(str(p), meta=[str(meta)])
-    except RuntimeError as exc:
+    except (RuntimeError, ValueError, MemoryError) as exc:
         raise DataFormatError(f"ouster-sdk cannot read the capture with {meta.name}: {exc}", path=p) from None
     fields = set()
     parts: list[dict[str, np.ndarray]] = []
@@ -173,6 +192,7 @@ def read_ouster(path: str | os.PathLike[str], *, metadata: str | os.PathLike[str
     n_pk = 0
     window_got: list[np.ndarray] = []  # per rotation: for each packet of the column window, did it arrive
     col = np.broadcast_to(np.arange(w)[None, :], (h, w))
+    k = -1
     try:
         for k, frames in enumerate(src):
             fr = frames[0]
@@ -208,6 +228,8 @@ def read_ouster(path: str | os.PathLike[str], *, metadata: str | os.PathLike[str
                 if name in fields:
                     part[out] = core.destagger(info, np.asarray(fr.field(name)))[keep].astype(np.float32)
             parts.append(part)
+    except (RuntimeError, ValueError, IndexError) as exc:  # ouster-sdk on packets its metadata does not describe
+        raise DataFormatError(f"ouster-sdk cannot decode rotation {k + 1} with {meta.name}: {exc}", path=p) from None
     finally:
         src.close()
     if n_pk == 0:
@@ -247,6 +269,10 @@ def read_ouster(path: str | os.PathLike[str], *, metadata: str | os.PathLike[str
     if "signal" in cat:
         cols["signal"] = cat["signal"]
     cols.update({"return_type": np.ones(n, np.uint8), "frame": cat["frame"], "packet": cat["packet"]})
+    bad = ~np.isfinite(xyz_all).all(axis=1)
+    if bad.any():
+        raise DataFormatError(f"{int(bad.sum())} point(s) with non-finite coordinates from the beam intrinsics of "
+                              f"{meta.name}", path=p)
     cloud = PointCloud(xyz_all, cols, frame="sensor", time_reference=TimeReference.RELATIVE)
     counts = {"data_packets": n_pk, "dropped_packets": dropped, "position_packets": 0,
               "position_packets_truncated": 0, "rotations": len(parts),

@@ -56,6 +56,20 @@ def _pcapng_from_pcap(src: Path, dst: Path) -> Path:
     return dst
 
 
+def _ouster_seed(folder: Path, model, metadata, write) -> tuple[Path, Path]:
+    """Two rotations of an OS1-64 (512 columns) in a 32-column window: 4 packets of 16 columns."""
+    meta = metadata(model, columns=512, fps=10, window=(256, 287), serial="992200000099", init_id=99)
+    frames = []
+    for f in range(2):
+        valid = (np.arange(512) >= 256) & (np.arange(512) <= 287)
+        r = np.where(valid[None, :], np.arange(64)[:, None] * 10 + 2000, 0).astype(np.uint32)
+        ts = np.where(valid, 1_790_000_000 * 10**9 + f * 10**8 + np.arange(512) * 195_312, 0).astype(np.uint64)
+        frames.append({"frame_id": f, "range_mm": r, "reflectivity": np.full((64, 512), 40, np.uint8),
+                       "timestamp_ns": ts, "valid": valid,
+                       "host_ns": 1_789_999_963 * 10**9 + f * 10**8 + np.arange(32) * 3_125_000})
+    return write(folder / "seed_ouster.pcap", meta, frames)
+
+
 def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[Path], object]]]:
     """name -> (seed file, reader); each reader raises MtlsError on bad input, or returns."""
     import mtls.io as mio
@@ -128,6 +142,14 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
         s["bag1_pointcloud2"] = (ros1, lambda p: (read_velodyne(p), bag_gnss(p)))
     except ImportError:  # rosbags missing: the bag tests say so
         pass
+    try:  # an Ouster capture (ouster-sdk's encoder): the pcap mutated with its metadata, and the metadata
+        from mtls.sim.ouster import OUSTER_MODELS, ouster_metadata, write_ouster_pcap
+
+        o_pcap, o_json = _ouster_seed(folder, OUSTER_MODELS["os1-64"], ouster_metadata, write_ouster_pcap)
+        s["ouster_pcap"] = (o_pcap, lambda p: read_velodyne(p, metadata=o_json))
+        s["ouster_json"] = (o_json, lambda p: read_velodyne(o_pcap, metadata=p))
+    except ImportError:  # ouster-sdk missing: the Ouster tests say so
+        pass
     nmea = folder / "seed.nmea"
     def sentence(body: str) -> str:
         check = 0
@@ -168,7 +190,8 @@ def make_seeds(folder: Path, realdata: Path) -> dict[str, tuple[Path, Callable[[
 FORMATS = ("las", "laz", "pcd_ascii", "pcd_binary", "pcd_binary_compressed", "ply_ascii", "ply_binary", "csv", "xyz",
            "txt", "txt_headerless", "npz", "pcap", "pcapng", "bag", "nmea", "grap_track", "gnss_csv", "boxes_csv",
            "detect_toml", "rig_toml", "twin_toml", "pcap_vlp32c", "pcap_vls128", "pcap_hdl32e", "calibration_xml",
-           "bag2_mcap", "bag2_sqlite3", "bag1_pointcloud2")
+           "bag2_mcap", "bag2_sqlite3", "bag1_pointcloud2", "ouster_pcap", "ouster_json")
 #: the text formats, which also get number-level mutations
 TEXT_FORMATS = frozenset({"pcd_ascii", "ply_ascii", "csv", "xyz", "txt", "txt_headerless", "nmea", "grap_track",
-                          "gnss_csv", "boxes_csv", "detect_toml", "rig_toml", "twin_toml", "calibration_xml"})
+                          "gnss_csv", "boxes_csv", "detect_toml", "rig_toml", "twin_toml", "calibration_xml",
+                          "ouster_json"})

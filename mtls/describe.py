@@ -82,6 +82,9 @@ def describe(cloud: PointCloud) -> dict[str, Any]:
         out["time"] = span
     if "reflectance" in cloud:
         out["reflectance_scale"] = guess_reflectance_scale(cloud["reflectance"])
+        stated = cloud.metadata.get("reflectance")
+        if isinstance(stated, dict):  # what the reader said it is (mtls.reflectance)
+            out["reflectance_stated"] = stated
     elif "intensity" in cloud:
         out["intensity_scale"] = guess_reflectance_scale(cloud["intensity"])
     return out

@@ -41,6 +41,9 @@ def _text(path: str, d: dict) -> str:
                      f"{t['duration_s']:.3f} s{extra})")
     if "reflectance_scale" in d:
         lines.append(f"  reflectance scale looks like: {d['reflectance_scale']}")
+    if "reflectance_stated" in d:
+        st = d["reflectance_stated"]
+        lines.append(f"  reflectance stated by the reader: {st.get('scale')} ({st.get('sensor')}): {st.get('meaning')}")
     elif "intensity_scale" in d:
         lines.append(f"  no reflectance column; intensity scale looks like: {d['intensity_scale']}")
     lines.append("  columns:")

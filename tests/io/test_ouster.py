@@ -131,11 +131,14 @@ def test_an_unsynchronised_clock_goes_onto_the_host_clock(tmp_path, caplog):
     assert abs(float(utc.min()) - host0 * 1e-9) < 0.2  # on the host clock, within a rotation
 
 
-def test_info_and_convert_read_an_ouster_capture(capture, tmp_path):
+def test_info_and_convert_read_an_ouster_capture(capture, tmp_path, capsys):
     from mtls.cli.main import main
 
     pcap, meta_path, frames = capture
-    assert main(["info", str(pcap), "--json", "-q"]) == 0
+    assert main(["info", str(pcap), "--json"]) == 0
+    (d,) = json.loads(capsys.readouterr().out)
+    assert d["reflectance_stated"]["scale"] == "calibrated_reflectivity" and d["reflectance_stated"]["sensor"] == \
+        "OS-1-64"
     out = tmp_path / "rec.las"
     assert main(["convert", str(pcap), str(out), "--metadata", str(meta_path), "-q"]) == 0
     cloud = mio.read(out)

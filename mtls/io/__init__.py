@@ -9,8 +9,8 @@ format      extensions                  module
 ``text``    ``.txt``, ``.xyz``, ``.csv``  :mod:`mtls.io.text`
 ``npz``     ``.npz``                    :mod:`mtls.io.npz`
 velodyne    ``.pcap``, ``.pcapng``,     :mod:`mtls.io.velodyne` (read only: Velodyne recordings;
-            ``.bag``, ``.db3``,         ROS 1/2 bags of packets or PointCloud2, :mod:`mtls.io.bags`)
-            ``.mcap``
+            ``.bag``, ``.db3``,         ROS 1/2 bags of packets or PointCloud2, :mod:`mtls.io.bags`;
+            ``.mcap``                   an Ouster pcap with its metadata JSON, :mod:`mtls.io.ouster`)
 ==========  ==========================  ======================================
 """
 

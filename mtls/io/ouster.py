@@ -35,11 +35,14 @@ import json
 import logging
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mtls.errors import DataFormatError
+
+if TYPE_CHECKING:
+    from mtls.io.velodyne import VelodyneRecording
 
 __all__ = ["read_ouster", "ouster_metadata_path", "is_ouster_metadata", "OUSTER_REFLECTIVITY"]
 
@@ -141,7 +144,7 @@ def _reflectance(info: Any, doc: dict[str, Any]) -> tuple[str, str]:
     return "calibrated_reflectivity", OUSTER_REFLECTIVITY
 
 
-def read_ouster(path: str | os.PathLike[str], *, metadata: str | os.PathLike[str] | None = None):
+def read_ouster(path: str | os.PathLike[str], *, metadata: str | os.PathLike[str] | None = None) -> VelodyneRecording:
     """Read an Ouster pcap with its metadata JSON as a recording (see the module docstring).
 
     Parameters

@@ -171,6 +171,20 @@ def _velodyne_pass(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
     return {f"pcap_{p.side}": pcap}, truth_parts
 
 
+def _check_velodyne_model(name: str) -> None:
+    """Raise a ConfigError naming every scanner the twin simulates unless ``name`` is a Velodyne model."""
+    from mtls.errors import ConfigError
+    from mtls.io.velodyne_models import SENSOR_NAMES, model_by_name
+    from mtls.sim.ouster import OUSTER_MODELS
+
+    try:
+        model_by_name(name)
+    except ConfigError:
+        names = sorted(set(SENSOR_NAMES) - {"auto"}) + sorted(OUSTER_MODELS)
+        raise ConfigError(f"The 'model' parameter of [scanner] must be one of {names}. Got {name!r} instead.",
+                          key="model") from None
+
+
 def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, seed: int, utc0: float,
                    rot: np.ndarray, trans: np.ndarray, out_dir: Path, progress) -> tuple[dict, dict]:
     sc, mo, gn = cfg.scanner, cfg.motion, cfg.gnss
@@ -237,6 +251,8 @@ def _simulate_side(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
 def simulate(cfg: TwinConfig, seed: int, out_dir: str | os.PathLike[str], *,
              progress: Callable[[str], None] | None = None) -> TwinResult:
     """Simulate the configured experiment and write its raw files and truth (see the module docstring)."""
+    if not is_ouster_model(cfg.scanner.model):
+        _check_velodyne_model(cfg.scanner.model)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scene = build_scene(cfg.scene, seed)

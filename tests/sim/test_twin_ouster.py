@@ -89,3 +89,27 @@ def test_the_ouster_pass_as_a_ros2_bag_gives_the_pcap_cloud(ouster_twin, pcap_ro
     dist, _ = cKDTree(a.xyz).query(b.xyz)
     # the same points, to a step of the LAS grid (0.1 mm) and the float32 of the PointCloud2
     assert abs(a.n_points - b.n_points) <= 1e-3 * a.n_points and np.percentile(dist, 99.9) <= 2e-4
+
+
+def test_the_ouster_window_by_hand_and_its_limits():
+    """Column m of W points at azimuth 360·m/W - 90° (clockwise from the sensor's +y): the twin's default field
+    of view, 90° ± 75°, plus the beams' ±3.164° offsets, is columns 289.7 .. 734.3 of 1024, sent as the packets
+    of 16 columns holding them: 288 .. 735."""
+    from mtls.errors import ConfigError
+    from mtls.sim.ouster import OUSTER_MODELS, column_window
+
+    model = OUSTER_MODELS["os1-64"]
+    assert column_window(model, 1024, 90.0, 150.0) == (288, 735)
+    assert column_window(model, 512, 90.0, 150.0) == (144, 367)  # 144.9 .. 367.2
+    with pytest.raises(ConfigError, match="must not cross the start of its rotation"):
+        column_window(model, 1024, 270.0, 150.0)
+
+
+def test_an_unknown_twin_scanner_is_named_with_the_choices(tmp_path):
+    from mtls.errors import ConfigError
+    from mtls.sim.twin import simulate
+
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, scanner=dataclasses.replace(cfg.scanner, model="os2-128"))
+    with pytest.raises(ConfigError, match=r"'model' parameter of \[scanner\].*'os1-64'.*Got 'os2-128'"):
+        simulate(cfg, 1, tmp_path / "t")

@@ -46,9 +46,9 @@ MTLS_OUTPUTS: dict[str, tuple[str, ...]] = {
     "georef": ("*.qc.json",),  # the cloud beside it is an input (of mtls detect), never skipped
     "orchard": ("*.trees.csv", "*.trees.geojson", "*.fruit.csv", "*.fruit.geojson", "*.yield.csv", "*.orchard.json",
                 "block.csv", "block.partial.csv"),
-    "simulate": ("side_*.pcap", "side_*.nmea", "side_*.imu.csv", "rig.toml", "truth_boxes.csv", "truth_apples.csv",
-                 "truth.las", "twin.json", "checks.json", "labelled_boxes.csv", "camera_*/frame_*.png",
-                 "camera_*/frame_*.npz", "camera_*/camera.toml"),
+    "simulate": ("side_*.pcap", "side_*.json", "side_*.nmea", "side_*.imu.csv", "rig.toml", "truth_boxes.csv",
+                 "truth_apples.csv", "truth.las", "twin.json", "checks.json", "labelled_boxes.csv",
+                 "camera_*/frame_*.png", "camera_*/frame_*.npz", "camera_*/camera.toml"),
     "sweep": ("results.csv", "best.toml", "sweep.json", "report.md", "report.html"),
     "size": ("sizes.csv", "sizes.json"),
     "count-views": ("tracks.csv", "tracks.json", "*.tree_counts.csv"),
@@ -258,7 +258,16 @@ def map_reflectance(cloud: Any, *, column: str | None = None, scale: float | Non
             log.warning("%s: %d reflectance value(s) in (100, %g] %% (retro-reflectors) clipped to 100 %%",
                         path or "cloud", int(over.sum()), max_pct)
             r = np.minimum(r, 100.0)
-    return cloud.with_columns(reflectance=r.astype(np.float32))
+    out = cloud.with_columns(reflectance=r.astype(np.float32))
+    if column is not None or scale is not None:  # the user has said what the values are: % from now on
+        from mtls.reflectance import reflectance_statement, statement_of
+
+        was = statement_of(cloud)
+        sensor = was["sensor"] if was else "the cloud"
+        out.metadata["reflectance"] = reflectance_statement(
+            "percent", sensor=sensor, meaning=f"% of diffuse reflectance: {name} × {1.0 if scale is None else scale:g}"
+                                              " (--reflectance-from/--reflectance-scale)")
+    return out
 
 
 def read_manifest(path: str | os.PathLike[str]) -> tuple[list[Path], list[Path]]:

@@ -16,7 +16,8 @@ from typing import Any, TypeVar
 from mtls.errors import ConfigError
 
 __all__ = ["ParsableEnum", "Frame", "TimeReference", "ReflectanceRule", "DbscanCoreRule", "DbscanGrowth",
-           "VolumeMethod", "PsiBasis", "SplitMethod", "Assignment", "Odometry", "GnssFormat", "choices_text"]
+           "VolumeMethod", "PsiBasis", "SplitMethod", "Assignment", "Odometry", "GnssFormat", "LabelsForm",
+           "choices_text"]
 
 
 def choices_text(values: Any) -> str:
@@ -149,8 +150,15 @@ class GnssFormat(ParsableEnum):
     CSV = "csv"
 
 
+class LabelsForm(ParsableEnum):
+    """``labels``: what ``mtls detect``'s ``<stem>.labels.las`` holds (:mod:`mtls.io.labels`)."""
+
+    CANDIDATES = "candidates"  #: the points past the reflectance threshold, with ``source_index`` (the default)
+    ALL = "all"  #: every input point and column, a full copy of the cloud
+
+
 #: the key each option enum is spelled by (the default ``key`` of :meth:`ParsableEnum.parse`)
 _OPTION_KEYS = {"ReflectanceRule": "reflectance_rule", "DbscanCoreRule": "dbscan_core_rule",
                 "DbscanGrowth": "dbscan_growth", "VolumeMethod": "volume_method", "PsiBasis": "psi_basis",
                 "SplitMethod": "split", "Assignment": "assignment", "Odometry": "odometry",
-                "GnssFormat": "gnss_format"}
+                "GnssFormat": "gnss_format", "LabelsForm": "labels"}

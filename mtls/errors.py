@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 
 __all__ = ["describe_error", "MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError",
-           "UsageError", "MissingColumnError", "decode_text"]
+           "UsageError", "MissingColumnError", "SourceCloudError", "decode_text"]
 
 
 class MtlsError(Exception):
@@ -19,6 +19,11 @@ class MtlsError(Exception):
 
 class InputError(MtlsError, ValueError):
     """Input that mtls cannot use as given: clouds that cannot be combined, a cloud too large to grid untiled."""
+
+
+class SourceCloudError(InputError):
+    """A labels file's source cloud (the one its ``source_index`` points into) is missing or is another file
+    than the one it was made from (its SHA-256 differs); the message names both files."""
 
 
 class UsageError(MtlsError, ValueError):

@@ -21,7 +21,7 @@ from mtls.cli.options import (
     reflectance_options,
     report_batch,
 )
-from mtls.enums import SplitMethod
+from mtls.enums import LabelsForm, SplitMethod
 
 HELP = "detect fruit in point clouds (Gené-Mola et al. 2019)"
 log = logging.getLogger(__name__)
@@ -43,6 +43,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_shared(p, "--no-fp-filter", action="store_true", help="skip the false-positive filter")
     add_shared(p, "--model", default=None, metavar="MODEL",
                   help="a calibrated detector from mtls train (a .skops file; replaces --split and --config)")
+    add_shared(p, "--labels", metavar="FORM", choices=LabelsForm.choices(), default=LabelsForm.CANDIDATES.value,
+               help="what <stem>.labels.las holds: candidates (default), the points past the reflectance threshold "
+                    "with their source_index into the input and its SHA-256, as large as the answer (the commands "
+                    "that read labels read the input for the other points where they need them; mtls labels "
+                    "expand rebuilds the full copy); all, every input point and column, a second copy of the cloud")
     p.add_argument("--sphere-fit", action="store_true",
                    help="add a RANSAC sphere fit per fruit (centre and diameter, m)")
     p.add_argument("--tile-m", type=float, default=None, metavar="L",
@@ -70,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
                                                fp_filter=False if args.no_fp_filter else None)
     job = DetectJob(out_dir=str(args.out), params=params, split=split, fp_filter=fp_filter,  # checks every value
                     model_path=args.model, sphere_fit=args.sphere_fit, reflectance=reflectance_options(args),
-                    tile_m=args.tile_m, memory_gb=args.memory_gb, chunk_points=args.chunk_points)
+                    tile_m=args.tile_m, memory_gb=args.memory_gb, chunk_points=args.chunk_points,
+                    labels=args.labels)
     if args.model:
         from mtls.calibrate.learn import load_model
 

@@ -29,7 +29,7 @@ from mtls.errors import describe_error
 
 #: command name -> module in mtls.cli
 COMMANDS = ("run", "info", "convert", "merge", "georef", "simulate", "detect", "evaluate", "steps", "reflectance",
-            "sweep", "train", "orchard", "report", "size", "count-views", "label")
+            "sweep", "train", "orchard", "report", "size", "count-views", "label", "labels")
 
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_INTERNAL, EXIT_PIPE = 0, 1, 2, 70, 141
 #: commands that run numba kernels (every one reads or writes clouds: LAS columns, take, the detector...):

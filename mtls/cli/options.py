@@ -234,7 +234,8 @@ SHARED_OPTIONS: dict[str, SharedOption] = _table(
                  metavar="DIR|JSON"),
     SharedOption(("--detections",), "mtls detect output folders (or their *.detections.csv)", metavar="DIR"),
     SharedOption(("--trees",), "known trunk positions: a CSV with columns x_m, y_m (UTM)", metavar="CSV"),
-    SharedOption(("--labels",), "the labelled clouds of mtls detect (*.labels.las)", metavar="LAS"),
+    SharedOption(("--labels",), "the labelled clouds of mtls detect (*.labels.las): the files (LAS), or what "
+                 "detect writes in them (FORM: candidates or all)", metavars=("LAS", "FORM")),
     SharedOption(("--cloud",), "the georeferenced row the trees are found in", metavar="CLOUD"),
     SharedOption(("--model",), "a calibrated detector from mtls train (a .skops file)", metavar="MODEL"),
     SharedOption(("--sensor",), "the LiDAR of a Velodyne recording: auto (from its packets) or vlp16, puck-lite, "

@@ -49,7 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--aggregate", choices=("median", "mean"), default="median", help="over the frames")
     p.add_argument("--correction", type=float, default=1.0, metavar="F",
                    help="per-cultivar factor on the diameters (default 1; see mtls.sizing.size.fit_correction)")
-    labels = add_shared(p, "--labels", dest="cloud", nargs="+", default=None,
+    labels = add_shared(p, "--labels", dest="cloud", nargs="+", default=None, metavar="LAS",
                         help="the detections' labelled clouds (mtls detect's *.labels.las, one per detections file): "
                              "the scan-line diameter")
     add_deprecated(p, "--cloud", labels)

@@ -38,7 +38,7 @@ from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_
 from mtls.io._las_checks import check_parsed_header, check_raw_header
 
 __all__ = ["read_las", "read_las_chunks", "write_las", "write_las_chunks", "LasLayout", "reads_as_columns",
-           "GPS_STANDARD_OFFSET_S"]
+           "read_mtls_records", "GPS_STANDARD_OFFSET_S"]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +65,8 @@ _STANDARD_DIMS: dict[str, tuple[str, int, int]] = {
 }
 _BIT_DIMS = frozenset({"return_number", "number_of_returns", "scanner_channel"})  #: standard dims inside a byte
 _PACK_POINTS = 1 << 18  #: records packed per slice while writing (a buffer of a few MB, reused)
+_LAZ_CHUNK_POINTS = 50_000  #: points per LAZ chunk (laszip's default, which lazrs writes)
+_LABELS_RECORD_ID = 3  #: the VLR record id of a labels file's source (:mod:`mtls.io.labels`)
 _FLAGS = ("synthetic", "key_point", "withheld", "overlap", "scan_direction_flag", "edge_of_flight_line")
 _FOREIGN_DIMS = (
     "intensity",
@@ -245,6 +247,36 @@ def _mtls_meta(header: Any) -> dict[str, Any] | None:
             except (ValueError, UnicodeDecodeError):
                 return None
     return None
+
+
+def read_mtls_records(path: str | os.PathLike[str]) -> dict[int, dict[str, Any]]:
+    """The JSON records mtls wrote into a LAS/LAZ file's VLRs, by record id (1: the column map, 2: the
+    provenance, 3: a labels file's source, :mod:`mtls.io.labels`); the header alone is read.
+
+    Raises
+    ------
+    DataFormatError
+        For a file that is not LAS/LAZ, or a record that is not JSON.
+    """
+    import laspy
+
+    p = check_readable(path)
+    check_raw_header(p, p.stat().st_size)
+    try:
+        with laspy.open(p) as reader:
+            vlrs = list(reader.header.vlrs)
+    except (KeyboardInterrupt, SystemExit, MemoryError):
+        raise
+    except BaseException as exc:  # laspy raises many types on a corrupt header
+        raise DataFormatError(f"corrupt LAS/LAZ header ({type(exc).__name__}: {exc})", path=p) from None
+    out: dict[int, dict[str, Any]] = {}
+    for vlr in vlrs:
+        if getattr(vlr, "user_id", "") == _MTLS_USER_ID and hasattr(vlr, "record_data"):
+            try:
+                out[int(vlr.record_id)] = json.loads(bytes(vlr.record_data).decode("utf-8"))
+            except (ValueError, UnicodeDecodeError):
+                raise DataFormatError(f"the mtls VLR record {vlr.record_id} is not JSON", path=p) from None
+    return out
 
 
 def _mtls_specs(header: Any, path: Path) -> tuple[Frame, TimeReference, list[tuple[str, str, np.dtype]]] | None:
@@ -449,6 +481,7 @@ def write_las(
     compress: bool | None = None,
     xyz_scale_m: float = 1e-4,
     provenance: dict[str, Any] | None = None,
+    labels_source: dict[str, Any] | None = None,
 ) -> Path:
     """Write a cloud as LAS 1.4 (format 6, 7 or 8), or LAZ when ``compress``.
 
@@ -466,14 +499,22 @@ def write_las(
     provenance
         A JSON-ready record (parameters, versions, input hashes) stored in a VLR
         (user id ``mtls``, record 2).
+    labels_source
+        A labels file's record of its source cloud (user id ``mtls``, record 3; :mod:`mtls.io.labels`).
 
     Returns
     -------
     Path
         The written file.
+
+    Notes
+    -----
+    LAZ is compressed by lazrs' parallel compressor (laspy's ``LazBackend.LazrsParallel``) on every core:
+    it compresses the 50,000-point chunks of one write call side by side, so the records go to it in
+    slices of a few chunks per core.
     """
     return write_las_chunks(lambda: iter([cloud]), LasLayout.of(cloud), path, compress=compress,
-                            xyz_scale_m=xyz_scale_m, provenance=provenance)
+                            xyz_scale_m=xyz_scale_m, provenance=provenance, labels_source=labels_source)
 
 
 def write_las_chunks(
@@ -484,6 +525,7 @@ def write_las_chunks(
     compress: bool | None = None,
     xyz_scale_m: float = 1e-4,
     provenance: dict[str, Any] | None = None,
+    labels_source: dict[str, Any] | None = None,
 ) -> Path:
     """:func:`write_las` for a cloud given as chunks (never whole in memory): the same bytes.
 
@@ -497,13 +539,14 @@ def write_las_chunks(
     out = Path(path)
     if compress is None:
         compress = out.suffix.lower() == ".laz"
-    plan = _plan_las(layout, bool(compress), xyz_scale_m, provenance)
+    plan = _plan_las(layout, bool(compress), xyz_scale_m, provenance, labels_source)
     with atomic_path(out) as tmp:
         if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
             with tmp.open("wb") as fh:
-                laspy.LasData(plan.header).write(fh, do_compress=plan.compress)
+                laspy.LasData(plan.header).write(fh, do_compress=plan.compress, laz_backend=_laz_backend(plan))
             return out
-        with tmp.open("wb") as fh, laspy.LasWriter(fh, plan.header, do_compress=plan.compress, closefd=False) as writer:
+        with tmp.open("wb") as fh, laspy.LasWriter(fh, plan.header, do_compress=plan.compress, closefd=False,
+                                                   laz_backend=_laz_backend(plan)) as writer:
             stats = _RecordStats() if plan.compiled else None
             for chunk in chunks():
                 if not chunk.n_points:
@@ -536,7 +579,20 @@ class _LasPlan:
         return not self.compress and not self.bit_dims
 
 
-def _plan_las(layout: LasLayout, compress: bool, xyz_scale_m: float, provenance: dict[str, Any] | None) -> _LasPlan:
+def _laz_backend(plan: _LasPlan) -> Any:
+    """lazrs' parallel compressor for LAZ (None for LAS: laspy writes no compressor)."""
+    import laspy
+
+    return laspy.LazBackend.LazrsParallel if plan.compress else None
+
+
+def _laz_slice_points() -> int:
+    """Records per write call to the parallel compressor: two LAZ chunks per core, at least :data:`_PACK_POINTS`."""
+    return max(_PACK_POINTS, 2 * _LAZ_CHUNK_POINTS * (os.cpu_count() or 1))
+
+
+def _plan_las(layout: LasLayout, compress: bool, xyz_scale_m: float, provenance: dict[str, Any] | None,
+              labels_source: dict[str, Any] | None = None) -> _LasPlan:
     """The header and the column mapping of a file of ``layout`` (see the module docstring)."""
     import laspy
 
@@ -598,6 +654,10 @@ def _plan_las(layout: LasLayout, compress: bool, xyz_scale_m: float, provenance:
             raise ValueError(f"provenance record of {len(blob)} bytes exceeds a VLR's 65,535")
         header.vlrs.append(laspy.VLR(user_id=_MTLS_USER_ID, record_id=2, description="mtls provenance",
                                      record_data=blob))
+    if labels_source is not None:
+        blob = json.dumps(labels_source, separators=(",", ":"), sort_keys=True).encode("utf-8")
+        header.vlrs.append(laspy.VLR(user_id=_MTLS_USER_ID, record_id=_LABELS_RECORD_ID,
+                                     description="mtls labels source", record_data=blob))
     if layout.crs is not None:
         header.add_crs(layout.crs)
     return _LasPlan(header=header, compress=compress, time_ref=time_ref, standard=standard, extra=extra,
@@ -615,9 +675,10 @@ def _write_records_laspy(writer: Any, plan: _LasPlan, cloud: PointCloud) -> None
     scales, offsets = np.asarray(plan.header.scales, np.float64), np.asarray(plan.header.offsets, np.float64)
     cols = cloud.columns
     n = cloud.n_points
-    buf = np.zeros(min(n, _PACK_POINTS), fmt.dtype())
-    for a in range(0, n, _PACK_POINTS):
-        b = min(n, a + _PACK_POINTS)
+    step = _laz_slice_points() if plan.compress else _PACK_POINTS
+    buf = np.zeros(min(n, step), fmt.dtype())
+    for a in range(0, n, step):
+        b = min(n, a + step)
         rec = buf[: b - a]
         for k, dim in enumerate(("X", "Y", "Z")):
             rec[dim] = np.round((cloud.xyz[a:b, k] - offsets[k]) / scales[k])

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mtls.enums import SplitMethod
+from mtls.enums import LabelsForm, SplitMethod
 from mtls.errors import ConfigError
 from mtls.params import DetectionParams, check_bool, check_choice, check_number, check_range, check_type, params_to_dict
 from mtls.pipeline.batch import Job
@@ -57,6 +57,7 @@ class DetectJob(Job):
     tile_m: float | None = None  #: --tile-m: run tiled (the same outputs)
     memory_gb: float | None = None  #: --memory-gb: tile by itself above this estimate (default 60 % of RAM)
     chunk_points: int | None = None  #: --chunk-points: LAS/LAZ chunk size of a tiled run
+    labels: str = "candidates"  #: --labels: what <stem>.labels.las holds (mtls.io.labels)
     name: str = "detect"
     #: the loaded model, its SHA-256 and the file identity they were read at: this job's own (not pickled, so a
     #: worker reads the file as it is when its task runs; a new job reads a changed file again)
@@ -71,6 +72,7 @@ class DetectJob(Job):
         check_type(self, "out_dir", (str, os.PathLike))
         check_type(self, "params", DetectionParams)
         check_choice(self, "split", SplitMethod)
+        check_choice(self, "labels", LabelsForm)
         check_bool(self, "fp_filter")
         check_type(self, "model_path", (str, os.PathLike), optional=True)
         check_bool(self, "sphere_fit")
@@ -113,7 +115,8 @@ class DetectJob(Job):
         model, model_sha = self._loaded()
         ident = {"params": params_to_dict(model.params if model is not None else self.params),
                  "split": "model" if model is not None else self.split, "fp_filter": self.fp_filter,
-                 "sphere_fit": self.sphere_fit, "reflectance_options": self.reflectance, "mtls": __version__}
+                 "sphere_fit": self.sphere_fit, "reflectance_options": self.reflectance, "mtls": __version__,
+                 "labels_form": self.labels}
         if model_sha is not None:
             ident["model_sha256"] = model_sha
         return ident
@@ -142,7 +145,8 @@ class DetectJob(Job):
         ident = self._identity()
         recorded = {"params": run.get("params"), "split": run.get("split"), "fp_filter": run.get("fp_filter"),
                     "sphere_fit": run.get("sphere_fit"), "reflectance_options": run.get("reflectance_options"),
-                    "mtls": run.get("software", {}).get("mtls")}
+                    "mtls": run.get("software", {}).get("mtls"),
+                    "labels_form": run.get("labels_form", LabelsForm.ALL.value)}  # before the forms: a full copy
         if "model_sha256" in ident:
             recorded["model_sha256"] = run.get("model_sha256")
         same_input = run.get("inputs", {}).get("cloud", {}).get("sha256") == file_sha256(path)
@@ -157,6 +161,7 @@ class DetectJob(Job):
             extra["model_sha256"] = model_sha
         out = detect_file(path, self.out_dir, self.params, split=self.split, fp_filter=self.fp_filter,
                           model=model, sphere_fit=self.sphere_fit, extra_provenance=extra, tile_m=self.tile_m,
-                          memory_gb=self.memory_gb, reflectance=self.reflectance, chunk_points=self.chunk_points)
+                          memory_gb=self.memory_gb, reflectance=self.reflectance, chunk_points=self.chunk_points,
+                          labels=self.labels)
         run = json.loads(out["run"].read_text(encoding="utf-8"))
         return {"detections": run["counts"]["detections"]}

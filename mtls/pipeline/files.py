@@ -5,8 +5,11 @@ For an input ``<stem>.<ext>`` the outputs in the output folder are:
 - ``<stem>.detections.csv``: one row per detected fruit (with ``pass_id`` and ``n_passes``, the passes its
   points come from, when the cloud has ``point_source_id``: :func:`mtls.cluster.features.pass_columns`);
 - ``<stem>.detections.geojson``: one point feature per fruit (properties = the row);
-- ``<stem>.labels.las``: every input point, every input column, plus ``detection_id``
-  (int32, -1 for none), with the provenance record in a VLR;
+- ``<stem>.labels.las``: by default (``labels="candidates"``) the points that passed the reflectance
+  threshold, every column they have plus ``detection_id`` (int32, -1 for none) and ``source_index``
+  (their index in the input), with a VLR naming the input and its SHA-256 (:mod:`mtls.io.labels`: the
+  choice of points, and how the consumers read them); with ``labels="all"`` every input point and
+  column plus ``detection_id``, a full copy. Either holds the provenance record in a VLR;
 - ``<stem>.run.json``: resolved parameters, software versions, input hash, counts,
   per-stage timings and how the run was executed (whole or tiled).
 
@@ -21,9 +24,9 @@ The first three are byte-for-byte reproducible, and the same whether the run was
 ``memory_gb``): a LAS/LAZ input is read in chunks (laspy's chunk iterator) and only the points
 that can pass the reflectance threshold are kept; the detector's neighbourhood stages run tile
 by tile along the row on them (:mod:`mtls.cluster.tiles`), everything else on whole merged
-clusters; the labelled cloud is written chunk by chunk from a second pass over the file. The
-file is never loaded whole. Other formats are read whole (they have no chunked reader) and
-then detected tile by tile.
+clusters; the candidates labels are the points pass 1 kept, and a full copy (``labels="all"``) is
+written chunk by chunk from a second pass over the file. The file is never loaded whole. Other
+formats are read whole (they have no chunked reader) and then detected tile by tile.
 """
 
 from __future__ import annotations
@@ -47,10 +50,12 @@ from mtls.cluster.detect import DetectionResult, check_reflectance, check_reflec
 from mtls.cluster.features import detection_table, pass_columns
 from mtls.cluster.split import SplitMethod
 from mtls.describe import reflectance_scale_from
+from mtls.enums import LabelsForm
 from mtls.errors import DataFormatError
 from mtls.io import read
 from mtls.io.atomic import output_set
 from mtls.io.detections import write_detections_csv, write_detections_geojson
+from mtls.io.labels import LabelsSource, candidate_index, write_candidate_labels
 from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.params import DetectionParams, params_to_dict
 from mtls.pipeline.inputs import DETECT_OUTPUTS, map_reflectance, output_stem
@@ -193,7 +198,7 @@ def _read_candidates(path: Path, floor_pct: float, chunk_points: int, n_points: 
                 check_reflectance(chunk)  # raises, counting the NaN and negative values
             lo, hi = min(lo, c_lo), max(hi, c_hi)
             over += int(np.count_nonzero(r > 100.0))
-        keep = np.flatnonzero((np.asarray(r, np.float64) >= floor_pct) | np.greater_equal(r, floor_pct))
+        keep = candidate_index(r, floor_pct)
         parts.append(chunk.select(keep))
         index.append(keep + offset)
         offset += chunk.n_points
@@ -223,6 +228,7 @@ def detect_file(
     memory_gb: float | None = None,
     reflectance: dict[str, Any] | None = None,
     chunk_points: int | None = None,
+    labels: LabelsForm | str = LabelsForm.CANDIDATES,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Path]:
     """Detect fruit in one file and write the outputs; returns their paths by kind.
@@ -233,9 +239,12 @@ def detect_file(
     ``tile_m`` runs tiled (see the module notes); without it the run tiles itself, with tiles of
     :data:`DEFAULT_TILE_M`, when its estimated memory exceeds ``memory_gb`` (default 60 % of RAM).
     ``reflectance`` holds the ``--reflectance-from/-scale/-max`` options (applied when the
-    file is read here, not to a given ``cloud``). ``progress`` is called with each stage's name.
+    file is read here, not to a given ``cloud``). ``labels`` chooses what ``<stem>.labels.las`` holds
+    (see the module notes; with ``cloud``, ``source_index`` counts its points). ``progress`` is called with
+    each stage's name.
     """
     params = params or DetectionParams()
+    form = LabelsForm.parse(labels, owner="detect_file")
     method = SplitMethod.parse(split)
     src = Path(path)
     out = Path(out_dir)
@@ -299,14 +308,21 @@ def detect_file(
     with output_set(out, names["run"], members=names.values()) as staged:  # the four appear together
         write_detections_csv(rows, staged.path(names["csv"]))
         write_detections_geojson(rows, staged.path(names["geojson"]), crs=crs)
-        if chunked:
+        if form is LabelsForm.CANDIDATES:
+            source = LabelsSource(src.resolve(), os.path.relpath(src.resolve(), out.resolve()),
+                                  record["inputs"]["cloud"]["sha256"], n_input, _candidate_floor(params, model), refl)
+            n_labelled = _write_candidates(pc, det, staged.path(names["labels"]), source, record)
+        elif chunked:
             _write_labels_chunked(src, staged.path(names["labels"]), layout, det, refl, n_chunk, record)
+            n_labelled = n_input
         else:
             write_las(pc.with_columns(detection_id=det.labels.astype(np.int32)), staged.path(names["labels"]),
                       provenance=record)
+            n_labelled = n_input
         counts = (_counts(det.result, n_input) if det.result is not None
                   else {"input_points": n_input, "detections": len(det.feats)})
-        run = dict(record, counts=counts, timings_s=det.timings_s, execution=execution,
+        counts["labelled_points"] = n_labelled
+        run = dict(record, counts=counts, timings_s=det.timings_s, execution=execution, labels_form=form.value,
                    outputs={k: str(paths[k]) for k in ("csv", "geojson", "labels")})
         staged.path(names["run"]).write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
     return paths
@@ -324,6 +340,23 @@ def _sphere_columns(pc: PointCloud, det: _Detected) -> dict[str, np.ndarray]:
             cols["sphere_x_m"][i], cols["sphere_y_m"][i], cols["sphere_z_m"][i] = f.centre
             cols["sphere_diameter_m"][i] = 2 * f.radius_m
     return cols
+
+
+def _write_candidates(pc: PointCloud, det: _Detected, dst: Path, source: LabelsSource,
+                      record: dict[str, Any]) -> int:
+    """The candidates labels file (:mod:`mtls.io.labels`): the points past the floor with ``detection_id`` and
+    ``source_index``; returns their number. A chunked run's ``pc`` holds those points already."""
+    labels = det.labels.astype(np.int32)
+    if det.label_index is not None:  # a chunked read kept the candidates, with their input indices
+        points, index, ids = pc, det.label_index, labels
+    else:
+        index = candidate_index(pc["reflectance"], source.floor_pct) if pc.n_points else np.zeros(0, np.int64)
+        points, ids = pc.select(index), labels[index]
+        lost = int(np.count_nonzero(labels >= 0)) - int(np.count_nonzero(ids >= 0))
+        if lost:  # every detector keeps points at or above its floor only
+            raise RuntimeError(f"{lost} labelled point(s) below the candidate floor {source.floor_pct} %")
+    write_candidate_labels(points, index, ids, dst, source=source, provenance=record)
+    return int(index.size)
 
 
 def _write_labels_chunked(src: Path, dst: Path, layout: LasLayout, det: _Detected, refl: dict[str, Any],

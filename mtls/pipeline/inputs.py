@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from mtls.errors import DataFormatError, UsageError
+from mtls.io.reflectance import map_reflectance
 
 __all__ = ["CLOUD_EXTENSIONS", "DETECT_OUTPUTS", "MTLS_OUTPUTS", "OUTPUT_SUFFIXES", "is_mtls_output",
            "check_batch_inputs", "expand_inputs", "output_stem", "match_truth", "map_reflectance", "read_manifest"]
@@ -228,37 +229,6 @@ def match_truth(inputs: Sequence[Path], truth: Sequence[str | os.PathLike[str]])
         raise UsageError(f"{len(inputs)} input(s) but {len(paths)} truth file(s): give one per input, one for all, "
                          f"or a folder matched by stem")
     return paths
-
-
-def map_reflectance(cloud: Any, *, column: str | None = None, scale: float | None = None, max_pct: float | None = None,
-                    path: Any = None) -> Any:
-    """The cloud with ``reflectance`` (%) taken from ``column`` times ``scale``, retro-reflectors clipped.
-
-    ``max_pct`` accepts values in (100, max_pct] (the VLP-16 reports retro-reflectors as 101-255):
-    they are clipped to 100 % with a warning; a value above ``max_pct`` is an error. Without any
-    option the cloud is returned as it is.
-    """
-    import numpy as np
-
-    if column is None and scale is None and max_pct is None:
-        return cloud
-    name = column or "reflectance"
-    if name not in cloud:
-        raise DataFormatError(f"--reflectance-from {name}: no such column (columns: {cloud.column_names})", path=path)
-    r = np.asarray(cloud[name], np.float64) * (1.0 if scale is None else scale)
-    if max_pct is not None:
-        if max_pct < 100:
-            raise UsageError(f"--reflectance-max must be at least 100 %; got {max_pct:g}")
-        beyond = r > max_pct
-        if beyond.any():
-            raise DataFormatError(f"{int(beyond.sum())} reflectance value(s) above --reflectance-max {max_pct:g} % "
-                                  f"(largest {r.max():g})", path=path)
-        over = r > 100
-        if over.any():
-            log.warning("%s: %d reflectance value(s) in (100, %g] %% (retro-reflectors) clipped to 100 %%",
-                        path or "cloud", int(over.sum()), max_pct)
-            r = np.minimum(r, 100.0)
-    return cloud.with_columns(reflectance=r.astype(np.float32))
 
 
 def read_manifest(path: str | os.PathLike[str]) -> tuple[list[Path], list[Path]]:

@@ -55,7 +55,7 @@ from mtls.params import DetectionParams
 
 __all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment_points", "cluster_table", "cluster_targets", "train",
            "detect_with_model", "ablate", "save_model", "load_model", "convert_legacy_model", "merge_close",
-           "MODEL_FORMAT"]
+           "MODEL_FORMAT", "CANDIDATE_MIN_PCT"]
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,8 @@ log = logging.getLogger(__name__)
 K_MAX = 10
 #: a cluster gets a k-th fruit when the splitter gives P(K >= k) above this (see :func:`_k_from_probabilities`)
 K_THRESHOLD = 0.4
+#: the reflectance floor of the points the training classifies (:func:`train`'s ``candidate_min_pct``), %
+CANDIDATE_MIN_PCT = 35.0
 FEATURES = ("n_points", "volume_m3", "mean_reflectance_pct", "psi", "extent_x_m", "extent_y_m", "extent_z_m",
             "extent_max_m", "reflectance_std_pct", "reflectance_max_pct", "density_per_m3")
 
@@ -313,7 +315,7 @@ def _no_fruit_cluster(clouds: list[PointCloud], truths: list[Boxes], trees: list
 
 
 def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParams | None = None,
-          candidate_min_pct: float = 35.0, point_threshold_grid=(0.4, 0.5), eps_grid=(0.02, 0.03),
+          candidate_min_pct: float = CANDIDATE_MIN_PCT, point_threshold_grid=(0.4, 0.5), eps_grid=(0.02, 0.03),
           min_points_grid=(10, 15), sor_alpha_grid=(1.0, 3.0), seed: int = 0,
           names: list[str] | None = None, progress: Callable[[str], None] | None = None) -> DetectorModel:
     """Train a calibrated detector on labelled clouds (one per tree; two or more for cross-validation).

@@ -1,6 +1,7 @@
 """One labelling session on files: the cloud, its detections, the journal and the state, and what the page asks.
 
-:class:`Session` reads ``CLOUD`` and ``DIR/<stem>.labels.las`` (``mtls detect``'s labelled cloud: the same points
+:class:`Session` reads ``CLOUD`` and ``DIR/<stem>.labels.las`` (``mtls detect``'s labels: the candidates with their
+``source_index`` into ``CLOUD``, whose SHA-256 they record, or a full copy: the same points
 with ``detection_id``), makes one :class:`~mtls.label.state.Candidate` per detection (with ``model``: the
 calibrated model's probability that it is a fruit, and its K), opens ``LABELS_DIR/journal.jsonl`` (a new one
 naming the inputs and their SHA-256, or the existing one, which must name the same inputs) and replays it.
@@ -22,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from mtls.errors import InputError, UsageError
+from mtls.errors import InputError, SourceCloudError, UsageError
 from mtls.label.boxes import CloudIndex, candidate_box, miss_sites, split_boxes
 from mtls.label.export import write_labels
 from mtls.label.journal import JOURNAL_NAME, Journal
@@ -101,6 +102,7 @@ class Session:
     def __init__(self, cloud: str | os.PathLike[str], detections: str | os.PathLike[str],
                  out: str | os.PathLike[str], *, model: str | os.PathLike[str] | None = None) -> None:
         from mtls.io import read
+        from mtls.io.labels import read_labels
         from mtls.pipeline.inputs import output_stem
         from mtls.provenance import file_sha256
 
@@ -111,16 +113,25 @@ class Session:
         pc = read(self.cloud_path)
         if "reflectance" not in pc:
             raise InputError(f"{self.cloud_path}: no reflectance column (mtls label colours and fits by it)")
-        lab = read(self.labels_path)
+        labels = read_labels(self.labels_path)
+        lab = labels.points
         if "detection_id" not in lab:
             raise InputError(f"{self.labels_path}: no detection_id column; give mtls detect's .labels.las")
-        if lab.n_points != pc.n_points or not np.array_equal(lab.xyz, pc.xyz):
+        if labels.source is not None and labels.source_index is not None:  # the candidates: their ids onto CLOUD
+            if file_sha256(self.cloud_path) != labels.source.sha256 or pc.n_points != labels.source.n_points:
+                raise SourceCloudError(f"{self.labels_path} holds the detections of {labels.source.path} (SHA-256 "
+                                       f"{labels.source.sha256[:16]}...), not of {self.cloud_path}: give that cloud")
+            detection_id = np.full(pc.n_points, -1, np.int64)
+            detection_id[labels.source_index] = np.asarray(lab["detection_id"], np.int64)
+        elif lab.n_points != pc.n_points or not np.array_equal(lab.xyz, pc.xyz):
             raise InputError(f"{self.labels_path} holds other points than {self.cloud_path} ({lab.n_points} and "
                              f"{pc.n_points}): are these the detections of this cloud?")
+        else:
+            detection_id = np.asarray(lab["detection_id"], np.int64)
         self.crs = pc.crs
         self.xyz = pc.xyz
         self.reflectance = np.asarray(pc["reflectance"], np.float32)
-        self.detection_id = np.asarray(lab["detection_id"], np.int64)
+        self.detection_id = detection_id
         self.floor_pct = _floor_pct(self.labels_path)
         self.index = CloudIndex(self.xyz, self.reflectance, self.floor_pct)
         self.model_path = Path(model) if model is not None else None

@@ -94,9 +94,9 @@ def _tree_assigner(trees_csv: str | os.PathLike[str] | None, cloud: str | os.Pat
         return None, None, None
     pts = None
     if cloud is not None:
-        from mtls.io import read
+        from mtls.io.labels import labelled_cloud
 
-        pts = read(cloud).xyz
+        pts = labelled_cloud(cloud, whole=True).xyz  # the trees are found in every point of the row
     if trees_csv is not None:
         from mtls.io.detections import read_table_csv
 

@@ -44,7 +44,8 @@ def evaluate_labels(labels_path: str | os.PathLike[str], truth: Boxes | str | os
     Parameters
     ----------
     labels_path
-        A cloud with a ``detection_id`` column (-1: no detection).
+        A cloud with a ``detection_id`` column (-1: no detection): a labels file of either form
+        (:mod:`mtls.io.labels`; its source cloud is read only for ``min_truth_points``).
     truth
         The boxes, or their path: a boxes CSV or an LFuji-air folder.
     assignment
@@ -66,9 +67,10 @@ def evaluate_labels(labels_path: str | os.PathLike[str], truth: Boxes | str | os
     """
     from mtls.errors import DataFormatError
     from mtls.evaluate.metrics import evaluate_points, visible_boxes
-    from mtls.io import read
+    from mtls.io.labels import labelled_cloud
 
-    cloud = read(labels_path)
+    # the scores count only the labelled points; the truth boxes' visibility counts every point of the cloud
+    cloud = labelled_cloud(labels_path, whole=int(min_truth_points) > 0)
     if "detection_id" not in cloud:
         raise DataFormatError(f"no 'detection_id' column (columns: {cloud.column_names}); run mtls detect first",
                               path=labels_path)

@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 
 from mtls.errors import InputError
-from mtls.io import read
 from mtls.io.atomic import atomic_path, is_whole_set, output_set
 from mtls.io.detections import read_table_csv, write_detections_csv, write_detections_geojson
+from mtls.io.labels import labelled_cloud
 from mtls.io.yieldmap import write_yield_csv
 from mtls.orchard.tally import VOXEL_M, fruit_table, tree_table
 from mtls.orchard.trees import find_trees, trees_from_positions
@@ -53,7 +53,7 @@ def orchard_file(cloud_path: str | os.PathLike[str], detections_csv: str | os.Pa
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = output_stem(src)
-    cloud = read(src)
+    cloud = labelled_cloud(src, whole=True)  # the trees are found in every point: a labels file's source is read
     dets = read_table_csv(dets_path, ("id", "x_m", "y_m", "z_m"))
     fxyz = np.column_stack([dets["x_m"], dets["y_m"], dets["z_m"]])
     lo, hi = cloud.bounds

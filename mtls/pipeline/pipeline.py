@@ -67,7 +67,7 @@ log = logging.getLogger(__name__)
 GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "max_gap_s", "smooth_window",
                   "heading_deg", "imu", "odometry", "align_passes")
 #: [detect] keys besides the Table A1 parameters: mtls detect's options
-DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points")
+DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points", "labels")
 #: [evaluate] keys: mtls evaluate's options
 EVALUATE_OPTIONS = tuple(EVALUATE_DEFAULTS)
 
@@ -235,7 +235,8 @@ class Pipeline:
         return DetectJob(out_dir=str(Path(self.out) / "detect"), params=self._params, split=d["split"],
                          fp_filter=d["fp_filter"], model_path=d.get("model"),
                          sphere_fit=d.get("sphere_fit", False), tile_m=d.get("tile_m"),
-                         memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"))
+                         memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"),
+                         labels=d.get("labels", "candidates"))
 
     def _detect(self, out: Path, clouds: list[Path], res: PipelineResult, force: bool,
                 say: Callable[[str], None]) -> list[Path]:

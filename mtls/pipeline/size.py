@@ -113,7 +113,7 @@ def size_files(detections: list[str | os.PathLike[str]], frames: list[str | os.P
 def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
                      clouds: list[str | os.PathLike[str]]) -> np.ndarray:
     """The scan-line diameter of every detection row, from each detections file's labelled cloud."""
-    from mtls.io import read
+    from mtls.io.labels import labelled_cloud
     from mtls.sizing.scanline import scanline_diameters
 
     if len(clouds) != len(det_paths):
@@ -121,7 +121,7 @@ def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
                          "*.labels.las of each, in order")
     out = []
     for _det_path, table, cloud_path in zip(det_paths, tables, clouds):
-        pc = read(cloud_path)
+        pc = labelled_cloud(cloud_path)  # the scan lines of the detections' points: a labels file of either form
         missing = [c for c in ("detection_id", "laser_id", "frame", "azimuth_deg", "range_m") if c not in pc]
         if missing:
             raise DataFormatError(f"the labelled cloud has no {missing} (mtls detect's *.labels.las of a cloud from "

@@ -36,7 +36,8 @@ def steps_file(cloud_path: str | os.PathLike[str], truth: Boxes | str | os.PathL
     Parameters
     ----------
     cloud_path
-        A cloud with reflectance (%).
+        A cloud with reflectance (%), or a labels file of ``mtls detect`` (:mod:`mtls.io.labels`: its source
+        is read where the candidates do not hold every point the steps need).
     truth
         The boxes, or their path: a boxes CSV or an LFuji-air folder.
     params
@@ -56,13 +57,15 @@ def steps_file(cloud_path: str | os.PathLike[str], truth: Boxes | str | os.PathL
     """
     from mtls.evaluate.metrics import visible_boxes
     from mtls.evaluate.steps import step_table
-    from mtls.io import read
+    from mtls.io.labels import labelled_cloud
+    from mtls.params import DetectionParams
     from mtls.pipeline.evaluate import load_truth
     from mtls.pipeline.inputs import map_reflectance
 
     opts = dict(reflectance or {})
-    cloud = map_reflectance(read(cloud_path), column=opts.get("from"), scale=opts.get("scale"),
-                            max_pct=opts.get("max"), path=cloud_path)
+    threshold = (params or DetectionParams()).reflectance_min_pct  # a labels file's candidates hold the points past it
+    cloud = map_reflectance(labelled_cloud(cloud_path, whole=int(min_truth_points) > 0, min_reflectance_pct=threshold),
+                            column=opts.get("from"), scale=opts.get("scale"), max_pct=opts.get("max"), path=cloud_path)
     boxes = visible_boxes(load_truth(truth), cloud.xyz, int(min_truth_points))
     return step_table(cloud, boxes, params, progress=progress)
 

@@ -71,8 +71,8 @@ _LOADED: dict[tuple, Any] = {}
 
 
 def _read_labelled(task: SweepTask):
-    from mtls.io import read
     from mtls.io.boxes import read_truth
+    from mtls.io.labels import labelled_cloud
     from mtls.pipeline.inputs import map_reflectance
 
     st = os.stat(task.input)
@@ -80,8 +80,10 @@ def _read_labelled(task: SweepTask):
     if key not in _LOADED:
         _LOADED.clear()
         opts = dict(task.reflectance)
-        cloud = map_reflectance(read(task.input), column=opts.get("from"), scale=opts.get("scale"),
-                                max_pct=opts.get("max"), path=task.input)
+        lowest = min((c.params.reflectance_min_pct for c in task.combos), default=None)  # a labels file: its source
+        cloud = map_reflectance(labelled_cloud(task.input, min_reflectance_pct=lowest),  # below its floor only
+                                column=opts.get("from"), scale=opts.get("scale"), max_pct=opts.get("max"),
+                                path=task.input)
         _LOADED[key] = (cloud, read_truth(task.truth))
     return _LOADED[key]
 

@@ -47,10 +47,10 @@ def train_files(clouds: Sequence[str | os.PathLike[str]], truths: Sequence[str |
     UsageError
         When the counts of clouds and truths differ.
     """
-    from mtls.calibrate.learn import save_model, train
+    from mtls.calibrate.learn import CANDIDATE_MIN_PCT, save_model, train
     from mtls.errors import UsageError
-    from mtls.io import read
     from mtls.io.boxes import read_truth
+    from mtls.io.labels import labelled_cloud
     from mtls.pipeline.inputs import map_reflectance
 
     if len(truths) != len(clouds):
@@ -60,8 +60,9 @@ def train_files(clouds: Sequence[str | os.PathLike[str]], truths: Sequence[str |
     pcs, boxes = [], []
     for i, (c, t) in enumerate(zip(clouds, truths, strict=True)):
         say(f"reading clouds: {i} / {len(clouds)} ({Path(c).name})")
-        pcs.append(map_reflectance(read(c), column=opts.get("from"), scale=opts.get("scale"), max_pct=opts.get("max"),
-                                   path=c))
+        # a labels file's candidates hold every point the training sees when their floor is at most its own
+        pcs.append(map_reflectance(labelled_cloud(c, min_reflectance_pct=CANDIDATE_MIN_PCT), column=opts.get("from"),
+                                   scale=opts.get("scale"), max_pct=opts.get("max"), path=c))
         boxes.append(read_truth(t))
     model = train(pcs, boxes, base=base, seed=seed, names=[Path(c).name for c in clouds], progress=progress)
     say(f"writing {Path(out).name}")

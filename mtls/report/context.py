@@ -25,11 +25,12 @@ class ReportContext:
         self._clouds: dict[Path, Any] = {}
 
     def cloud(self, path: Path):
-        """The cloud at ``path``, read once per report."""
-        from mtls.io import read
+        """The cloud at ``path``, read once per report (a labels file of either form as the whole labelled cloud:
+        the sections draw the other returns too, :mod:`mtls.io.labels`)."""
+        from mtls.io.labels import labelled_cloud
 
         if path not in self._clouds:
-            self._clouds[path] = read(path)
+            self._clouds[path] = labelled_cloud(path, whole=True)
         return self._clouds[path]
 
     def section(self, title: str, anchor: str) -> None:

@@ -42,7 +42,7 @@ def long_name(action: argparse.Action) -> str:
 
 
 def test_every_command_is_parsed():
-    assert set(subparsers()) == set(COMMANDS) and len(COMMANDS) == 17
+    assert set(subparsers()) == set(COMMANDS) and len(COMMANDS) == 18
 
 
 def test_an_option_of_several_commands_is_in_the_table_and_added_from_it():

@@ -118,8 +118,12 @@ def test_cli_detect_and_evaluate(tmp_path, scene, capsys):
     assert main(["detect", str(src), "-o", str(out), "--split", "m3"]) == 0
     for suffix in (".detections.csv", ".detections.geojson", ".labels.las", ".run.json"):
         assert (out / f"tree{suffix}").is_file()
-    labels = mio.read(out / "tree.labels.las")
-    assert labels.n_points == cloud.n_points and "detection_id" in labels and "reflectance" in labels
+    labels, written = mio.read(out / "tree.labels.las"), mio.read(src)
+    # the candidates: the points at or above R_th (Table A1: 60 %), each with its index in the input
+    above = np.flatnonzero(np.asarray(written["reflectance"], np.float64) >= 60.0)
+    assert "detection_id" in labels and "reflectance" in labels
+    np.testing.assert_array_equal(labels["source_index"], above)
+    np.testing.assert_array_equal(labels.xyz, written.xyz[above])
     run = json.loads((out / "tree.run.json").read_text())
     assert run["params"]["dbscan_eps_m"] == 0.03 and len(run["inputs"]["cloud"]["sha256"]) == 64
     assert run["counts"]["detections"] > 30 and "dbscan" in run["timings_s"]

@@ -121,7 +121,9 @@ def _scanline_column(det_paths: list[Path], tables: list[dict[str, np.ndarray]],
                          "*.labels.las of each, in order")
     out = []
     for _det_path, table, cloud_path in zip(det_paths, tables, clouds):
-        pc = labelled_cloud(cloud_path)  # the scan lines of the detections' points: a labels file of either form
+        # a fruit's scan lines run on through the returns beside it (the azimuth step, where a surface ends): every
+        # point of the cloud, a candidates labels file's source too
+        pc = labelled_cloud(cloud_path, whole=True)
         missing = [c for c in ("detection_id", "laser_id", "frame", "azimuth_deg", "range_m") if c not in pc]
         if missing:
             raise DataFormatError(f"the labelled cloud has no {missing} (mtls detect's *.labels.las of a cloud from "

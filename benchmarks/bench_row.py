@@ -2,7 +2,11 @@
 
 Prints:
 
-- georeferencing of both recordings into one cloud: seconds and points;
+- georeferencing of both recordings into one cloud: seconds and points, as LAS and as LAZ (lazrs'
+  parallel compressor on every core) side by side: time and size;
+- the bytes each command writes per input point: georef (LAS, LAZ), ``mtls detect`` (its default labels,
+  the candidates past the threshold, and ``--labels all``, the full copy), and georef + detect against the
+  georeferenced cloud's own bytes (target <= 1.2x);
 - ``mtls detect`` untiled against tiled, with ``--memory-gb`` set to a quarter of the untiled
   run's measured peak RSS: the peak RSS of each run (target: tiled <= the budget + 10 %), the wall
   time tiled / untiled (target <= 1.3) and whether the outputs are the same bytes (they must be);
@@ -17,11 +21,13 @@ Prints:
 
 Every run is a fresh ``mtls`` process (its peak RSS is the process's ``ru_maxrss``), so the numba
 cache is warm but nothing else is shared. Run: ``python benchmarks/bench_row.py`` (simulates the
-row into bench_out/row the first time: several minutes).
+row into bench_out/row the first time: several minutes); ``--preset paper --quick`` runs the same
+measurements on the paper's 3-tree twin in a minute or two, without the 8-cloud folder (``--quick``).
 """
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import shutil
@@ -90,21 +96,45 @@ def _startup() -> list[float]:
     return times
 
 
+def _written(folder: Path) -> int:
+    """Bytes of the files a command wrote into ``folder`` (its outputs, their records and batch.json)."""
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", default="row", help="the twin (default row, the 30-tree row; paper: 3 trees)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--quick", action="store_true", help="leave out the folder of 8 clouds")
+    opts = ap.parse_args()
+    global OUT
+    if opts.preset != "row":
+        OUT = OUT.parent / f"row_{opts.preset}"
     twin = OUT / "twin"
-    if not (twin / "side_2.nmea").is_file():
-        print("simulating the 30-tree row (once) ...", flush=True)
-        mtls("-q", "simulate", "--preset", "row", "--seed", "1", "-o", twin)
+    if not (twin / "rig.toml").is_file():
+        print(f"simulating the {opts.preset} twin (once) ...", flush=True)
+        mtls("-q", "simulate", "--preset", opts.preset, "--seed", opts.seed, "-o", twin)
+    sides = sorted(twin.glob("side_*.pcap"))
     row = OUT / "row.las"
-    geo = [mtls("-q", "georef", "--lidar", twin / "side_1.pcap", twin / "side_2.pcap", "--gnss",
-                twin / "side_1.nmea", twin / "side_2.nmea", "--rig", twin / "rig.toml", "-o", row,
-                "--time-offset-s", "auto")[0] for _ in range(RUNS)]
+
+    def georef(dst: Path) -> float:
+        return mtls("-q", "georef", "--lidar", *sides, "--gnss", *[p.with_suffix(".nmea") for p in sides], "--rig",
+                    twin / "rig.toml", "-o", dst, "--time-offset", "auto")[0]
+
+    geo, geo_laz = [], []
+    for _ in range(RUNS):  # in turns: the machine's drift reaches both alike
+        geo.append(georef(row))
+        geo_laz.append(georef(OUT / "row.laz"))
     t_geo = min(geo)
     import laspy
 
     with laspy.open(row) as f:
         n = int(f.header.point_count)
+    las_b, laz_b = row.stat().st_size, (OUT / "row.laz").stat().st_size
     print(f"georef: {n / 1e6:.1f} M points in {_runs(geo)} s ({n / t_geo / 1e6:.2f} M points/s, the best run)")
+    print(f"georef -o row.las / row.laz side by side: LAS {_runs(geo)} s, {las_b / 1e6:.1f} MB "
+          f"({las_b / n:.1f} B/point); LAZ {_runs(geo_laz)} s, {laz_b / 1e6:.1f} MB ({laz_b / n:.1f} B/point): "
+          f"{laz_b / las_b:.2f}x the size in {min(geo_laz) / t_geo:.2f}x the time")
 
     for d in ("whole", "tiled", "w1", "w2", "pieces"):
         shutil.rmtree(OUT / d, ignore_errors=True)
@@ -114,6 +144,17 @@ def main() -> None:
         whole.append(mtls("-q", "detect", row, "-o", OUT / "whole")[:2])
     t_whole, rss_whole = min(w[0] for w in whole), max(w[1] for w in whole)
     print(f"detect untiled: {_runs([w[0] for w in whole])} s")
+    shutil.rmtree(OUT / "all", ignore_errors=True)
+    t_all = mtls("-q", "detect", row, "-o", OUT / "all", "--labels", "all")[0]
+    det_b, all_b = _written(OUT / "whole"), _written(OUT / "all")
+    lab_b = (OUT / "whole" / "row.labels.las").stat().st_size
+    run_counts = json.loads((OUT / "whole" / "row.run.json").read_text())["counts"]
+    print(f"bytes written per input point: georef {las_b / n:.2f} (LAS), {laz_b / n:.2f} (LAZ); detect "
+          f"{det_b / n:.2f} (labels: the {run_counts['labelled_points']:,} candidates, "
+          f"{run_counts['labelled_points'] / n:.2%} of the points, {lab_b / n:.2f}), detect --labels all "
+          f"{all_b / n:.2f} ({t_all:.1f} s); georef + detect {(las_b + det_b) / n:.2f} = "
+          f"{(las_b + det_b) / las_b:.3f}x the georeferenced cloud's own bytes (target <= 1.2; with --labels all "
+          f"{(las_b + all_b) / las_b:.3f}x)")
     budget = rss_whole / 4
     tiled = []
     for _ in range(RUNS):
@@ -136,6 +177,8 @@ def main() -> None:
           f"takes {_runs(t_io)} s, {min(t_io) / (n / 3e6):.0%} of that budget; two interpreters with the "
           f"libraries loaded {_runs(_startup())} s")
 
+    if opts.quick:
+        return
     # 8 clouds: the row cut along its axis
     import mtls.io as mio
     from mtls.cluster.tiles import plan_tiles

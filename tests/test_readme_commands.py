@@ -109,10 +109,11 @@ PROMISES: dict[str, dict] = {
         "replace": ("--preset paper", "--preset tiny"), "bare_only": True,
         "files": ["twin/side_1.pcap", "twin/side_1.nmea", "twin/rig.toml", "twin/truth_boxes.csv",
                   "twin/truth_apples.csv", "twin/truth.las", "twin/twin.json"]},
-    "mtls detect tree3.laz -o out/ [--config detect.toml] [--split none|m1|m2|m3] [--no-fp-filter] [--sphere-fit]":
-        {"files": ["out/tree3.labels.las", "out/tree3.detections.csv", "out/tree3.run.json"]},
+    "mtls detect tree3.laz -o out/ [--config detect.toml] [--split none|m1|m2|m3] [--no-fp-filter] [--sphere-fit] "
+    "[--labels all]": {"files": ["out/tree3.labels.las", "out/tree3.detections.csv", "out/tree3.run.json"]},
     "mtls evaluate out/tree3.labels.las --truth boxes.csv [-o scores.json] "
     "[--assignment paper|public_code|one_to_one]": {"files": [], "full_files": ["scores.json"]},
+    "mtls labels expand out/tree3.labels.las -o tree3.full.las": {"files": ["tree3.full.las"]},
     "mtls detect rows/ -r -o out/ [--workers 4 | --scheduler tcp://10.0.0.5:8786] [--force]":
         {"files": ["out/a.labels.las", "out/b.labels.las", "out/batch.json"]},
     "mtls detect row.laz -o out/ --tile-m 10": {"files": ["out/row.labels.las", "out/row.detections.csv"]},

@@ -75,6 +75,7 @@ def single_bad_input_args(command, tmp_path):
         "size": ["--detections", bad, "--frames", tmp_path, "--gnss", tmp_path / "none.nmea", "-o", tmp_path / "s.csv"],
         "count-views": ["--frames", tmp_path, "--gnss", tmp_path / "none.nmea", "-o", tmp_path / "t.csv"],
         "label": [bad, "--detections", bad, "-o", tmp_path / "labels", "--no-browser"],
+        "labels": ["expand", bad, "-o", tmp_path / "full.las"],
     }[command]
 
 

@@ -18,7 +18,7 @@ import pytest
 
 import mtls.io as mio
 from mtls.errors import SourceCloudError
-from mtls.io.labels import labelled_cloud, read_labels
+from mtls.io.labels import expand_labels, labelled_cloud, read_labels
 from mtls.io.las import read_mtls_records
 from tests.cluster.scene import apple_scene
 from tests.conftest import run_mtls
@@ -133,3 +133,23 @@ def test_read_labels_of_either_form(runs):
     assert cand.is_candidates and not full.is_candidates and full.source_index is None
     assert cand.source is not None and cand.source.n_points == full.points.n_points
     assert cand.provenance == full.provenance
+
+
+def test_an_expand_that_fails_half_way_leaves_no_file(runs, tmp_path, monkeypatch):
+    """Issue 28, item 6: the full copy is written under a temporary name; a failure while its points are written
+    (here the source's second chunk) leaves neither a partial file nor the temporary one."""
+    import mtls.io.labels as labels_module
+
+    calls = {"n": 0}
+    real = labels_module._mapped
+
+    def failing(cloud, rec, path):
+        calls["n"] += 1
+        if calls["n"] == 5:  # pass 1 maps the source's 3 chunks; pass 2 fails on its second
+            raise OSError("disk full")
+        return real(cloud, rec, path)
+
+    monkeypatch.setattr(labels_module, "_mapped", failing)
+    with pytest.raises(OSError, match="disk full"):
+        expand_labels(runs / "cand" / "tree.labels.las", tmp_path / "full.las", chunk_points=5_000)
+    assert calls["n"] == 5 and list(tmp_path.iterdir()) == []

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from mtls.io import read
+from mtls.io.labels import labelled_cloud
 from tests.conftest import run_mtls
 from tests.label.labeller import Truth, decide, fixes, uncovered
 
@@ -58,7 +58,7 @@ def test_a_scripted_labeller_in_a_real_browser(browser, twin_review, server_fact
 
     cloud, det, truth_las = twin_review
     truth = Truth.of(cloud, truth_las)
-    det_id = np.asarray(read(det / "georef_side_1.labels.las")["detection_id"])
+    det_id = np.asarray(labelled_cloud(det / "georef_side_1.labels.las", whole=True)["detection_id"])  # per point
     out = tmp_path / "labels"
     server = server_factory(cloud, det, out)
     errors: list[str] = []

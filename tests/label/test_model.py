@@ -4,6 +4,7 @@ import numpy as np
 
 from mtls.calibrate.learn import cluster_table, save_model
 from mtls.io import read
+from mtls.io.labels import labelled_cloud
 from mtls.label.session import Session
 
 
@@ -14,7 +15,7 @@ def test_with_a_model_the_most_uncertain_detection_comes_first(scene, scene_mode
     try:
         cands = s.state.candidates
         # the model's own answer, computed here from the labelled cloud: P(fruit) of each detection's features
-        pc, lab = read(cloud), read(det / "row.labels.las")
+        pc, lab = read(cloud), labelled_cloud(det / "row.labels.las", whole=True)  # the ids of every point
         sel = np.asarray(lab["detection_id"]) >= 0
         ids, x, _ = cluster_table(pc.xyz[sel], np.asarray(pc["reflectance"], np.float64)[sel],
                                   np.asarray(lab["detection_id"])[sel], scene_model.params)

@@ -57,3 +57,33 @@ def test_the_plan_maps_columns_to_dimensions():
     assert plan.extra == {"mtls_0_classification": "classification"}
     assert plan.bit_dims == ("return_number",) and plan.ones == ("number_of_returns",)
     assert not plan.compiled and plan.header.point_format.id == 6
+
+
+def test_laz_goes_to_lazrs_parallel_compressor_in_slices_of_whole_chunks_per_core(tmp_path, monkeypatch):
+    """Issue 28, item 3: LAZ through laspy's ``LazBackend.LazrsParallel`` (lazrs' ParLasZipCompressor), fed two
+    50,000-point LAZ chunks per core a call; the file is the single-threaded compressor's, byte for byte."""
+    seen: list[tuple[object, int]] = []
+    real_init, real_write = laspy.LasWriter.__init__, laspy.LasWriter.write_points
+
+    def init(self, *args, **kwargs):
+        seen.append(("backend", kwargs.get("laz_backend")))
+        real_init(self, *args, **kwargs)
+
+    def write_points(self, points):
+        seen.append(("points", len(points)))
+        real_write(self, points)
+
+    monkeypatch.setattr(laspy.LasWriter, "__init__", init)
+    monkeypatch.setattr(laspy.LasWriter, "write_points", write_points)
+    monkeypatch.setattr(las_mod.os, "cpu_count", lambda: 4)  # 4 cores: 400,000 points a call
+    cloud = _cloud(450_000, True)
+    las_mod.write_las(cloud, tmp_path / "par.laz")
+    assert seen == [("backend", laspy.LazBackend.LazrsParallel), ("points", 400_000), ("points", 50_000)]
+    monkeypatch.undo()
+    single = tmp_path / "single.laz"
+    monkeypatch.setattr(las_mod, "_laz_backend", lambda plan: laspy.LazBackend.Lazrs)
+    las_mod.write_las(cloud, single)
+    assert (tmp_path / "par.laz").read_bytes() == single.read_bytes()
+    back = laspy.read(tmp_path / "par.laz")
+    np.testing.assert_array_equal(back.points.array["X"], np.round((cloud.xyz[:, 0] - back.header.offsets[0])
+                                                                   / back.header.scales[0]).astype(np.int32))

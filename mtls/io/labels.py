@@ -105,7 +105,8 @@ def read_labels(path: str | os.PathLike[str]) -> LabelsFile:
     Raises
     ------
     DataFormatError
-        For a damaged file, a candidates file without ``source_index`` or with an index outside its source.
+        For a damaged file, a candidates file without ``source_index`` or with an index outside its source,
+        or candidates (``source_index`` and ``detection_id``) without the record of their source.
     """
     from mtls.io import read
 
@@ -113,6 +114,10 @@ def read_labels(path: str | os.PathLike[str]) -> LabelsFile:
     records = _records(p)
     cloud = read(p)
     if 3 not in records:
+        if SOURCE_INDEX in cloud and "detection_id" in cloud:  # candidates whose record another writer dropped
+            raise DataFormatError(f"holds the candidate points of another cloud ('{SOURCE_INDEX}') without the "
+                                  "record naming it (copied through another tool or mtls convert?): give the "
+                                  "labels file mtls detect wrote, or its full copy (mtls labels expand)", path=p)
         return LabelsFile(p, cloud, None, None, records.get(2))
     source = LabelsSource.from_record(records[3], p)
     if SOURCE_INDEX not in cloud:

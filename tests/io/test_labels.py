@@ -153,3 +153,14 @@ def test_an_expand_that_fails_half_way_leaves_no_file(runs, tmp_path, monkeypatc
     with pytest.raises(OSError, match="disk full"):
         expand_labels(runs / "cand" / "tree.labels.las", tmp_path / "full.las", chunk_points=5_000)
     assert calls["n"] == 5 and list(tmp_path.iterdir()) == []
+
+
+def test_candidates_that_lost_their_source_record_are_refused(runs, tmp_path):
+    """``mtls convert`` (or another tool) keeps the columns, not mtls's labels VLR: the file cannot pass for a
+    full copy."""
+    from mtls.errors import DataFormatError
+
+    r = run_mtls("convert", runs / "cand" / "tree.labels.las", tmp_path / "tree.labels.laz")
+    assert r.returncode == 0, r.stderr
+    with pytest.raises(DataFormatError, match="without the record naming it"):
+        labelled_cloud(tmp_path / "tree.labels.laz")

@@ -16,7 +16,8 @@ from typing import Any, TypeVar
 from mtls.errors import ConfigError
 
 __all__ = ["ParsableEnum", "Frame", "TimeReference", "ReflectanceRule", "DbscanCoreRule", "DbscanGrowth",
-           "VolumeMethod", "PsiBasis", "SplitMethod", "Assignment", "Odometry", "GnssFormat", "choices_text"]
+           "VolumeMethod", "PsiBasis", "JoinViews", "SplitMethod", "Assignment", "Odometry", "GnssFormat",
+           "choices_text"]
 
 
 def choices_text(values: Any) -> str:
@@ -112,6 +113,13 @@ class PsiBasis(ParsableEnum):
     EIGENVALUES = "eigenvalues"  #: the covariance's eigenvalues (the paper's text)
 
 
+class JoinViews(ParsableEnum):
+    """``join``: joining the clusters that are one fruit seen from different views (:mod:`mtls.cluster.join`)."""
+
+    NONE = "none"  #: no join: the paper's exact steps
+    PASSES = "passes"  #: join clusters of different passes (``point_source_id``, or ``time``) one sphere explains
+
+
 class SplitMethod(ParsableEnum):
     """``split``: the cluster-splitting method (Section 2.3.2)."""
 
@@ -152,5 +160,6 @@ class GnssFormat(ParsableEnum):
 #: the key each option enum is spelled by (the default ``key`` of :meth:`ParsableEnum.parse`)
 _OPTION_KEYS = {"ReflectanceRule": "reflectance_rule", "DbscanCoreRule": "dbscan_core_rule",
                 "DbscanGrowth": "dbscan_growth", "VolumeMethod": "volume_method", "PsiBasis": "psi_basis",
+                "JoinViews": "join",
                 "SplitMethod": "split", "Assignment": "assignment", "Odometry": "odometry",
                 "GnssFormat": "gnss_format"}

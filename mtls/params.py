@@ -31,6 +31,7 @@ from mtls.enums import (
     DbscanCoreRule,
     DbscanGrowth,
     GnssFormat,
+    JoinViews,
     Odometry,
     ParsableEnum,
     PsiBasis,
@@ -191,6 +192,15 @@ class DetectionParams:
     volume_method: str = "convex_hull"  # V: convex hull = MATLAB boundary(P, 0) of the public code
     psi_basis: str = "singular_values"  # Ψ from normalised singular values (public code) or "eigenvalues" (text)
     alpha_shrink: float = 0.5  # shrink factor of the alpha-shape option, as MATLAB's boundary (0..1)
+    # -- joining the views of one fruit (mtls.cluster.join; not in the paper: "none" keeps its exact steps) --
+    # after the split, before the FP filter: "passes" joins clusters of different passes (point_source_id, or
+    # mean times join_pass_gap_s apart) that one apple-sized sphere explains
+    join: str = "none"
+    join_rms_frac: float = 0.3  # most RMS radial residual of the union's sphere over each part / its radius
+    join_gap_frac: float = 0.6  # most gap between the two parts' points / the fitted diameter
+    join_diameter_min_m: float = 0.04  # the fitted sphere's diameter must be an apple's
+    join_diameter_max_m: float = 0.13
+    join_pass_gap_s: float = 10.0  # without pass ids: clusters whose mean times lie this far apart are two passes
 
     def __post_init__(self) -> None:
         check_range(self, "reflectance_min_pct", low=0.0, high=255.0)
@@ -210,9 +220,14 @@ class DetectionParams:
         check_range(self, "kmeans_seed", low=0, integer=True)
         check_range(self, "kmeans_n_init", low=1, integer=True)
         check_range(self, "alpha_shrink", low=0.0, high=1.0)
+        check_range(self, "join_rms_frac", low=0.0, low_open=True)
+        check_range(self, "join_gap_frac", low=0.0)
+        check_range(self, "join_diameter_min_m", low=0.0)
+        check_range(self, "join_diameter_max_m", low=self.join_diameter_min_m, low_open=True)  # min checked above
+        check_range(self, "join_pass_gap_s", low=0.0, low_open=True)
         for name, choices in (("reflectance_rule", ReflectanceRule), ("dbscan_core_rule", DbscanCoreRule),
                               ("dbscan_growth", DbscanGrowth), ("volume_method", VolumeMethod),
-                              ("psi_basis", PsiBasis)):
+                              ("psi_basis", PsiBasis), ("join", JoinViews)):
             check_choice(self, name, choices)
 
 

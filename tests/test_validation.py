@@ -29,13 +29,14 @@ BAD_DETECT = {
     "v_k1_m3": -1.0, "p_k1": -1, "r_k1_pct": -1.0, "psi_k1": 1.5, "p_k2": 2.5, "psi_k2": -0.1, "v_k2_m3": -1.0,
     "v_k3_m3": -1.0, "psi_fp": 2.0, "r_fp_pct": -5.0, "v_fp_m3": -1.0, "m1_pixel_m": 0.0, "m1_kernel_px": 0,
     "m1_sigma_px": -3.5, "kmeans_seed": -1, "kmeans_n_init": 0, "volume_method": "bounding_box",
-    "psi_basis": "moments", "alpha_shrink": 1.5,
+    "psi_basis": "moments", "alpha_shrink": 1.5, "join": "views", "join_rms_frac": 0.0, "join_gap_frac": -0.1,
+    "join_diameter_min_m": -0.04, "join_diameter_max_m": 0.04, "join_pass_gap_s": 0.0,
 }
 #: the allowed values of the string options, as the parameters' documentation lists them
 ALLOWED = {
     "reflectance_rule": ("greater", "greater_equal"), "dbscan_core_rule": ("more_than", "at_least"),
     "dbscan_growth": ("connected", "core"), "volume_method": ("convex_hull", "alpha_shape"),
-    "psi_basis": ("singular_values", "eigenvalues"), "split": ("none", "m1", "m2", "m3"),
+    "psi_basis": ("singular_values", "eigenvalues"), "join": ("none", "passes"), "split": ("none", "m1", "m2", "m3"),
     "assignment": ("paper", "one_to_one", "public_code"), "odometry": ("none", "icp"),
     "gnss_format": ("auto", "nmea", "grap", "csv"),
 }

@@ -1,7 +1,10 @@
 """Calibrating the detector from labelled trees (the paper's future work): ``mtls train``.
 
 Table A1's thresholds encode the paper's orchard. Here a few labelled trees train four models
-that replace its fixed steps, in the order the detector runs them:
+that replace its fixed steps, in the order the detector runs them (with the join of the views of one
+fruit, :mod:`mtls.cluster.join`, between the segmentation and the cluster models when the base
+parameters' ``join`` is on, as it is by default here: the cluster models then learn from joined
+clusters, and the join's largest diameter and residual are chosen from the labels, see :func:`learn_join`):
 
 1. a **fruit-point classifier** (gradient boosting on :data:`~mtls.cluster.pointfeatures.POINT_FEATURES`)
    replaces the reflectance threshold: of the *candidate* points (reflectance at least
@@ -42,6 +45,7 @@ from mtls.calibrate.modelfile import MODEL_FORMAT, read_legacy_pickle, read_mode
 from mtls.cloud import Boxes, PointCloud
 from mtls.cluster.detect import check_reflectance, cluster_points
 from mtls.cluster.features import cluster_features, group_slices
+from mtls.cluster.join import JoinSettings, candidate_pairs, join_views, pair_geometry
 from mtls.cluster.order import canonical_order
 from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.pairs import PAIR_FEATURES, merge_close, merge_pairs, pair_table
@@ -53,7 +57,8 @@ from mtls.evaluate.iod import overlap
 from mtls.evaluate.metrics import evaluate_points
 from mtls.params import DetectionParams
 
-__all__ = ["DetectorModel", "FEATURES", "K_MAX", "segment_points", "cluster_table", "cluster_targets", "train",
+__all__ = ["DetectorModel", "FEATURES", "K_MAX", "CALIBRATED_DEFAULTS", "JOIN_GRID", "learn_join", "segment_points",
+           "cluster_table", "cluster_targets", "train",
            "detect_with_model", "ablate", "save_model", "load_model", "convert_legacy_model", "merge_close",
            "MODEL_FORMAT"]
 
@@ -63,6 +68,10 @@ log = logging.getLogger(__name__)
 K_MAX = 10
 #: a cluster gets a k-th fruit when the splitter gives P(K >= k) above this (see :func:`_k_from_probabilities`)
 K_THRESHOLD = 0.4
+#: the base parameters of a calibrated detector where the caller gives none: the join of the views of one fruit on
+CALIBRATED_DEFAULTS: dict[str, Any] = {"join": "passes"}
+#: the join thresholds :func:`learn_join` chooses from: (largest diameter m, largest residual / radius)
+JOIN_GRID = tuple((d, r) for d in (0.11, 0.12, 0.13, 0.14) for r in (0.2, 0.3, 0.4))
 FEATURES = ("n_points", "volume_m3", "mean_reflectance_pct", "psi", "extent_x_m", "extent_y_m", "extent_z_m",
             "extent_max_m", "reflectance_std_pct", "reflectance_max_pct", "density_per_m3")
 
@@ -134,6 +143,61 @@ def _dominant_apple(xyz: np.ndarray, labels: np.ndarray, truth: Boxes, min_point
     ov = overlap(xyz, labels, truth)
     dom = np.where(ov.iod >= 0.5, ov.dominant_box(min_points_in_box), -1)
     return dict(zip(ov.detection_ids.tolist(), dom.tolist()))
+
+
+# ---------------------------------------------------------------- the join of the views of one fruit
+
+
+def _pass_columns(cloud: PointCloud, idx: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    src = np.asarray(cloud["point_source_id"], np.int64)[idx] if "point_source_id" in cloud else None
+    t = np.asarray(cloud["time"], np.float64)[idx] if "time" in cloud else None
+    return src, t
+
+
+def _join(cloud: PointCloud, idx: np.ndarray, seg: np.ndarray, params: DetectionParams) -> np.ndarray:
+    """The segmentation's labels after the join (``params.join``; unchanged when ``"none"``)."""
+    if params.join == "none" or idx.size == 0:
+        return seg
+    src, t = _pass_columns(cloud, idx)
+    return join_views(cloud.xyz[idx], seg, JoinSettings.from_params(params), src, t)
+
+
+def learn_join(clouds: list[PointCloud], truths: list[Boxes], segments: list[tuple[np.ndarray, np.ndarray]],
+               params: DetectionParams, grid=JOIN_GRID) -> DetectionParams:
+    """``params`` with the join's largest diameter and residual chosen from the labels.
+
+    Every pair of segmentation clusters that the join would consider with the loosest thresholds of
+    ``grid`` (different passes, centroids within its largest diameter) is labelled *one apple* when
+    both are dominated by the same truth box (IoD >= 0.5), and the grid point that joins the most
+    such pairs less the pairs of two apples is chosen (the lowest thresholds on a tie). Unchanged when
+    ``params.join`` is ``"none"`` or the trees hold no such pair. In :func:`train` the trees are all the
+    training trees, the one a cross-validation fold holds out included (two thresholds, not a model).
+    """
+    if params.join == "none":
+        return params
+    rows = []  # (diameter, rms, gap, one apple)
+    loose = dataclasses.replace(params, join_diameter_max_m=max(d for d, _ in grid))
+    for cloud, truth, (idx, seg) in zip(clouds, truths, segments):
+        if idx.size == 0:
+            continue
+        src, t = _pass_columns(cloud, idx)
+        xyz = cloud.xyz[idx]
+        dom = _dominant_apple(xyz, seg, truth)
+        ids, members, pairs = candidate_pairs(xyz, seg, JoinSettings.from_params(loose), src, t)
+        for i, j in pairs.tolist():
+            g = pair_geometry(xyz[members[i]], xyz[members[j]])
+            if g is None or g["diameter_m"] < params.join_diameter_min_m or g["gap_frac"] > params.join_gap_frac:
+                continue
+            a, b = int(ids[i]), int(ids[j])
+            rows.append((g["diameter_m"], g["rms_frac"], dom.get(a, -1) == dom.get(b, -1) != -1))
+    if not rows:
+        return params
+    x = np.array(rows, np.float64)
+    gains = [int((x[(x[:, 0] <= d) & (x[:, 1] <= r), 2] * 2 - 1).sum()) for d, r in grid]
+    d, r = grid[int(np.argmax(gains))]
+    log.info("join: %d candidate pairs (%d one apple); chosen diameter <= %.3f m, residual <= %.2f (net %d joins)",
+             len(rows), int(x[:, 2].sum()), d, r, max(gains))
+    return dataclasses.replace(params, join_diameter_max_m=float(d), join_rms_frac=float(r))
 
 
 # ---------------------------------------------------------------- the four stages
@@ -243,9 +307,8 @@ class _Tree:
     k: np.ndarray
 
 
-def _tree_at(cloud: PointCloud, truth: Boxes, cand: np.ndarray, prob: np.ndarray, threshold: float,
-             params: DetectionParams) -> _Tree:
-    idx, seg = segment_points(cloud, params, cand[prob >= threshold])
+def _tree_at(cloud: PointCloud, truth: Boxes, idx: np.ndarray, seg: np.ndarray, params: DetectionParams) -> _Tree:
+    seg = _join(cloud, idx, seg, params)
     xyz = cloud.xyz[idx]
     ids, x, _ = cluster_table(xyz, np.asarray(cloud["reflectance"], np.float64)[idx], seg, params)
     return _Tree(idx, seg, ids, x, cluster_targets(xyz, seg, ids, truth))
@@ -323,7 +386,9 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
     clouds, truths
         One labelled cloud per tree (reflectance in %), and its truth boxes in the same frame.
     base
-        Parameters the grid does not tune (SOR k, K-means seed, feature options).
+        Parameters the grid does not tune (SOR k, K-means seed, feature options, the join); default
+        :data:`CALIBRATED_DEFAULTS` (the join on). With ``join`` on, its largest diameter and residual are
+        chosen from the labels at each grid point (:func:`learn_join`).
     candidate_min_pct
         Reflectance floor of the candidate points the point classifier sees, %.
     point_threshold_grid, eps_grid, min_points_grid, sor_alpha_grid
@@ -340,7 +405,8 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
 
     if len(clouds) != len(truths) or not clouds:
         raise InputError("train needs one truth per cloud, and at least one cloud")
-    base = dataclasses.replace(base or DetectionParams(), reflectance_min_pct=float(candidate_min_pct))
+    base = dataclasses.replace(base or DetectionParams(**CALIBRATED_DEFAULTS),
+                               reflectance_min_pct=float(candidate_min_pct))
     n = len(clouds)
     uses_time = all("time" in c for c in clouds)
     pts = [_point_data(c, candidate_min_pct)[:2] for c in clouds]
@@ -369,7 +435,9 @@ def train(clouds: list[PointCloud], truths: list[Boxes], *, base: DetectionParam
     for g, (thr, eps, mp, alpha) in enumerate(grid):
         say(f"grid points: {g} / {len(grid)} scored by leave-one-tree-out F1")
         p = dataclasses.replace(base, dbscan_eps_m=float(eps), dbscan_min_points=int(mp), sor_alpha=float(alpha))
-        trees = [_tree_at(c, t, pts[i][0], prob_cv[i], thr, p) for i, (c, t) in enumerate(zip(clouds, truths))]
+        segs = [segment_points(c, p, pts[i][0][prob_cv[i] >= thr]) for i, c in enumerate(clouds)]
+        p = learn_join(clouds, truths, segs, p)
+        trees = [_tree_at(c, t, *segs[i], p) for i, (c, t) in enumerate(zip(clouds, truths))]
         f1s = []
         for hold in range(n):
             others = [i for i in range(n) if i != hold] or [hold]
@@ -424,6 +492,7 @@ def detect_with_model(cloud: PointCloud, model: DetectorModel, *, tile_m: float 
     idx, seg = segment_points(cloud, model.params, cand[prob >= model.point_threshold], plan)
     if idx.size == 0:
         return labels
+    seg = _join(cloud, idx, seg, model.params)
     ids, xc, _ = cluster_table(cloud.xyz[idx], np.asarray(cloud["reflectance"], np.float64)[idx], seg, model.params)
     lab = _split(cloud, idx, seg, xc, ids, model.params, model.fp_model, model.k_model, model.k_threshold)
     labels[idx] = _merge(cloud, idx, lab, model.merge_model, model.uses_time)

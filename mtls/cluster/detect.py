@@ -4,7 +4,9 @@ Stages (Fig. 3 of the paper):
 
 1. segmentation: reflectance threshold R >= R_th, sparse outlier removal, DBSCAN;
 2. splitting: K per cluster (M1, M2 or M3), K-means;
-3. false-positive removal on the split clusters' features.
+3. (not in the paper, off by default: ``join = "none"``) joining the clusters that are one fruit seen
+   from different passes or directions (:mod:`mtls.cluster.join`);
+4. false-positive removal on the split (and joined) clusters' features.
 
 :func:`detect` keeps every stage: the per-point labels after segmentation, after
 splitting and after filtering (for the inliers, and over the whole input cloud on
@@ -29,6 +31,7 @@ from mtls.cloud import PointCloud
 from mtls.cluster.dbscan import dbscan
 from mtls.cluster.falsepos import false_positive_mask
 from mtls.cluster.features import ClusterFeatures, cluster_features
+from mtls.cluster.join import JoinSettings, join_views
 from mtls.cluster.order import canonical_order
 from mtls.cluster.outliers import sparse_outlier_mask
 from mtls.cluster.split import SplitMethod, predict_k_combined, predict_k_projections, predict_k_tree, split_clusters
@@ -39,7 +42,7 @@ from mtls.params import DetectionParams
 
 __all__ = ["DetectionResult", "detect", "check_reflectance", "check_reflectance_scale", "cluster_points",
            "STAGE_PARAMS", "stage_key", "DetectorPoints", "DetectorSegments", "DetectorSplit", "detector_points",
-           "detector_segments", "detector_split", "detector_result"]
+           "detector_segments", "detector_split", "detector_join", "detector_result"]
 
 log = logging.getLogger(__name__)
 
@@ -61,11 +64,11 @@ class DetectionResult:
     threshold_mask: np.ndarray  #: bool (N,): R >= R_th
     inlier_index: np.ndarray  #: int64 (M,): input index of each point kept by the threshold and the outlier removal
     inlier_labels_segmentation: np.ndarray  #: int64 (M,): DBSCAN cluster of each inlier (-1 noise)
-    inlier_labels_split: np.ndarray  #: int64 (M,): after K-means splitting
+    inlier_labels_split: np.ndarray  #: int64 (M,): after K-means splitting (and the join, when ``params.join``)
     inlier_labels: np.ndarray  #: int64 (M,): final detection id of each inlier (-1 none)
     features_segmentation: ClusterFeatures
     k_predicted: np.ndarray  #: int64 (C_seg,): K per segmentation cluster
-    features_split: ClusterFeatures
+    features_split: ClusterFeatures  #: the clusters the filter judged (after the join, when ``params.join``)
     detections: ClusterFeatures  #: the final detections (rows of features_split kept by the filter)
     timings_s: dict[str, float] = field(default_factory=dict)
 
@@ -229,7 +232,8 @@ STAGE_PARAMS: dict[str, tuple[str, ...]] = {
                  "alpha_shrink", "psi_basis"),
     "split": ("v_k1_m3", "p_k1", "r_k1_pct", "psi_k1", "p_k2", "psi_k2", "v_k2_m3", "v_k3_m3", "m1_pixel_m",
               "m1_kernel_px", "m1_sigma_px", "kmeans_seed", "kmeans_n_init"),
-    "fp_filter": ("psi_fp", "r_fp_pct", "v_fp_m3"),
+    "fp_filter": ("join", "join_rms_frac", "join_gap_frac", "join_diameter_min_m", "join_diameter_max_m",
+                  "join_pass_gap_s", "psi_fp", "r_fp_pct", "v_fp_m3"),
 }
 
 
@@ -255,6 +259,8 @@ class DetectorPoints:
     reflectance_pct: np.ndarray  #: float64 (M,)
     tiles: TilePlan | None
     timings_s: dict[str, float]
+    source: np.ndarray | None = None  #: int64 (M,): each inlier's pass (``point_source_id``), None without one
+    time_s: np.ndarray | None = None  #: float64 (M,): each inlier's ``time``, None without one
 
 
 @dataclass(frozen=True)
@@ -302,7 +308,9 @@ def detector_points(cloud: PointCloud, params: DetectionParams, *, tile_m: float
            else np.zeros(0, bool))
     idx, sub_xyz, sub_r = idx_t[inl], xyz_t[inl], r_t[inl]
     timings["outliers"] = time.perf_counter() - t
-    return DetectorPoints(n, keep, int(idx_t.size), idx, sub_xyz, sub_r, plan, timings)
+    source = np.asarray(cloud["point_source_id"], np.int64)[idx] if "point_source_id" in cloud else None
+    time_s = np.asarray(cloud["time"], np.float64)[idx] if "time" in cloud else None
+    return DetectorPoints(n, keep, int(idx_t.size), idx, sub_xyz, sub_r, plan, timings, source, time_s)
 
 
 def detector_segments(points: DetectorPoints, params: DetectionParams, *,
@@ -352,21 +360,47 @@ def detector_split(points: DetectorPoints, segments: DetectorSegments, params: D
     return DetectorSplit(method, k, lab_split, f_split, {"split": time.perf_counter() - t})
 
 
+def detector_join(points: DetectorPoints, split: DetectorSplit, params: DetectionParams, *,
+                  progress: Callable[[str], None] | None = None) -> tuple[np.ndarray, ClusterFeatures, float]:
+    """The join of :func:`detect` (``params.join``, :mod:`mtls.cluster.join`): (labels, features, seconds);
+    the split's own when ``join = "none"`` or nothing joins."""
+    if params.join == "none" or len(split.features) < 2:
+        return split.labels, split.features, 0.0
+    if progress is not None:
+        progress("join")
+    t = time.perf_counter()
+    lab = join_views(points.xyz, split.labels, JoinSettings.from_params(params), points.source, points.time_s)
+    if np.array_equal(lab, split.labels):
+        return split.labels, split.features, time.perf_counter() - t
+    f = split.features
+    joined = np.setdiff1d(f.ids, np.unique(lab[lab >= 0]))  # ids that went into a lower one
+    grown = np.unique(lab[np.isin(split.labels, joined)])  # the ids that took them
+    sub = np.where(np.isin(lab, grown), lab, -1)
+    f_new = cluster_features(points.xyz, points.reflectance_pct, sub, **_feature_options(params))
+    keep = f.select(~np.isin(f.ids, np.concatenate([joined, grown])))
+    merged = [np.concatenate([getattr(keep, name), getattr(f_new, name)])
+              for name in ClusterFeatures.__dataclass_fields__]
+    out = ClusterFeatures(*merged)
+    return lab, out.select(np.argsort(out.ids, kind="stable")), time.perf_counter() - t
+
+
 def detector_result(points: DetectorPoints, segments: DetectorSegments, split: DetectorSplit,
                     params: DetectionParams, *, fp_filter: bool = True,
                     progress: Callable[[str], None] | None = None) -> DetectionResult:
-    """Stage 4 of :func:`detect`: the false-positive filter, and the result of the three stages before it."""
+    """Stage 4 of :func:`detect`: the join (when ``params.join``), the false-positive filter, and the result of
+    the stages before them."""
+    lab_split, f_split, t_join = detector_join(points, split, params, progress=progress)
     if progress is not None:
         progress("fp_filter")
     t = time.perf_counter()
-    lab_split, f_split = split.labels, split.features
     if fp_filter and len(f_split):
         drop = false_positive_mask(f_split, params)
         lab_final = np.where(np.isin(lab_split, f_split.ids[drop]), -1, lab_split)
         dets = f_split.select(~drop)
     else:
         lab_final, dets = lab_split, f_split
-    timings = {**points.timings_s, **segments.timings_s, **split.timings_s, "fp_filter": time.perf_counter() - t}
+    timings = {**points.timings_s, **segments.timings_s, **split.timings_s,
+               **({"join": t_join} if params.join != "none" else {}), "fp_filter": time.perf_counter() - t}
     log.info("%d points: %d above R_th, %d inliers, %d clusters, %d after split, %d detections",
              points.n_input, points.n_threshold, points.index.size, len(segments.features), len(f_split), len(dets))
     return DetectionResult(

@@ -117,20 +117,25 @@ def twin_meta(twin_dir: str | Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def twin_trees(twin_dir: str | Path, spacing_m: float) -> list[tuple[PointCloud, Any]]:
+def twin_trees(twin_dir: str | Path, spacing_m: float, *, sides: str = "georef_side_*.las"
+               ) -> list[tuple[PointCloud, Any]]:
     """Per tree of a georeferenced twin folder: (its points, both sides merged; the labeller's boxes of its apples).
 
     A tree's points are those within half a spacing of its trunk along the row, 1.2 m across and above the
-    ground; its boxes are those of :func:`~mtls.sim.compare.label_boxes` that hold any of its points.
+    ground, each with its side's number in ``point_source_id`` (1, 2, as ``mtls georef`` of the two
+    recordings gives them); its boxes are those of :func:`~mtls.sim.compare.label_boxes` that hold any of its
+    points. ``sides``: the pattern of the sides' files in the folder (sorted).
     """
     from mtls.sim.compare import label_boxes
 
     d = Path(twin_dir)
     meta = twin_meta(d)
-    sides = sorted(d.glob("georef_side_*.las"))
-    if not sides:
-        raise InputError(f"{d}: no georef_side_*.las (run georeference_twin first)")
-    c = PointCloud.concatenate([read(p) for p in sides])
+    files = sorted(d.glob(sides))
+    if not files:
+        raise InputError(f"{d}: no {sides} (run georeference_twin first)")
+    clouds = [read(p) for p in files]
+    c = PointCloud.concatenate([s.with_columns(point_source_id=np.full(s.n_points, k, np.uint16))
+                                for k, s in enumerate(clouds, start=1)])
     boxes = label_boxes(c, read(d / "truth.las"))
     loc = local_frame(c.xyz, meta)
     out = []

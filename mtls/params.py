@@ -200,7 +200,7 @@ class DetectionParams:
     join_gap_frac: float = 0.6  # most gap between the two parts' points / the fitted diameter
     join_diameter_min_m: float = 0.04  # the fitted sphere's diameter must be an apple's
     join_diameter_max_m: float = 0.13
-    join_pass_gap_s: float = 10.0  # without pass ids: clusters whose mean times lie this far apart are two passes
+    join_pass_gap_s: float = 30.0  # without pass ids: clusters whose mean times lie this far apart are two passes
 
     def __post_init__(self) -> None:
         check_range(self, "reflectance_min_pct", low=0.0, high=255.0)

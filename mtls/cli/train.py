@@ -23,7 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--convert", metavar="OLD", default=None,
                    help="convert OLD, a pickle model of mtls 0.1, to the current format instead of training "
                         "(unpickling runs its code: only for files you made yourself)")
-    add_shared(p, "--config", default=None, metavar="TOML", help="TOML with a [detect] table: the base parameters")
+    add_shared(p, "--config", default=None, metavar="TOML",
+               help="TOML with a [detect] table: the base parameters (the join of the views of one fruit on, "
+                    "unless it sets join = 'none')")
     add_shared(p, "--seed", type=int, default=0, help="seed of every model (default 0)")
     add_reflectance_options(p)
     return p
@@ -43,7 +45,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.clouds or not args.truth:
         raise UsageError("give the labelled clouds and --truth (one boxes file per cloud), or --convert OLD")
-    base = detection_params_from_toml(args.config) if args.config else DetectionParams()
+    base = None  # the calibrated detector's defaults (mtls.calibrate.learn.CALIBRATED_DEFAULTS: the join on)
+    if args.config:
+        from mtls.calibrate.learn import CALIBRATED_DEFAULTS
+        from mtls.params import load_toml, params_from_mapping
+
+        base = detection_params_from_toml(args.config)  # checks the file and its [detect] table
+        table = load_toml(args.config)["detect"]
+        base = params_from_mapping(DetectionParams, {**CALIBRATED_DEFAULTS, **table}, path=args.config,
+                                   table="detect")
     from mtls.cli.status import StageStatus
 
     with StageStatus("train", quiet=args.quiet > 0) as status:

@@ -8,8 +8,10 @@ before the false-positive filter, and joins two clusters when
 
 1. most of their points come from different passes: the cloud's ``point_source_id`` (``mtls georef``
    and ``mtls merge`` number the recordings 1, 2, ...), or, where that column is absent or holds one
-   value, the acquisition ``time``: mean times at least ``join_pass_gap_s`` apart (one pass scans a
-   fruit within a second or two; the other side comes minutes later);
+   value, the acquisition ``time``: mean times at least ``join_pass_gap_s`` (30 s) apart (a VLP-16
+   mounted vertically sees a fruit for about 10 s of one pass at 0.125 m/s, its fan of ±15° sweeping
+   1.3 m along the row; a fruit near the row's end, where one pass ends and the other begins, may be
+   seen twice within less, and is then left unjoined);
 2. one sphere explains both (:func:`fit_sphere_ls`, a geometric least-squares fit of the union): its
    RMS radial residual over *each* of the two clusters is at most ``join_rms_frac`` of the radius;
 3. the fitted diameter is that of an apple (``join_diameter_min_m`` to ``join_diameter_max_m``);
@@ -54,7 +56,7 @@ class JoinSettings:
     gap_frac: float = 0.6  #: most gap between the parts, as a fraction of the fitted diameter
     diameter_min_m: float = 0.04
     diameter_max_m: float = 0.13
-    pass_gap_s: float = 10.0  #: without pass ids: mean times at least this far apart are two passes
+    pass_gap_s: float = 30.0  #: without pass ids: mean times at least this far apart are two passes
 
     @classmethod
     def from_params(cls, params) -> JoinSettings:

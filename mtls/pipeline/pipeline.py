@@ -19,6 +19,8 @@ dashes as underscores::
     split = "m2"
     fp_filter = true
     reflectance_min_pct = 60
+    join = "passes"                               # the views of one fruit joined (default here: RUN_DETECT_DEFAULTS);
+                                                  # "none": the paper's exact steps (mtls detect's default)
     [evaluate]                                    # mtls evaluate's options
     assignment = "paper"
     min_truth_points = 5
@@ -59,7 +61,8 @@ if TYPE_CHECKING:
     from mtls.cloud import Boxes
     from mtls.pipeline.detect import DetectJob
 
-__all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS"]
+__all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS",
+           "RUN_DETECT_DEFAULTS"]
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +73,9 @@ GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "ma
 DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points")
 #: [evaluate] keys: mtls evaluate's options
 EVALUATE_OPTIONS = tuple(EVALUATE_DEFAULTS)
+#: the detector parameters a pipeline takes where its [detect] table gives none: the join of the views of one fruit
+#: (several passes of a row, :mod:`mtls.cluster.join`) on; ``join = "none"`` gives the paper's exact steps
+RUN_DETECT_DEFAULTS: dict[str, Any] = {"join": "passes"}
 
 
 @dataclass
@@ -138,8 +144,8 @@ class Pipeline:
         ev = params_from_mapping(EvaluateOptions, given, table="evaluate")
         self.evaluate = {**self.evaluate, **{k: getattr(ev, k) for k in given}}
         self._georef_options = params_from_mapping(GeorefOptions, self.georef, table="georef")
-        self._params = params_from_mapping(DetectionParams, {k: v for k, v in self.detect.items()
-                                                             if k not in DETECT_OPTIONS}, table="detect")
+        self._params = params_from_mapping(DetectionParams, {**RUN_DETECT_DEFAULTS, **{
+            k: v for k, v in self.detect.items() if k not in DETECT_OPTIONS}}, table="detect")
         model = self.detect.get("model")
         if model is not None and not isinstance(model, (str, os.PathLike)):
             raise ConfigError(f"The 'model' parameter of Pipeline must be None or a path (an instance of 'str'). "

@@ -85,7 +85,8 @@ def main() -> int:
     sides = range(1, cfg.motion.sides + 1)
     pipe = Pipeline(out=out, lidar=[out / "twin" / f"side_{k}.pcap" for k in sides],
                     gnss=[out / "twin" / f"side_{k}.nmea" for k in sides], rig=out / "twin" / "rig.toml",
-                    georef={"time_offset_s": "auto", "gnss_crs": f"EPSG:{cfg.site.epsg}"}, steps=True)
+                    georef={"time_offset_s": "auto", "gnss_crs": f"EPSG:{cfg.site.epsg}"},
+                    detect={"join": "none"}, steps=True)  # the paper's exact steps (a pipeline joins by default)
     print("mtls pipeline: georef (both sides, one cloud) and detect (S+M2+FPr, Table A1) ...", flush=True)
     t0 = time.perf_counter()
     with StageStatus("demo: pipeline") as status, stage_reporter(status):

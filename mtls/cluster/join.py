@@ -164,7 +164,7 @@ def candidate_pairs(xyz: np.ndarray, labels: np.ndarray, settings: JoinSettings,
                     time_s: np.ndarray | None = None) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
     """(cluster ids, each cluster's point indices, index pairs (P, 2) into them): the pairs the join considers,
     of different passes (see :func:`join_views` for ``source`` and ``time_s``) with centroids within
-    ``settings.diameter_max_m``, in a fixed order. No pairs when nothing tells the passes apart (a warning)."""
+    ``settings.diameter_max_m``, in a fixed order. No pairs when nothing tells passes apart (one pass)."""
     from scipy.spatial import cKDTree
 
     p = np.asarray(xyz, np.float64)
@@ -175,8 +175,8 @@ def candidate_pairs(xyz: np.ndarray, labels: np.ndarray, settings: JoinSettings,
         return ids, members, none
     views = _views(members, source, time_s)
     if views is None:
-        log.warning("join: the cloud has neither point_source_id (of several values) nor time to tell its passes "
-                    "apart: no cluster joined")
+        log.info("join: the cloud has neither point_source_id (of several values) nor time to tell passes apart "
+                 "(one pass): no cluster joined")
         return ids, members, none
     kind, view = views
     cent = np.array([p[m].mean(axis=0) for m in members])
@@ -205,7 +205,7 @@ def join_views(xyz: np.ndarray, labels: np.ndarray, settings: JoinSettings, sour
         (N,) the pass of each point (the cloud's ``point_source_id``), or None.
     time_s
         (N,) each point's acquisition time, s, or None: what tells the passes apart where ``source`` is
-        None or holds one value. With neither, nothing is joined (a warning).
+        None or holds one value. With neither, nothing is joined (one pass).
 
     Returns
     -------

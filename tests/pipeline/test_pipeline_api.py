@@ -26,11 +26,14 @@ def test_a_pipeline_on_a_cloud_detects_scores_and_caches(row, tmp_path):
     las, truth, n_truth = row
     pipe = mtls.Pipeline(out=tmp_path / "out", cloud=[las], truth=truth,
                          detect={"split": "m1", "fp_filter": False, "reflectance_min_pct": 55})
-    assert pipe.params == DetectionParams(reflectance_min_pct=55.0)
+    # a pipeline joins the views of one fruit unless told otherwise (mtls run's default; mtls detect's is the paper's)
+    assert pipe.params == DetectionParams(reflectance_min_pct=55.0, join="passes")
+    assert mtls.Pipeline(out=tmp_path / "p", cloud=[las], detect={"join": "none"}).params == DetectionParams()
     res = pipe.run()
     assert res.stages["detect"] == "ran" and res.stages["evaluate"] == "ran"
     # the detector called directly on the same cloud and settings finds the same detections
-    ref = mtls.detect(mtls.read(las), DetectionParams(reflectance_min_pct=55.0), split="m1", fp_filter=False)
+    ref = mtls.detect(mtls.read(las), DetectionParams(reflectance_min_pct=55.0, join="passes"), split="m1",
+                      fp_filter=False)
     assert res.detections == len(ref.detections) > 0
     run = json.loads(res.outputs["detect"]["row.run"].read_text())
     assert run["split"] == "m1" and run["fp_filter"] is False

@@ -38,11 +38,11 @@ ALLOWED = {
     "dbscan_growth": ("connected", "core"), "volume_method": ("convex_hull", "alpha_shape"),
     "psi_basis": ("singular_values", "eigenvalues"), "join": ("none", "passes"), "split": ("none", "m1", "m2", "m3"),
     "assignment": ("paper", "one_to_one", "public_code"), "odometry": ("none", "icp"),
-    "gnss_format": ("auto", "nmea", "grap", "csv"),
+    "gnss_format": ("auto", "nmea", "grap", "csv"), "labels": ("candidates", "all"),
 }
 #: the [detect] options besides Table A1 (mtls detect's)
 BAD_DETECT_OPTIONS = {"split": "m4", "fp_filter": "yes", "sphere_fit": "no", "tile_m": -1.0, "memory_gb": 0.0,
-                      "chunk_points": 0, "model": 5}
+                      "chunk_points": 0, "model": 5, "labels": "some"}
 BAD_GEOREF = {"crs": 1.5, "gnss_format": "gpx", "gnss_crs": [25831], "date": "yesterday", "time_offset_s": "soon",
               "max_gap_s": 0.0, "smooth_window": 0, "heading_deg": "north", "imu": 3, "odometry": "lidar",
               "align_passes": "yes"}

@@ -97,6 +97,12 @@ def test_sigterm_during_detect_leaves_only_complete_outputs(tmp_path):
             assert not [n for n in have if n.endswith(".run.json")]
         for n in have:
             assert os.path.getsize(out / n) > 0
+    from mtls.params import DetectionParams
+
+    p = DetectionParams()
     for n in names:
-        if n.endswith(".labels.las"):
-            assert mio.read(out / n).n_points > 150_000  # a complete file, readable
+        if n.endswith(".labels.las"):  # a complete file, readable: every candidate of its source (R > R_th)
+            r = np.asarray(mio.read(tmp_path / n.replace(".labels.las", ".las"))["reflectance"])
+            want = int((r > p.reflectance_min_pct if p.reflectance_rule == "greater"
+                        else r >= p.reflectance_min_pct).sum())
+            assert 0 < mio.read(out / n).n_points == want

@@ -43,7 +43,7 @@ from mtls.sim.config import TwinConfig
 from mtls.sim.gnss import Pass, gauss_markov, pass_bias, plan_pass, write_nmea_log
 from mtls.sim.ouster import is_ouster_model
 from mtls.sim.packets import encode_data_packets, position_packet, rmc_sentence, write_pcap
-from mtls.sim.scanner import Raycaster, firing_schedule, object_normals, reflectance_model
+from mtls.sim.scanner import Raycaster, cast_returns, firing_schedule
 from mtls.sim.scene import CLASS_APPLE, Scene, build_scene
 from mtls.time import unix_from_datetime, utc_to_gps
 
@@ -122,23 +122,15 @@ def _velodyne_pass(p: Pass, cfg: TwinConfig, scene: Scene, caster: Raycaster, se
         else:
             d = d_l @ to_local.T
             origin = p.position(t) + [0.0, 0.0, mo.lidar_height_m]
-        rng_hit, tri, fn = caster.cast(origin, d)
-        ok = np.isfinite(rng_hit) & (rng_hit >= sc.min_range_m) & (rng_hit <= sc.max_range_m)
-        r_meas = rng_hit[ok] + sc.range_noise_m * rng.standard_normal(int(ok.sum()))
-        q = np.clip(np.floor(r_meas / unit_m + 0.5), 1, 65535).astype(np.uint16)
-        hit_pts = origin[ok] + d[ok] * rng_hit[ok, None]
-        tri_ok = tri[ok]
-        normals = object_normals(scene, tri_ok, hit_pts, fn[ok])
-        cos_inc = np.abs(np.sum(normals * d[ok], axis=1))
-        cls = scene.tri_class[tri_ok]
-        obj = scene.tri_object[tri_ok]
-        rf = reflectance_model(cls, obj, cos_inc, sc, rng, seed).astype(np.uint8)
+        ret = cast_returns(caster, origin, d, sc, rng, seed)
+        ok, cls, rf = ret.ok, ret.cls, ret.reflectance_pct
+        q = np.clip(np.floor(ret.measured_range_m / unit_m + 0.5), 1, 65535).astype(np.uint16)
         flat = sel[ok]
         dist.ravel()[flat] = q
         refl.ravel()[flat] = rf
-        near = rng_hit[ok] <= sc.truth_range_m
-        truth_parts.append((hit_pts[near], t[ok][near], chan.ravel()[flat][near], cls[near],
-                            np.where(cls == CLASS_APPLE, obj, -1)[near], rf[near]))
+        near = ret.true_range_m <= sc.truth_range_m
+        truth_parts.append((ret.hit[near], t[ok][near], chan.ravel()[flat][near], cls[near],
+                            np.where(cls == CLASS_APPLE, ret.obj, -1)[near], rf[near]))
         if progress:
             progress(f"side {p.side}: {min(s + chunk, idx.size):,} / {idx.size:,} rays")
     # clocks: recording time t -> true UTC; the LiDAR counter runs clock_offset_s ahead of the GNSS clock

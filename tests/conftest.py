@@ -24,6 +24,13 @@ from mtls.cloud import PointCloud
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# OpenMP threads that wait for work yield the core instead of spinning on it (libgomp's default spins for a
+# while): with two pytest-xdist workers on two cores, the pools of scikit-learn, Open3D and numba in the
+# processes the tests start (the warm-up, ``mtls train``, the first run) spun against the other worker,
+# 4x the CPU of the same training (25 CPU s against 6 on the tiny twin, measured with the other core busy).
+# Set before any of those libraries loads, here and in every process the tests start; the results are the same.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 
 def realdata_dir() -> Path:
     return Path(os.environ.get("MTLS_REALDATA", ROOT.parent / "shared" / "realdata")).resolve()
@@ -285,8 +292,9 @@ def pytest_collection_modifyitems(config, items):
 
 
 #: the environment variable naming a file that gets one line per test phase: its CPU seconds (this process and the
-#: processes it waited for), its wall seconds and its node id, tab-separated (where the suite's time goes, whatever
-#: else the machine runs: ``benchmarks/suite_time.py`` sums it per module and per fixture)
+#: processes it waited for), its wall seconds, its node id, the pytest-xdist worker and the phase's start (Unix s),
+#: tab-separated (where the suite's time goes, whatever else the machine runs: ``benchmarks/suite_time.py`` sums it
+#: per test and module and draws each worker's timeline)
 CPU_LOG = "MTLS_TEST_CPU_LOG"
 
 
@@ -321,10 +329,12 @@ def _cpu_logged(item, phase: str):
         own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
         return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
-    c0, w0 = cpu(), time.perf_counter()
+    c0, w0, start = cpu(), time.perf_counter(), time.time()
     try:
         yield
     finally:
-        line = f"{cpu() - c0:.3f}\t{time.perf_counter() - w0:.3f}\t{phase}\t{item.nodeid}\n"
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        line = (f"{cpu() - c0:.3f}\t{time.perf_counter() - w0:.3f}\t{phase}\t{item.nodeid}\t{worker}"
+                f"\t{start:.3f}\n")
         with open(path, "a") as fh:  # one short append a line: the workers' lines do not interleave
             fh.write(line)

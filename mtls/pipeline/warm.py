@@ -219,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
 
     args = sys.argv[1:] if argv is None else argv
     quiet = "-q" in args or "--quiet" in args
+    # the warm-up's training and scoring run OpenMP pools whose results it throws away: their idle threads yield
+    # the core rather than spin (set before scikit-learn and Open3D load; the kernels compiled are the same)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     lines = None if quiet else _StepLines(sys.stdout)
     seconds = warm(progress=lines)
     if lines is not None:

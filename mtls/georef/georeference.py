@@ -43,11 +43,47 @@ from mtls.reflectance import reflectance_statement
 from mtls.take import take
 from mtls.time import gps_to_utc
 
-__all__ = ["georeference", "measure_clock_offset", "transform_points", "odometry_trajectory", "OUTPUT_COLUMNS"]
+__all__ = ["georeference", "measure_clock_offset", "transform_points", "odometry_trajectory", "OUTPUT_COLUMNS",
+           "CHUNK_POINTS"]
 
 log = logging.getLogger(__name__)
 
 OUTPUT_COLUMNS = ("time", "reflectance", "laser_id", "ring", "azimuth_deg", "range_m", "return_type", "frame")
+CHUNK_POINTS = 1 << 18  #: rows transformed and moved at a time by ``georeference(reuse_recording=True)``
+
+
+def _reprojected(xyz: np.ndarray, to_crs: Any) -> np.ndarray:
+    """``xyz`` in the output CRS (``to_crs``: a pyproj Transformer, or None for the trajectory's own)."""
+    if to_crs is None:
+        return xyz
+    e, n, h = to_crs.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+    return np.column_stack([e, n, h])
+
+
+def _reusable(*arrays: np.ndarray) -> bool:
+    """True when every array is writeable and none shares memory with another (each can be moved in place)."""
+    if not all(a.flags.writeable and a.flags.c_contiguous for a in arrays):
+        return False
+    return not any(np.may_share_memory(a, b) for i, a in enumerate(arrays) for b in arrays[i + 1:])
+
+
+def _compacted(pc: PointCloud, t_gnss: np.ndarray, sel: np.ndarray, motion: Trajectory, rig: Rig,
+               to_crs: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The output coordinates and columns in the recording's own arrays: row ``i`` of each becomes its row
+    ``sel[i]``, transformed for the coordinates. ``sel`` increases, so ``sel[i] >= i``: a chunk of rows reads
+    rows at or past its own start, none that an earlier chunk overwrote."""
+    xyz = pc.xyz
+    columns = {"time": t_gnss, **{name: pc[name] for name in OUTPUT_COLUMNS[1:]}}
+    n = sel.size
+    buf = np.empty((min(n, CHUNK_POINTS), 3))
+    for a in range(0, n, CHUNK_POINTS):
+        b = min(n, a + CHUNK_POINTS)
+        idx = sel[a:b]
+        world = transform_points(xyz, t_gnss, motion, rig, index=idx, out=buf[: b - a])
+        xyz[a:b] = _reprojected(world, to_crs)
+        for values in columns.values():
+            values[a:b] = values[idx]
+    return xyz[:n], {name: values[:n] for name, values in columns.items()}
 
 
 def odometry_trajectory(xyz_lidar: np.ndarray, t_gnss: np.ndarray, frame: np.ndarray, track: GnssTrack,
@@ -131,6 +167,7 @@ def georeference(
     crs: Any = None,
     odometry: str | None = None,
     odometry_params: OdometryParams | None = None,
+    reuse_recording: bool = False,
 ) -> tuple[PointCloud, dict[str, Any]]:
     """Georeference a decoded recording.
 
@@ -154,6 +191,10 @@ def georeference(
         the GNSS (:func:`odometry_trajectory`).
     odometry_params
         Registration and fusion settings (default :class:`~mtls.georef.odometry.OdometryParams`).
+    reuse_recording
+        Build the output in the recording's own arrays (``rec`` is spent): each column's kept rows are
+        moved to its front and the coordinates transformed into it, :data:`CHUNK_POINTS` rows at a time
+        through one reused buffer, so the row never sits in fresh memory twice. The same values.
 
     Returns
     -------
@@ -179,6 +220,7 @@ def georeference(
     else:
         offset = float(time_offset_s)
     t_gnss = t_gps - offset  # the LiDAR clock runs `offset` ahead of the GNSS clock
+    del t_gps
     crop = rig.crop.mask(pc.xyz, pc["range_m"])
     keep = np.ones(pc.n_points, bool)
     counts: dict[str, int] = {"decoded_points": pc.n_points}
@@ -206,20 +248,22 @@ def georeference(
             raise ConfigError(f"odometry must be None or 'icp'; got {odometry!r}", key="odometry")
         motion, odometry_report = odometry_trajectory(pc.xyz[sel], t_gnss[sel], pc["frame"][sel], track, traj, rig,
                                                       odometry_params or OdometryParams())
-    xyz = transform_points(pc.xyz, t_gnss, motion, rig, index=sel)
     out_crs = traj.crs
+    to_crs = None
     if crs is not None:
         import pyproj
 
         target = pyproj.CRS.from_user_input(crs)
         if not target.equals(traj.crs):
-            tr = pyproj.Transformer.from_crs(traj.crs, target, always_xy=True)
-            e, n, h = tr.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
-            xyz = np.column_stack([e, n, h])
+            to_crs = pyproj.Transformer.from_crs(traj.crs, target, always_xy=True)
         out_crs = target
-    cols = {"time": take(t_gnss, sel)}  # on the GNSS clock: the best estimate of the true time
-    for name in OUTPUT_COLUMNS[1:]:
-        cols[name] = take(pc[name], sel)
+    if reuse_recording and _reusable(pc.xyz, t_gnss, *(pc[name] for name in OUTPUT_COLUMNS[1:])):
+        xyz, cols = _compacted(pc, t_gnss, sel, motion, rig, to_crs)
+    else:
+        xyz = _reprojected(transform_points(pc.xyz, t_gnss, motion, rig, index=sel), to_crs)
+        cols = {"time": take(t_gnss, sel)}  # on the GNSS clock: the best estimate of the true time
+        for name in OUTPUT_COLUMNS[1:]:
+            cols[name] = take(pc[name], sel)
     statement = reflectance_statement(rec.reflectance_scale, sensor=rec.model, meaning=rec.reflectance_meaning)
     cloud = PointCloud(xyz, cols, crs=out_crs, frame="utm", time_reference=TimeReference.GPS,
                        metadata={"reflectance": statement})

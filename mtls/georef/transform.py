@@ -137,9 +137,10 @@ def _angle_grid(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
 
 
 def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig: Rig,
-                     index: np.ndarray | None = None) -> np.ndarray:
+                     index: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """World coordinates (N, 3) of LiDAR-frame points taken at times ``t`` (GNSS time scale); with
     ``index``, of the points ``xyz_lidar[index]`` at ``t[index]`` (read in place, not gathered first).
+    ``out``: a float64 (N, 3) C-contiguous array to fill (a reused buffer) instead of a new one.
 
     The values of :func:`transform_points_numpy` (the tests check them to 1e-9 m); a ``traj``
     that is not a :class:`Trajectory` but has its ``position(t)`` and ``rpy(t)`` goes through that one.
@@ -158,7 +159,10 @@ def transform_points(xyz_lidar: np.ndarray, t: np.ndarray, traj: Trajectory, rig
         n = sel.size
         if n and (sel.min() < 0 or sel.max() >= min(xyz.shape[0], t.size)):
             raise IndexError(f"index outside the {xyz.shape[0]} points")
-    out = np.empty((n, 3))
+    if out is None:
+        out = np.empty((n, 3))
+    elif out.shape != (n, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float64 array of shape {(n, 3)}; got {out.dtype} {out.shape}")
     if not n:
         return out
     if index is None and t.size != n:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["read_columns", "readable"]
+__all__ = ["read_columns", "readable", "unpack_records"]
 
 _CHUNK_BYTES = 32 << 20  #: the reused read buffer
 
@@ -112,3 +112,21 @@ def _buffer(reuse: dict[str, np.ndarray] | None, key: str, shape: tuple[int, ...
     if kept is None or kept.dtype != np.dtype(dtype) or kept.size < size:
         kept = reuse[key] = np.empty(size, dtype)
     return kept[:size].reshape(shape)
+
+
+def unpack_records(records: np.ndarray, header: Any, fields: list[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """:func:`read_columns` of records already in memory (a structured array of the header's point format):
+    (xyz in metres (N, 3), the named fields as contiguous arrays of their stored dtype), the same values."""
+    dtype = header.point_format.dtype()
+    n = len(records)
+    order = sorted(set(fields), key=lambda f: (-dtype[f].itemsize, dtype.names.index(f)))
+    widths = np.array([dtype[f].itemsize for f in order], np.int64)
+    offs = np.array([dtype.fields[f][1] for f in order], np.int64)
+    bases = n * np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(np.int64)
+    out = np.empty(int(n * widths.sum()), np.uint8)
+    xyz = np.empty((n, 3), np.float64)
+    if n:
+        _unpack(records.view(np.uint8).reshape(n, dtype.itemsize), records["X"], records["Y"], records["Z"], 0, offs,
+                widths, bases, out, np.asarray(header.scales, np.float64), np.asarray(header.offsets, np.float64),
+                xyz)
+    return xyz, {f: out[bases[j]: bases[j] + n * widths[j]].view(dtype[f]) for j, f in enumerate(order)}

@@ -38,7 +38,8 @@ from mtls.io._files import atomic_path, check_readable, ensure_finite_xyz, keep_
 from mtls.io._las_checks import check_parsed_header, check_raw_header
 
 __all__ = ["read_las", "read_las_chunks", "write_las", "write_las_chunks", "LasLayout", "reads_as_columns",
-           "read_mtls_records", "GPS_STANDARD_OFFSET_S"]
+           "read_mtls_records", "GPS_STANDARD_OFFSET_S", "plan_las", "LasPlan", "record_packer", "columns_cloud",
+           "columnar"]
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +138,7 @@ def read_las(path: str | os.PathLike[str], *, nonfinite: str = "error") -> Point
         with laspy.open(p) as reader:
             header = reader.header
             check_parsed_header(p, header, size)
-            plan = _columnar(p, header)
+            plan = columnar(p, header)
             if plan is not None:
                 cloud = _read_mtls_columns(p, header, plan)
                 if cloud.n_points != header.point_count:
@@ -204,7 +205,7 @@ def read_las_chunks(path: str | os.PathLike[str], chunk_points: int = 2_000_000,
     with reader:
         header = reader.header
         check_parsed_header(p, header, size)
-        plan = _columnar(p, header)
+        plan = columnar(p, header)
         if plan is not None:  # a file written by mtls: contiguous columns, one pass per chunk
             total = 0
             reuse: dict[str, np.ndarray] | None = {} if reuse_buffers else None
@@ -310,12 +311,12 @@ def reads_as_columns(path: str | os.PathLike[str], header: Any) -> bool:
     """True when :func:`read_las` reads this file (its laspy ``header``) as contiguous columns in one pass,
     without a record array: an uncompressed file written by mtls."""
     try:
-        return _columnar(Path(path), header) is not None
+        return columnar(Path(path), header) is not None
     except DataFormatError:
         return False
 
 
-def _columnar(path: Path, header: Any) -> tuple[Frame, TimeReference, list[tuple[str, str, np.dtype]], Any] | None:
+def columnar(path: Path, header: Any) -> tuple[Frame, TimeReference, list[tuple[str, str, np.dtype]], Any] | None:
     """(frame, time reference, column specs, CRS) of a file written by mtls that :mod:`mtls.io._las_columns`
     can read; None for any other file (the general reader takes it)."""
     from mtls.io._las_columns import readable
@@ -335,14 +336,20 @@ def _columnar(path: Path, header: Any) -> tuple[Frame, TimeReference, list[tuple
 
 def _read_mtls_columns(path: Path, header: Any, plan: tuple, first: int = 0, count: int | None = None,
                        reuse: dict[str, np.ndarray] | None = None) -> PointCloud:
-    """Records ``first`` .. ``first + count`` of a file :func:`_columnar` accepts, as a cloud of contiguous
+    """Records ``first`` .. ``first + count`` of a file :func:`columnar` accepts, as a cloud of contiguous
     columns read in one pass (:mod:`mtls.io._las_columns`); fewer points when the file is cut short."""
-    import laspy
-
     from mtls.io._las_columns import read_columns
 
+    xyz, raw, _ = read_columns(path, header, [dim for _, dim, _ in plan[2]], first, count, reuse)
+    return columns_cloud(header, plan, xyz, raw)
+
+
+def columns_cloud(header: Any, plan: tuple, xyz: np.ndarray, raw: dict[str, np.ndarray]) -> PointCloud:
+    """The cloud :func:`read_las` returns from a columnar file's X, Y, Z in metres and raw record fields
+    (``plan``: :func:`columnar`'s answer)."""
+    import laspy
+
     frame, time_ref, specs, crs = plan
-    xyz, raw, _ = read_columns(path, header, [dim for _, dim, _ in specs], first, count, reuse)
     standard_time = header.global_encoding.gps_time_type == laspy.header.GpsTimeType.STANDARD
     columns = {}
     for name, dim, dtype in specs:
@@ -536,20 +543,24 @@ def write_las_chunks(
     xyz_scale_m: float = 1e-4,
     provenance: dict[str, Any] | None = None,
     labels_source: dict[str, Any] | None = None,
+    plan: LasPlan | None = None,
 ) -> Path:
     """:func:`write_las` for a cloud given as chunks (never whole in memory): the same bytes.
 
     ``layout`` is the chunks' :class:`LasLayout` merged in order (a first pass), ``chunks`` a
     function returning them again (the second pass). :func:`_plan_las` decides the header and where
-    each column goes; the records are then written by :func:`_write_records_laspy` (LAZ, or a column
-    in a bit field) or by :func:`_write_records_compiled` (everything else), the same bytes either way.
+    each column goes (or ``plan``, made by :func:`plan_las` from the same layout and options, when the
+    caller needs the header first: :func:`mtls.io.las_stream.as_stored`); the records are then written by
+    :func:`_write_records_laspy` (LAZ, or a column in a bit field) or by :func:`_write_records_compiled`
+    (everything else), the same bytes either way.
     """
     import laspy
 
     out = Path(path)
     if compress is None:
         compress = out.suffix.lower() == ".laz"
-    plan = _plan_las(layout, bool(compress), xyz_scale_m, provenance, labels_source)
+    if plan is None:
+        plan = _plan_las(layout, bool(compress), xyz_scale_m, provenance, labels_source)
     with atomic_path(out) as tmp:
         if layout.n_points == 0:  # laspy's empty-file header (bounds 0), as LasData.write gives it
             with tmp.open("wb") as fh:
@@ -571,8 +582,18 @@ def write_las_chunks(
     return out
 
 
+def plan_las(layout: LasLayout, path: str | os.PathLike[str], *, compress: bool | None = None,
+             xyz_scale_m: float = 1e-4, provenance: dict[str, Any] | None = None,
+             labels_source: dict[str, Any] | None = None) -> LasPlan:
+    """What :func:`write_las_chunks` of ``layout`` to ``path`` with these options will write (the header and
+    where each column goes), decided before any point is written: pass it as ``plan``."""
+    if compress is None:
+        compress = Path(path).suffix.lower() == ".laz"
+    return _plan_las(layout, bool(compress), xyz_scale_m, provenance, labels_source)
+
+
 @dataclass(frozen=True)
-class _LasPlan:
+class LasPlan:
     """What a LAS file will hold, decided from the layout before any point is written."""
 
     header: Any  #: the laspy.LasHeader (point format, scales, offsets, VLRs, extra dimensions)
@@ -589,7 +610,7 @@ class _LasPlan:
         return not self.compress and not self.bit_dims
 
 
-def _laz_backend(plan: _LasPlan) -> Any:
+def _laz_backend(plan: LasPlan) -> Any:
     """lazrs' parallel compressor for LAZ (None for LAS: laspy writes no compressor)."""
     import laspy
 
@@ -602,7 +623,7 @@ def _laz_slice_points() -> int:
 
 
 def _plan_las(layout: LasLayout, compress: bool, xyz_scale_m: float, provenance: dict[str, Any] | None,
-              labels_source: dict[str, Any] | None = None) -> _LasPlan:
+              labels_source: dict[str, Any] | None = None) -> LasPlan:
     """The header and the column mapping of a file of ``layout`` (see the module docstring)."""
     import laspy
 
@@ -673,12 +694,12 @@ def _plan_las(layout: LasLayout, compress: bool, xyz_scale_m: float, provenance:
                                      description="mtls labels source", record_data=blob))
     if layout.crs is not None:
         header.add_crs(layout.crs)
-    return _LasPlan(header=header, compress=compress, time_ref=time_ref, standard=standard, extra=extra,
+    return LasPlan(header=header, compress=compress, time_ref=time_ref, standard=standard, extra=extra,
                     bit_dims=tuple(n for n in standard if n in _BIT_DIMS),
                     ones=tuple(d for d in ("return_number", "number_of_returns") if d not in standard))
 
 
-def _write_records_laspy(writer: Any, plan: _LasPlan, cloud: PointCloud) -> None:
+def _write_records_laspy(writer: Any, plan: LasPlan, cloud: PointCloud) -> None:
     """The records of ``cloud`` through laspy's writer (LAZ, or columns in a bit field), packed slice by
     slice into one reused buffer with laspy's own values: ``round((x - offset) / scale)``, the columns
     cast to their dimension's type."""
@@ -712,10 +733,25 @@ def _write_records_laspy(writer: Any, plan: _LasPlan, cloud: PointCloud) -> None
         writer.write_points(points)
 
 
-def _write_records_compiled(writer: Any, fh: Any, plan: _LasPlan, cloud: PointCloud, stats: _RecordStats) -> None:
+def _write_records_compiled(writer: Any, fh: Any, plan: LasPlan, cloud: PointCloud, stats: _RecordStats) -> None:
     """The records of ``cloud`` (uncompressed, no bit-field column) packed slice by slice by
     :func:`mtls.io._las_pack.pack_records` (the values of :func:`_write_records_laspy`) and written straight
     to the file; ``stats`` gathers what laspy's writer would for the header, from the packing pass."""
+    n = cloud.n_points
+    buf = np.zeros(min(n, _PACK_POINTS), plan.header.point_format.dtype())
+    packer = record_packer(plan, cloud)
+    for a in range(0, n, _PACK_POINTS):
+        rec = buf[: min(n, a + _PACK_POINTS) - a]
+        lo, hi = packer(rec, a)
+        stats.grow(lo, hi, len(rec))
+        fh.write(rec.data.cast("B"))
+    writer.header.point_count += n  # on the header laspy writes when it closes
+
+
+def record_packer(plan: LasPlan, cloud: PointCloud) -> Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]]:
+    """``pack(records, a)``: fill ``records`` (the plan's point format) with the records of rows ``a ..`` of
+    ``cloud`` as :func:`write_las_chunks` writes them (a compiled plan: uncompressed, no bit-field column);
+    returns the stored X, Y, Z and GPS time extremes."""
     from mtls.io._las_pack import pack_records
 
     dtype = plan.header.point_format.dtype()
@@ -731,14 +767,11 @@ def _write_records_compiled(writer: Any, fh: Any, plan: _LasPlan, cloud: PointCl
     t = np.ascontiguousarray(cols["time"], np.float64) if "time" in cols else None
     shift = GPS_STANDARD_OFFSET_S if plan.time_ref == TimeReference.GPS else 0.0
     xyz = np.ascontiguousarray(cloud.xyz, np.float64)
-    n = cloud.n_points
-    buf = np.zeros(min(n, _PACK_POINTS), dtype)
-    for a in range(0, n, _PACK_POINTS):
-        rec = buf[: min(n, a + _PACK_POINTS) - a]
-        lo, hi = pack_records(rec, xyz, a, scales, offsets, fields, t, shift, 0x11)  # return 1 of 1
-        stats.grow(lo, hi, len(rec))
-        fh.write(rec.data.cast("B"))
-    writer.header.point_count += n  # on the header laspy writes when it closes
+
+    def pack(records: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray]:
+        return pack_records(records, xyz, a, scales, offsets, fields, t, shift, 0x11)  # return 1 of 1
+
+    return pack
 
 
 class _RecordStats:

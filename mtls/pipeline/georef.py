@@ -185,8 +185,10 @@ def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str
                             attitude=attitude)
     rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
     say(f"georeferencing {rec.cloud.n_points:,} returns" + (" with LiDAR odometry" if odometry else ""))
+    n_decoded = rec.cloud.n_points
     cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs, odometry=odometry,
-                             odometry_params=odometry_params)
+                             odometry_params=odometry_params, reuse_recording=True)  # rec is spent
+    log.debug("georeferenced %d of %d returns in the recording's own arrays", cloud.n_points, n_decoded)
     qc["antenna_track"] = antenna_track(traj)
     qc["gnss_track"]["stated_sigma_m"] = stated_sigma(track)
     inputs = {"lidar": lidar, "gnss": gnss}

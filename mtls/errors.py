@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 
 __all__ = ["describe_error", "MtlsError", "InputError", "DataFormatError", "ConfigError", "UnsupportedFormatError",
-           "UsageError", "MissingColumnError", "SourceCloudError", "decode_text"]
+           "UsageError", "MissingColumnError", "SourceCloudError", "OutputError", "decode_text"]
 
 
 class MtlsError(Exception):
@@ -24,6 +24,14 @@ class InputError(MtlsError, ValueError):
 class SourceCloudError(InputError):
     """A labels file's source cloud (the one its ``source_index`` points into) is missing or is another file
     than the one it was made from (its SHA-256 differs); the message names both files."""
+
+
+class OutputError(MtlsError, OSError):
+    """An output could not be written (a full disk, a folder without write permission, a background
+    writer's failure); the message names the file and why."""
+
+    def __str__(self) -> str:  # OSError would format its arguments as a tuple
+        return str(self.args[0]) if self.args else ""
 
 
 class UsageError(MtlsError, ValueError):

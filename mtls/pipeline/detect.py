@@ -62,9 +62,24 @@ class DetectJob(Job):
     #: the loaded model, its SHA-256 and the file identity they were read at: this job's own (not pickled, so a
     #: worker reads the file as it is when its task runs; a new job reads a changed file again)
     _model: tuple[Any, ...] | None = field(default=None, init=False, repr=False, compare=False)
+    #: candidates already collected, by input path (:meth:`give_candidates`): this process's own, not pickled
+    _streamed: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __getstate__(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items() if k != "_model"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_model", "_streamed")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state, _model=None, _streamed={})
+
+    def give_candidates(self, path: str | os.PathLike[str], candidates: Any) -> None:
+        """The next run of this job on ``path`` (in this process) takes these candidates instead of reading the
+        file (:class:`~mtls.pipeline.candidates.Candidates`, collected as the file was written: ``mtls run``)."""
+        self._streamed[str(Path(path))] = candidates
+
+    def candidate_floor(self) -> float:
+        """The reflectance floor of the points this job's detector can keep, % (its model's R_th with one)."""
+        model, _ = self._loaded()
+        return float(model.params.reflectance_min_pct if model is not None else self.params.reflectance_min_pct)
 
     def __post_init__(self) -> None:
         """Every value checked here, so that a bad one is a :class:`~mtls.errors.ConfigError` before any input
@@ -162,6 +177,6 @@ class DetectJob(Job):
         out = detect_file(path, self.out_dir, self.params, split=self.split, fp_filter=self.fp_filter,
                           model=model, sphere_fit=self.sphere_fit, extra_provenance=extra, tile_m=self.tile_m,
                           memory_gb=self.memory_gb, reflectance=self.reflectance, chunk_points=self.chunk_points,
-                          labels=self.labels)
+                          labels=self.labels, candidates=self._streamed.pop(str(Path(path)), None))
         run = json.loads(out["run"].read_text(encoding="utf-8"))
         return {"detections": run["counts"]["detections"]}

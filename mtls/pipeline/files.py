@@ -41,17 +41,15 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mtls.cloud import PointCloud
-from mtls.cluster.detect import DetectionResult, check_reflectance, check_reflectance_scale, detect
+from mtls.cluster.detect import DetectionResult, detect
 from mtls.cluster.features import detection_table, pass_columns
 from mtls.cluster.split import SplitMethod
-from mtls.describe import reflectance_scale_from
 from mtls.enums import LabelsForm
-from mtls.errors import DataFormatError
 from mtls.io import read
 from mtls.io.atomic import output_set
 from mtls.io.detections import write_detections_csv, write_detections_geojson
@@ -60,6 +58,9 @@ from mtls.io.las import LasLayout, read_las_chunks, write_las, write_las_chunks
 from mtls.params import DetectionParams, params_to_dict
 from mtls.pipeline.inputs import DETECT_OUTPUTS, map_reflectance, output_stem
 from mtls.provenance import hash_in_background, provenance
+
+if TYPE_CHECKING:
+    from mtls.pipeline.candidates import Candidates
 
 __all__ = ["detect_file", "stage_reporter", "output_stem", "estimate_whole_run_bytes", "memory_budget_bytes",
            "DEFAULT_TILE_M"]
@@ -174,43 +175,17 @@ def _candidate_floor(params: DetectionParams, model) -> float:
 def _read_candidates(path: Path, floor_pct: float, chunk_points: int, n_points: int, reflectance: dict[str, Any],
                      say: Callable[[str], None]) -> tuple[PointCloud, np.ndarray, LasLayout, int]:
     """Pass 1: (the points that can pass the threshold, as a cloud in file order; their input indices; the
-    layout of the labelled output; the number of chunks). Keeps every point with R >= floor in the stored
-    dtype or in float64 (a superset of both comparisons the detectors make)."""
-    parts: list[PointCloud] = []
-    index: list[np.ndarray] = []
-    layout: LasLayout | None = None
-    offset = 0
-    lo, hi, over, n_chunks = np.inf, -np.inf, 0, 0
+    layout of the labelled output; the number of chunks): :class:`~mtls.pipeline.candidates.CandidateCollector`
+    over the file's chunks."""
+    from mtls.pipeline.candidates import CandidateCollector
+
+    collect = CandidateCollector(floor_pct, path, reflectance, track_layout=True)
     for chunk in read_las_chunks(path, chunk_points, reuse_buffers=True):  # each chunk is done with here
-        say(f"reading chunk {n_chunks + 1} of {-(-n_points // chunk_points)}")
-        chunk = map_reflectance(chunk, column=reflectance.get("from"), scale=reflectance.get("scale"),
-                                max_pct=reflectance.get("max"), path=path)
-        n_chunks += 1
-        with_ids = chunk.with_columns(detection_id=np.zeros(chunk.n_points, np.int32))
-        lay = LasLayout.of(with_ids)
-        layout = lay if layout is None else layout.merged(lay)
-        if "reflectance" not in chunk:
-            check_reflectance(chunk)  # raises, saying how to map intensity
-        r = np.asarray(chunk["reflectance"])
-        if r.size:
-            c_lo, c_hi = float(r.min()), float(r.max())  # NaN and infinities reach the min or the max
-            if reflectance_scale_from(c_lo, c_hi, 0, r.size) == "invalid":
-                check_reflectance(chunk)  # raises, counting the NaN and negative values
-            lo, hi = min(lo, c_lo), max(hi, c_hi)
-            over += int(np.count_nonzero(r > 100.0))
-        keep = candidate_index(r, floor_pct)
-        parts.append(chunk.select(keep))
-        index.append(keep + offset)
-        offset += chunk.n_points
-    if layout is None:
-        raise DataFormatError("the file holds no point chunk", path=path)
-    if offset:  # the verdict of check_reflectance on the whole column
-        try:
-            check_reflectance_scale(reflectance_scale_from(lo, hi, over, offset), hi, over / offset)
-        except DataFormatError as exc:
-            raise DataFormatError(exc.reason, path=path) from None
-    cand = PointCloud.concatenate(parts) if len(parts) > 1 else parts[0]
-    return cand, np.concatenate(index), layout, n_chunks
+        say(f"reading chunk {collect.chunks + 1} of {-(-n_points // chunk_points)}")
+        collect.add(chunk)
+    got = collect.result()
+    assert got.layout is not None  # track_layout
+    return got.cloud, got.index, got.layout, got.chunks
 
 
 def detect_file(
@@ -230,6 +205,7 @@ def detect_file(
     chunk_points: int | None = None,
     labels: LabelsForm | str = LabelsForm.CANDIDATES,
     progress: Callable[[str], None] | None = None,
+    candidates: Candidates | None = None,
 ) -> dict[str, Path]:
     """Detect fruit in one file and write the outputs; returns their paths by kind.
 
@@ -241,7 +217,9 @@ def detect_file(
     ``reflectance`` holds the ``--reflectance-from/-scale/-max`` options (applied when the
     file is read here, not to a given ``cloud``). ``labels`` chooses what ``<stem>.labels.las`` holds
     (see the module notes; with ``cloud``, ``source_index`` counts its points). ``progress`` is called with
-    each stage's name.
+    each stage's name. ``candidates``: the points of ``path`` past the candidate floor, already collected
+    (:class:`~mtls.pipeline.candidates.Candidates`, as the file holds them: ``mtls run`` collects them while
+    it writes the file), so the file is not read; the same outputs as reading it, with the candidates labels.
     """
     params = params or DetectionParams()
     form = LabelsForm.parse(labels, owner="detect_file")
@@ -256,8 +234,18 @@ def detect_file(
         if report is not None:
             report(f"{src.name}: {stage}")
 
-    hash_in_background(src)  # its SHA-256 goes into the provenance: computed while the file is read and detected
     refl = dict(reflectance or {})
+    if candidates is not None:  # the file may still be being written: its hash starts when it is whole
+        if cloud is not None or form is not LabelsForm.CANDIDATES or any(v is not None for v in refl.values()):
+            raise ValueError("collected candidates take neither a cloud, nor --labels all, nor --reflectance-* "
+                             "options (they are the file's points past the floor, as stored)")
+        return _write_outputs(src, out, stem, params, method, fp_filter, model, sphere_fit, extra_provenance,
+                              refl, form, candidates.cloud, candidates.index, None, candidates.n_points,
+                              candidates.crs, {"tile_m": tile_m, "streamed": True,
+                                               "candidate_points": candidates.cloud.n_points,
+                                               "chunks": candidates.chunks}, tile_m, say,
+                              ready=candidates.ready)
+    hash_in_background(src)  # its SHA-256 goes into the provenance: computed while the file is read and detected
     budget = memory_budget_bytes(memory_gb)
     shape = _las_shape(src) if cloud is None else None  # the header, read once
     estimate = _estimate(src, shape) if cloud is None else _BASE_BYTES
@@ -289,10 +277,25 @@ def detect_file(
                                                              path=src)
         n_input = pc.n_points
         crs = pc.crs
+        label_index = None
+    return _write_outputs(src, out, stem, params, method, fp_filter, model, sphere_fit, extra_provenance, refl,
+                          form, pc, label_index, layout if chunked else None, n_input, crs, execution, tile_m, say,
+                          n_chunk if chunked else None)
+
+
+def _write_outputs(src: Path, out: Path, stem: str, params: DetectionParams, method: SplitMethod, fp_filter: bool,
+                   model: Any, sphere_fit: bool, extra_provenance: dict[str, Any] | None, refl: dict[str, Any],
+                   form: LabelsForm, pc: PointCloud, label_index: np.ndarray | None, layout: LasLayout | None,
+                   n_input: int, crs: Any, execution: dict[str, Any], tile_m: float | None,
+                   say: Callable[[str], None], n_chunk: int | None = None,
+                   ready: Callable[[], None] | None = None) -> dict[str, Path]:
+    """The detector on ``pc`` (every point of ``src``, or those at ``label_index`` past the floor) and the four
+    outputs, one set (``ready``: waits until ``src`` is whole, before its SHA-256 is taken)."""
     det = _run_detector(pc, params, method, fp_filter, model, tile_m, say)
     say("writing the outputs")
-    if chunked:
-        det.label_index = label_index
+    if ready is not None:
+        ready()
+    det.label_index = label_index
     inputs = {"cloud": src}
     extra_prov = ({"model": str(model.training.get("clouds", [])), "point_threshold": model.point_threshold}
                   if model is not None else {})
@@ -312,7 +315,7 @@ def detect_file(
             source = LabelsSource(src.resolve(), os.path.relpath(src.resolve(), out.resolve()),
                                   record["inputs"]["cloud"]["sha256"], n_input, _candidate_floor(params, model), refl)
             n_labelled = _write_candidates(pc, det, staged.path(names["labels"]), source, record)
-        elif chunked:
+        elif layout is not None and n_chunk is not None:
             _write_labels_chunked(src, staged.path(names["labels"]), layout, det, refl, n_chunk, record)
             n_labelled = n_input
         else:

@@ -7,7 +7,7 @@ import datetime as dt
 import json
 import logging
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,13 +20,14 @@ from mtls.io.atomic import output_set
 from mtls.io.clock import recording_date
 from mtls.io.gnss import read_gnss
 from mtls.io.imu import read_imu_csv
-from mtls.io.las import LasLayout, write_las_chunks
+from mtls.io.las import LasLayout, LasPlan, write_las_chunks
 from mtls.io.velodyne import read_velodyne
 from mtls.pipeline.rigfiles import load_rig
 from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["georeference_files", "georeference_recordings", "georeference_inputs", "odometry_params_from_toml",
-           "qc_summary", "align_recordings", "stated_sigma"]
+           "qc_summary", "align_recordings", "stated_sigma", "recordings_in_memory", "georeference_one",
+           "cloud_layout", "georeference_defaults"]
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +72,7 @@ def georeference_files(
     -------
     (las path, qc path, qc dict)
     """
-    cloud, qc, record = _georeference_one(lidar, gnss, rig, crs=crs, gnss_format=gnss_format, gnss_crs=gnss_crs,
+    cloud, qc, record = georeference_one(lidar, gnss, rig, crs=crs, gnss_format=gnss_format, gnss_crs=gnss_crs,
                                           date=date, time_offset_s=time_offset_s, max_gap_s=max_gap_s,
                                           smooth_window=smooth_window, heading_deg=heading_deg, imu=imu,
                                           fix_filter=fix_filter, vertical_offsets=vertical_offsets,
@@ -83,18 +84,28 @@ def georeference_files(
     return _write([cloud], qc, record, Path(out))
 
 
-def _write(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any],
-           out_path: Path) -> tuple[Path, Path, dict[str, Any]]:
-    """The clouds, with the same columns, written one after another as one cloud (LAS/LAZ, the bytes of
-    their concatenation, provenance in a VLR) and ``<stem>.qc.json`` beside it: one set
-    (:func:`mtls.io.atomic.output_set`), the QC report its record, so an interrupted run leaves the
-    earlier cloud and report or neither, never a cloud without its report."""
+def cloud_layout(clouds: list[Any]) -> LasLayout:
+    """The layout of the clouds written one after another as one (:class:`~mtls.io.las.LasLayout`)."""
     layout = LasLayout.of(clouds[0])
     for c in clouds[1:]:
         layout = layout.merged(LasLayout.of(c))
+    return layout
+
+
+def _write(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], out_path: Path, *,
+           plan: LasPlan | None = None, layout: LasLayout | None = None,
+           chunks: Callable[[], Iterator[Any]] | None = None) -> tuple[Path, Path, dict[str, Any]]:
+    """The clouds, with the same columns, written one after another as one cloud (LAS/LAZ, the bytes of
+    their concatenation, provenance in a VLR) and ``<stem>.qc.json`` beside it: one set
+    (:func:`mtls.io.atomic.output_set`), the QC report its record, so an interrupted run leaves the
+    earlier cloud and report or neither, never a cloud without its report. ``plan`` and ``layout``: made
+    already (:func:`mtls.io.las.plan_las` of :func:`cloud_layout` with the record as provenance); ``chunks``:
+    the clouds' points as chunks, in order (default the clouds themselves)."""
+    layout = layout or cloud_layout(clouds)
     qc_path = out_path.with_name(out_path.name.rsplit(".", 1)[0] + ".qc.json")
     with output_set(out_path.parent, qc_path.name, members=[out_path.name]) as staged:  # the cloud, then its QC
-        write_las_chunks(lambda: iter(clouds), layout, staged.path(out_path.name), provenance=record)
+        write_las_chunks(chunks or (lambda: iter(clouds)), layout, staged.path(out_path.name), provenance=record,
+                         plan=plan)
         staged.path(qc_path.name).write_text(json.dumps(dict(record, qc=qc), indent=2, default=str) + "\n")
     return out_path, qc_path, qc
 
@@ -140,7 +151,7 @@ def align_recordings(clouds: list[Any], qcs: list[dict[str, Any]], params: Align
     return align_passes(clouds, sigmas_m=_sigmas(qcs), params=params)
 
 
-def _georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str], rig: str | os.PathLike[str] | Rig,
+def georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str], rig: str | os.PathLike[str] | Rig,
                       *, crs: Any, gnss_format: str, gnss_crs: Any, date: dt.date | None, time_offset_s: float | str,
                       max_gap_s: float, smooth_window: int, heading_deg: float | None,
                       imu: str | os.PathLike[str] | None, fix_filter: tuple[str, ...] | None, vertical_offsets: bool,
@@ -236,11 +247,25 @@ def georeference_recordings(
     -------
     (cloud path, qc path, qc dict with ``recordings``: one QC per recording)
     """
+    progress = options.get("progress")
+    merged, report, record = recordings_in_memory(recordings, rig, align=align, align_params=align_params, **options)
+    if progress is not None:
+        progress(f"writing {Path(out).name}")
+    return _write(merged, report, record, Path(out))
+
+
+def recordings_in_memory(recordings: list[tuple[str | os.PathLike[str], str | os.PathLike[str]]],
+                         rig: str | os.PathLike[str] | Rig, *, align: bool = False,
+                         align_params: AlignParams | None = None,
+                         **options: Any) -> tuple[list[Any], dict[str, Any], dict[str, Any]]:
+    """:func:`georeference_recordings` up to its file: (the clouds to write one after another, the QC report,
+    the provenance record)."""
     import numpy as np
 
     from mtls.cloud import PointCloud
     from mtls.errors import InputError
 
+    options = dict(options)
     if not recordings:
         raise InputError("no recording given")
     if len(recordings) > 65535:
@@ -250,7 +275,7 @@ def georeference_recordings(
     for k, (lidar, gnss) in enumerate(recordings, start=1):
         say = None if progress is None else (
             lambda stage, k=k: progress(f"recording {k} of {len(recordings)}: {stage}"))
-        cloud, qc, record = _georeference_one(lidar, gnss, rig, **_defaults(options), progress=say)
+        cloud, qc, record = georeference_one(lidar, gnss, rig, **georeference_defaults(options), progress=say)
         clouds.append(cloud.with_columns(point_source_id=np.full(cloud.n_points, k, np.uint16)))
         qcs.append(qc)
         params = record["params"]
@@ -277,11 +302,9 @@ def georeference_recordings(
                         recordings=[{"point_source_id": k, "lidar": str(a), "gnss": str(b)}
                                     for k, (a, b) in enumerate(recordings, start=1)])
     counts = {key: sum(q["counts"][key] for q in qcs) for key in qcs[0]["counts"]}
-    if progress is not None:
-        progress(f"writing {Path(out).name}")
     report: dict[str, Any] = {"recordings": qcs, "counts": counts}
     report["alignment"] = alignment if alignment is not None else {"status": "off"}
-    return _write(merged, report, record, Path(out))
+    return merged, report, record
 
 
 def georeference_inputs(
@@ -362,7 +385,7 @@ def odometry_params_from_toml(path: str | os.PathLike[str] | None) -> OdometryPa
     return params_from_mapping(OdometryParams, table, path=path, table="odometry")
 
 
-def _defaults(options: dict[str, Any]) -> dict[str, Any]:
+def georeference_defaults(options: dict[str, Any]) -> dict[str, Any]:
     """:func:`georeference_files`'s keyword defaults, updated with ``options`` (unknown keys are errors)."""
     import inspect
 

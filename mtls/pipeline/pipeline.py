@@ -60,6 +60,7 @@ from mtls.pipeline.evaluate import EVALUATE_DEFAULTS
 if TYPE_CHECKING:
     from mtls.cloud import Boxes
     from mtls.pipeline.detect import DetectJob
+    from mtls.pipeline.stream import StreamedRow
 
 __all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS",
            "RUN_DETECT_DEFAULTS"]
@@ -172,8 +173,12 @@ class Pipeline:
         out.mkdir(parents=True, exist_ok=True)
         res = PipelineResult()
         say = progress or (lambda msg: None)
-        clouds = self._georef(out, res, force, say, status) if self.lidar else [Path(c) for c in self.cloud]
-        labels = self._detect(out, clouds, res, force, say)
+        streamed = None
+        if self.lidar:
+            clouds, streamed = self._georef(out, res, force, say, status)
+        else:
+            clouds = [Path(c) for c in self.cloud]
+        labels = self._detect(out, clouds, res, force, say, streamed)
         if self.truth is not None and len(labels) == 1:
             self._evaluate(out, labels[0], res, force, say)
             if self.steps:
@@ -188,25 +193,43 @@ class Pipeline:
     def _stage(self, name: str, folder: Path, inputs: dict[str, Path], params: dict[str, Any], force: bool,
                res: PipelineResult, say: Callable[[str], None], work: Callable[[], dict[str, Path]]) -> dict[str, Path]:
         key = stage_cache_key(name, inputs, params)
-        if not force and is_current(folder, key):
-            doc = json.loads((folder / "stage.json").read_text(encoding="utf-8"))
-            outputs = {k: Path(v) for k, v in doc["outputs"].items()}
-            log.info("%s: inputs and parameters unchanged, not redone (%s)", name, folder)
-            say(f"{name}: unchanged, not redone")
-            res.stages[name] = "cached"
-        else:
+        outputs = None if force else self._cached(name, folder, key, res, say)
+        if outputs is None:
             say(f"{name} ...")
             folder.mkdir(parents=True, exist_ok=True)
-            outputs = work()
-            record_stage(folder, key, outputs, stage=name, params=params,
-                         inputs={k: str(v) for k, v in inputs.items()})
-            res.stages[name] = "ran"
+            outputs = self._recorded(name, folder, key, inputs, params, res, work())
+        return outputs
+
+    @staticmethod
+    def _cached(name: str, folder: Path, key: str, res: PipelineResult,
+                say: Callable[[str], None]) -> dict[str, Path] | None:
+        """The stage's outputs when its record holds ``key`` and they exist (the stage is not redone), else None."""
+        if not is_current(folder, key):
+            return None
+        doc = json.loads((folder / "stage.json").read_text(encoding="utf-8"))
+        outputs = {k: Path(v) for k, v in doc["outputs"].items()}
+        log.info("%s: inputs and parameters unchanged, not redone (%s)", name, folder)
+        say(f"{name}: unchanged, not redone")
+        res.stages[name] = "cached"
+        res.outputs[name] = outputs
+        return outputs
+
+    @staticmethod
+    def _recorded(name: str, folder: Path, key: str, inputs: dict[str, Path], params: dict[str, Any],
+                  res: PipelineResult, outputs: dict[str, Path]) -> dict[str, Path]:
+        """The stage record of outputs that are complete (:func:`~mtls.pipeline.cache.record_stage`)."""
+        record_stage(folder, key, outputs, stage=name, params=params, inputs={k: str(v) for k, v in inputs.items()})
+        res.stages[name] = "ran"
         res.outputs[name] = outputs
         return outputs
 
     def _georef(self, out: Path, res: PipelineResult, force: bool, say: Callable[[str], None],
-                status: Callable[[str], None] | None) -> list[Path]:
-        from mtls.pipeline.georef import georeference_files, georeference_recordings
+                status: Callable[[str], None] | None) -> tuple[list[Path], StreamedRow | None]:
+        """The georef stage: cached, or streamed (:mod:`mtls.pipeline.stream`: the row written in the background
+        while the detector takes its candidates) when the detect stage takes them, else written as by
+        ``mtls georef``. Returns the cloud and, streamed, the row being written (its stage recorded once whole)."""
+        from mtls.pipeline.georef import georeference_defaults, georeference_one, recordings_in_memory
+        from mtls.pipeline.stream import stream_row
 
         opts = self._georef_options.kwargs(self.georef)  # the keys given, checked ("none" odometry as None)
         gnss = list(self.gnss) * (len(self.lidar) if len(self.gnss) == 1 else 1)
@@ -217,21 +240,33 @@ class Pipeline:
         inputs.update({f"gnss_{k}": Path(p) for k, p in enumerate(gnss, 1)})
         inputs["rig"] = Path(rig)
         folder = out / "georef"
+        params = {k: str(v) for k, v in opts.items()}
+        key = stage_cache_key("georef", inputs, params)
+        cached = None if force else self._cached("georef", folder, key, res, say)
+        if cached is not None:
+            return [cached["cloud"]], None
+        say("georef ...")
+        folder.mkdir(parents=True, exist_ok=True)
+        dst = folder / "row.las"
+        if len(self.lidar) == 1:
+            one = {k: v for k, v in opts.items() if k != "align"}
+            if opts.get("align"):
+                log.info("pass alignment: one recording, nothing to align onto")
+            cloud, qc, record = georeference_one(self.lidar[0], gnss[0], rig, **georeference_defaults(one),
+                                                 progress=status)
+            clouds = [cloud]
+        else:
+            clouds, qc, record = recordings_in_memory(list(zip(self.lidar, gnss)), rig, progress=status, **opts)
+        streamed = stream_row(clouds, qc, record, dst, floor_pct=self._detect_job().candidate_floor(),
+                              progress=status)
 
-        def work() -> dict[str, Path]:
-            dst = folder / "row.las"
-            if len(self.lidar) == 1:
-                one = {k: v for k, v in opts.items() if k != "align"}
-                if opts.get("align"):
-                    log.info("pass alignment: one recording, nothing to align onto")
-                cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], rig, dst, progress=status, **one)
-            else:
-                cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), rig, dst, progress=status,
-                                                       **opts)
-            return {"cloud": Path(cloud), "qc": Path(qc)}
+        def recorded() -> None:
+            if "georef" not in res.stages:  # once, when the row and its report are whole
+                cloud_path, qc_path = streamed.written()
+                self._recorded("georef", folder, key, inputs, params, res, {"cloud": cloud_path, "qc": qc_path})
 
-        outputs = self._stage("georef", folder, inputs, {k: str(v) for k, v in opts.items()}, force, res, say, work)
-        return [outputs["cloud"]]
+        streamed.candidates.ready = recorded
+        return [dst], streamed
 
     def _detect_job(self) -> DetectJob:
         """The detect stage's job, which checks every [detect] option (:class:`~mtls.pipeline.detect.DetectJob`)."""
@@ -242,20 +277,31 @@ class Pipeline:
                          fp_filter=d["fp_filter"], model_path=d.get("model"),
                          sphere_fit=d.get("sphere_fit", False), tile_m=d.get("tile_m"),
                          memory_gb=d.get("memory_gb"), chunk_points=d.get("chunk_points"),
-                         labels=d.get("labels", "candidates"))
+                         labels=d.get("labels", "candidates"),
+                         reflectance={"from": None, "scale": None, "max": None})  # mtls detect's: the same provenance
 
     def _detect(self, out: Path, clouds: list[Path], res: PipelineResult, force: bool,
-                say: Callable[[str], None]) -> list[Path]:
+                say: Callable[[str], None], streamed: StreamedRow | None = None) -> list[Path]:
         from mtls.pipeline.batch import run_batch
 
         job = self._detect_job()
-        cached = not force and all(job.is_done(c) for c in clouds)
+        cached = streamed is None and not force and all(job.is_done(c) for c in clouds)
         if cached:  # the batch runner is not asked: it would hash every input again
             log.info("detect: inputs and parameters unchanged, not redone (%s)", out / "detect")
             say("detect: unchanged, not redone")
         else:
             say("detect ...")
-            report = run_batch(clouds, job, out_dir=out / "detect", force=force, workers=1)
+            if streamed is not None:  # the georef stage ran: its candidates, not its file read back
+                job.give_candidates(streamed.path, streamed.candidates)
+            try:
+                report = run_batch(clouds, job, out_dir=out / "detect", force=force or streamed is not None,
+                                   workers=1)
+            except BaseException:
+                if streamed is not None:  # interrupted: the writer stops between slices (or ends its commit)
+                    streamed.writer.stop()
+                raise
+            if streamed is not None and streamed.candidates.ready is not None:
+                streamed.candidates.ready()  # the row whole and its stage recorded, or the writer's failure named
             if report.failed:
                 first = report.failed[0]
                 raise InputError(f"detect failed on {first.input}: {first.error} (traceback: "

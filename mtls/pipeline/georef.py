@@ -27,7 +27,7 @@ from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["georeference_files", "georeference_recordings", "georeference_inputs", "odometry_params_from_toml",
            "qc_summary", "align_recordings", "stated_sigma", "recordings_in_memory", "georeference_one",
-           "cloud_layout", "georeference_defaults"]
+           "cloud_layout", "georeference_defaults", "write_clouds"]
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +81,7 @@ def georeference_files(
                                           imu_topic=imu_topic, metadata=metadata, progress=progress)
     if progress is not None:
         progress(f"writing {Path(out).name}")
-    return _write([cloud], qc, record, Path(out))
+    return write_clouds([cloud], qc, record, Path(out))
 
 
 def cloud_layout(clouds: list[Any]) -> LasLayout:
@@ -92,7 +92,7 @@ def cloud_layout(clouds: list[Any]) -> LasLayout:
     return layout
 
 
-def _write(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], out_path: Path, *,
+def write_clouds(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], out_path: Path, *,
            plan: LasPlan | None = None, layout: LasLayout | None = None,
            chunks: Callable[[], Iterator[Any]] | None = None) -> tuple[Path, Path, dict[str, Any]]:
     """The clouds, with the same columns, written one after another as one cloud (LAS/LAZ, the bytes of
@@ -251,7 +251,7 @@ def georeference_recordings(
     merged, report, record = recordings_in_memory(recordings, rig, align=align, align_params=align_params, **options)
     if progress is not None:
         progress(f"writing {Path(out).name}")
-    return _write(merged, report, record, Path(out))
+    return write_clouds(merged, report, record, Path(out))
 
 
 def recordings_in_memory(recordings: list[tuple[str | os.PathLike[str], str | os.PathLike[str]]],

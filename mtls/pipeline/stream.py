@@ -127,7 +127,7 @@ def stream_row(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], ds
     from mtls.io.las import plan_las
     from mtls.io.las_stream import StoredView
     from mtls.pipeline.candidates import CandidateCollector
-    from mtls.pipeline.georef import _write, cloud_layout
+    from mtls.pipeline.georef import cloud_layout, write_clouds
     from mtls.provenance import hash_in_background
 
     say = progress or (lambda msg: None)
@@ -144,7 +144,7 @@ def stream_row(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], ds
                 yield cloud.select(slice(a, min(cloud.n_points, a + CHUNK_POINTS)))
 
     def work(stop: threading.Event) -> tuple[Path, Path, dict[str, Any]]:
-        out = _write(clouds, qc, record, dst, plan=plan, layout=layout, chunks=lambda: chunks(stop))
+        out = write_clouds(clouds, qc, record, dst, plan=plan, layout=layout, chunks=lambda: chunks(stop))
         hash_in_background(dst)  # the detector's provenance records it: started while the detector runs
         return out
 

@@ -25,7 +25,8 @@ def twin(twin_factory):
 
 def _toml(path: Path, twin: Path) -> Path:
     path.write_text(f'out = "out"\n[input]\nlidar = ["{twin}/side_1.pcap"]\ngnss = ["{twin}/side_1.nmea"]\n'
-                    f'rig = "{twin}/rig.toml"\n[georef]\ntime_offset_s = "auto"\n[detect]\nreflectance_min_pct = 55.0\n')
+                    f'rig = "{twin}/rig.toml"\n[georef]\ntime_offset_s = "auto"\n'
+                    '[detect]\nreflectance_min_pct = 55.0\n')
     return path
 
 

@@ -60,7 +60,7 @@ from mtls.pipeline.evaluate import EVALUATE_DEFAULTS
 if TYPE_CHECKING:
     from mtls.cloud import Boxes
     from mtls.pipeline.detect import DetectJob
-    from mtls.pipeline.stream import StreamedRow
+    from mtls.pipeline.stream import BackgroundWrite, StreamedRow
 
 __all__ = ["Pipeline", "PipelineResult", "load_pipeline", "GEOREF_OPTIONS", "DETECT_OPTIONS", "EVALUATE_OPTIONS",
            "RUN_DETECT_DEFAULTS"]
@@ -173,12 +173,18 @@ class Pipeline:
         out.mkdir(parents=True, exist_ok=True)
         res = PipelineResult()
         say = progress or (lambda msg: None)
-        streamed = None
-        if self.lidar:
-            clouds, streamed = self._georef(out, res, force, say, status)
-        else:
-            clouds = [Path(c) for c in self.cloud]
-        labels = self._detect(out, clouds, res, force, say, streamed)
+        streams: list[StreamedRow] = []  # a row streamed by the georef stage
+        writers: list[BackgroundWrite] = []  # its writer, held here from before it starts
+        try:
+            if self.lidar:
+                clouds = self._georef(out, res, force, say, status, streams, writers)
+            else:
+                clouds = [Path(c) for c in self.cloud]
+            labels = self._detect(out, clouds, res, force, say, streams[0] if streams else None)
+        except BaseException:
+            for w in writers:  # failed or interrupted: the writer stops between slices and removes its staging
+                w.stop()
+            raise
         if self.truth is not None and len(labels) == 1:
             self._evaluate(out, labels[0], res, force, say)
             if self.steps:
@@ -224,10 +230,12 @@ class Pipeline:
         return outputs
 
     def _georef(self, out: Path, res: PipelineResult, force: bool, say: Callable[[str], None],
-                status: Callable[[str], None] | None) -> tuple[list[Path], StreamedRow | None]:
+                status: Callable[[str], None] | None, streams: list[StreamedRow],
+                writers: list[BackgroundWrite]) -> list[Path]:
         """The georef stage: cached, or streamed (:mod:`mtls.pipeline.stream`: the row written in the background
         while the detector takes its candidates) when the detect stage takes them, else written as by
-        ``mtls georef``. Returns the cloud and, streamed, the row being written (its stage recorded once whole)."""
+        ``mtls georef``. Returns the cloud; a row being written goes into ``streams`` (its stage recorded once
+        whole)."""
         from mtls.pipeline.georef import georeference_defaults, georeference_one, recordings_in_memory
         from mtls.pipeline.stream import stream_row
 
@@ -244,7 +252,7 @@ class Pipeline:
         key = stage_cache_key("georef", inputs, params)
         cached = None if force else self._cached("georef", folder, key, res, say)
         if cached is not None:
-            return [cached["cloud"]], None
+            return [cached["cloud"]]
         say("georef ...")
         folder.mkdir(parents=True, exist_ok=True)
         dst = folder / "row.las"
@@ -258,7 +266,8 @@ class Pipeline:
         else:
             clouds, qc, record = recordings_in_memory(list(zip(self.lidar, gnss)), rig, progress=status, **opts)
         streamed = stream_row(clouds, qc, record, dst, floor_pct=self._detect_job().candidate_floor(),
-                              progress=status)
+                              progress=status, writers=writers)
+        streams.append(streamed)
 
         def recorded() -> None:
             if "georef" not in res.stages:  # once, when the row and its report are whole
@@ -266,7 +275,7 @@ class Pipeline:
                 self._recorded("georef", folder, key, inputs, params, res, {"cloud": cloud_path, "qc": qc_path})
 
         streamed.candidates.ready = recorded
-        return [dst], streamed
+        return [dst]
 
     def _detect_job(self) -> DetectJob:
         """The detect stage's job, which checks every [detect] option (:class:`~mtls.pipeline.detect.DetectJob`)."""
@@ -293,13 +302,7 @@ class Pipeline:
             say("detect ...")
             if streamed is not None:  # the georef stage ran: its candidates, not its file read back
                 job.give_candidates(streamed.path, streamed.candidates)
-            try:
-                report = run_batch(clouds, job, out_dir=out / "detect", force=force or streamed is not None,
-                                   workers=1)
-            except BaseException:
-                if streamed is not None:  # interrupted: the writer stops between slices (or ends its commit)
-                    streamed.writer.stop()
-                raise
+            report = run_batch(clouds, job, out_dir=out / "detect", force=force or streamed is not None, workers=1)
             if streamed is not None and streamed.candidates.ready is not None:
                 streamed.candidates.ready()  # the row whole and its stage recorded, or the writer's failure named
             if report.failed:

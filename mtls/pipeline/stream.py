@@ -48,15 +48,21 @@ class BackgroundWrite:
     :class:`~mtls.errors.OutputError` naming ``path``; :meth:`stop` asks it to end between slices.
 
     ``work`` checks ``stop`` (a :class:`threading.Event`) between the slices it writes and raises when set;
-    what it returns is :meth:`result`'s value.
+    what it returns is :meth:`result`'s value. ``into``: a list the writer is appended to before it starts.
     """
 
-    def __init__(self, work: Callable[[threading.Event], Any], path: Path) -> None:
+    def __init__(self, work: Callable[[threading.Event], Any], path: Path,
+                 into: list[BackgroundWrite] | None = None) -> None:
         self.path = path
         self._stop = threading.Event()
+        self._done = threading.Event()  # set when work has returned or raised
         self._value: Any = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(work,), name=f"mtls-write-{path.name}", daemon=True)
+        # not a daemon: an interpreter that exits (a signal, a failure elsewhere) waits for it to end its set, whole
+        # or removed, instead of killing it mid-write
+        self._thread = threading.Thread(target=self._run, args=(work,), name=f"mtls-write-{path.name}", daemon=False)
+        if into is not None:  # the caller's list holds it before it runs: whatever interrupts the caller can stop it
+            into.append(self)
         self._thread.start()
 
     def _run(self, work: Callable[[threading.Event], Any]) -> None:
@@ -64,6 +70,8 @@ class BackgroundWrite:
             self._value = work(self._stop)
         except BaseException as exc:  # handed to the thread that waits (result)
             self._error = exc
+        finally:
+            self._done.set()
 
     def stop(self) -> None:
         """Ask the writer to stop, and wait until it has (its staging folder removed)."""
@@ -71,8 +79,10 @@ class BackgroundWrite:
         self._join()
 
     def _join(self) -> None:
-        while self._thread.is_alive():  # short waits: SIGINT and SIGTERM reach this thread between them
-            self._thread.join(0.1)
+        # an Event, not Thread.join: a KeyboardInterrupt inside join can mark a running thread as stopped
+        # (CPython before 3.13), and the next wait would not wait
+        while not self._done.wait(0.1):  # short waits: SIGINT and SIGTERM reach this thread between them
+            pass
 
     def result(self) -> Any:
         """What the writer returned, once it has.
@@ -114,10 +124,12 @@ class StreamedRow:
 
 
 def stream_row(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], dst: Path, *, floor_pct: float,
-               progress: Callable[[str], None] | None = None) -> StreamedRow:
+               progress: Callable[[str], None] | None = None,
+               writers: list[BackgroundWrite] | None = None) -> StreamedRow:
     """Write ``clouds`` (one after another, as :func:`mtls.pipeline.georef.georeference_inputs` writes them) to
     ``dst`` with their QC report on a background thread, and collect their candidates past ``floor_pct`` in this
-    one (see the module docstring).
+    one (see the module docstring). ``writers``: the writer is appended to it before it starts (to stop it, as
+    :meth:`BackgroundWrite.stop`, if the caller fails or is interrupted before this returns).
 
     Raises
     ------
@@ -149,7 +161,7 @@ def stream_row(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], ds
         return out
 
     say(f"writing {dst.name} in the background; collecting the points past {floor_pct:g} %")
-    writer = BackgroundWrite(work, dst)
+    writer = BackgroundWrite(work, dst, writers)
     try:
         collect = CandidateCollector(floor_pct, dst, stored=view)
         for cloud in clouds:

@@ -212,3 +212,38 @@ def test_a_twin_that_replaces_another_leaves_nothing_of_it(row, tmp_path):
     meta = json.loads((out / "twin.json").read_text())
     assert sorted(p.name for p in out.iterdir()) == sorted([*meta["files"].values(), "twin.json", "notes.txt"])
     assert not (out / "camera_1").exists()
+
+
+def test_a_signal_at_any_rename_of_a_streamed_run_leaves_whole_sets(row, tmp_path, monkeypatch):
+    """``mtls run`` writes the row on a background thread while the detector runs (mtls.pipeline.stream): a signal
+    at any rename of either thread leaves the georef set and the detect set each whole or absent, no temporary
+    name, and the next run writes the same bytes."""
+    t = row / "twin"
+    toml = tmp_path / "p.toml"
+    toml.write_text(f'[input]\nlidar = ["{t}/side_1.pcap"]\ngnss = ["{t}/side_1.nmea"]\nrig = "{t}/rig.toml"\n')
+    sets = [("georef/row.qc.json", ["georef/row.las"]),
+            ("detect/row.run.json", ["detect/row.detections.csv", "detect/row.detections.geojson",
+                                     "detect/row.labels.las"])]
+    ref = tmp_path / "ref"
+    r, calls = run(monkeypatch, ["run", toml, "--out", ref])
+    assert r.returncode == 0, r.stderr
+    assert states(ref, sets) == (["whole", "whole"], [])
+    # the labels name their source cloud by its absolute path, here inside each run's own folder: not compared
+    bytes_of = [(m, [n for n in ms if not n.endswith(".labels.las")]) for m, ms in sets]
+    want = digest(ref, bytes_of)
+    names = [str(p.relative_to(ref)) for p in calls]
+    points = sorted({names.index(n) + 1 for n in names if n in ("georef/row.las", "georef/row.qc.json",
+                                                                "detect/row.labels.las", "detect/row.run.json")}
+                    | {1})  # the row staged (first rename), each set's first commit rename and marker
+    assert len(points) >= 4, names
+    for n, k in enumerate(points):
+        sig, code = (signal.SIGINT, 130) if n % 2 == 0 else (signal.SIGTERM, 143)
+        out = tmp_path / f"k{k}"
+        r, _ = run(monkeypatch, ["run", toml, "--out", out], k, sig)
+        assert r.returncode == code, (k, r.returncode, r.stderr)
+        got, hidden = states(out, sets)
+        assert hidden == [] and all(g in ("whole", "none") for g in got), (k, got, hidden)
+        again = run_mtls("-q", "run", toml, "--out", out)
+        assert again.returncode == 0, again.stderr
+        assert states(out, sets) == (["whole", "whole"], [])
+        assert digest(out, bytes_of) == want

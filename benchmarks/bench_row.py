@@ -13,6 +13,14 @@ Prints:
 - end-to-end points per second of georef + untiled detect (target >= 3 M points/s), each run twice and
   the best run taken, beside what the machine alone costs: writing the two output files' bytes from a
   ready buffer, and starting two interpreters with the libraries loaded;
+- ``mtls run`` streaming (issue 28: one process, the row written in the background while the detector takes the
+  points past R_th from the stream) from the raw pcaps + GNSS to detections at the paper defaults (``join =
+  "none"``), best of 3: points per second (target >= 3 M points/s), its wall time against the machine's floor
+  measured in the same run, reading the raw pcaps once plus writing the georeferenced cloud's bytes once from a
+  ready buffer (target <= 1.5x), its peak RSS against the georeferenced cloud's size in memory (target <= 1.5x),
+  and whether its outputs are the bytes of the two commands;
+- ``mtls detect`` on the existing cloud against ``mtls convert`` of it to LAS (reading it and writing as much):
+  target <= 1.3x;
 - a folder of 8 clouds (the row cut into 8 pieces along its axis) through ``mtls detect`` with
   ``--workers 1`` and ``--workers 2``: the speed-up (target >= 1.7x) and the overhead per input
   (wall time x workers - the inputs' own seconds, per input); once as users run it (one worker's
@@ -177,6 +185,7 @@ def main() -> None:
           f"takes {_runs(t_io)} s, {min(t_io) / (n / 3e6):.0%} of that budget; two interpreters with the "
           f"libraries loaded {_runs(_startup())} s")
 
+    _streamed_run(twin, sides, row, n, OUT / "whole")
     if opts.quick:
         return
     # 8 clouds: the row cut along its axis
@@ -206,6 +215,102 @@ def main() -> None:
         print(f"8 clouds of {n / 8e6:.1f} M points, {how}: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s: "
               f"speed-up {walls[1] / walls[2]:.2f}x (target >= 1.7); overhead {overhead:.2f} s per input; outputs "
               f"identical: {digests(OUT / 'w1') == digests(OUT / 'w2')}")
+
+
+def _run_to(marker: Path, *args: object) -> tuple[float, float, int, int]:
+    """One ``mtls`` process: (wall seconds, seconds until ``marker`` appeared, the process's peak RSS then, its peak
+    RSS at the end), the peak read from /proc (VmHWM) as it runs."""
+    t = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-c", _WRAP, *map(str, args)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    status = Path(f"/proc/{proc.pid}/status")
+    t_marker, hwm, hwm_marker = None, 0, 0
+    while proc.poll() is None:
+        try:
+            hwm = max(hwm, next(int(line.split()[1]) * 1024 for line in status.read_text().splitlines()
+                                if line.startswith("VmHWM")))
+        except (OSError, StopIteration, ValueError):
+            pass
+        if t_marker is None and marker.exists():
+            t_marker, hwm_marker = time.perf_counter() - t, hwm
+        time.sleep(0.02)
+    wall = time.perf_counter() - t
+    err = proc.stderr.read() if proc.stderr else ""
+    if proc.returncode != 0:
+        raise SystemExit(f"mtls {' '.join(map(str, args))} failed:\n{err}")
+    rss = int(err.rsplit("MAXRSS_KB", 1)[1].split()[0]) * 1024
+    return wall, (t_marker if t_marker is not None else wall), (hwm_marker or rss), rss
+
+
+def _read_floor(paths: list[Path]) -> float:
+    """Seconds to read ``paths`` once into a ready buffer (``cat``-style, from the page cache as a run reads them)."""
+    size = max(p.stat().st_size for p in paths)
+    buf = bytearray(size)
+    t = time.perf_counter()
+    for p in paths:
+        with p.open("rb", buffering=0) as fh:
+            fh.readinto(buf)
+    return time.perf_counter() - t
+
+
+def _cloud_bytes_in_memory(row: Path) -> int:
+    """The georeferenced cloud's size in memory (float64 xyz and its columns, as read), from its header."""
+    import mtls.io as mio
+
+    head = mio.read(row).select(slice(0, 1000))
+    per = head.xyz.itemsize * 3 + sum(v.itemsize for v in head.columns.values())
+    import laspy
+
+    with laspy.open(row) as f:
+        return per * int(f.header.point_count)
+
+
+def _streamed_run(twin: Path, sides: list[Path], row: Path, n: int, two_commands: Path) -> None:
+    """``mtls run`` from the raw recordings to detections, best of 3, against the floor (see the module docstring)."""
+    toml = OUT / "run.toml"
+    toml.write_text("[input]\n" + f"lidar = {json.dumps([str(p.resolve()) for p in sides])}\n"
+                    f"gnss = {json.dumps([str(p.with_suffix('.nmea').resolve()) for p in sides])}\n"
+                    f"rig = {json.dumps(str((twin / 'rig.toml').resolve()))}\n"
+                    '[georef]\ntime_offset_s = "auto"\n[detect]\njoin = "none"\n')
+    runs, floors = [], []
+    las_b = row.stat().st_size
+    buf = np.ones(las_b // 8 + 1, np.float64)
+    for _ in range(3):  # in turns with the floor: the machine's drift reaches both alike
+        shutil.rmtree(OUT / "run", ignore_errors=True)
+        runs.append(_run_to(OUT / "run" / "detect" / "row.run.json", "-q", "run", toml, "--out", OUT / "run"))
+        t_read = _read_floor(sides)
+        path = OUT / "floor.bin"
+        t = time.perf_counter()
+        with path.open("wb") as fh:
+            fh.write(memoryview(buf).cast("B")[:las_b])
+        floors.append(t_read + time.perf_counter() - t)
+        path.unlink()
+    t_run = min(r[1] for r in runs)
+    rss, rss_all = max(r[2] for r in runs), max(r[3] for r in runs)
+    floor = min(floors)
+    mem = _cloud_bytes_in_memory(row)
+    # the labels name their source by path (here another folder): the detections and the row compared
+    same = ({k: v for k, v in digests(OUT / "run" / "detect").items() if not k.endswith(".labels.las")} ==
+            {k: v for k, v in digests(two_commands).items() if not k.endswith(".labels.las")}) and \
+        hashlib.sha256((OUT / "run" / "georef" / "row.las").read_bytes()).digest() == \
+        hashlib.sha256(row.read_bytes()).digest()
+    print(f"mtls run streaming (pcap + GNSS -> detections, paper defaults): detections written after "
+          f"{_runs([r[1] for r in runs])} s, {n / t_run / 1e6:.2f} M points/s, the best run (target >= 3); the whole "
+          f"run with its report {_runs([r[0] for r in runs])} s (peak RSS {rss_all / 2**30:.2f} GB); floor (reading "
+          f"the pcaps once + writing "
+          f"the cloud's {las_b / 1e9:.2f} GB once from a ready buffer) {_runs(floors)} s: {t_run / floor:.2f}x the "
+          f"floor (target <= 1.5); peak RSS to the detections {rss / 2**30:.2f} GB = {rss / mem:.2f}x the "
+          f"georeferenced cloud in "
+          f"memory ({mem / 2**30:.2f} GB; target <= 1.5); row and detections the bytes of georef + detect: {same}")
+    conv, det = [], []
+    for _ in range(3):
+        out = OUT / "conv.las"
+        conv.append(mtls("-q", "convert", row, out)[0])
+        out.unlink()
+        shutil.rmtree(OUT / "det3", ignore_errors=True)
+        det.append(mtls("-q", "detect", row, "-o", OUT / "det3")[0])
+    print(f"mtls detect {_runs(det)} s against mtls convert of the same cloud {_runs(conv)} s: "
+          f"{min(det) / min(conv):.2f}x (target <= 1.3)")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,10 @@ dashes as underscores::
     enabled = true
 
 Each stage is cached (:mod:`mtls.pipeline.cache`): run again, a stage whose inputs and parameters
-did not change is not redone, and says so. Outputs: ``<out>/georef/row.las`` (+ ``row.qc.json``),
+did not change is not redone, and says so. From raw recordings the run is one process that does not read
+the row back (:mod:`mtls.pipeline.stream`): the georef stage writes the row on a background thread while
+the detector takes the points past its reflectance threshold from the stream, as the file holds them; the
+outputs, and the provenance in them, are those of ``mtls georef`` + ``mtls detect``. Outputs: ``<out>/georef/row.las`` (+ ``row.qc.json``),
 ``<out>/detect/`` (the outputs of ``mtls detect``), ``<out>/evaluate/scores.json``,
 ``<out>/steps/steps.json``, ``<out>/report.md`` and ``<out>/report.html``.
 """

@@ -31,7 +31,8 @@ Each stage is cached (:mod:`mtls.pipeline.cache`): run again, a stage whose inpu
 did not change is not redone, and says so. From raw recordings the run is one process that does not read
 the row back (:mod:`mtls.pipeline.stream`): the georef stage writes the row on a background thread while
 the detector takes the points past its reflectance threshold from the stream, as the file holds them; the
-outputs, and the provenance in them, are those of ``mtls georef`` + ``mtls detect``. Outputs: ``<out>/georef/row.las`` (+ ``row.qc.json``),
+outputs, and the provenance in them, are those of ``mtls georef`` + ``mtls detect`` (with ``labels = "all"`` the
+row is written first, then read back for that full copy). Outputs: ``<out>/georef/row.las`` (+ ``row.qc.json``),
 ``<out>/detect/`` (the outputs of ``mtls detect``), ``<out>/evaluate/scores.json``,
 ``<out>/steps/steps.json``, ``<out>/report.md`` and ``<out>/report.html``.
 """
@@ -237,9 +238,9 @@ class Pipeline:
                 writers: list[BackgroundWrite]) -> list[Path]:
         """The georef stage: cached, or streamed (:mod:`mtls.pipeline.stream`: the row written in the background
         while the detector takes its candidates) when the detect stage takes them, else written as by
-        ``mtls georef``. Returns the cloud; a row being written goes into ``streams`` (its stage recorded once
-        whole)."""
-        from mtls.pipeline.georef import georeference_defaults, georeference_one, recordings_in_memory
+        ``mtls georef`` (``labels = "all"``: that copy is written from the file). Returns the cloud; a row being
+        written goes into ``streams`` (its stage recorded once whole)."""
+        from mtls.pipeline.georef import georeference_defaults, georeference_one, recordings_in_memory, write_clouds
         from mtls.pipeline.stream import stream_row
 
         opts = self._georef_options.kwargs(self.georef)  # the keys given, checked ("none" odometry as None)
@@ -268,8 +269,15 @@ class Pipeline:
             clouds = [cloud]
         else:
             clouds, qc, record = recordings_in_memory(list(zip(self.lidar, gnss)), rig, progress=status, **opts)
-        streamed = stream_row(clouds, qc, record, dst, floor_pct=self._detect_job().candidate_floor(),
-                              progress=status, writers=writers)
+        job = self._detect_job()
+        if job.labels != "candidates":  # a full labels copy is written from the file: the row written first
+            if status is not None:
+                status(f"writing {dst.name}")
+            cloud_path, qc_path, _ = write_clouds(clouds, qc, record, dst)
+            self._recorded("georef", folder, key, inputs, params, res, {"cloud": cloud_path, "qc": qc_path})
+            return [dst]
+        streamed = stream_row(clouds, qc, record, dst, floor_pct=job.candidate_floor(), progress=status,
+                              writers=writers)
         streams.append(streamed)
 
         def recorded() -> None:

@@ -131,3 +131,17 @@ def test_a_failing_background_writer_fails_the_run_naming_the_file_and_leaves_no
     ok = run_mtls("run", p)  # the next run, with room, writes everything
     assert ok.returncode == 0, ok.stderr
     assert (out / "georef" / "row.las").is_file() and (out / "detect" / "row.run.json").is_file()
+
+
+@pytest.mark.slow
+def test_a_full_labels_copy_is_written_from_the_file_not_streamed(twin, tmp_path):
+    from mtls.io.las import read_las
+    from mtls.pipeline.pipeline import Pipeline
+
+    res = Pipeline(out=tmp_path / "out", lidar=[twin / "side_1.pcap"], gnss=[twin / "side_1.nmea"],
+                   rig=twin / "rig.toml", georef={"time_offset_s": "auto"}, detect={"labels": "all"}).run()
+    assert res.stages["georef"] == "ran" and res.stages["detect"] == "ran"
+    run = json.loads((tmp_path / "out" / "detect" / "row.run.json").read_text())
+    assert "streamed" not in run["execution"] and run["labels_form"] == "all"
+    row = read_las(tmp_path / "out" / "georef" / "row.las")
+    assert read_las(tmp_path / "out" / "detect" / "row.labels.las").n_points == row.n_points  # every point

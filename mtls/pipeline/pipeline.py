@@ -379,11 +379,13 @@ class Pipeline:
         from mtls.report.build import write_report
         from mtls.report.markdown import pipeline_report
 
-        text = pipeline_report(self, clouds, res)
+        read: dict[Path, Any] = {}  # each cloud read once for both reports
+        text = pipeline_report(self, clouds, res, read=read)
         dst = out / "report.md"
         with atomic_path(dst) as tmp:
             tmp.write_text(text, encoding="utf-8")
-        res.report_html = write_report(out, out / "report.html", title=f"mtls pipeline: {out.resolve().name}")
+        res.report_html = write_report(out, out / "report.html", title=f"mtls pipeline: {out.resolve().name}",
+                                       clouds=read)
         return dst
 
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import os
 from pathlib import Path
+from typing import Any
 
 from mtls.io.atomic import atomic_path
 from mtls.report.collect import collect
@@ -43,27 +44,31 @@ __all__ = ["build_report", "build_markdown", "write_report", "MAX_VIEW_POINTS"]
 log = logging.getLogger(__name__)
 
 
-def build_report(folder: str | os.PathLike[str], *, title: str | None = None) -> tuple[str, str]:
-    """The HTML page and the Markdown text of an output folder (see the module docstring).
+def build_report(folder: str | os.PathLike[str], *, title: str | None = None,
+                 clouds: dict[Path, Any] | None = None) -> tuple[str, str]:
+    """The HTML page and the Markdown text of an output folder (see the module docstring); ``clouds``: the
+    clouds read, by path, shared with another report of the same folder (each file read once for both).
 
     Raises
     ------
     ConfigError
         For a folder without results, or a results file of another format (naming the file and key).
     """
-    ctx = _draw(folder, title, figures=True)
+    ctx = _draw(folder, title, figures=True, clouds=clouds)
     return ctx.page.render(), "\n".join(ctx.md) + "\n"
 
 
-def build_markdown(folder: str | os.PathLike[str], *, title: str | None = None) -> str:
+def build_markdown(folder: str | os.PathLike[str], *, title: str | None = None,
+                   clouds: dict[Path, Any] | None = None) -> str:
     """The Markdown of :func:`build_report` alone (the same sections and tables; no figure is drawn)."""
-    return "\n".join(_draw(folder, title, figures=False).md) + "\n"
+    return "\n".join(_draw(folder, title, figures=False, clouds=clouds).md) + "\n"
 
 
-def _draw(folder: str | os.PathLike[str], title: str | None, *, figures: bool) -> ReportContext:
+def _draw(folder: str | os.PathLike[str], title: str | None, *, figures: bool,
+          clouds: dict[Path, Any] | None = None) -> ReportContext:
     res = collect(folder)
     name = title or f"mtls report: {Path(folder).resolve().name}"
-    ctx = ReportContext(res, name, [f"# {name}"])
+    ctx = ReportContext(res, name, [f"# {name}"], clouds)
     ctx.page.png_fallback = figures
     ctx.page.text(f"Results found: {', '.join(res.kinds)}; the inputs and their provenance are at the end.",
                   css="note")
@@ -73,9 +78,11 @@ def _draw(folder: str | os.PathLike[str], title: str | None, *, figures: bool) -
 
 
 def write_report(folder: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *,
-                 markdown: str | os.PathLike[str] | None = None, title: str | None = None) -> Path:
-    """Write ``report.html`` (default ``<folder>/report.html``) and, when asked, the Markdown; returns the HTML path."""
-    page, md = build_report(folder, title=title)
+                 markdown: str | os.PathLike[str] | None = None, title: str | None = None,
+                 clouds: dict[Path, Any] | None = None) -> Path:
+    """Write ``report.html`` (default ``<folder>/report.html``) and, when asked, the Markdown; returns the HTML path
+    (``clouds``: as :func:`build_report`)."""
+    page, md = build_report(folder, title=title, clouds=clouds)
     dst = Path(out) if out else Path(folder) / "report.html"
     with atomic_path(dst) as tmp:
         tmp.write_text(page, encoding="utf-8")

@@ -20,9 +20,10 @@ MAX_VIEW_POINTS = 30_000  #: points of the cloud in the 3D view and the top view
 class ReportContext:
     """The page and its Markdown twin being written from ``res``; each section draws into both."""
 
-    def __init__(self, res: Results, title: str, md: list[str]) -> None:
+    def __init__(self, res: Results, title: str, md: list[str], clouds: dict[Path, Any] | None = None) -> None:
         self.res, self.page, self.md = res, HtmlPage(title), md
-        self._clouds: dict[Path, Any] = {}
+        #: the clouds read, by path (``clouds``: a dict shared with other reports of the same files)
+        self._clouds: dict[Path, Any] = clouds if clouds is not None else {}
 
     def cloud(self, path: Path):
         """The cloud at ``path``, read once per report (a labels file of either form as the whole labelled cloud:

@@ -23,8 +23,9 @@ def _rel(path: Path, out: Path) -> str:
         return str(path)
 
 
-def pipeline_report(pipe: Any, clouds: list[Path], res: Any) -> str:
-    """The report's text (deterministic: no clock times, paths relative to the output folder)."""
+def pipeline_report(pipe: Any, clouds: list[Path], res: Any, *, read: dict[Path, Any] | None = None) -> str:
+    """The report's text (deterministic: no clock times, paths relative to the output folder); ``read``: the
+    clouds read, by path, shared with the HTML report (:func:`mtls.report.build.build_report`)."""
     from mtls.provenance import file_sha256
     from mtls.report.build import build_markdown
 
@@ -49,5 +50,5 @@ def pipeline_report(pipe: Any, clouds: list[Path], res: Any) -> str:
     for c in clouds:
         lines.append(f"- `{c.name}`: `{_rel(out / 'detect' / (c.stem + '.detections.csv'), out)}`")
     lines.append("")
-    body = build_markdown(out).splitlines()
+    body = build_markdown(out, clouds=read).splitlines()
     return "\n".join(lines + body[1:]) + "\n"  # the sections, without the HTML report's title

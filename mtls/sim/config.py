@@ -74,6 +74,11 @@ class ScannerConfig:
     apple_albedo_pct: float = 56.0  # red and yellow sides of Fuji apples differ: a wide per-apple spread
     apple_albedo_sd_pct: float = 6.0
     apple_minnaert_k: float = 0.5  # glossy skin: less falloff with incidence than a Lambertian surface
+    # the albedo's variation over one apple's skin: + this x cos(angle from the apple's bright side), the side drawn
+    # per apple from the seed (mtls.sim.scanner.blush_direction); 0: one albedo per apple (README, "The twin's
+    # error profile")
+    apple_blush_pct: float = 0.0
+    apple_blush_outward: float = 0.0  # the bright side's bias out of the canopy (0: uniform; 1: within ~45° of it)
     ground_albedo_pct: float = 22.0
     ground_albedo_sd_pct: float = 6.0
     rel_noise: float = 0.12

@@ -29,7 +29,7 @@ from mtls.sim.config import ScannerConfig
 from mtls.sim.scene import CLASS_APPLE, CLASS_LEAF, CLASS_WOOD, Scene
 
 __all__ = ["FiringSchedule", "firing_schedule", "Raycaster", "reflectance_model", "object_normals", "Returns",
-           "cast_returns"]
+           "cast_returns", "blush_direction"]
 
 
 @dataclass
@@ -122,9 +122,30 @@ def object_normals(scene: Scene, tri: np.ndarray, hit: np.ndarray, face_normal: 
     return n
 
 
+def blush_direction(obj: np.ndarray, seed: int, outward: np.ndarray | None = None, bias: float = 0.0) -> np.ndarray:
+    """The unit vector of each apple's bright side (:attr:`ScannerConfig.apple_blush_pct`), (N, 3).
+
+    A direction uniform on the sphere, fixed by the apple's id and the seed; with ``bias`` > 0, ``bias`` times
+    the unit vectors ``outward`` (N, 3) is added before normalising (the side of the fruit that faces out of the
+    canopy, toward the light)."""
+    key = obj.astype(np.int64) * 8 + 7  # class slots 0-6 hold the albedos' keys (obj * 8 + class code mod 8)
+    v = np.column_stack([_hash_normal(key, seed + 1 + k) for k in range(3)])
+    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    if bias > 0 and outward is not None:
+        v = v + bias * outward
+        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    return v
+
+
 def reflectance_model(cls: np.ndarray, obj: np.ndarray, cos_inc: np.ndarray, cfg: ScannerConfig,
-                      rng: np.random.Generator, seed: int) -> np.ndarray:
-    """Reflectance in % (integers 0-100) of hits, from class, object albedo and incidence."""
+                      rng: np.random.Generator, seed: int, normals: np.ndarray | None = None,
+                      outward: np.ndarray | None = None) -> np.ndarray:
+    """Reflectance in % (integers 0-100) of hits, from class, object albedo and incidence.
+
+    With ``cfg.apple_blush_pct`` > 0 an apple's albedo varies over its skin: ``+ apple_blush_pct · (n · b)``,
+    ``n`` the outward normal at the hit (``normals``, required then) and ``b`` the apple's bright side
+    (:func:`blush_direction`, biased by ``cfg.apple_blush_outward`` toward ``outward``: per hit, the unit vector
+    from the row's axis to its apple, across the row)."""
     mean = np.select([cls == CLASS_LEAF, cls == CLASS_WOOD, cls == CLASS_APPLE],
                      [cfg.leaf_albedo_pct, cfg.wood_albedo_pct, cfg.apple_albedo_pct], cfg.ground_albedo_pct)
     sd = np.select([cls == CLASS_LEAF, cls == CLASS_WOOD, cls == CLASS_APPLE],
@@ -132,7 +153,15 @@ def reflectance_model(cls: np.ndarray, obj: np.ndarray, cos_inc: np.ndarray, cfg
     k = np.select([cls == CLASS_LEAF, cls == CLASS_WOOD, cls == CLASS_APPLE],
                   [cfg.leaf_minnaert_k, cfg.wood_minnaert_k, cfg.apple_minnaert_k], 1.0)
     key = obj.astype(np.int64) * 8 + cls.astype(np.int64)
-    albedo = np.maximum(mean + sd * _hash_normal(key, seed), 1.0)
+    albedo = mean + sd * _hash_normal(key, seed)
+    if cfg.apple_blush_pct > 0:
+        if normals is None:
+            raise ValueError("apple_blush_pct > 0 needs the hits' normals")
+        a = np.flatnonzero(cls == CLASS_APPLE)
+        out = None if outward is None else outward[a]
+        b = blush_direction(obj[a], seed, out, cfg.apple_blush_outward)
+        albedo[a] += cfg.apple_blush_pct * np.sum(normals[a] * b, axis=1)
+    albedo = np.maximum(albedo, 1.0)
     c = np.clip(cos_inc, 0.0, 1.0)
     rel = np.select([cls == CLASS_APPLE, cls == CLASS_WOOD], [cfg.apple_rel_noise, cfg.wood_rel_noise], cfg.rel_noise)
     r = albedo * c**k * (1.0 + rel * rng.standard_normal(c.size)) + cfg.abs_noise_pct * rng.standard_normal(c.size)
@@ -199,5 +228,10 @@ def cast_returns(caster: Raycaster, origin: np.ndarray, direction: np.ndarray, c
     cos_inc = np.abs(np.sum(normals * direction[ok], axis=1))
     cls = scene.tri_class[tri_ok]
     obj = scene.tri_object[tri_ok]
-    rf = reflectance_model(cls, obj, cos_inc, cfg, rng, seed).astype(np.uint8)
+    outward = None
+    if cfg.apple_blush_pct > 0 and cfg.apple_blush_outward > 0:
+        outward = np.zeros((cls.size, 3))
+        a = cls == CLASS_APPLE
+        outward[a, 1] = np.where(scene.apple_centre[obj[a], 1] >= 0, 1.0, -1.0)  # local frame: y across the row
+    rf = reflectance_model(cls, obj, cos_inc, cfg, rng, seed, normals, outward).astype(np.uint8)
     return Returns(ok, r_true, r_meas, hit_pts, cls, obj, rf)

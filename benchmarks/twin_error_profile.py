@@ -88,12 +88,37 @@ def point_truth(cloud, truth, meta: dict, apples_local: dict[int, np.ndarray]) -
     return {"apple_id": aid, "point_class": cls, "pass_id": side, "cos_incidence": cos}
 
 
-def profile_folder(folder: Path) -> dict:
+def rereflect(cloud, truth, meta: dict, pt: dict, apples_local: dict[int, np.ndarray], scanner: dict, seed: int):
+    """The cloud with its apple returns' reflectance drawn again by the twin's model with ``scanner`` overrides.
+
+    The scene, the rays and every other return stay as simulated: what ``mtls simulate`` writes with those
+    settings, up to the random draws of the noise (which are the generator's, seeded here by ``seed``)."""
+    from mtls.pipeline.twincheck import local_frame
+    from mtls.sim.compare import match_to_truth
+    from mtls.sim.config import ScannerConfig
+    from mtls.sim.scanner import reflectance_model
+    from mtls.sim.scene import CLASS_APPLE
+
+    cfg = dataclasses.replace(ScannerConfig(**meta["config"]["scanner"]), **scanner)
+    a = np.flatnonzero(pt["apple_id"] >= 0)
+    idx, _ = match_to_truth(cloud, truth)
+    q = local_frame(truth.xyz[idx[a]], meta)
+    centre = np.array([apples_local[int(k)] for k in pt["apple_id"][a]])
+    normals = (q - centre) / np.linalg.norm(q - centre, axis=1, keepdims=True)
+    outward = np.zeros_like(normals)
+    outward[:, 1] = np.where(centre[:, 1] >= 0, 1.0, -1.0)  # the scene's y: across the row
+    refl = np.asarray(cloud["reflectance"], np.float32).copy()
+    refl[a] = reflectance_model(np.full(a.size, CLASS_APPLE), pt["apple_id"][a], pt["cos_incidence"][a], cfg,
+                                np.random.default_rng(seed), int(meta["seed"]), normals, outward)
+    return cloud.with_columns(reflectance=refl)
+
+
+def profile_folder(folder: Path, rescan: dict | None = None) -> dict:
     from mtls.cluster.detect import detect
     from mtls.evaluate.metrics import evaluate_points
     from mtls.io import read
     from mtls.params import DetectionParams
-    from mtls.pipeline.twincheck import local_frame, reflectance_table, twin_meta, twin_trees
+    from mtls.pipeline.twincheck import local_frame, reflectance_table, tree_region_mask, twin_meta, twin_trees
     from mtls.sim.errorprofile import classify_errors, detector_stages
 
     meta = twin_meta(folder)
@@ -105,9 +130,21 @@ def profile_folder(folder: Path) -> dict:
     apples_local = {int(r["id"]): loc[k] for k, r in enumerate(rows)}
     gt_field = np.bincount([int(r["tree"]) for r in rows], minlength=len(meta["tree_x_local_m"]))
     params = DetectionParams()
-    out: dict = {"trees": [], "table1": reflectance_table(truth, meta, meta["config"]["scene"]["tree_spacing_m"])}
+    spacing = meta["config"]["scene"]["tree_spacing_m"]
+    out: dict = {"trees": [], "table1": reflectance_table(truth, meta, spacing)}
+    if rescan:  # Table 1 of the apples' returns drawn again (every return on the trees)
+        tl = local_frame(truth.xyz, meta)
+        on = tree_region_mask(tl, meta["tree_x_local_m"], spacing) & (truth["classification"] == 65)
+        sub = truth[on].with_columns(point_source_id=truth["side"][on])
+        pt = point_truth(sub, truth, meta, apples_local)
+        r = np.asarray(rereflect(sub, truth, meta, pt, apples_local, rescan, 999)["reflectance"], np.float64)
+        ref_m, ref_s = out["table1"]["apple"]["paper_mean"], out["table1"]["apple"]["paper_std"]
+        out["table1"]["apple"].update(n=int(r.size), mean=float(r.mean()), std=float(r.std()),
+                                      ok=bool(abs(r.mean() - ref_m) <= 2 and abs(r.std() - ref_s) <= 3))
     for k, (t, boxes) in enumerate(twin_trees(folder, meta["config"]["scene"]["tree_spacing_m"])):
         pt = point_truth(t, truth, meta, apples_local)
+        if rescan:
+            t = rereflect(t, truth, meta, pt, apples_local, rescan, 1000 * int(meta["seed"]) + k)
         res = detect(t)
         seg_only = detect(t, split="none", fp_filter=False)
         prof = classify_errors(t.xyz, boxes, **pt, **detector_stages(res, params))
@@ -180,14 +217,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--perfect", action="store_true", help="the GNSS with σ 0 (perfect positions)")
     ap.add_argument("--scene", type=json.loads, default={}, help="SceneConfig overrides, JSON")
     ap.add_argument("--scanner", type=json.loads, default={}, help="ScannerConfig overrides, JSON")
+    ap.add_argument("--rescan", type=json.loads, default={},
+                    help="ScannerConfig overrides, JSON: draw the apples' reflectance of the built twin again with "
+                         "them (same scene and rays; e.g. the paper-skin preset's, mtls.sim.config.PAPER_SKIN)")
     ap.add_argument("--root", type=Path, default=Path("bench_out/profile"))
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     overrides = {k: v for k, v in (("scene", args.scene), ("scanner", args.scanner)) if v}
-    report: dict = {"perfect": args.perfect, "overrides": overrides, "seeds": {}}
+    report: dict = {"perfect": args.perfect, "overrides": overrides, "rescan": args.rescan, "seeds": {}}
     for seed in args.seeds:
         folder = build(seed, args.perfect, overrides, args.root)
-        prof = profile_folder(folder)
+        prof = profile_folder(folder, args.rescan or None)
         report["seeds"][str(seed)] = prof
         print("\n".join(summary(f"seed {seed}", prof)), flush=True)
         if args.json:

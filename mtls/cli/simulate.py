@@ -16,10 +16,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_shared(p, "--config", default=None, metavar="TOML",
                help="twin TOML ([scene], [scanner], [motion], [gnss], [camera], [site])")
     p.add_argument("--preset", default=None,
-                   choices=("paper", "tiny", "green", "dense", "row", "rocking", "paper-camera"),
+                   choices=("paper", "tiny", "green", "dense", "row", "rocking", "paper-camera", "paper-skin"),
                    help="start from a preset (default: paper, the three trees of Gené-Mola et al. 2019; row: 30 "
                         "such trees; rocking: the paper's run on rough ground, 0.5 deg roll and pitch at 0.7 Hz; "
-                        "paper-camera: with a 1280 x 960 camera)")
+                        "paper-camera: with a 1280 x 960 camera; paper-skin: each apple brighter on its outer side, "
+                        "less reflectance noise per return)")
     add_shared(p, "--seed", type=int, default=1, help="seed of every random choice of the twin (default 1)")
     add_shared(p, "--out", required=True, metavar="OUTDIR",
                help="output folder (created): side_k.pcap, side_k.nmea, rig.toml, truth files, twin.json")

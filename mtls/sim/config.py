@@ -7,7 +7,8 @@ both sides, RTK-GNSS at 20 Hz with about 20 mm precision on a 3.5 m mast.
 
 A TOML file has the tables ``[scene]``, ``[scanner]``, ``[motion]``, ``[gnss]``,
 ``[camera]`` and ``[site]`` whose keys are the fields below; ``preset = "tiny"`` (or
-``"paper"``, ``"green"``, ``"dense"``, ``"row"``, ``"rocking"``) at the top level starts from a preset.
+``"paper"``, ``"green"``, ``"dense"``, ``"row"``, ``"rocking"``, ``"paper-camera"``, ``"paper-skin"``) at the
+top level starts from a preset.
 """
 
 from __future__ import annotations
@@ -181,7 +182,8 @@ def preset(name: str) -> TwinConfig:
     54 mm), ``dense`` (another orchard: denser foliage, smaller fruit, more fruit per cluster), ``row`` (the
     paper's trees, 30 of them: a 33 m row, about 280 s of driving per side), ``rocking`` (the paper's run on
 rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz), ``paper-camera`` (the paper's twin with
-:data:`PAPER_CAMERA` on)."""
+:data:`PAPER_CAMERA` on), ``paper-skin`` (the paper's twin with :data:`PAPER_SKIN`: each apple's reflectance
+brighter on its outer side, less noise per return)."""
     base = TwinConfig()
     if name == "paper":
         return base
@@ -194,6 +196,8 @@ rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz), ``paper-came
         return _replace(dataclasses.replace(base, name="green"),
                         scene=dict(apple_diameter_m=0.054, apple_diameter_sd_m=0.005),
                         scanner=dict(apple_albedo_pct=58.0), camera=dict(apple_rgb=(120.0, 165.0, 55.0)))
+    if name == "paper-skin":
+        return _replace(dataclasses.replace(base, name="paper-skin"), scanner=PAPER_SKIN)
     if name == "paper-camera":
         return _replace(dataclasses.replace(base, name="paper-camera"), camera=PAPER_CAMERA)
     if name == "dense":
@@ -208,7 +212,17 @@ rough ground: roll and pitch 0.5°, a 0.2° yaw wobble, at 0.7 Hz), ``paper-came
     raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}", key="preset")
 
 
-PRESETS = ("paper", "tiny", "green", "dense", "row", "rocking", "paper-camera")
+PRESETS = ("paper", "tiny", "green", "dense", "row", "rocking", "paper-camera", "paper-skin")
+
+#: the scanner of ``paper-skin`` (README, "The twin's error profile"): the apples' reflectance spread moved from
+#: each return to the skin. Each apple is brighter on one side, the side facing out of the canopy give or take
+#: (``apple_blush_pct`` 20 over the skin, ``apple_blush_outward`` 1.5), and each return varies by 15 % about it
+#: (``apple_rel_noise`` 0.15, was 0.32; the real VLP-16 repeats a return within 3 units, 6.7 %, at 40-60 %:
+#: ``mtls.sim.errorprofile.repeat_noise`` on the GRAP sample); the albedo 52 % (was 56) keeps Table 1's apples
+#: (44.5 ± 17.1 % against 44.35 ± 16.8) and its Gaussian tail (19.0 % of the returns past 60 %, their mean 70.4 %:
+#: 17.5 % and 69.1 % for N(44.35, 16.8)). Not the default: closer to the paper's real scans in multi-detections
+#: and FDR_ID, further in Success_ID.
+PAPER_SKIN = dict(apple_rel_noise=0.15, apple_blush_pct=20.0, apple_blush_outward=1.5, apple_albedo_pct=52.0)
 
 #: the camera of ``paper-camera``: a 1.2 Mpx colour camera held upright (960 × 1280 px, a 1/3" sensor behind a
 #: 2.6 mm lens: fx = fy = 700 px) 2.15 m above the ground, looking at the row from the platform: one camera

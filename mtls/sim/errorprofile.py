@@ -48,7 +48,8 @@ from mtls.cloud import Boxes
 from mtls.evaluate.iod import overlap
 from mtls.evaluate.metrics import IOD_THRESHOLD
 
-__all__ = ["FP_CAUSES", "MISS_CAUSES", "ErrorProfile", "classify_errors", "incidence_cosine", "detector_stages"]
+__all__ = ["FP_CAUSES", "MISS_CAUSES", "ErrorProfile", "classify_errors", "incidence_cosine", "detector_stages",
+           "repeat_noise"]
 
 FP_CAUSES = ("other_pass", "kmeans_split", "same_pass_fragment", "neighbour", "no_fruit", "fruit_with_leaves",
              "unlabelled_fruit", "thin")
@@ -293,3 +294,55 @@ def detector_stages(result: Any, params: Any) -> dict[str, Any]:
     return {"bright": result.threshold_mask, "inlier": result.inlier_mask,
             "labels_segmentation": result.labels_segmentation, "labels_split": result.labels_split,
             "labels": result.labels, "removed_by": removed}
+
+
+def repeat_noise(laser_id: npt.ArrayLike, azimuth_deg: npt.ArrayLike, range_m: npt.ArrayLike,
+                 reflectance: npt.ArrayLike, frame: npt.ArrayLike, *, max_dazimuth_deg: float = 0.05,
+                 max_drange_m: float = 0.01, range_limits_m: tuple[float, float] = (0.5, 4.0),
+                 levels: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 101.0)) -> dict[str, Any]:
+    """A spinning LiDAR's per-return reflectance noise, from a recording of a scene that does not move.
+
+    Each return of rotation ``f`` is paired with the return of rotation ``f + 1`` of the same laser nearest in
+    azimuth; a pair within ``max_dazimuth_deg`` and ``max_drange_m`` saw the same spot of the same surface, so
+    the difference of its two reflectances is twice the noise of one return: the noise is the standard deviation
+    of the differences over √2 (an upper bound: what moves between the two firings is in it too).
+
+    Returns
+    -------
+    dict
+        ``pairs``, ``sd`` (all pairs), ``sd_mad`` (1.4826 × the median absolute difference over √2), and
+        ``by_level``: per reflectance band [lo, hi) of the pair's mean, ``n``, ``sd`` and ``relative`` (sd over
+        the band's mean reflectance).
+    """
+    lid = np.asarray(laser_id, np.int64)
+    az = np.asarray(azimuth_deg, np.float64)
+    rng = np.asarray(range_m, np.float64)
+    ref = np.asarray(reflectance, np.float64)
+    fr = np.asarray(frame, np.int64)
+    near = (rng >= range_limits_m[0]) & (rng <= range_limits_m[1])
+    diffs, means = [], []
+    for f in np.unique(fr[near])[:-1]:
+        for la in np.unique(lid[near]):
+            a = np.flatnonzero(near & (fr == f) & (lid == la))
+            b = np.flatnonzero(near & (fr == f + 1) & (lid == la))
+            if a.size == 0 or b.size == 0:
+                continue
+            b = b[np.argsort(az[b], kind="stable")]
+            pos = np.searchsorted(az[b], az[a])
+            left, right = b[np.clip(pos - 1, 0, b.size - 1)], b[np.clip(pos, 0, b.size - 1)]
+            j = np.where(np.abs(az[left] - az[a]) <= np.abs(az[right] - az[a]), left, right)
+            ok = (np.abs(az[j] - az[a]) <= max_dazimuth_deg) & (np.abs(rng[j] - rng[a]) <= max_drange_m)
+            diffs.append(ref[a[ok]] - ref[j[ok]])
+            means.append((ref[a[ok]] + ref[j[ok]]) / 2)
+    d = np.concatenate(diffs) if diffs else np.zeros(0)
+    m = np.concatenate(means) if means else np.zeros(0)
+    nan = float("nan")
+    out: dict[str, Any] = {"pairs": int(d.size), "sd": float(d.std() / np.sqrt(2)) if d.size else nan,
+                           "sd_mad": float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2)) if d.size
+                           else nan, "by_level": []}
+    for lo, hi in zip(levels[:-1], levels[1:]):
+        s = (m >= lo) & (m < hi)
+        sd = float(d[s].std() / np.sqrt(2)) if s.any() else nan
+        out["by_level"].append({"lo": lo, "hi": hi, "n": int(s.sum()), "sd": sd,
+                                "relative": sd / float(m[s].mean()) if s.any() and m[s].mean() > 0 else nan})
+    return out

@@ -4,7 +4,7 @@ import numpy as np
 
 from mtls.cloud import Boxes
 from mtls.evaluate.metrics import evaluate_points
-from mtls.sim.errorprofile import classify_errors, incidence_cosine
+from mtls.sim.errorprofile import classify_errors, incidence_cosine, repeat_noise
 
 LEAF, APPLE = 5, 65
 
@@ -95,3 +95,66 @@ def test_incidence_on_a_sphere_seen_square_on_and_at_the_rim():
     q = np.array([[0, -0.04, 0], [0, 0, 0.04], [0, -0.04, 0]])
     cos = incidence_cosine(q, c, [0, 0, 15], [-2.4, -2.4, -2.4], [1, 1, 1], 0.0)
     assert np.allclose(cos, [1.0, 0.04 / np.hypot(2.4, 0.04), np.cos(np.deg2rad(15))], atol=1e-12)
+
+
+def test_repeat_noise_of_a_hand_built_recording():
+    # one laser, two rotations of a still wall 2 m away: the same 50 azimuths, reflectance 50 ± 3 in turn, so
+    # the pairs differ by +6 and -6 (sd of the differences 6, per return 6 / √2); a 51st return moved 5 cm: no pair
+    az = np.r_[np.arange(50) * 0.2, 20.0]
+    e = np.where(np.arange(51) % 2 == 0, 3.0, -3.0)
+    rows = dict(laser_id=np.zeros(102), azimuth_deg=np.r_[az, az + 0.01], frame=np.r_[np.zeros(51), np.ones(51)],
+                range_m=np.r_[np.full(51, 2.0), np.full(50, 2.0), 2.05], reflectance=np.r_[50 + e, 50 - e])
+    out = repeat_noise(**rows)
+    assert out["pairs"] == 50
+    assert abs(out["sd"] - 6 / np.sqrt(2)) < 1e-12 and abs(out["sd_mad"] - 1.4826 * 6 / np.sqrt(2)) < 1e-12
+    (band,) = [b for b in out["by_level"] if b["n"]]
+    assert (band["lo"], band["n"]) == (40.0, 50) and abs(band["relative"] - 6 / np.sqrt(2) / 50) < 1e-12
+
+
+def test_repeat_noise_of_the_grap_recording_is_veloviews(realdata):
+    """The real VLP-16 standing still (GRAP sample, frames 0 and 1): mtls's decode and VeloView's export give the
+    same pairs and the same noise, a few reflectance units, far below the 13 units the scene's returns spread."""
+    import csv
+    import gzip
+
+    from mtls.io.velodyne import read_velodyne_cloud
+
+    c = read_velodyne_cloud(realdata / "grap_mtls" / "velodyne_data_20frames_sample.pcap")
+    c = c[c["frame"] <= 1]
+    ours = repeat_noise(c["laser_id"], c["azimuth_deg"], c["range_m"], c["reflectance"], c["frame"])
+    cols: dict[str, list] = {"laser_id": [], "azimuth": [], "distance_m": [], "intensity": [], "frame": []}
+    for f in (0, 1):
+        with gzip.open(realdata / "grap_mtls" / "veloview_csv" / f"frame_{f:04d}.csv.gz", "rt") as fh:
+            for r in csv.DictReader(fh):
+                for k in ("laser_id", "azimuth", "distance_m", "intensity"):
+                    cols[k].append(float(r[k]))
+                cols["frame"].append(f)
+    vv = {k: np.array(v) for k, v in cols.items()}
+    theirs = repeat_noise(vv["laser_id"], vv["azimuth"] / 100.0, vv["distance_m"], vv["intensity"], vv["frame"])
+    # VeloView's azimuths are rounded to 0.01°: a few pairs at the 0.05° limit differ
+    assert theirs["pairs"] > 3000 and abs(ours["pairs"] - theirs["pairs"]) < 0.01 * theirs["pairs"]
+    assert abs(ours["sd"] - theirs["sd"]) < 0.02
+    assert 1.0 < ours["sd"] < 4.0
+
+
+def test_blush_adds_its_amplitude_on_the_bright_side_and_takes_it_on_the_other():
+    """R = (albedo + blush · n·b) · cos^k with the noises and the albedo spread at 0: +blush facing b, -blush away
+    from it, nothing at right angles; a large outward bias turns b onto the outward vector."""
+    import dataclasses
+
+    from mtls.sim.config import ScannerConfig
+    from mtls.sim.scanner import blush_direction, reflectance_model
+
+    cfg = dataclasses.replace(ScannerConfig(), apple_albedo_pct=50.0, apple_albedo_sd_pct=0.0, apple_rel_noise=0.0,
+                              abs_noise_pct=0.0, apple_minnaert_k=0.0, apple_blush_pct=20.0)
+    obj = np.array([3, 3, 3, 8])
+    b = blush_direction(obj, 11)
+    assert np.allclose(np.linalg.norm(b, axis=1), 1.0) and not np.allclose(b[0], b[3])
+    side = np.cross(b[0], [0.0, 0.0, 1.0])
+    normals = np.array([b[0], -b[0], side / np.linalg.norm(side), b[3]])
+    r = reflectance_model(np.full(4, APPLE), obj, np.ones(4), cfg, np.random.default_rng(0), 11, normals)
+    assert r.tolist() == [70.0, 30.0, 50.0, 70.0]
+    out = np.tile([0.0, 1.0, 0.0], (4, 1))
+    assert np.allclose(blush_direction(obj, 11, out, 1e9), out)
+    assert reflectance_model(np.full(4, APPLE), obj, np.ones(4), dataclasses.replace(cfg, apple_blush_pct=0.0),
+                             np.random.default_rng(0), 11).tolist() == [50.0] * 4

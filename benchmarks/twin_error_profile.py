@@ -232,7 +232,27 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(summary(f"seed {seed}", prof)), flush=True)
         if args.json:
             args.json.write_text(json.dumps(report))
+    print("\n".join(spread_table(report["seeds"])))
     return 0
+
+
+def spread_table(seeds: dict[str, dict]) -> list[str]:
+    """The README's spread line per seed (S+M2+FPr: the row's pooled Success_ID and FDR_ID, the row-mean F1, and
+    ΣN_m), and their mean ± sd over the seeds."""
+    from mtls.evaluate.sweep import pooled_scores
+
+    lines, cols = ["seed | Success_ID % | FDR_ID % | F1 (row mean) | ΣN_m | FP_L"], []
+    for seed, prof in seeds.items():
+        row = pooled_scores([t["scores"] for t in prof["trees"]])
+        f1 = float(np.mean([t["scores"]["f1"] for t in prof["trees"]]))
+        cols.append((100 * row.success_id, 100 * row.fdr_id, f1, row.multi_detections, row.fp_l))
+        lines.append(f"{seed} | {cols[-1][0]:.1f} | {cols[-1][1]:.1f} | {f1:.3f} | {row.multi_detections} | {row.fp_l}")
+    if len(cols) > 1:
+        a = np.array(cols, float)
+        m, sd = a.mean(axis=0), a.std(axis=0, ddof=1)
+        lines.append(f"mean ± sd | {m[0]:.1f} ± {sd[0]:.1f} | {m[1]:.1f} ± {sd[1]:.1f} | {m[2]:.3f} ± {sd[2]:.3f} | "
+                     f"{m[3]:.1f} | {m[4]:.1f}")
+    return lines
 
 
 if __name__ == "__main__":

@@ -31,6 +31,10 @@ Missed apples (``MISS_CAUSES``, the first that applies):
 - ``in_other_detection``: a positive detection holds it but identifies another apple (not split apart);
 - ``diluted``: a detection holds it but its IoD is below the threshold (leaf points in it);
 - ``other``: none of these (the matching gave its detection to another apple).
+
+:func:`repeat_noise` measures a spinning LiDAR's per-return reflectance noise from a recording of a still scene
+(the real VLP-16 of the GRAP sample: 2.3 units, the twin's apples: 0.32 × the albedo), and
+:func:`incidence_cosine` the incidence of the twin's returns on their fruit.
 """
 
 from __future__ import annotations

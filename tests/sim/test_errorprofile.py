@@ -158,3 +158,16 @@ def test_blush_adds_its_amplitude_on_the_bright_side_and_takes_it_on_the_other()
     assert np.allclose(blush_direction(obj, 11, out, 1e9), out)
     assert reflectance_model(np.full(4, APPLE), obj, np.ones(4), dataclasses.replace(cfg, apple_blush_pct=0.0),
                              np.random.default_rng(0), 11).tolist() == [50.0] * 4
+
+
+def test_paper_skin_is_the_paper_twin_with_the_documented_scanner():
+    import dataclasses
+
+    from mtls.sim.config import PAPER_SKIN, preset
+
+    paper, skin = preset("paper"), preset("paper-skin")
+    assert paper.scanner.apple_blush_pct == 0.0 and paper.scanner.apple_rel_noise == 0.32
+    assert skin.scanner == dataclasses.replace(paper.scanner, **PAPER_SKIN)
+    assert (skin.scene, skin.motion, skin.gnss) == (paper.scene, paper.motion, paper.gnss)
+    assert PAPER_SKIN == {"apple_rel_noise": 0.15, "apple_blush_pct": 20.0, "apple_blush_outward": 1.5,
+                          "apple_albedo_pct": 52.0}

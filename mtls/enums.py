@@ -16,8 +16,8 @@ from typing import Any, TypeVar
 from mtls.errors import ConfigError
 
 __all__ = ["ParsableEnum", "Frame", "TimeReference", "ReflectanceRule", "DbscanCoreRule", "DbscanGrowth",
-           "VolumeMethod", "PsiBasis", "JoinViews", "SplitMethod", "Assignment", "Odometry", "GnssFormat", "LabelsForm",
-           "choices_text"]
+           "VolumeMethod", "PsiBasis", "AlignMethod", "JoinViews", "SplitMethod", "Assignment", "Odometry",
+           "GnssFormat", "LabelsForm", "choices_text"]
 
 
 def choices_text(values: Any) -> str:
@@ -111,6 +111,13 @@ class PsiBasis(ParsableEnum):
 
     SINGULAR_VALUES = "singular_values"  #: normalised singular values (the public code)
     EIGENVALUES = "eigenvalues"  #: the covariance's eigenvalues (the paper's text)
+
+
+class AlignMethod(ParsableEnum):
+    """``method`` of pass alignment (:mod:`mtls.georef.align`): what each pass is registered on."""
+
+    ICP = "icp"  #: the surfaces both passes see, point-to-plane ICP per window
+    SPHERES = "spheres"  #: fruit seen from both passes, one sphere through both caps (:mod:`mtls.georef.spheres`)
 
 
 class JoinViews(ParsableEnum):

@@ -38,15 +38,17 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from mtls.cloud import PointCloud
+from mtls.enums import AlignMethod
 from mtls.errors import ConfigError
-from mtls.params import check_range
+from mtls.georef.spheres import SphereSettings, sphere_offsets
+from mtls.params import check_choice, check_range
 
 __all__ = ["AlignParams", "align_passes", "alignment_summary"]
 
@@ -57,6 +59,9 @@ log = logging.getLogger(__name__)
 class AlignParams:
     """Settings of :func:`align_passes` (lengths in metres)."""
 
+    #: what a pass is registered on: ``"icp"`` the surfaces both passes see (the steps above), ``"spheres"`` the fruit
+    #: both see, one sphere through the two caps of each (:mod:`mtls.georef.spheres`; needs ``reflectance``)
+    method: str = "icp"
     voxel_m: float = 0.02  #: thinning grid
     overlap_radius_m: float = 0.04  #: a point is in the overlap when the other pass has a point this near
     window_m: float = 1.0  #: windows along the row (half-overlapping)
@@ -77,6 +82,11 @@ class AlignParams:
     #: leaf clusters, which point-to-plane registration pulls together (on the twin with perfect positions it moves
     #: the second side 0.74 cm across the row, where no offset is)
     correct_across_row: bool = False
+    #: ``"spheres"``: fruit seen from both passes a pass needs to be aligned, and the knots along the row (every
+    #: ``spheres.knot_m``) kept where the pairs near them weigh at least ``min_knot_support``
+    min_fruit_pairs: int = 20
+    min_knot_support: float = 1.0
+    spheres: SphereSettings = dataclasses.field(default_factory=SphereSettings)
     bound_sigmas: float = 3.0  #: the bound, in σ of the difference of two fixes
     sigma_h_m: float | None = None  #: the GNSS's horizontal 1-σ per axis (None: from the track's GST)
     sigma_v_m: float | None = None  #: and vertical
@@ -84,6 +94,9 @@ class AlignParams:
     default_sigma_v_m: float = 0.03
 
     def __post_init__(self) -> None:
+        check_choice(self, "method", AlignMethod)
+        check_range(self, "min_knot_support", low=0.0)
+        check_range(self, "min_fruit_pairs", low=1, integer=True)
         for name in ("voxel_m", "overlap_radius_m", "window_m", "bound_sigmas", "default_sigma_h_m",
                      "default_sigma_v_m"):
             check_range(self, name, low=0.0, low_open=True)
@@ -168,6 +181,76 @@ def _register_windows(ref: Any, mov: Any, s_ref: np.ndarray, s_mov: np.ndarray,
     return np.asarray(centres), np.asarray(shifts).reshape(-1, 3), np.asarray(fixed, bool).reshape(-1, 3)
 
 
+Windows = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Callable[[Callable[[np.ndarray], np.ndarray]], float]]
+
+
+def _icp_windows(ref: Any, mov: Any, in_ref: np.ndarray, in_mov: np.ndarray, search: Any, origin: np.ndarray,
+                 p: AlignParams, entry: dict[str, Any]) -> Windows | str:
+    """The ``"icp"`` method: (window centres, registrations, fixed axes, row axis, residual of a correction), or
+    why not."""
+    a = ref.select_by_index(np.flatnonzero(in_ref))
+    b = mov.select_by_index(np.flatnonzero(in_mov))
+    a.estimate_normals(search)
+    b.estimate_normals(search)
+    axy = np.asarray(a.points)[:, :2]
+    axis = np.linalg.eigh(np.cov(axy.T))[1][:, -1] if len(axy) > 2 else np.array([1.0, 0.0])
+    centres, shifts, fixed = _register_windows(a, b, axy @ axis, np.asarray(b.points)[:, :2] @ axis, p)
+    _window_qc(entry, centres, shifts, fixed, axis)
+    bx = np.asarray(b.points)
+
+    def residual(shift_at: Callable[[np.ndarray], np.ndarray]) -> float:
+        return _residual(a, bx + shift_at(bx + origin), p.overlap_radius_m)
+
+    entry["residual_before_m"] = _residual(a, bx, p.overlap_radius_m)
+    if centres.size == 0:
+        return (f"too little overlap with pass 1: no {p.window_m:g} m window along the row with "
+                f"{p.min_window_points} thinned points of both")
+    return centres, shifts, fixed, axis, residual
+
+
+def _window_qc(entry: dict[str, Any], centres: np.ndarray, shifts: np.ndarray, fixed: np.ndarray,
+               axis: np.ndarray) -> None:
+    entry["windows"] = [{"centre_m": float(c), "correction_m": [float(v) for v in s],
+                         "fixed": [bool(f) for f in fx]} for c, s, fx in zip(centres, shifts, fixed)]
+    entry["axes_corrected"] = ["xyz"[i] for i in range(3) if fixed[:, i].any()] if centres.size else []
+    entry["row_axis"] = [float(v) for v in axis]
+
+
+def _fruit_windows(ref: PointCloud, mov: PointCloud, origin: np.ndarray, overlap_xyz: np.ndarray, p: AlignParams,
+                   entry: dict[str, Any]) -> Windows | str:
+    """The ``"spheres"`` method (:func:`mtls.georef.spheres.sphere_offsets`): the knots along the row as windows,
+    the residual the median length of the fruit pairs' offsets left by a correction (its applied components)."""
+    if "reflectance" not in ref.columns or "reflectance" not in mov.columns:
+        return "no reflectance column: the spheres method finds fruit by their reflectance"
+    axy = overlap_xyz[:, :2]
+    axis = np.linalg.eigh(np.cov(axy.T))[1][:, -1] if len(axy) > 2 else np.array([1.0, 0.0])
+    fo = sphere_offsets(ref.xyz - origin, ref["reflectance"], mov.xyz - origin, mov["reflectance"], axis,
+                        p.spheres)
+    used = int((fo.weight > 0).sum()) if fo is not None else 0
+    entry["fruit_pairs_found"] = int(len(fo.s_m)) if fo is not None else 0
+    entry["fruit_pairs"] = used
+    if fo is None or used < p.min_fruit_pairs:
+        return (f"too few fruit seen from both passes: {used} pairs of caps on one sphere, {p.min_fruit_pairs} "
+                f"needed (passes of different rows, not overlapping, or no fruit?)")
+    keep = fo.knot_support >= p.min_knot_support
+    centres, shifts = fo.knots_m[keep], fo.knot_offset_m[keep]
+    fixed = np.ones((len(centres), 3), bool)
+    _window_qc(entry, centres, shifts, fixed, axis)
+    for w, sup in zip(entry["windows"], fo.knot_support[keep]):
+        w["support"] = float(sup)
+    ok = fo.weight > 0
+    pair_xyz = origin + fo.s_m[ok, None] * np.array([axis[0], axis[1], 0.0])
+    pair_off = fo.offset_m[ok]
+    across = np.array([-axis[1], axis[0], 0.0])
+    keep_axes = np.eye(3) if p.correct_across_row else np.eye(3) - np.outer(across, across)
+
+    def residual(shift_at: Callable[[np.ndarray], np.ndarray]) -> float:
+        return float(np.median(np.linalg.norm((pair_off - shift_at(pair_xyz)) @ keep_axes, axis=1)))
+
+    entry["residual_before_m"] = float(np.median(np.linalg.norm(pair_off @ keep_axes, axis=1)))
+    return centres, shifts, fixed, axis, residual
+
+
 def align_passes(clouds: Sequence[PointCloud], *, sigmas_m: Sequence[tuple[float, float] | None] | None = None,
                  params: AlignParams | None = None) -> tuple[list[PointCloud], dict[str, Any]]:
     """Register every pass after the first onto the first (see the module notes).
@@ -233,24 +316,15 @@ def align_passes(clouds: Sequence[PointCloud], *, sigmas_m: Sequence[tuple[float
                                f"of different rows?)")
             log.warning("pass %d: %s: left unaligned", k, entry["reason"])
             continue
-        a = ref.select_by_index(np.flatnonzero(in_ref))
-        b = mov.select_by_index(np.flatnonzero(in_mov))
-        a.estimate_normals(search)
-        b.estimate_normals(search)
-        axy = np.asarray(a.points)[:, :2]
-        axis = np.linalg.eigh(np.cov(axy.T))[1][:, -1] if len(axy) > 2 else np.array([1.0, 0.0])
-        centres, shifts, fixed = _register_windows(a, b, axy @ axis, np.asarray(b.points)[:, :2] @ axis, p)
-        entry["windows"] = [{"centre_m": float(c), "correction_m": [float(v) for v in s],
-                             "fixed": [bool(f) for f in fx]} for c, s, fx in zip(centres, shifts, fixed)]
-        entry["axes_corrected"] = ["xyz"[i] for i in range(3) if fixed[:, i].any()] if centres.size else []
-        entry["row_axis"] = [float(v) for v in axis]
-        bx = np.asarray(b.points)
-        entry["residual_before_m"] = _residual(a, bx, p.overlap_radius_m)
-        if centres.size == 0:
-            entry["reason"] = (f"too little overlap with pass 1: no {p.window_m:g} m window along the row with "
-                               f"{p.min_window_points} thinned points of both")
+        if p.method == AlignMethod.SPHERES.value:
+            got = _fruit_windows(clouds[0], cloud, origin, ref_xyz[in_ref], p, entry)
+        else:
+            got = _icp_windows(ref, mov, in_ref, in_mov, search, origin, p, entry)
+        if isinstance(got, str):
+            entry["reason"] = got
             log.warning("pass %d: %s: left unaligned", k, entry["reason"])
             continue
+        centres, shifts, fixed, axis, residual = got
         shifts = np.where(fixed, shifts, 0.0)  # an axis a window's surfaces do not fix: from the others, or 0
         if not p.correct_across_row:  # along the row and in height only
             across = np.array([-axis[1], axis[0]])
@@ -273,10 +347,11 @@ def align_passes(clouds: Sequence[PointCloud], *, sigmas_m: Sequence[tuple[float
             return np.column_stack([np.interp(s, centres[fixed[:, i]], shifts[fixed[:, i], i]) if fixed[:, i].any()
                                     else np.zeros(len(s)) for i in range(3)])
 
-        entry["residual_after_m"] = _residual(a, bx + shift_at(bx + origin), p.overlap_radius_m)
+        entry["residual_after_m"] = residual(shift_at)
         entry["applied"] = True
         out[-1] = cloud.with_xyz(cloud.xyz + shift_at(cloud.xyz))
-        log.info("pass %d aligned onto pass 1: mean correction %s cm over %d windows, residual %.2f -> %.2f cm", k,
+        log.info("pass %d aligned onto pass 1 (%s): mean correction %s cm over %d windows, residual %.2f -> %.2f cm",
+                 k, p.method,
                  np.round(shifts.mean(axis=0) * 100, 2).tolist(), centres.size, entry["residual_before_m"] * 100,
                  entry["residual_after_m"] * 100)
     applied = [e["applied"] for e in report["passes"]]
@@ -296,7 +371,8 @@ def alignment_summary(report: dict[str, Any]) -> str:
                          f"(largest {e['correction_max_m']['horizontal'] * 100:.1f} cm horizontally, "
                          f"{e['correction_max_m']['vertical'] * 100:.1f} cm vertically; {len(e['windows'])} windows), "
                          f"residual {e['residual_before_m'] * 100:.2f} -> {e['residual_after_m'] * 100:.2f} cm, "
-                         f"overlap {e['overlap_points']:,} points")
+                         f"overlap {e['overlap_points']:,} points"
+                         + (f", {e['fruit_pairs']} fruit pairs" if "fruit_pairs" in e else ""))
         else:
             lines.append(f"  pass {e['pass']}: not corrected: {e['reason']}")
     return "\n".join(lines)

@@ -78,14 +78,22 @@ def alignment(ctx: ReportContext, report: dict) -> None:
                      " ".join(f"{v * 100:+.2f}" for v in mean) if mean else "",
                      _cm(big.get("horizontal")), _cm(big.get("vertical")), _cm(e.get("residual_before_m")),
                      _cm(e.get("residual_after_m")) if e["applied"] else "", f"{e.get('overlap_points', 0):,}",
-                     e.get("reason") or ""])
+                     f"{e['fruit_pairs']:,}" if "fruit_pairs" in e else "", e.get("reason") or ""])
     ctx.subheading(f"Pass alignment: {status}")
     ctx.table(["pass", "corrected", "mean correction x y z cm", "largest horizontal cm", "largest vertical cm",
-               "residual before cm", "residual after cm", "overlap points", "why not"], rows, ident="align-table")
-    ctx.note("Each pass after the first is registered onto the first on what both see (point-to-plane ICP, "
-             "Tukey kernel, in windows along the row); the residual is the median point-to-plane distance of "
-             "its overlap to the first pass. A pass with too little overlap, or a correction beyond the GNSS's "
-             "stated accuracy, is left as the GNSS placed it.")
+               "residual before cm", "residual after cm", "overlap points", "fruit pairs", "why not"], rows,
+              ident="align-table")
+    if (report.get("params") or {}).get("method") == "spheres":
+        ctx.note("Each pass after the first is registered onto the first on the fruit both see: one sphere through "
+                 "the cap each pass sees of an apple, the second pass's translation solved with it, smoothed along "
+                 "the row; the residual is the median length of the fruit pairs' offsets left (the components "
+                 "applied). A pass with too few fruit pairs, too little overlap, or a correction beyond the GNSS's "
+                 "stated accuracy, is left as the GNSS placed it.")
+    else:
+        ctx.note("Each pass after the first is registered onto the first on what both see (point-to-plane ICP, "
+                 "Tukey kernel, in windows along the row); the residual is the median point-to-plane distance of "
+                 "its overlap to the first pass. A pass with too little overlap, or a correction beyond the GNSS's "
+                 "stated accuracy, is left as the GNSS placed it.")
 
 
 def _track_map(ctx: ReportContext, path, doc: dict, recs: list[dict]) -> None:

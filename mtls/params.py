@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from mtls.enums import (
+    AlignMethod,
     Assignment,
     DbscanCoreRule,
     DbscanGrowth,
@@ -265,6 +266,9 @@ class GeorefOptions:
     odometry: str = "none"  #: :class:`~mtls.enums.Odometry`
     #: several recordings: register each onto the first (mtls.georef.align); False (the default): the paper's chain
     align_passes: bool = False
+    #: what the alignment registers on (:class:`~mtls.enums.AlignMethod`): ``"icp"`` the surfaces both passes see,
+    #: ``"spheres"`` the fruit both see
+    align_method: str = "icp"
 
     def __post_init__(self) -> None:
         import datetime as dt
@@ -289,6 +293,7 @@ class GeorefOptions:
         check_type(self, "imu", (str, os.PathLike), optional=True)
         check_choice(self, "odometry", Odometry)
         check_type(self, "align_passes", bool)
+        check_choice(self, "align_method", AlignMethod)
 
     def kwargs(self, keys: Any = None) -> dict[str, Any]:
         """Keyword arguments of :func:`mtls.pipeline.georef.georeference_inputs` (only ``keys``, if given):

@@ -38,6 +38,7 @@ ALLOWED = {
     "dbscan_growth": ("connected", "core"), "volume_method": ("convex_hull", "alpha_shape"),
     "psi_basis": ("singular_values", "eigenvalues"), "join": ("none", "passes"), "split": ("none", "m1", "m2", "m3"),
     "assignment": ("paper", "one_to_one", "public_code"), "odometry": ("none", "icp"),
+    "align_method": ("icp", "spheres"),
     "gnss_format": ("auto", "nmea", "grap", "csv"), "labels": ("candidates", "all"),
 }
 #: the [detect] options besides Table A1 (mtls detect's)
@@ -45,7 +46,7 @@ BAD_DETECT_OPTIONS = {"split": "m4", "fp_filter": "yes", "sphere_fit": "no", "ti
                       "chunk_points": 0, "model": 5, "labels": "some"}
 BAD_GEOREF = {"crs": 1.5, "gnss_format": "gpx", "gnss_crs": [25831], "date": "yesterday", "time_offset_s": "soon",
               "max_gap_s": 0.0, "smooth_window": 0, "heading_deg": "north", "imu": 3, "odometry": "lidar",
-              "align_passes": "yes"}
+              "align_passes": "yes", "align_method": "kiss"}
 BAD_EVALUATE = {"assignment": "greedy", "min_points_in_box": -1, "min_truth_points": 1.5}
 
 

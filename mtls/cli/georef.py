@@ -19,7 +19,7 @@ import argparse
 import datetime as dt
 
 from mtls.cli.options import add_sensor_options, add_shared
-from mtls.enums import GnssFormat, Odometry
+from mtls.enums import AlignMethod, GnssFormat, Odometry
 
 HELP = "georeference a LiDAR recording with a GNSS track and the rig geometry"
 
@@ -81,6 +81,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_shared(p, "--gnss-sigma-m", nargs=2, metavar=("H", "V"), default=None,
                help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
                         "(default: from the tracks' GST sentences)")
+    add_shared(p, "--align-method", default=None, choices=AlignMethod.choices())
     return p
 
 
@@ -125,10 +126,12 @@ def run(args: argparse.Namespace) -> int:
                    odometry_params=odometry_params_from_toml(args.odometry_config))
     if args.align_passes is not None:
         options["align"] = args.align_passes
-    if args.gnss_sigma_m is not None:
+    if args.gnss_sigma_m is not None or args.align_method is not None:
         from mtls.georef.align import AlignParams
 
-        options["align_params"] = AlignParams(sigma_h_m=args.gnss_sigma_m[0], sigma_v_m=args.gnss_sigma_m[1])
+        sigma = args.gnss_sigma_m or (None, None)
+        options["align_params"] = AlignParams(sigma_h_m=sigma[0], sigma_v_m=sigma[1],
+                                              method=args.align_method or "icp")
     with StageStatus("georef", quiet=args.quiet > 0) as status:
         out, qc_path, qc = georeference_inputs(args.lidar, args.gnss, args.rig, args.out, progress=status, **options)
     if args.quiet == 0:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 
 from mtls.cli.options import add_input_options, add_shared
+from mtls.enums import AlignMethod
 
 HELP = "merge clouds that share a CRS into one file"
 
@@ -35,6 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_shared(p, "--gnss-sigma-m", nargs=2, metavar=("H", "V"), default=None,
                help="the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding the alignment "
                         "(default 0.02 0.03: RTK fixed)")
+    add_shared(p, "--align-method", default=None, choices=AlignMethod.choices())
     add_input_options(p)
     return p
 
@@ -51,10 +53,11 @@ def run(args: argparse.Namespace) -> int:
     with StageStatus("merge", quiet=args.quiet > 0) as status:  # its time so far on a terminal
         status(f"merging {len(inputs)} cloud(s) into {Path(args.out).name}")
         params = None
-        if args.gnss_sigma_m is not None:
+        if args.gnss_sigma_m is not None or args.align_method is not None:
             from mtls.georef.align import AlignParams
 
-            params = AlignParams(sigma_h_m=args.gnss_sigma_m[0], sigma_v_m=args.gnss_sigma_m[1])
+            sigma = args.gnss_sigma_m or (None, None)
+            params = AlignParams(sigma_h_m=sigma[0], sigma_v_m=sigma[1], method=args.align_method or "icp")
         out, report = merge_files(inputs, args.out, columns=args.columns,
                                   source_column=None if args.no_source_column else "point_source_id",
                                   align=args.align_passes, align_params=params)

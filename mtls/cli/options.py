@@ -211,6 +211,9 @@ SHARED_OPTIONS: dict[str, SharedOption] = _table(
                  "default: the paper's exact chain)", action=argparse.BooleanOptionalAction),
     SharedOption(("--gnss-sigma-m",), "the GNSS's 1-sigma accuracy, horizontal per axis and vertical, m, bounding "
                  "the pass alignment", float, metavar=("H", "V")),
+    SharedOption(("--align-method",), "what the pass alignment registers on: icp, the surfaces both passes see "
+                 "(default); spheres, the fruit both see, one sphere through the two caps of each", str,
+                 metavar="METHOD"),
     SharedOption(("--seed",), "seed of the random choices (the same seed, the same output)", int, metavar="SEED"),
     SharedOption(("--workers",), "run in N local processes (1: all in this process)", int, metavar="N"),
     SharedOption(("--scheduler",), "run on an existing dask.distributed cluster, e.g. tcp://10.0.0.5:8786 (its "

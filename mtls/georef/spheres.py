@@ -46,6 +46,8 @@ class SphereSettings:
     pair_tol_m: tuple[float, ...] = (0.06, 0.03, 0.03)  #: per round
     cap_gap_m: tuple[float, float] = (0.01, 0.12)
     neighbourhood_m: float = 0.065
+    #: the points a pair's fit uses: those of the neighbourhood at or past this reflectance (0: all)
+    fit_reflectance_min_pct: float = 0.0
     tukey_m: float = 0.012
     radius_range_m: tuple[float, float] = (0.025, 0.055)
     min_fit_points: int = 20
@@ -187,7 +189,10 @@ def sphere_offsets(ref_xyz: np.ndarray, ref_reflectance: np.ndarray, mov_xyz: np
     ca, cb = bright_caps(ref_xyz, ref_reflectance, st), bright_caps(mov_xyz, mov_reflectance, st)
     if len(ca) == 0 or len(cb) == 0:
         return None
-    ta, tb = cKDTree(ref_xyz), cKDTree(mov_xyz)
+    fa = np.flatnonzero(np.asarray(ref_reflectance) >= st.fit_reflectance_min_pct)
+    fb = np.flatnonzero(np.asarray(mov_reflectance) >= st.fit_reflectance_min_pct)
+    ref_fit, mov_fit = ref_xyz[fa], mov_xyz[fb]
+    ta, tb = cKDTree(ref_fit), cKDTree(mov_fit)
     lo = float(min((ca @ along).min(), (cb @ along).min()))
     hi = float(max((ca @ along).max(), (cb @ along).max()))
     knots = np.arange(lo, hi + st.knot_m, st.knot_m)
@@ -219,7 +224,7 @@ def sphere_offsets(ref_xyz: np.ndarray, ref_reflectance: np.ndarray, mov_xyz: np
             nb = tb.query_ball_point(mid - shift[j], st.neighbourhood_m)
             if len(na) < st.min_fit_points or len(nb) < st.min_fit_points:
                 continue
-            fit = fit_pair(ref_xyz[na], mov_xyz[nb], mid, 0.035, shift[j], tukey_m=st.tukey_m)
+            fit = fit_pair(ref_fit[na], mov_fit[nb], mid, 0.035, shift[j], tukey_m=st.tukey_m)
             if fit is None or not st.radius_range_m[0] < fit[1] < st.radius_range_m[1]:
                 continue
             s_list.append(float(fit[0] @ along))

@@ -300,7 +300,9 @@ def georeference_inputs(
     rig, out, **options
         As :func:`georeference_files` (``progress`` included), and for several recordings ``align`` and
         ``align_params`` of :func:`georeference_recordings` (``align`` off by default); ``align=True`` with one
-        recording is a warning and a QC entry (nothing to align onto).
+        recording is a warning and a QC entry (nothing to align onto). ``align_method`` (a pipeline's
+        ``[georef] align_method``) sets :class:`~mtls.georef.align.AlignParams`' ``method`` where no
+        ``align_params`` are given.
 
     Raises
     ------
@@ -317,6 +319,9 @@ def georeference_inputs(
         raise UsageError("--imu takes one attitude log: georeference several recordings with an IMU one by one")
     align = options.pop("align", None)
     align_params = options.pop("align_params", None)
+    method = options.pop("align_method", None)
+    if align_params is None and method not in (None, "icp"):
+        align_params = AlignParams(method=method)
     if len(lidar) == 1:
         if align:
             log.warning("pass alignment: one recording given, nothing to align onto: the cloud is as georeferenced")

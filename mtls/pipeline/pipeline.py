@@ -15,6 +15,7 @@ dashes as underscores::
     time_offset_s = "auto"
     odometry = "icp"                              # LiDAR odometry fused with the GNSS (default "none")
     align_passes = true                           # several recordings: each registered onto the first (default false)
+    align_method = "icp"                          # what it registers on: "icp" surfaces, "spheres" fruit
     [detect]                                      # mtls detect's options and any Table A1 key
     split = "m2"
     fp_filter = true
@@ -68,7 +69,7 @@ log = logging.getLogger(__name__)
 
 #: [georef] keys: mtls georef's options
 GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "max_gap_s", "smooth_window",
-                  "heading_deg", "imu", "odometry", "align_passes")
+                  "heading_deg", "imu", "odometry", "align_passes", "align_method")
 #: [detect] keys besides the Table A1 parameters: mtls detect's options
 DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points", "labels")
 #: [evaluate] keys: mtls evaluate's options
@@ -220,14 +221,19 @@ class Pipeline:
 
         def work() -> dict[str, Path]:
             dst = folder / "row.las"
+            call = {k: v for k, v in opts.items() if k != "align_method"}
+            if opts.get("align_method") not in (None, "icp"):
+                from mtls.georef.align import AlignParams
+
+                call["align_params"] = AlignParams(method=opts["align_method"])
             if len(self.lidar) == 1:
-                one = {k: v for k, v in opts.items() if k != "align"}
+                one = {k: v for k, v in call.items() if k not in ("align", "align_params")}
                 if opts.get("align"):
                     log.info("pass alignment: one recording, nothing to align onto")
                 cloud, qc, _ = georeference_files(self.lidar[0], gnss[0], rig, dst, progress=status, **one)
             else:
                 cloud, qc, _ = georeference_recordings(list(zip(self.lidar, gnss)), rig, dst, progress=status,
-                                                       **opts)
+                                                       **call)
             return {"cloud": Path(cloud), "qc": Path(qc)}
 
         outputs = self._stage("georef", folder, inputs, {k: str(v) for k, v in opts.items()}, force, res, say, work)

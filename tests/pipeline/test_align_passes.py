@@ -83,3 +83,19 @@ def test_one_pass_and_a_pass_that_does_not_overlap(twin, tmp_path):
     assert "too little overlap" in r.stderr and "pass 2: not corrected: too little overlap" in r.stdout
     m = mio.read(tmp_path / "m.las")
     np.testing.assert_allclose(m.xyz[m["point_source_id"] == 2], far.xyz, atol=1e-4)
+
+
+def test_georef_on_fruit_with_too_few_of_them_says_so_and_leaves_the_cloud(twin, tmp_path):
+    r = georef(twin, tmp_path / "row.las", "--align-passes", "--align-method", "spheres")
+    assert r.returncode == 0, r.stderr
+    qc = json.loads((tmp_path / "row.qc.json").read_text())["qc"]
+    e = qc["alignment"]["passes"][0]
+    assert qc["alignment"]["params"]["method"] == "spheres"
+    # one tiny tree of 25 apples (measured: 11 of them paired between the sides, 20 needed): a warning, the reason
+    # in the QC and on the terminal, and the second side as its GNSS placed it
+    assert qc["alignment"]["status"] == "not aligned" and not e["applied"] and e["fruit_pairs"] < 20
+    assert "too few fruit" in e["reason"] and "too few fruit" in r.stderr
+    assert "pass 2: not corrected: too few fruit" in r.stdout
+    row = mio.read(tmp_path / "row.las")
+    np.testing.assert_allclose(row.xyz[row["point_source_id"] == 2], mio.read(twin / "georef_side_2.las").xyz,
+                               atol=1e-4)

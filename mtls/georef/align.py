@@ -22,6 +22,11 @@ see the same surfaces and removes it:
    opposite faces of trunks, fruit and leaf clusters, and registration pulls those together (a bias of
    about 0.7 cm on the paper twin with perfect positions).
 
+With ``method="spheres"`` steps 1-2 are replaced by the fruit both passes see (:mod:`mtls.georef.spheres`): one
+sphere fitted through the cap each pass sees of an apple, with the second pass's translation, smoothed along the
+row into knots that step 3 interpolates; no bias of its own along the row and in height (on the twin with perfect
+positions), and fewer than ``min_fruit_pairs`` paired fruit is "too few fruit" and no correction.
+
 A correction is applied only when it is believable: a pass with fewer than ``min_overlap_points``
 overlap points or no window with ``min_window_points`` is left as it is ("too little overlap"), so is
 a pass that shares only the ground with the first (fewer than ``min_structure_points`` overlap points

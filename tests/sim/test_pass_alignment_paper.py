@@ -7,7 +7,7 @@ import json
 import pytest
 
 import mtls.io as mio
-from mtls.georef.align import align_passes
+from mtls.georef.align import AlignParams, align_passes
 from mtls.pipeline.georef import _sigmas
 from mtls.sim.compare import between_pass_offset
 from mtls.sim.config import preset
@@ -15,14 +15,20 @@ from mtls.sim.config import preset
 pytestmark = pytest.mark.slow
 
 
-def offsets(folder):
+def offsets(folder, params=None):
     truth = mio.read(folder / "truth.las")
     sides = [mio.read(folder / f"georef_side_{k}.las") for k in (1, 2)]
     qcs = [json.loads((folder / f"georef_side_{k}.qc.json").read_text())["qc"] for k in (1, 2)]
-    aligned, report = align_passes(sides, sigmas_m=_sigmas(qcs))
+    aligned, report = align_passes(sides, sigmas_m=_sigmas(qcs), params=params)
     assert report["passes"][0]["applied"]
     return (between_pass_offset(sides[0], sides[1], truth)["offset_norm_m"],
             between_pass_offset(aligned[0], aligned[1], truth)["offset_norm_m"])
+
+
+def perfect_twin(twin_factory):
+    cfg = preset("paper")
+    cfg = dataclasses.replace(cfg, gnss=dataclasses.replace(cfg.gnss, sigma_h_m=0.0, sigma_v_m=0.0))
+    return twin_factory(cfg, 1, georeference=True).out_dir
 
 
 @pytest.mark.parametrize("seed", [1, 2])
@@ -35,10 +41,16 @@ def test_the_offset_between_the_sides_falls(paper_twin, seed):
 
 
 def test_a_twin_without_between_pass_error_is_not_moved_far(twin_factory):
-    cfg = preset("paper")
-    cfg = dataclasses.replace(cfg, gnss=dataclasses.replace(cfg.gnss, sigma_h_m=0.0, sigma_v_m=0.0))
-    before, after = offsets(twin_factory(cfg, 1, georeference=True).out_dir)
+    before, after = offsets(perfect_twin(twin_factory))
     assert before < 0.001
     # the issue asks for "not made worse": not met; the registration's own bias (opposite faces pulled together,
     # along the row and in height) is measured at 0.36 cm here (0.03 cm before) and held below 0.5 cm
     assert after < 0.005
+
+
+def test_on_fruit_the_offset_falls_on_seed_1_and_a_twin_without_error_is_not_made_worse(paper_twin, twin_factory):
+    # measured (README, Pass alignment): seed 1 1.29 -> 0.42 cm; the twin with perfect positions 0.03 -> 0.03 cm
+    before, after = offsets(paper_twin(1), AlignParams(method="spheres"))
+    assert after < 0.5 * before
+    before, after = offsets(perfect_twin(twin_factory), AlignParams(method="spheres"))
+    assert before < 0.001 and after < before + 0.0005  # the fruit's spheres have no bias of their own

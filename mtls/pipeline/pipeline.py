@@ -15,6 +15,7 @@ dashes as underscores::
     time_offset_s = "auto"
     odometry = "icp"                              # LiDAR odometry fused with the GNSS (default "none")
     align_passes = true                           # several recordings: each registered onto the first (default false)
+    align_method = "icp"                          # what it registers on: "icp" surfaces, "spheres" fruit
     [detect]                                      # mtls detect's options and any Table A1 key
     split = "m2"
     fp_filter = true
@@ -73,7 +74,7 @@ log = logging.getLogger(__name__)
 
 #: [georef] keys: mtls georef's options
 GEOREF_OPTIONS = ("crs", "gnss_format", "gnss_crs", "date", "time_offset_s", "max_gap_s", "smooth_window",
-                  "heading_deg", "imu", "odometry", "align_passes")
+                  "heading_deg", "imu", "odometry", "align_passes", "align_method")
 #: [detect] keys besides the Table A1 parameters: mtls detect's options
 DETECT_OPTIONS = ("split", "fp_filter", "model", "sphere_fit", "tile_m", "memory_gb", "chunk_points", "labels")
 #: [evaluate] keys: mtls evaluate's options
@@ -260,15 +261,20 @@ class Pipeline:
         say("georef ...")
         folder.mkdir(parents=True, exist_ok=True)
         dst = folder / "row.las"
+        call = {k: v for k, v in opts.items() if k != "align_method"}
+        if opts.get("align_method") not in (None, "icp"):
+            from mtls.georef.align import AlignParams
+
+            call["align_params"] = AlignParams(method=opts["align_method"])
         if len(self.lidar) == 1:
-            one = {k: v for k, v in opts.items() if k != "align"}
+            one = {k: v for k, v in call.items() if k not in ("align", "align_params")}
             if opts.get("align"):
                 log.info("pass alignment: one recording, nothing to align onto")
             cloud, qc, record = georeference_one(self.lidar[0], gnss[0], rig, **georeference_defaults(one),
                                                  progress=status)
             clouds = [cloud]
         else:
-            clouds, qc, record = recordings_in_memory(list(zip(self.lidar, gnss)), rig, progress=status, **opts)
+            clouds, qc, record = recordings_in_memory(list(zip(self.lidar, gnss)), rig, progress=status, **call)
         job = self._detect_job()
         if job.labels != "candidates":  # a full labels copy is written from the file: the row written first
             if status is not None:

@@ -8,7 +8,8 @@ import numpy as np
 
 from mtls.cloud import PointCloud
 
-__all__ = ["match_to_truth", "georef_errors", "label_boxes", "sphere_size_errors", "between_pass_offset"]
+__all__ = ["match_to_truth", "georef_errors", "label_boxes", "sphere_size_errors", "between_pass_offset",
+           "between_pass_offsets"]
 
 
 def match_to_truth(cloud: PointCloud, truth: PointCloud, *, tol_s: float = 1.5e-6) -> tuple[np.ndarray, np.ndarray]:
@@ -117,24 +118,46 @@ def between_pass_offset(cloud_a: PointCloud, cloud_b: PointCloud, truth: PointCl
         along the pass included), ``offset_above_ground_m`` and its norm (the pairs more than 0.1 m above the
         lowest true return: the canopy, where the fruit are).
     """
+    return between_pass_offsets(truth, [(cloud_a, cloud_b)], radius_m=radius_m, max_pairs=max_pairs, seed=seed)[0]
+
+
+def between_pass_offsets(truth: PointCloud, pairs_of_passes: list[tuple[PointCloud, PointCloud]], *,
+                         radius_m: float = 0.01, max_pairs: int = 500_000, seed: int = 0) -> list[dict[str, Any]]:
+    """:func:`between_pass_offset` of each (A, B) of ``pairs_of_passes``, which hold the same points in the same
+    order and differ only in their positions (the passes as the GNSS placed them, then aligned): the matching
+    to the truth and the surface pairs, which depend on the true positions alone, are found once.
+
+    Raises
+    ------
+    ValueError
+        When a later pair does not hold the first pair's points (its ``time`` column differs).
+    """
     from scipy.spatial import cKDTree
 
+    cloud_a, cloud_b = pairs_of_passes[0]
+    for a, b in pairs_of_passes[1:]:
+        if not (np.array_equal(a["time"], cloud_a["time"]) and np.array_equal(b["time"], cloud_b["time"])):
+            raise ValueError("between_pass_offsets: every pair must hold the first pair's points, in its order")
     ia, oka = match_to_truth(cloud_a, truth)
     ib, okb = match_to_truth(cloud_b, truth)
     ta, tb = truth.xyz[ia[oka]], truth.xyz[ib[okb]]
-    ea, eb = cloud_a.xyz[oka] - ta, cloud_b.xyz[okb] - tb
     dist, j = cKDTree(tb).query(ta, distance_upper_bound=radius_m) if tb.size else (np.full(len(ta), np.inf), None)
     pair = np.flatnonzero(np.isfinite(dist))
     if pair.size > max_pairs:
         pair = np.sort(np.random.default_rng(seed).choice(pair, max_pairs, replace=False))
     nan3 = [float("nan")] * 3
     if pair.size == 0:
-        return {"pairs": 0, "offset_m": nan3, "offset_norm_m": float("nan"), "rms_m": float("nan"),
-                "offset_above_ground_m": nan3, "offset_above_ground_norm_m": float("nan")}
+        return [{"pairs": 0, "offset_m": nan3, "offset_norm_m": float("nan"), "rms_m": float("nan"),
+                 "offset_above_ground_m": nan3, "offset_above_ground_norm_m": float("nan")} for _ in pairs_of_passes]
     assert j is not None
-    diff = ea[pair] - eb[j[pair]]
     above = ta[pair, 2] > truth.xyz[:, 2].min() + 0.1
-    mean, mean_up = diff.mean(axis=0), diff[above].mean(axis=0) if above.any() else np.full(3, np.nan)
-    return {"pairs": int(pair.size), "offset_m": mean.tolist(), "offset_norm_m": float(np.linalg.norm(mean)),
-            "rms_m": float(np.sqrt((diff ** 2).sum(axis=1).mean())), "offset_above_ground_m": mean_up.tolist(),
-            "offset_above_ground_norm_m": float(np.linalg.norm(mean_up))}
+    out = []
+    for a, b in pairs_of_passes:
+        ea, eb = a.xyz[oka][pair] - ta[pair], b.xyz[okb][j[pair]] - tb[j[pair]]
+        diff = ea - eb
+        mean, mean_up = diff.mean(axis=0), diff[above].mean(axis=0) if above.any() else np.full(3, np.nan)
+        out.append({"pairs": int(pair.size), "offset_m": mean.tolist(), "offset_norm_m": float(np.linalg.norm(mean)),
+                    "rms_m": float(np.sqrt((diff ** 2).sum(axis=1).mean())),
+                    "offset_above_ground_m": mean_up.tolist(),
+                    "offset_above_ground_norm_m": float(np.linalg.norm(mean_up))})
+    return out

@@ -9,7 +9,7 @@ import pytest
 import mtls.io as mio
 from mtls.georef.align import AlignParams, align_passes
 from mtls.pipeline.georef import _sigmas
-from mtls.sim.compare import between_pass_offset
+from mtls.sim.compare import between_pass_offsets
 from mtls.sim.config import preset
 
 pytestmark = pytest.mark.slow
@@ -21,8 +21,8 @@ def offsets(folder, params=None):
     qcs = [json.loads((folder / f"georef_side_{k}.qc.json").read_text())["qc"] for k in (1, 2)]
     aligned, report = align_passes(sides, sigmas_m=_sigmas(qcs), params=params)
     assert report["passes"][0]["applied"]
-    return (between_pass_offset(sides[0], sides[1], truth)["offset_norm_m"],
-            between_pass_offset(aligned[0], aligned[1], truth)["offset_norm_m"])
+    before, after = between_pass_offsets(truth, [(sides[0], sides[1]), (aligned[0], aligned[1])])
+    return before["offset_norm_m"], after["offset_norm_m"]
 
 
 def perfect_twin(twin_factory):

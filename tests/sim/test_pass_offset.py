@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mtls.io.gnss import read_gnss
-from mtls.sim.compare import between_pass_offset
+from mtls.sim.compare import between_pass_offset, between_pass_offsets
 from mtls.sim.config import load_twin_config, preset
 from mtls.sim.gnss import pass_bias
 
@@ -53,3 +53,16 @@ def test_between_pass_offset_is_the_difference_of_the_passes_shifts(tiny2):
     assert res["rms_m"] == pytest.approx(np.linalg.norm(va - vb), abs=1e-9)
     same = between_pass_offset(a, b, truth)
     assert same["offset_norm_m"] == 0.0
+
+
+def test_offsets_of_the_same_points_share_their_pairs(tiny2):
+    """Two placements of the same passes scored together give what each scored alone gives, to the bit."""
+    import mtls.io as mio
+
+    truth = mio.read(tiny2.out_dir / "truth.las")
+    a, b = truth[truth["side"] == 1], truth[truth["side"] == 2]
+    moved = (a.with_xyz(a.xyz + [0.01, 0.0, -0.002]), b)
+    both = between_pass_offsets(truth, [(a, b), moved])
+    assert both == [between_pass_offset(a, b, truth), between_pass_offset(*moved, truth)]
+    with pytest.raises(ValueError, match="first pair's points"):
+        between_pass_offsets(truth, [(a, b), (b, a)])

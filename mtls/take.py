@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["take"]
+__all__ = ["take", "MIN_PARALLEL_ROWS"]
 
-_MIN_PARALLEL = 1 << 16  #: below this many rows NumPy's own indexing is as fast
+MIN_PARALLEL_ROWS = 1 << 16  #: below this many rows NumPy's own indexing is as fast
 
 
 @njit(cache=True, parallel=True)
@@ -34,7 +34,7 @@ def _take2(src: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:  # pragma
 def take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
     """``values[index]`` (rows), gathered in parallel where that pays."""
     idx = np.asarray(index)
-    if (idx.ndim != 1 or idx.dtype.kind not in "iu" or idx.size < _MIN_PARALLEL or values.ndim not in (1, 2)
+    if (idx.ndim != 1 or idx.dtype.kind not in "iu" or idx.size < MIN_PARALLEL_ROWS or values.ndim not in (1, 2)
             or values.dtype.kind not in "biuf" or not values.dtype.isnative or not values.flags.c_contiguous):
         return values[idx]
     lo, hi = idx.min(), idx.max()

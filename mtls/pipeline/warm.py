@@ -142,6 +142,14 @@ def _warm_kernels(tmp: Path, say: Callable[[str], None]) -> None:
     decode_vlp16(UdpPackets(np.zeros(1), np.array([2368]), [packet], np.array([1206]), np.zeros(1, np.int64), 0),
                  keep_partial_first_frame=True)
     read(write(cloud, tmp / "w.pcd", data="binary_compressed"))
+    from mtls.take import MIN_PARALLEL_ROWS, take
+
+    # the parallel gather: a decoded recording's columns (georef's copying path: its in-place path, which the twin
+    # below takes, gathers none) and a cloud's coordinates (``PointCloud[index]``)
+    rows = np.arange(MIN_PARALLEL_ROWS)
+    for dtype in (np.float64, np.float32, np.uint8, np.int32):
+        take(np.zeros(MIN_PARALLEL_ROWS, dtype), rows)
+    take(np.zeros((MIN_PARALLEL_ROWS, 3)), rows)
     import laspy  # a LAS that mtls did not write (laspy's, as other tools write them) is read on the general path
 
     foreign = laspy.LasData(laspy.LasHeader(point_format=3, version="1.2"))

@@ -186,6 +186,11 @@ def _register_windows(ref: Any, mov: Any, s_ref: np.ndarray, s_mov: np.ndarray,
     return np.asarray(centres), np.asarray(shifts).reshape(-1, 3), np.asarray(fixed, bool).reshape(-1, 3)
 
 
+def _row_axis(xy: np.ndarray) -> np.ndarray:
+    """The row's direction (unit, horizontal): the principal axis of the overlap's x, y (x for fewer than 3)."""
+    return np.linalg.eigh(np.cov(xy.T))[1][:, -1] if len(xy) > 2 else np.array([1.0, 0.0])
+
+
 Windows = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Callable[[Callable[[np.ndarray], np.ndarray]], float]]
 
 
@@ -198,7 +203,7 @@ def _icp_windows(ref: Any, mov: Any, in_ref: np.ndarray, in_mov: np.ndarray, sea
     a.estimate_normals(search)
     b.estimate_normals(search)
     axy = np.asarray(a.points)[:, :2]
-    axis = np.linalg.eigh(np.cov(axy.T))[1][:, -1] if len(axy) > 2 else np.array([1.0, 0.0])
+    axis = _row_axis(axy)
     centres, shifts, fixed = _register_windows(a, b, axy @ axis, np.asarray(b.points)[:, :2] @ axis, p)
     _window_qc(entry, centres, shifts, fixed, axis)
     bx = np.asarray(b.points)
@@ -227,8 +232,7 @@ def _fruit_windows(ref: PointCloud, mov: PointCloud, origin: np.ndarray, overlap
     the residual the median length of the fruit pairs' offsets left by a correction (its applied components)."""
     if "reflectance" not in ref.columns or "reflectance" not in mov.columns:
         return "no reflectance column: the spheres method finds fruit by their reflectance"
-    axy = overlap_xyz[:, :2]
-    axis = np.linalg.eigh(np.cov(axy.T))[1][:, -1] if len(axy) > 2 else np.array([1.0, 0.0])
+    axis = _row_axis(overlap_xyz[:, :2])
     fo = sphere_offsets(ref.xyz - origin, ref["reflectance"], mov.xyz - origin, mov["reflectance"], axis,
                         p.spheres)
     used = int((fo.weight > 0).sum()) if fo is not None else 0

@@ -111,9 +111,8 @@ class StreamedRow:
     """A row being written: its path, the candidates collected (:class:`~mtls.pipeline.candidates.Candidates`)
     and the writer (:meth:`written` waits for the file and its QC report)."""
 
-    def __init__(self, path: Path, qc_path: Path, candidates: Any, writer: BackgroundWrite) -> None:
+    def __init__(self, path: Path, candidates: Any, writer: BackgroundWrite) -> None:
         self.path = path
-        self.qc_path = qc_path
         self.candidates = candidates
         self.writer = writer
 
@@ -146,17 +145,9 @@ def stream_row(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], ds
     layout = cloud_layout(clouds)
     plan = plan_las(layout, dst, provenance=record)
     view = StoredView(plan, dst)  # raises for LAZ
-    qc_path = dst.with_name(dst.name.rsplit(".", 1)[0] + ".qc.json")
-
-    def chunks(stop: threading.Event) -> Iterator[Any]:
-        for cloud in clouds:
-            for a in range(0, cloud.n_points, CHUNK_POINTS):
-                if stop.is_set():
-                    raise _Stopped
-                yield cloud.select(slice(a, min(cloud.n_points, a + CHUNK_POINTS)))
 
     def work(stop: threading.Event) -> tuple[Path, Path, dict[str, Any]]:
-        out = write_clouds(clouds, qc, record, dst, plan=plan, layout=layout, chunks=lambda: chunks(stop))
+        out = write_clouds(clouds, qc, record, dst, plan=plan, layout=layout, chunks=lambda: _chunks(clouds, stop))
         hash_in_background(dst)  # the detector's provenance records it: started while the detector runs
         return out
 
@@ -164,13 +155,22 @@ def stream_row(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], ds
     writer = BackgroundWrite(work, dst, writers)
     try:
         collect = CandidateCollector(floor_pct, dst, stored=view)
-        for cloud in clouds:
-            for a in range(0, cloud.n_points, CHUNK_POINTS):
-                collect.add(cloud.select(slice(a, min(cloud.n_points, a + CHUNK_POINTS))))
+        for chunk in _chunks(clouds):
+            collect.add(chunk)
         candidates = collect.result(crs=view.crs)
     except BaseException:
         writer.stop()
         raise
     log.info("%s: %d of %d points past %g %% handed to the detector", dst.name, candidates.cloud.n_points,
              candidates.n_points, floor_pct)
-    return StreamedRow(dst, qc_path, candidates, writer)
+    return StreamedRow(dst, candidates, writer)
+
+
+def _chunks(clouds: list[Any], stop: threading.Event | None = None) -> Iterator[Any]:
+    """The clouds one after another in slices of :data:`CHUNK_POINTS` rows; raises ``_Stopped`` between slices
+    once ``stop`` is set."""
+    for cloud in clouds:
+        for a in range(0, cloud.n_points, CHUNK_POINTS):
+            if stop is not None and stop.is_set():
+                raise _Stopped
+            yield cloud.select(slice(a, min(cloud.n_points, a + CHUNK_POINTS)))

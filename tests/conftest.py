@@ -298,22 +298,49 @@ def pytest_collection_modifyitems(config, items):
 CPU_LOG = "MTLS_TEST_CPU_LOG"
 
 
+#: the environment variable naming a file that gets one line per numba cache file a test phase wrote (a kernel
+#: compiled for a signature the warm-up did not cache: in a fresh clone, each is seconds of the suite's time)
+COMPILE_LOG = "MTLS_TEST_COMPILE_LOG"
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_setup(item):
-    with _cpu_logged(item, "setup"):
+    with _cpu_logged(item, "setup"), _compiles_logged(item, "setup"):
         yield
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_call(item):
-    with _cpu_logged(item, "call"):
+    with _cpu_logged(item, "call"), _compiles_logged(item, "call"):
         yield
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_teardown(item):
-    with _cpu_logged(item, "teardown"):
+    with _cpu_logged(item, "teardown"), _compiles_logged(item, "teardown"):
         yield
+
+
+@contextlib.contextmanager
+def _compiles_logged(item, phase: str):
+    path = os.environ.get(COMPILE_LOG)
+    if not path:
+        yield
+        return
+    package = ROOT / "mtls"
+
+    def machine_code() -> dict[str, int]:
+        return {p.relative_to(package).as_posix(): p.stat().st_mtime_ns for p in package.rglob("*.nbc")}
+
+    before = machine_code()
+    try:
+        yield
+    finally:
+        new = sorted(k for k, v in machine_code().items() if before.get(k) != v)
+        if new:
+            worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+            with open(path, "a") as fh:
+                fh.write("".join(f"{phase}\t{item.nodeid}\t{worker}\t{k}\n" for k in new))
 
 
 @contextlib.contextmanager

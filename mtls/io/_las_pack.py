@@ -21,8 +21,8 @@ __all__ = ["pack_records"]
 
 
 @njit(cache=True, parallel=True)
-def _pack(xyz, a, scales, offsets, rec_x, rec_y, rec_z, rec, srcs, widths, offs, t, t_shift, rec_t, bits,
-          bits_at, extremes):  # pragma: no cover - compiled
+def _pack_coords(xyz, a, scales, offsets, rec_x, rec_y, rec_z, rec, t, t_shift, rec_t, bits, bits_at,
+                 extremes):  # pragma: no cover - compiled
     m = rec.shape[0]
     n_blocks = extremes.shape[0]
     for blk in prange(n_blocks):  # X, Y, Z, time; each block's extremes (min, max) kept for the header
@@ -47,33 +47,36 @@ def _pack(xyz, a, scales, offsets, rec_x, rec_y, rec_z, rec, srcs, widths, offs,
                 rec[i, bits_at] = bits
         extremes[blk, :4] = lo
         extremes[blk, 4:] = hi
-    for f in range(len(srcs)):  # field by field, each copy unrolled for its width
-        src = srcs[f]
-        w = widths[f]
-        o = offs[f]
-        if w == 8:
-            for i in prange(m):
-                k = (a + i) * 8
-                for b in range(8):
-                    rec[i, o + b] = src[k + b]
-        elif w == 4:
-            for i in prange(m):
-                k = (a + i) * 4
-                for b in range(4):
-                    rec[i, o + b] = src[k + b]
-        elif w == 2:
-            for i in prange(m):
-                k = (a + i) * 2
-                rec[i, o] = src[k]
-                rec[i, o + 1] = src[k + 1]
-        elif w == 1:
-            for i in prange(m):
-                rec[i, o] = src[a + i]
-        else:
-            for i in prange(m):
-                k = (a + i) * w
-                for b in range(w):
-                    rec[i, o + b] = src[k + b]
+
+
+@njit(cache=True, parallel=True)
+def _copy_field(rec, src, a, w, o):  # pragma: no cover - compiled
+    """Bytes ``a * w ..`` of one column (``src``, its bytes) into bytes ``o .. o + w`` of each record: one
+    compiled copy whatever the field's dtype and the number of fields (one specialization, not one per layout)."""
+    m = rec.shape[0]
+    if w == 8:
+        for i in prange(m):
+            k = (a + i) * 8
+            for b in range(8):
+                rec[i, o + b] = src[k + b]
+    elif w == 4:
+        for i in prange(m):
+            k = (a + i) * 4
+            for b in range(4):
+                rec[i, o + b] = src[k + b]
+    elif w == 2:
+        for i in prange(m):
+            k = (a + i) * 2
+            rec[i, o] = src[k]
+            rec[i, o + 1] = src[k + 1]
+    elif w == 1:
+        for i in prange(m):
+            rec[i, o] = src[a + i]
+    else:
+        for i in prange(m):
+            k = (a + i) * w
+            for b in range(w):
+                rec[i, o + b] = src[k + b]
 
 
 def pack_records(buf: np.ndarray, xyz: np.ndarray, a: int, scales: np.ndarray, offsets: np.ndarray,
@@ -85,15 +88,13 @@ def pack_records(buf: np.ndarray, xyz: np.ndarray, a: int, scales: np.ndarray, o
     Returns the (min, max) of the stored X, Y, Z and GPS time (inf / -inf without time): what laspy's
     header tracks, without a pass over the interleaved records."""
     dtype = buf.dtype
-    names = list(fields)
-    srcs = tuple(fields[n].view(np.uint8) for n in names) or (np.zeros(0, np.uint8),)
-    widths = np.array([dtype[n].itemsize for n in names] or [0], np.int64)
     layout: Mapping[str, Any] = dtype.fields or {}  # a record dtype: name -> (dtype, byte offset)
-    offs = np.array([layout[n][1] for n in names] or [0], np.int64)
+    rec = buf.view(np.uint8).reshape(len(buf), dtype.itemsize)
     t = np.zeros(0) if time is None else time
     rec_t = buf["gps_time"] if time is not None else np.zeros(len(buf))
     extremes = np.empty((max(1, min(len(buf) // 4096, 4 * numba.get_num_threads())), 8))
-    _pack(xyz, a, scales, offsets, buf["X"], buf["Y"], buf["Z"], buf.view(np.uint8).reshape(len(buf), dtype.itemsize),
-          srcs, widths, offs, t, float(time_shift), rec_t, np.uint8(bit_fields or 0),
-          -1 if bit_fields is None else layout["bit_fields"][1], extremes)
+    _pack_coords(xyz, a, scales, offsets, buf["X"], buf["Y"], buf["Z"], rec, t, float(time_shift), rec_t,
+                 np.uint8(bit_fields or 0), -1 if bit_fields is None else layout["bit_fields"][1], extremes)
+    for name, column in fields.items():  # field by field, each copy unrolled for its width
+        _copy_field(rec, column.view(np.uint8), a, dtype[name].itemsize, layout[name][1])
     return extremes[:, :4].min(axis=0), extremes[:, 4:].max(axis=0)

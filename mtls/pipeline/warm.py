@@ -147,7 +147,7 @@ def _warm_kernels(tmp: Path, say: Callable[[str], None]) -> None:
     # the parallel gather: a decoded recording's columns (georef's copying path: its in-place path, which the twin
     # below takes, gathers none) and a cloud's coordinates (``PointCloud[index]``)
     rows = np.arange(MIN_PARALLEL_ROWS)
-    for dtype in (np.float64, np.float32, np.uint8, np.int32):
+    for dtype in (np.uint8, np.uint16, np.float32, np.float64):  # one kernel an item width, whatever the dtype
         take(np.zeros(MIN_PARALLEL_ROWS, dtype), rows)
     take(np.zeros((MIN_PARALLEL_ROWS, 3)), rows)
     import laspy  # a LAS that mtls did not write (laspy's, as other tools write them) is read on the general path

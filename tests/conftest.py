@@ -17,19 +17,22 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+# Threads that wait for work yield the core instead of spinning on it. libgomp's OpenMP threads spin for a while by
+# default: with two pytest-xdist workers on two cores, the pools of scikit-learn, Open3D and numba in the processes
+# the tests start (the warm-up, ``mtls train``, the first run) spun against the other worker, 4x the CPU of the same
+# training (25 CPU s against 6 on the tiny twin, measured with the other core busy). NumPy's OpenBLAS pool does the
+# same for every large matrix product (a camera frame's rays times its rotation: 0.87 CPU s a frame with two BLAS
+# threads, 0.61 with one): each worker is one core's process, and gets one BLAS thread. Set before NumPy loads, here
+# and in every process the tests start (they inherit the environment); the results are the same bits.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import numpy as np
 import pytest
 
 from mtls.cloud import PointCloud
 
 ROOT = Path(__file__).resolve().parents[1]
-
-# OpenMP threads that wait for work yield the core instead of spinning on it (libgomp's default spins for a
-# while): with two pytest-xdist workers on two cores, the pools of scikit-learn, Open3D and numba in the
-# processes the tests start (the warm-up, ``mtls train``, the first run) spun against the other worker,
-# 4x the CPU of the same training (25 CPU s against 6 on the tiny twin, measured with the other core busy).
-# Set before any of those libraries loads, here and in every process the tests start; the results are the same.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def realdata_dir() -> Path:

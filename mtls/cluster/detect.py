@@ -210,7 +210,9 @@ def _threshold(xyz: np.ndarray, r: np.ndarray, r_min: float,
     if sys.byteorder != "little":  # the word scan reads point 8w + b from byte b
         idx = np.flatnonzero(padded[:n])
         return padded[:n], idx, np.ascontiguousarray(xyz[idx], dtype=np.float64), r[idx].astype(np.float64)
-    idx, sub, sub_r = _gather_kept(xyz, r, padded.view(np.uint64), n)
+    # a column that is a view with strides (a text reader's, a PCD's) gathered from a copy: one compiled scan for
+    # float32 and one for float64 reflectance, not one more for every layout
+    idx, sub, sub_r = _gather_kept(xyz, np.ascontiguousarray(r), padded.view(np.uint64), n)
     return padded[:n], idx, sub, sub_r
 
 

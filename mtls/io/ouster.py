@@ -226,7 +226,7 @@ def read_ouster(path: str | os.PathLike[str], *, metadata: str | os.PathLike[str
                     "ring": np.broadcast_to(np.arange(h)[:, None], (h, w))[keep].astype(np.uint8),
                     "range_m": core.destagger(info, rng_mm)[keep] * 1e-3, "frame": np.full(d_col.size, k, np.int32)}
             part["t_ns"] = ts[d_col]
-            part["packet"] = index[d_col // cpp]
+            part["packet"] = index[d_col // cpp].astype(np.int32)  # as the Velodyne readers give it
             for name, out in (("REFLECTIVITY", "reflectance"), ("SIGNAL", "signal")):
                 if name in fields:
                     part[out] = core.destagger(info, np.asarray(fr.field(name)))[keep].astype(np.float32)

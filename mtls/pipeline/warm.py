@@ -142,6 +142,9 @@ def _warm_kernels(tmp: Path, say: Callable[[str], None]) -> None:
     decode_vlp16(UdpPackets(np.zeros(1), np.array([2368]), [packet], np.array([1206]), np.zeros(1, np.int64), 0),
                  keep_partial_first_frame=True)
     read(write(cloud, tmp / "w.pcd", data="binary_compressed"))
+    read(write(cloud, tmp / "w.las"))  # a LAS without GPS time (the twin's below has it)
+    read(write(cloud, tmp / "w.laz"))  # LAZ: its coordinates come decompressed, as arrays of their own
+    detect(cloud.with_columns(reflectance=refl.astype(np.float64)))  # float64 reflectance (text and PLY readers)
     from mtls.take import MIN_PARALLEL_ROWS, take
 
     # the parallel gather: a decoded recording's columns (georef's copying path: its in-place path, which the twin

@@ -147,26 +147,28 @@ def render_frame(scene: Scene, caster: Raycaster, centre: np.ndarray, rot: np.nd
     depth = np.full(d.shape[0], np.nan, np.float32)
     modal = np.full(d.shape[0], -1, np.int32)
     if hit.any():
-        pts = centre + d[hit] * dist[hit, None]
-        cls = scene.tri_class[tri[hit]]
-        n = object_normals(scene, tri[hit], pts, fn[hit])
-        n = np.where((np.sum(n * d[hit], axis=1) > 0)[:, None], -n, n)  # face the camera
+        d_hit, dist_hit, tri_hit = d[hit], dist[hit], tri[hit]  # gathered once: the rays that meet the scene
+        pts = centre + d_hit * dist_hit[:, None]
+        cls = scene.tri_class[tri_hit]
+        n = object_normals(scene, tri_hit, pts, fn[hit])
+        n = np.where((np.sum(n * d_hit, axis=1) > 0)[:, None], -n, n)  # face the camera
         shade = 0.35 + 0.65 * np.clip(n @ light.sun, 0.0, 1.0)
-        base = np.zeros((cls.size, 3))
+        palette = np.zeros((max(max(_COLOURS), int(cls.max(initial=0))) + 1, 3))  # a class's colour, 0 unlisted
         for c, col in _COLOURS.items():
-            base[cls == c] = col
+            palette[c] = col
+        base = palette[cls]
         apple = cls == CLASS_APPLE
         base[apple] = cam.apple_rgb
-        obj = scene.tri_object[tri[hit]]
+        obj = scene.tri_object[tri_hit]
         tint = ((obj[apple] * 2654435761) % 97) / 97.0
         base[apple] = base[apple] * (0.8 + 0.4 * tint[:, None])
         col = base * shade[:, None]
         if cam.specular > 0 and apple.any():  # Phong: the sun mirrored about the normal, seen along -d
-            na, da = n[apple], d[hit][apple]
+            na, da = n[apple], d_hit[apple]
             refl = 2 * (na @ light.sun)[:, None] * na - light.sun
             col[apple] += 255 * cam.specular * np.clip(np.sum(refl * -da, axis=1), 0, 1)[:, None] ** cam.shininess
         rgb[hit] = col
-        depth[hit] = (dist[hit] * (d[hit] @ rot[:, 2])).astype(np.float32)
+        depth[hit] = (dist_hit * (d_hit @ rot[:, 2])).astype(np.float32)
         modal[np.flatnonzero(hit)[apple]] = obj[apple]
     rgb *= _gain_field(cam, light)[:, None]
     if cam.noise_sd > 0:
@@ -178,7 +180,7 @@ def render_frame(scene: Scene, caster: Raycaster, centre: np.ndarray, rot: np.nd
         got = _sphere_mask(c_cam[a], float(scene.apple_radius[a]), cam)
         if got is not None:
             masks.append(CropMask(int(a), got[0], got[1], got[2]))
-    rgb = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+    rgb = np.clip(np.rint(rgb, out=rgb), 0, 255, out=rgb).astype(np.uint8)
     return rgb.reshape(h, w, 3), depth.reshape(h, w), modal.reshape(h, w), masks
 
 

@@ -31,11 +31,13 @@ pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="pseudo-terminal
 ENV = dict(os.environ, PYTHONWARNINGS="ignore:The TBB threading layer requires")
 
 
-def _terminal_run(args: list, cwd: Path, *, stop_after_s: float | None = None) -> tuple[int | None, str, str]:
+def _terminal_run(args: list, cwd: Path, *, stop_after_s: float | None = None,
+                  until: str | None = None) -> tuple[int | None, str, str]:
     """Run ``python -m mtls ARGS`` with stderr on a pseudo-terminal: (exit code, what the terminal got, stdout).
 
     With ``stop_after_s``, the child is killed (SIGKILL: it says nothing more) after that many seconds and the
-    exit code is None: what a long command drew in its first seconds.
+    exit code is None: what a long command drew in its first seconds; with ``until`` too, as soon as the terminal
+    got that text and a carriage return after it (the line drawn, then redrawn in place).
     """
     master, slave = os.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
@@ -59,6 +61,10 @@ def _terminal_run(args: list, cwd: Path, *, stop_after_s: float | None = None) -
                 if not data:
                     break
                 chunks.append(data)
+                got = b"".join(chunks).decode("utf-8", "replace")
+                if stop_after_s is not None and until is not None and until in got and "\r" in got[got.index(until):]:
+                    stopped = proc.poll() is None
+                    break
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -127,7 +133,8 @@ COMMANDS = ["simulate", "georef", "detect", "steps", "train", "sweep", "orchard"
 
 
 #: commands that run for minutes even on the smallest inputs: what they draw in their first seconds (train's
-#: first line, reading the clouds, comes 3-5 s after the start on two busy cores)
+#: first line, reading the clouds, comes 3-5 s after the start on two busy cores; the terminal run stops once it is
+#: drawn and redrawn)
 STOP_AFTER_S = {"train": 12.0}
 
 
@@ -138,7 +145,10 @@ def test_progress_is_drawn_on_a_terminal_and_silenced_by_q_and_off_a_terminal(co
     ok = (0, None) if stop else (0,)
     args, line = _commands(row, tmp_path / "tty")[command]
     (tmp_path / "tty").mkdir()
-    rc, tty, stdout = _terminal_run(args, tmp_path, stop_after_s=stop)
+    start = time.monotonic()
+    rc, tty, stdout = _terminal_run(args, tmp_path, stop_after_s=stop, until=line)
+    if stop:  # the quiet and piped runs below are watched for as long as this one took to draw, and 3 s more
+        stop = min(stop, time.monotonic() - start + 3.0)
     assert rc in ok, tty + stdout
     assert line in tty, tty
     assert "\r" in tty, tty  # redrawn in place

@@ -144,6 +144,7 @@ def _warm_kernels(tmp: Path, say: Callable[[str], None]) -> None:
     read(write(cloud, tmp / "w.pcd", data="binary_compressed"))
     read(write(cloud, tmp / "w.las"))  # a LAS without GPS time (the twin's below has it)
     read(write(cloud, tmp / "w.laz"))  # LAZ: its coordinates come decompressed, as arrays of their own
+    read(write(cloud[np.arange(1)], tmp / "one.las"))  # one record: its fields are contiguous (another signature)
     detect(cloud.with_columns(reflectance=refl.astype(np.float64)))  # float64 reflectance (text and PLY readers)
     from mtls.take import MIN_PARALLEL_ROWS, take
 

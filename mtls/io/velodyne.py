@@ -250,6 +250,73 @@ def _gather_returns(arr, az, gap, ratio, offs_us, ts, frame_of_block, mode_code,
     return xyz, rng, chan, ring, azimuth, t_s, t_round, refl, rtype, frame, packet, dups.sum()
 
 
+@dataclass(frozen=True)
+class _Vlp16Plan:
+    """What the VLP-16 kernel takes besides the packets' bytes, computed once from every packet's block azimuths:
+    VeloView's azimuth gap per packet, the interpolation tables and the frame of every block (the module docstring).
+    :meth:`gather` decodes any run of consecutive packets with it: the returns of the whole recording's decode."""
+
+    dual: bool
+    step: int
+    mode_code: int
+    keep_partial: bool
+    az: np.ndarray  #: (P, 12) int64 block azimuths, 0.01 deg
+    gap: np.ndarray  #: (P,) int64
+    ratio: np.ndarray  #: (12, 32)
+    offs_us: np.ndarray  #: (12, 32)
+    frame_of_block: np.ndarray  #: (P * 12,) int64
+    cos_elev: np.ndarray
+    sin_elev: np.ndarray
+    z_offset_m: np.ndarray
+    ring_of_chan: np.ndarray
+
+    @classmethod
+    def of(cls, az: np.ndarray, mode: str, *, vertical_offsets: bool, keep_partial: bool) -> _Vlp16Plan:
+        dual = mode == "dual"
+        # VeloView: one azimuth gap per packet, the upper median of its block-to-block gaps
+        # (pair-to-pair in dual mode), and the interpolation ratio computed exactly as it does
+        step = 2 if dual else 1
+        diffs = (az[:, step::step] - az[:, :-step:step]) % 36000
+        gap = np.sort(diffs, axis=1)[:, (diffs.shape[1] + 1) // 2]  # index 6 of 11: nth_element(begin + 12 / 2)
+        seq = np.repeat([0, 1], 16)  # firing sequence of each of the 32 slots
+        chan = np.tile(np.arange(16), 2)
+        frac_us = CHANNEL_US * chan + SEQUENCE_US * seq  # (32,)
+        blk = (np.arange(12) // step).astype(np.float64)[:, None]
+        t_adj = blk * BLOCK_US + chan[None, :] * CHANNEL_US + seq[None, :] * SEQUENCE_US
+        ratio = (t_adj - blk * BLOCK_US) / ((blk + 1) * BLOCK_US - blk * BLOCK_US)  # (12, 32), VeloView's rounding
+        block_time = (np.arange(12) // step) * BLOCK_US
+        offs_us = np.ascontiguousarray(block_time[:, None] + frac_us[None, :])  # (12, 32)
+
+        # frames: a new frame at each block whose azimuth is below the previous block's
+        blk_az = az.reshape(-1)
+        wrap = np.zeros(blk_az.size, bool)
+        wrap[1:] = blk_az[1:] < blk_az[:-1]
+        if dual:
+            wrap[1::2] = False  # the two blocks of a pair share an azimuth
+        frame_of_block = np.cumsum(wrap) - 1
+
+        mode_code = 1 if dual else 2 if mode == "last" else 0
+        omega = np.deg2rad(ELEVATION_DEG)
+        order_elev = np.argsort(ELEVATION_DEG)
+        ring_of_chan = np.empty(16, np.uint8)
+        ring_of_chan[order_elev] = np.arange(16)
+        z_offset_m = VERTICAL_OFFSET_MM / 1000.0 if vertical_offsets else np.zeros(16)
+        return cls(dual, step, mode_code, keep_partial, az, gap.astype(np.int64), np.ascontiguousarray(ratio),
+                   offs_us, frame_of_block.astype(np.int64), np.cos(omega), np.sin(omega), z_offset_m, ring_of_chan)
+
+    def gather(self, rows: np.ndarray, ts: np.ndarray, first: int) -> tuple[Any, ...]:
+        """:func:`_gather_returns` of the packets ``first .. first + len(rows)`` (``rows``: their bytes, C-ordered;
+        ``ts``: every packet's µs past the hour); the ``packet`` it returns counts from ``first``."""
+        p = slice(first, first + rows.shape[0])
+        b = slice(first * 12, (first + rows.shape[0]) * 12)
+        out = _gather_returns(rows, self.az[p], self.gap[p], self.ratio, self.offs_us, ts[p],
+                              self.frame_of_block[b], self.mode_code, self.keep_partial, self.cos_elev,
+                              self.sin_elev, self.z_offset_m, self.ring_of_chan)
+        if first:
+            out[10][:] += np.int32(first)
+        return out
+
+
 def _data_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port: int, position_port: int
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PositionPacket], dict[str, int]]:
     """The whole data packets as (P, 1206) rows, their host times and capture indices, the position packets,
@@ -353,43 +420,13 @@ def _decode_vlp16_rows(arr, host, data_idx, positions, counts, models, *, vertic
     mode = _MODES.get(int(modes[0]), f"unknown 0x{int(modes[0]):02x}")
     if modes.size > 1:
         log.warning("%s: return mode changes within the recording (%s); using %s", source, modes.tolist(), mode)
-    dual = mode == "dual"
     ts = arr[:, 1200:1204].copy().view("<u4")[:, 0]
     az = (blocks[:, :, 2].astype(np.int64) | (blocks[:, :, 3].astype(np.int64) << 8))  # (P, 12)
     n_pkt = arr.shape[0]
-
-    # VeloView: one azimuth gap per packet, the upper median of its block-to-block gaps
-    # (pair-to-pair in dual mode), and the interpolation ratio computed exactly as it does
-    step = 2 if dual else 1
-    diffs = (az[:, step::step] - az[:, :-step:step]) % 36000
-    gap = np.sort(diffs, axis=1)[:, (diffs.shape[1] + 1) // 2]  # index 6 of 11: nth_element(begin + 12 / 2)
-    seq = np.repeat([0, 1], 16)  # firing sequence of each of the 32 slots
-    chan = np.tile(np.arange(16), 2)
-    frac_us = CHANNEL_US * chan + SEQUENCE_US * seq  # (32,)
-    blk = (np.arange(12) // step).astype(np.float64)[:, None]
-    t_adj = blk * BLOCK_US + chan[None, :] * CHANNEL_US + seq[None, :] * SEQUENCE_US
-    ratio = (t_adj - blk * BLOCK_US) / ((blk + 1) * BLOCK_US - blk * BLOCK_US)  # (12, 32), VeloView's rounding
-    block_time = (np.arange(12) // step) * BLOCK_US
-    offs_us = np.ascontiguousarray(block_time[:, None] + frac_us[None, :])  # (12, 32)
-
-    # frames: a new frame at each block whose azimuth is below the previous block's
-    blk_az = az.reshape(-1)
-    wrap = np.zeros(blk_az.size, bool)
-    wrap[1:] = blk_az[1:] < blk_az[:-1]
-    if dual:
-        wrap[1::2] = False  # the two blocks of a pair share an azimuth
-    frame_of_block = np.cumsum(wrap) - 1
-
-    mode_code = 1 if dual else 2 if mode == "last" else 0
-    omega = np.deg2rad(ELEVATION_DEG)
-    order_elev = np.argsort(ELEVATION_DEG)
-    ring_of_chan = np.empty(16, np.uint8)
-    ring_of_chan[order_elev] = np.arange(16)
-    z_offset_m = VERTICAL_OFFSET_MM / 1000.0 if vertical_offsets else np.zeros(16)
+    plan = _Vlp16Plan.of(az, mode, vertical_offsets=vertical_offsets, keep_partial=bool(keep_partial_first_frame))
+    dual, step, frame_of_block = plan.dual, plan.step, plan.frame_of_block
     xyz, range_m, chan_pt, ring, azimuth_deg, t_s, t_round, refl, return_type, frame, pkt_index, n_dup = \
-        _gather_returns(np.ascontiguousarray(arr), az, gap.astype(np.int64), np.ascontiguousarray(ratio), offs_us, ts,
-                        frame_of_block.astype(np.int64), mode_code, bool(keep_partial_first_frame), np.cos(omega),
-                        np.sin(omega), z_offset_m, ring_of_chan)
+        plan.gather(np.ascontiguousarray(arr), ts, 0)
     if dual:
         counts["dual_duplicates_removed"] = int(n_dup)
     cols = {

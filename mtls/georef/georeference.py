@@ -43,8 +43,8 @@ from mtls.reflectance import reflectance_statement
 from mtls.take import take
 from mtls.time import gps_to_utc
 
-__all__ = ["georeference", "measure_clock_offset", "transform_points", "odometry_trajectory", "OUTPUT_COLUMNS",
-           "CHUNK_POINTS"]
+__all__ = ["georeference", "measure_clock_offset", "recording_qc", "transform_points", "odometry_trajectory",
+           "OUTPUT_COLUMNS", "CHUNK_POINTS"]
 
 log = logging.getLogger(__name__)
 
@@ -267,6 +267,16 @@ def georeference(
     statement = reflectance_statement(rec.reflectance_scale, sensor=rec.model, meaning=rec.reflectance_meaning)
     cloud = PointCloud(xyz, cols, crs=out_crs, frame="utm", time_reference=TimeReference.GPS,
                        metadata={"reflectance": statement})
+    qc = recording_qc(rec, track, traj, motion, qc_time=qc_time, offset=offset, clock=clock, counts=counts,
+                      out_crs=out_crs, odometry_report=odometry_report)
+    return cloud, qc
+
+
+def recording_qc(rec: Vlp16Recording, track: GnssTrack, traj: Trajectory, motion: Trajectory, *,
+                 qc_time: dict[str, Any], offset: float, clock: dict[str, Any] | None, counts: dict[str, int],
+                 out_crs: Any, odometry_report: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The QC report of a georeferenced recording (:func:`georeference`'s, and the chunked georeferencer's:
+    :class:`mtls.georef.chunked.ChunkGeoreference`)."""
     qc = {
         "time": qc_time,
         "time_offset_s": offset,
@@ -287,4 +297,4 @@ def georeference(
         s = track.stats
         qc["gnss_track"]["nmea"] = {"sentences": s.sentences, "bad_checksum": s.bad_checksum,
                                     "bad_fields": s.bad_fields, "first_bad": s.first_bad}
-    return cloud, qc
+    return qc

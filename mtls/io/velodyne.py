@@ -321,6 +321,16 @@ def _data_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PositionPacket], dict[str, int]]:
     """The whole data packets as (P, 1206) rows, their host times and capture indices, the position packets,
     and the counts of what was set aside; the block flags are left to the decoder of the model."""
+    data_idx, positions, counts = _select_packets(packets, source, data_port, position_port)
+    arr = packets.rows(data_idx, DATA_PACKET_SIZE)
+    host = packets.host_time_s[data_idx]
+    return arr, host, data_idx, positions, counts
+
+
+def _select_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port: int, position_port: int
+                    ) -> tuple[np.ndarray, list[PositionPacket], dict[str, int]]:
+    """:func:`_data_packets` without the rows: the whole data packets' capture indices, the position packets and
+    the counts."""
     counts: dict[str, int] = {"frames_skipped_non_udp": packets.n_skipped, "other_ports": 0,
                               "data_packets_truncated": 0, "position_packets_truncated": 0,
                               "capture_cut_at_byte": packets.cut_at_end}
@@ -343,9 +353,7 @@ def _data_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port
                                   "an Ouster's lidar port: an Ouster capture is read with the sensor's metadata JSON "
                                   "(--metadata, or X.json beside X.pcap)", path=source)
         raise DataFormatError(f"no {DATA_PACKET_SIZE}-byte data packets on UDP port {data_port}", path=source)
-    arr = packets.rows(data_idx, DATA_PACKET_SIZE)
-    host = packets.host_time_s[data_idx]
-    return arr, host, data_idx, positions, counts
+    return data_idx, positions, counts
 
 
 def _block_flags(arr: np.ndarray) -> np.ndarray:

@@ -27,7 +27,8 @@ from mtls.provenance import hash_in_background, provenance
 
 __all__ = ["georeference_files", "georeference_recordings", "georeference_inputs", "odometry_params_from_toml",
            "qc_summary", "align_recordings", "stated_sigma", "recordings_in_memory", "georeference_one",
-           "cloud_layout", "georeference_defaults", "write_clouds"]
+           "cloud_layout", "georeference_defaults", "write_clouds", "recording_track", "finish_qc",
+           "recording_record"]
 
 log = logging.getLogger(__name__)
 
@@ -162,16 +163,44 @@ def georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str]
                       progress: Callable[[str], None] | None = None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
-    hash_in_background(*[p for p in (lidar, gnss, imu, calibration, metadata,
-                                     None if isinstance(rig, Rig) else rig)
-                         if p is not None])
+    _hash_inputs(lidar, gnss, rig, imu, calibration, metadata)
     say(f"decoding {Path(lidar).name}")
-    from mtls.io.bags import bag_gnss, bag_imu, is_bag
-
     topic: dict[str, Any] = {"lidar_topic": lidar_topic} if lidar_topic else {}
     if metadata is not None:
         topic["metadata"] = metadata
     rec = read_velodyne(lidar, vertical_offsets=vertical_offsets, sensor=sensor, calibration=calibration, **topic)
+    track, traj, rig_obj, day = recording_track(rec, lidar, gnss, rig, gnss_format=gnss_format, gnss_crs=gnss_crs,
+                                                date=date, max_gap_s=max_gap_s, smooth_window=smooth_window,
+                                                heading_deg=heading_deg, imu=imu, fix_filter=fix_filter,
+                                                gnss_topic=gnss_topic, imu_topic=imu_topic, say=say)
+    say(f"georeferencing {rec.cloud.n_points:,} returns" + (" with LiDAR odometry" if odometry else ""))
+    n_decoded = rec.cloud.n_points
+    cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs, odometry=odometry,
+                             odometry_params=odometry_params, reuse_recording=True)  # rec is spent
+    log.debug("georeferenced %d of %d returns in the recording's own arrays", cloud.n_points, n_decoded)
+    finish_qc(qc, track, traj)
+    record = recording_record(rec, lidar, gnss, rig, rig_obj, day, crs=crs, gnss_format=gnss_format,
+                              time_offset_s=time_offset_s, max_gap_s=max_gap_s, smooth_window=smooth_window,
+                              heading_deg=heading_deg, imu=imu, fix_filter=fix_filter,
+                              vertical_offsets=vertical_offsets, odometry=odometry, odometry_params=odometry_params,
+                              calibration=calibration, lidar_topic=lidar_topic, gnss_topic=gnss_topic,
+                              imu_topic=imu_topic, metadata=metadata)
+    return cloud, qc, record
+
+
+def _hash_inputs(lidar: Any, gnss: Any, rig: Any, imu: Any, calibration: Any, metadata: Any) -> None:
+    """The inputs' SHA-256 started in the background (the provenance record waits for them)."""
+    hash_in_background(*[p for p in (lidar, gnss, imu, calibration, metadata, None if isinstance(rig, Rig) else rig)
+                         if p is not None])
+
+
+def recording_track(rec: Any, lidar: Any, gnss: Any, rig: Any, *, gnss_format: str, gnss_crs: Any,
+                    date: dt.date | None, max_gap_s: float, smooth_window: int, heading_deg: float | None,
+                    imu: Any, fix_filter: tuple[str, ...] | None, gnss_topic: str | None, imu_topic: str | None,
+                    say: Callable[[str], None]) -> tuple[Any, Any, Rig, dt.date | None]:
+    """What georeferences a decoded recording (whole, or its packets only: a stream): (GNSS track, trajectory,
+    rig, the recording's date); warns when its reflectance is not comparable to the paper's."""
+    from mtls.io.bags import bag_gnss, bag_imu, is_bag
     from mtls.reflectance import COMPARABLE
 
     if rec.reflectance_scale not in COMPARABLE:
@@ -195,13 +224,22 @@ def georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str]
     traj = build_trajectory(track, smooth_window=smooth_window, max_gap_s=max_gap_s, heading_deg=heading_deg,
                             attitude=attitude)
     rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
-    say(f"georeferencing {rec.cloud.n_points:,} returns" + (" with LiDAR odometry" if odometry else ""))
-    n_decoded = rec.cloud.n_points
-    cloud, qc = georeference(rec, track, traj, rig_obj, time_offset_s=time_offset_s, crs=crs, odometry=odometry,
-                             odometry_params=odometry_params, reuse_recording=True)  # rec is spent
-    log.debug("georeferenced %d of %d returns in the recording's own arrays", cloud.n_points, n_decoded)
+    return track, traj, rig_obj, day
+
+
+def finish_qc(qc: dict[str, Any], track: Any, traj: Any) -> None:
+    """Add the antenna's path and the track's stated σ to a recording's QC report."""
     qc["antenna_track"] = antenna_track(traj)
     qc["gnss_track"]["stated_sigma_m"] = stated_sigma(track)
+
+
+def recording_record(rec: Any, lidar: Any, gnss: Any, rig: Any, rig_obj: Rig, day: dt.date | None, *, crs: Any,
+                     gnss_format: str, time_offset_s: float | str, max_gap_s: float, smooth_window: int,
+                     heading_deg: float | None, imu: Any, fix_filter: tuple[str, ...] | None, vertical_offsets: bool,
+                     odometry: str | None, odometry_params: OdometryParams | None, calibration: Any,
+                     lidar_topic: str | None, gnss_topic: str | None, imu_topic: str | None,
+                     metadata: Any) -> dict[str, Any]:
+    """The provenance record of one georeferenced recording (``mtls georef``'s)."""
     inputs = {"lidar": lidar, "gnss": gnss}
     if not isinstance(rig, Rig):
         inputs["rig"] = rig
@@ -220,7 +258,7 @@ def georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str]
               "imu_topic": imu_topic}
     if odometry:
         params["odometry_params"] = dataclasses.asdict(odometry_params or OdometryParams())
-    return cloud, qc, provenance(inputs=inputs, params=params, command="georef")
+    return provenance(inputs=inputs, params=params, command="georef")
 
 
 def georeference_recordings(

@@ -31,8 +31,8 @@ __all__ = ["Vlp16Stream", "open_vlp16_stream", "CHUNK_PACKETS"]
 
 log = logging.getLogger(__name__)
 
-#: data packets decoded at a time (a VLP-16 sends ~754 a second: ~5 s of recording, at most 1.5 M returns)
-CHUNK_PACKETS = 4096
+#: data packets decoded at a time (a VLP-16 sends ~754 a second: ~2.7 s of recording, at most 786,432 returns)
+CHUNK_PACKETS = 2048
 #: bytes of each data packet the index keeps: the 12 block flags and azimuths, the µs past the hour, mode, model
 _HEAD = (np.arange(12)[:, None] * 100 + np.arange(4)[None, :]).reshape(-1)
 _TAIL = np.arange(1200, 1206)
@@ -131,7 +131,7 @@ def open_vlp16_stream(path: str | os.PathLike[str], *, sensor: str = "auto",
             del buf  # the map closes with no array on it
             host = packets.host_time_s[data_idx]
             offsets = packets.file_offset[data_idx]
-            packets.payloads = []  # type: ignore[assignment]
+            packets.payloads = []
     flags = head[:, :, 0].astype(np.uint16) | (head[:, :, 1].astype(np.uint16) << 8)
     ts = np.ascontiguousarray(tail[:, :4]).view("<u4")[:, 0].copy()
     product, mode_bytes = tail[:, 5], tail[:, 4]

@@ -28,7 +28,7 @@ from mtls.provenance import hash_in_background, provenance
 __all__ = ["georeference_files", "georeference_recordings", "georeference_inputs", "odometry_params_from_toml",
            "qc_summary", "align_recordings", "stated_sigma", "recordings_in_memory", "georeference_one",
            "cloud_layout", "georeference_defaults", "write_clouds", "recording_track", "finish_qc",
-           "recording_record"]
+           "recording_record", "joined_report"]
 
 log = logging.getLogger(__name__)
 
@@ -330,6 +330,16 @@ def recordings_in_memory(recordings: list[tuple[str | os.PathLike[str], str | os
         merged = clouds  # written one after another: no joined copy in memory
     else:
         merged = [PointCloud.concatenate(clouds)]  # columns to reorder or promote
+    report, record = joined_report(recordings, qcs, params, align=align, align_params=align_params,
+                                   alignment=alignment)
+    return merged, report, record
+
+
+def joined_report(recordings: list[tuple[Any, Any]], qcs: list[dict[str, Any]], params: dict[str, Any] | None, *,
+                  align: bool, align_params: AlignParams | None,
+                  alignment: dict[str, Any] | None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(QC report, provenance record) of several recordings in one cloud (:func:`georeference_recordings`'):
+    ``qcs`` their reports, ``params`` the last one's record's parameters, ``alignment`` the alignment's report."""
     inputs = {}
     for k, (lidar, gnss) in enumerate(recordings, start=1):
         inputs[f"lidar_{k}"] = lidar
@@ -342,7 +352,7 @@ def recordings_in_memory(recordings: list[tuple[str | os.PathLike[str], str | os
     counts = {key: sum(q["counts"][key] for q in qcs) for key in qcs[0]["counts"]}
     report: dict[str, Any] = {"recordings": qcs, "counts": counts}
     report["alignment"] = alignment if alignment is not None else {"status": "off"}
-    return merged, report, record
+    return report, record
 
 
 def georeference_inputs(

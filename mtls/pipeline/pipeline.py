@@ -237,10 +237,13 @@ class Pipeline:
     def _georef(self, out: Path, res: PipelineResult, force: bool, say: Callable[[str], None],
                 status: Callable[[str], None] | None, streams: list[StreamedRow],
                 writers: list[BackgroundWrite]) -> list[Path]:
-        """The georef stage: cached, or streamed (:mod:`mtls.pipeline.stream`: the row written in the background
-        while the detector takes its candidates) when the detect stage takes them, else written as by
-        ``mtls georef`` (``labels = "all"``: that copy is written from the file). Returns the cloud; a row being
-        written goes into ``streams`` (its stage recorded once whole)."""
+        """The georef stage: cached, or streamed when the detect stage takes the candidates: georeferenced and
+        written chunk by chunk (:mod:`mtls.pipeline.georef_stream`: the row never whole in memory) or, where a
+        recording must be read whole (odometry, pass alignment, a reader other than the VLP-16 pcap's),
+        georeferenced whole and written in the background while the detector takes its candidates
+        (:mod:`mtls.pipeline.stream`); else written as by ``mtls georef`` (``labels = "all"``: that copy is
+        written from the file). Returns the cloud; a row being written goes into ``streams`` (its stage recorded
+        once whole)."""
         from mtls.pipeline.georef import georeference_defaults, georeference_one, recordings_in_memory, write_clouds
         from mtls.pipeline.stream import stream_row
 
@@ -266,24 +269,34 @@ class Pipeline:
             from mtls.georef.align import AlignParams
 
             call["align_params"] = AlignParams(method=opts["align_method"])
-        if len(self.lidar) == 1:
-            one = {k: v for k, v in call.items() if k not in ("align", "align_params")}
-            if opts.get("align"):
-                log.info("pass alignment: one recording, nothing to align onto")
-            cloud, qc, record = georeference_one(self.lidar[0], gnss[0], rig, **georeference_defaults(one),
-                                                 progress=status)
-            clouds = [cloud]
-        else:
-            clouds, qc, record = recordings_in_memory(list(zip(self.lidar, gnss)), rig, progress=status, **call)
         job = self._detect_job()
-        if job.labels != "candidates":  # a full labels copy is written from the file: the row written first
-            if status is not None:
-                status(f"writing {dst.name}")
-            cloud_path, qc_path, _ = write_clouds(clouds, qc, record, dst)
-            self._recorded("georef", folder, key, inputs, params, res, {"cloud": cloud_path, "qc": qc_path})
-            return [dst]
-        streamed = stream_row(clouds, qc, record, dst, floor_pct=job.candidate_floor(), progress=status,
-                              writers=writers)
+        streamed = None
+        if job.labels == "candidates":  # the row georeferenced and written chunk by chunk, never whole in memory
+            from mtls.pipeline.georef_stream import stream_recordings
+
+            one = {k: v for k, v in call.items() if k not in ("align", "align_params")} if len(self.lidar) == 1 \
+                else call
+            streamed = stream_recordings(list(self.lidar), gnss, rig, dst, options=one,
+                                         floor_pct=job.candidate_floor(), progress=status, writers=writers)
+        if streamed is None:  # georeferenced whole (odometry, alignment, another reader: logged; or --labels all)
+            if len(self.lidar) == 1:
+                one = {k: v for k, v in call.items() if k not in ("align", "align_params")}
+                if opts.get("align"):
+                    log.info("pass alignment: one recording, nothing to align onto")
+                cloud, qc, record = georeference_one(self.lidar[0], gnss[0], rig, **georeference_defaults(one),
+                                                     progress=status)
+                clouds = [cloud]
+            else:
+                clouds, qc, record = recordings_in_memory(list(zip(self.lidar, gnss)), rig, progress=status,
+                                                          **call)
+            if job.labels != "candidates":  # a full labels copy is written from the file: the row written first
+                if status is not None:
+                    status(f"writing {dst.name}")
+                cloud_path, qc_path, _ = write_clouds(clouds, qc, record, dst)
+                self._recorded("georef", folder, key, inputs, params, res, {"cloud": cloud_path, "qc": qc_path})
+                return [dst]
+            streamed = stream_row(clouds, qc, record, dst, floor_pct=job.candidate_floor(), progress=status,
+                                  writers=writers)
         streams.append(streamed)
 
         def recorded() -> None:

@@ -56,11 +56,13 @@ class Vlp16Stream:
         """Data packets decoded."""
         return int(self._start.size)
 
-    def chunks(self, packets: int = CHUNK_PACKETS) -> Iterator[PointCloud]:
+    def chunks(self, packets: int | None = None) -> Iterator[PointCloud]:
         """The recording's sensor-frame points (the columns of :func:`~mtls.io.velodyne.decode_velodyne`, its
-        ``packet`` counting data packets from the recording's first), ``packets`` data packets at a time."""
+        ``packet`` counting data packets from the recording's first), ``packets`` data packets at a time (default
+        :data:`CHUNK_PACKETS`)."""
         from mtls.io.pcap import _copy_rows
 
+        packets = packets or CHUNK_PACKETS
         plan = self._plan
         start, ts, n = self._start, self.recording.packet_timestamp_us, self.n_packets
         cuts = list(range(0, n, packets)) + [n]

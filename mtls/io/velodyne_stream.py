@@ -33,9 +33,6 @@ log = logging.getLogger(__name__)
 
 #: data packets decoded at a time (a VLP-16 sends ~754 a second: ~2.7 s of recording, at most 786,432 returns)
 CHUNK_PACKETS = 2048
-#: bytes of each data packet the index keeps: the 12 block flags and azimuths, the µs past the hour, mode, model
-_HEAD = (np.arange(12)[:, None] * 100 + np.arange(4)[None, :]).reshape(-1)
-_TAIL = np.arange(1200, 1206)
 
 
 class Vlp16Stream:
@@ -101,6 +98,11 @@ def open_vlp16_stream(path: str | os.PathLike[str], *, sensor: str = "auto",
     """The capture at ``path`` indexed for :meth:`Vlp16Stream.chunks`, or None when it is not one that streams
     (the module docstring): then :func:`~mtls.io.velodyne.read_velodyne` reads it, with the same options.
 
+    The index walks every record of the capture through a read-only memory map: while it does, the capture's
+    pages are resident (its size, once), and released when it returns. Of each data packet it keeps the 12 block
+    flags and azimuths, the µs past the hour, the return mode and product bytes, the host time and the payload's
+    offset.
+
     Raises
     ------
     DataFormatError
@@ -128,8 +130,11 @@ def open_vlp16_stream(path: str | os.PathLike[str], *, sensor: str = "auto",
             data_idx, positions, counts = _select_packets(packets, p, data_port, position_port)
             start = np.ascontiguousarray(packets.payloads.start[data_idx])  # type: ignore[attr-defined]
             buf = np.frombuffer(mm, np.uint8)
-            head = buf[start[:, None] + _HEAD[None, :]].reshape(-1, 12, 4)
-            tail = buf[start[:, None] + _TAIL[None, :]]
+            head = np.empty((start.size, 12, 4), np.uint8)  # one byte column at a time: no (P, 48) index array
+            for b in range(12):
+                for j in range(4):
+                    head[:, b, j] = buf[start + (b * 100 + j)]
+            tail = np.stack([buf[start + j] for j in range(1200, 1206)], axis=1)
             del buf  # the map closes with no array on it
             host = packets.host_time_s[data_idx]
             offsets = packets.file_offset[data_idx]

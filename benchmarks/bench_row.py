@@ -17,8 +17,10 @@ Prints:
   points past R_th from the stream) from the raw pcaps + GNSS to detections at the paper defaults (``join =
   "none"``), best of 3: points per second (target >= 3 M points/s), its wall time against the machine's floor
   measured in the same run, reading the raw pcaps once plus writing the georeferenced cloud's bytes once from a
-  ready buffer (target <= 1.5x), its peak RSS against the georeferenced cloud's size in memory (target <= 1.5x),
-  and whether its outputs are the bytes of the two commands;
+  ready buffer (target <= 1.5x), its peak RSS against the georeferenced cloud's size in memory (target <= 1.5x;
+  the georef stage reads the pcaps chunk by chunk, twice, so the row is never whole in memory:
+  :mod:`mtls.pipeline.georef_stream`), with the part of it that is the interpreter's own (an interpreter that
+  only imports the libraries), and whether its outputs are the bytes of the two commands;
 - ``mtls detect`` on the existing cloud against ``mtls convert`` of it to LAS (reading it and writing as much):
   target <= 1.3x;
 - a folder of 8 clouds (the row cut into 8 pieces along its axis) through ``mtls detect`` with
@@ -253,6 +255,15 @@ def _read_floor(paths: list[Path]) -> float:
     return time.perf_counter() - t
 
 
+def _interpreter_rss() -> int:
+    """Peak RSS of an interpreter that imports what ``mtls run`` imports and does nothing (the floor under any
+    run's peak: the libraries' code and data, before a kernel is loaded)."""
+    code = ("import resource, numpy, scipy, numba, laspy, pyproj, mtls.cli.main, mtls.pipeline.pipeline\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    return int(out.split()[-1]) * 1024
+
+
 def _cloud_bytes_in_memory(row: Path) -> int:
     """The georeferenced cloud's size in memory (float64 xyz and its columns, as read), from its header."""
     import mtls.io as mio
@@ -294,6 +305,7 @@ def _streamed_run(twin: Path, sides: list[Path], row: Path, n: int, two_commands
             {k: v for k, v in digests(two_commands).items() if not k.endswith(".labels.las")}) and \
         hashlib.sha256((OUT / "run" / "georef" / "row.las").read_bytes()).digest() == \
         hashlib.sha256(row.read_bytes()).digest()
+    base = _interpreter_rss()
     print(f"mtls run streaming (pcap + GNSS -> detections, paper defaults): detections written after "
           f"{_runs([r[1] for r in runs])} s, {n / t_run / 1e6:.2f} M points/s, the best run (target >= 3); the whole "
           f"run with its report {_runs([r[0] for r in runs])} s (peak RSS {rss_all / 2**30:.2f} GB); floor (reading "
@@ -301,7 +313,8 @@ def _streamed_run(twin: Path, sides: list[Path], row: Path, n: int, two_commands
           f"the cloud's {las_b / 1e9:.2f} GB once from a ready buffer) {_runs(floors)} s: {t_run / floor:.2f}x the "
           f"floor (target <= 1.5); peak RSS to the detections {rss / 2**30:.2f} GB = {rss / mem:.2f}x the "
           f"georeferenced cloud in "
-          f"memory ({mem / 2**30:.2f} GB; target <= 1.5); row and detections the bytes of georef + detect: {same}")
+          f"memory ({mem / 2**30:.2f} GB; target <= 1.5; of which the interpreter with mtls's libraries imported "
+          f"{base / 2**30:.2f} GB = {base / mem:.2f}x); row and detections the bytes of georef + detect: {same}")
     conv, det = [], []
     for _ in range(3):
         out = OUT / "conv.las"

@@ -20,11 +20,11 @@ import numpy as np
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.errors import DataFormatError
-from mtls.georef.georeference import OUTPUT_COLUMNS, _reprojected, measure_clock_offset, recording_qc
+from mtls.georef.georeference import OUTPUT_COLUMNS, measure_clock_offset, recording_qc, reprojected
 from mtls.georef.rig import Rig
 from mtls.georef.trajectory import Trajectory
 from mtls.georef.transform import transform_points, valid_times
-from mtls.io.clock import _gps_of_points, packet_times
+from mtls.io.clock import gps_of_points, packet_times
 from mtls.io.gnss import GnssTrack
 from mtls.io.velodyne import Vlp16Recording
 from mtls.reflectance import reflectance_statement
@@ -78,7 +78,7 @@ class ChunkGeoreference:
     def __call__(self, pc: PointCloud) -> PointCloud:
         """The rows of the whole recording's output that come from ``pc`` (the next chunk, in order)."""
         traj, counts = self._traj, self._counts
-        t_gps = _gps_of_points(self._hour_start, pc["packet"], pc["time_past_hour_s"])
+        t_gps = gps_of_points(self._hour_start, pc["packet"], pc["time_past_hour_s"])
         if t_gps.size:
             self._lo, self._hi = min(self._lo, float(t_gps.min())), max(self._hi, float(t_gps.max()))
         t_gnss = t_gps - self._offset  # the LiDAR clock runs `offset` ahead of the GNSS clock
@@ -96,7 +96,7 @@ class ChunkGeoreference:
         keep &= valid
         sel = np.flatnonzero(keep)
         counts["output_points"] += int(sel.size)
-        xyz = _reprojected(transform_points(pc.xyz, t_gnss, traj, self._rig, index=sel), self._to_crs)
+        xyz = reprojected(transform_points(pc.xyz, t_gnss, traj, self._rig, index=sel), self._to_crs)
         cols = {"time": take(t_gnss, sel)}
         for name in OUTPUT_COLUMNS[1:]:
             cols[name] = take(pc[name], sel)

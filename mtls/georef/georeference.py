@@ -44,7 +44,7 @@ from mtls.take import take
 from mtls.time import gps_to_utc
 
 __all__ = ["georeference", "measure_clock_offset", "recording_qc", "transform_points", "odometry_trajectory",
-           "OUTPUT_COLUMNS", "CHUNK_POINTS"]
+           "OUTPUT_COLUMNS", "CHUNK_POINTS", "reprojected"]
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ OUTPUT_COLUMNS = ("time", "reflectance", "laser_id", "ring", "azimuth_deg", "ran
 CHUNK_POINTS = 1 << 18  #: rows transformed and moved at a time by ``georeference(reuse_recording=True)``
 
 
-def _reprojected(xyz: np.ndarray, to_crs: Any) -> np.ndarray:
+def reprojected(xyz: np.ndarray, to_crs: Any) -> np.ndarray:
     """``xyz`` in the output CRS (``to_crs``: a pyproj Transformer, or None for the trajectory's own)."""
     if to_crs is None:
         return xyz
@@ -80,7 +80,7 @@ def _compacted(pc: PointCloud, t_gnss: np.ndarray, sel: np.ndarray, motion: Traj
         b = min(n, a + CHUNK_POINTS)
         idx = sel[a:b]
         world = transform_points(xyz, t_gnss, motion, rig, index=idx, out=buf[: b - a])
-        xyz[a:b] = _reprojected(world, to_crs)
+        xyz[a:b] = reprojected(world, to_crs)
         for values in columns.values():
             values[a:b] = values[idx]
     return xyz[:n], {name: values[:n] for name, values in columns.items()}
@@ -260,7 +260,7 @@ def georeference(
     if reuse_recording and _reusable(pc.xyz, t_gnss, *(pc[name] for name in OUTPUT_COLUMNS[1:])):
         xyz, cols = _compacted(pc, t_gnss, sel, motion, rig, to_crs)
     else:
-        xyz = _reprojected(transform_points(pc.xyz, t_gnss, motion, rig, index=sel), to_crs)
+        xyz = reprojected(transform_points(pc.xyz, t_gnss, motion, rig, index=sel), to_crs)
         cols = {"time": take(t_gnss, sel)}  # on the GNSS clock: the best estimate of the true time
         for name in OUTPUT_COLUMNS[1:]:
             cols[name] = take(pc[name], sel)

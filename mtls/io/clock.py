@@ -27,7 +27,7 @@ from mtls.io.gnss import GnssTrack, parse_nmea_sentence
 from mtls.io.velodyne import Vlp16Recording
 from mtls.time import resolve_hours, unix_from_datetime, utc_to_gps
 
-__all__ = ["packet_times", "point_times", "recording_date"]
+__all__ = ["packet_times", "point_times", "recording_date", "gps_of_points"]
 
 log = logging.getLogger(__name__)
 
@@ -156,13 +156,13 @@ def point_times(rec: Vlp16Recording, *, gnss: GnssTrack | None = None,
     pc = rec.cloud
     hour_start = unix_pkt - rec.packet_timestamp_us * 1e-6  # per packet
     pk = pc["packet"]
-    gps = _gps_of_points(hour_start, pk, pc["time_past_hour_s"])
+    gps = gps_of_points(hour_start, pk, pc["time_past_hour_s"])
     qc["start_gps_s"] = float(gps.min()) if gps.size else None
     qc["end_gps_s"] = float(gps.max()) if gps.size else None
     return gps, qc
 
 
-def _gps_of_points(hour_start: np.ndarray, packet: np.ndarray, past_hour_s: np.ndarray) -> np.ndarray:
+def gps_of_points(hour_start: np.ndarray, packet: np.ndarray, past_hour_s: np.ndarray) -> np.ndarray:
     """``utc_to_gps(hour_start[packet] + past_hour_s)``: in one compiled pass when one leap second count
     holds over the whole recording (the same operations, so the same values), else through NumPy."""
     from mtls.time import GPS_EPOCH_UNIX_S, leap_seconds

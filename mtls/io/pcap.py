@@ -22,11 +22,12 @@ from numba import njit, prange
 from mtls.errors import DataFormatError
 from mtls.io._files import check_readable
 
-__all__ = ["UdpPackets", "FilePayloads", "read_udp_packets", "read_raw_payloads"]
+__all__ = ["UdpPackets", "FilePayloads", "read_udp_packets", "read_raw_payloads", "index_libpcap", "copy_rows",
+           "PCAP_MAGICS"]
 
 log = logging.getLogger(__name__)
 
-_PCAP_MAGICS = {
+PCAP_MAGICS = {
     b"\xd4\xc3\xb2\xa1": ("<", 1e-6), b"\xa1\xb2\xc3\xd4": (">", 1e-6),
     b"\x4d\x3c\xb2\xa1": ("<", 1e-9), b"\xa1\xb2\x3c\x4d": (">", 1e-9),
 }
@@ -83,12 +84,13 @@ class FilePayloads(Sequence[bytes]):
 
     def rows(self, index: np.ndarray, size: int) -> np.ndarray:
         out = np.empty((len(index), size), np.uint8)
-        _copy_rows(np.frombuffer(self.raw, np.uint8), self.start[np.asarray(index, np.int64)], out)
+        copy_rows(np.frombuffer(self.raw, np.uint8), self.start[np.asarray(index, np.int64)], out)
         return out
 
 
 @njit(cache=True, parallel=True)
-def _copy_rows(buf, start, out):  # pragma: no cover - compiled
+def copy_rows(buf, start, out):  # pragma: no cover - compiled
+    """Row ``p`` of ``out`` (uint8, (P, size)) = ``buf[start[p] : start[p] + size]``, the rows in parallel."""
     for p in prange(out.shape[0]):
         a = start[p]
         for j in range(out.shape[1]):
@@ -141,8 +143,8 @@ def read_udp_packets(path: str | os.PathLike[str]) -> UdpPackets:
     p = check_readable(path)
     raw = p.read_bytes()
     magic = raw[:4]
-    if magic in _PCAP_MAGICS:
-        return _indexed_pcap(raw, p)
+    if magic in PCAP_MAGICS:
+        return index_libpcap(raw, p)
     if magic != _PCAPNG_SHB:
         raise DataFormatError(f"not a pcap/pcapng file: starts with {magic!r}", path=p, offset=0)
     frames = _pcapng_frames(raw, p)
@@ -180,10 +182,10 @@ def _warn_cut(path: Path, off: int) -> None:
                 path, off)
 
 
-def _indexed_pcap(raw: bytes, path: Path) -> UdpPackets:
+def index_libpcap(raw: bytes, path: Path) -> UdpPackets:
     """:func:`read_udp_packets` of a libpcap file, its record and protocol headers parsed in one compiled pass
     (:func:`_pcap_index`, the rules pcapng frames go through in :func:`_link_payload` and :func:`_udp`)."""
-    endian, tick = _PCAP_MAGICS[raw[:4]]
+    endian, tick = PCAP_MAGICS[raw[:4]]
     if len(raw) < 24:
         raise DataFormatError("truncated pcap global header", path=path, offset=len(raw))
     link = struct.unpack_from(endian + "I", raw, 20)[0] & 0x0FFFFFFF

@@ -57,7 +57,8 @@ from mtls.io.pcap import UdpPackets, read_raw_payloads, read_udp_packets
 
 __all__ = ["Vlp16Recording", "VelodyneRecording", "PositionPacket", "decode_vlp16", "decode_velodyne",
            "read_velodyne", "ELEVATION_DEG", "VERTICAL_OFFSET_MM",
-           "DATA_PACKET_SIZE", "POSITION_PACKET_SIZE", "RETURN_STRONGEST", "RETURN_LAST", "RETURN_BOTH"]
+           "DATA_PACKET_SIZE", "POSITION_PACKET_SIZE", "RETURN_STRONGEST", "RETURN_LAST", "RETURN_BOTH",
+           "RETURN_MODES", "Vlp16Plan", "select_packets"]
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +75,7 @@ BLOCK_US = 110.592
 SEQUENCE_US = 55.296
 CHANNEL_US = 2.304
 RETURN_STRONGEST, RETURN_LAST, RETURN_BOTH = 1, 2, 3
-_MODES = {0x37: "strongest", 0x38: "last", 0x39: "dual"}
+RETURN_MODES = {0x37: "strongest", 0x38: "last", 0x39: "dual"}
 
 
 #: the ``reflectance`` of every Velodyne model mtls decodes (their manuals' calibrated reflectivity)
@@ -251,7 +252,7 @@ def _gather_returns(arr, az, gap, ratio, offs_us, ts, frame_of_block, mode_code,
 
 
 @dataclass(frozen=True)
-class _Vlp16Plan:
+class Vlp16Plan:
     """What the VLP-16 kernel takes besides the packets' bytes, computed once from every packet's block azimuths:
     VeloView's azimuth gap per packet, the interpolation tables and the frame of every block (the module docstring).
     :meth:`gather` decodes any run of consecutive packets with it: the returns of the whole recording's decode."""
@@ -271,7 +272,8 @@ class _Vlp16Plan:
     ring_of_chan: np.ndarray
 
     @classmethod
-    def of(cls, az: np.ndarray, mode: str, *, vertical_offsets: bool, keep_partial: bool) -> _Vlp16Plan:
+    def of(cls, az: np.ndarray, mode: str, *, vertical_offsets: bool, keep_partial: bool) -> Vlp16Plan:
+        """The plan of packets with block azimuths ``az`` ((P, 12), 0.01 deg) in return ``mode``."""
         dual = mode == "dual"
         # VeloView: one azimuth gap per packet, the upper median of its block-to-block gaps
         # (pair-to-pair in dual mode), and the interpolation ratio computed exactly as it does
@@ -321,13 +323,13 @@ def _data_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PositionPacket], dict[str, int]]:
     """The whole data packets as (P, 1206) rows, their host times and capture indices, the position packets,
     and the counts of what was set aside; the block flags are left to the decoder of the model."""
-    data_idx, positions, counts = _select_packets(packets, source, data_port, position_port)
+    data_idx, positions, counts = select_packets(packets, source, data_port, position_port)
     arr = packets.rows(data_idx, DATA_PACKET_SIZE)
     host = packets.host_time_s[data_idx]
     return arr, host, data_idx, positions, counts
 
 
-def _select_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port: int, position_port: int
+def select_packets(packets: UdpPackets, source: str | os.PathLike[str], data_port: int, position_port: int
                     ) -> tuple[np.ndarray, list[PositionPacket], dict[str, int]]:
     """:func:`_data_packets` without the rows: the whole data packets' capture indices, the position packets and
     the counts."""
@@ -425,13 +427,13 @@ def _decode_vlp16_rows(arr, host, data_idx, positions, counts, models, *, vertic
     if 0x21 in models:
         log.info("%s: model byte 0x21 (early VLP-16 firmware writes the HDL-32E code); decoding as VLP-16", source)
     modes = np.unique(arr[:, 1204])
-    mode = _MODES.get(int(modes[0]), f"unknown 0x{int(modes[0]):02x}")
+    mode = RETURN_MODES.get(int(modes[0]), f"unknown 0x{int(modes[0]):02x}")
     if modes.size > 1:
         log.warning("%s: return mode changes within the recording (%s); using %s", source, modes.tolist(), mode)
     ts = arr[:, 1200:1204].copy().view("<u4")[:, 0]
     az = (blocks[:, :, 2].astype(np.int64) | (blocks[:, :, 3].astype(np.int64) << 8))  # (P, 12)
     n_pkt = arr.shape[0]
-    plan = _Vlp16Plan.of(az, mode, vertical_offsets=vertical_offsets, keep_partial=bool(keep_partial_first_frame))
+    plan = Vlp16Plan.of(az, mode, vertical_offsets=vertical_offsets, keep_partial=bool(keep_partial_first_frame))
     dual, step, frame_of_block = plan.dual, plan.step, plan.frame_of_block
     xyz, range_m, chan_pt, ring, azimuth_deg, t_s, t_round, refl, return_type, frame, pkt_index, n_dup = \
         plan.gather(np.ascontiguousarray(arr), ts, 0)
@@ -514,11 +516,11 @@ def decode_velodyne(
         return _decode_vlp16_rows(arr, host, data_idx, positions, counts, products, vertical_offsets=vertical_offsets,
                                   keep_partial_first_frame=keep_partial_first_frame, source=source)
     modes = np.unique(arr[:, 1204])
-    if not set(modes.tolist()) <= set(_MODES):
-        odd = [f"0x{m:02x}" for m in modes.tolist() if m not in _MODES]
+    if not set(modes.tolist()) <= set(RETURN_MODES):
+        odd = [f"0x{m:02x}" for m in modes.tolist() if m not in RETURN_MODES]
         raise DataFormatError(f"return mode byte(s) {odd}: mtls decodes 0x37 (strongest), 0x38 (last) and 0x39 "
                               f"(dual) for the {model.name}", path=source)
-    mode = _MODES[int(modes[0])]
+    mode = RETURN_MODES[int(modes[0])]
     if modes.size > 1:
         log.warning("%s: return mode changes within the recording (%s); using %s", source, modes.tolist(), mode)
     table = (read_calibration_xml(calibration, model) if calibration is not None

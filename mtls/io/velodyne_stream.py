@@ -6,7 +6,7 @@ and decodes them all at once: three copies of the recording (its bytes, its rows
 what the decoder needs of every packet (block azimuths and flags, µs past the hour, host time: about 60 bytes a
 packet) and :meth:`Vlp16Stream.chunks` decodes :data:`CHUNK_PACKETS` packets at a time, their bytes read from the
 file into one reused buffer: the points of the whole decode, in the same order, with the same values
-(:class:`mtls.io.velodyne._Vlp16Plan` is the decoder of both), never all in memory at once.
+(:class:`mtls.io.velodyne.Vlp16Plan` is the decoder of both), never all in memory at once.
 
 Only what the VLP-16 decoder of :func:`mtls.io.velodyne.decode_velodyne` decodes streams: a libpcap file (not
 pcapng, bag, raw payloads or an Ouster capture) whose packets are a VLP-16's, without a calibration file;
@@ -57,7 +57,7 @@ class Vlp16Stream:
         """The recording's sensor-frame points (the columns of :func:`~mtls.io.velodyne.decode_velodyne`, its
         ``packet`` counting data packets from the recording's first), ``packets`` data packets at a time (default
         :data:`CHUNK_PACKETS`)."""
-        from mtls.io.pcap import _copy_rows
+        from mtls.io.pcap import copy_rows
 
         packets = packets or CHUNK_PACKETS
         plan = self._plan
@@ -75,7 +75,7 @@ class Vlp16Stream:
                 if fh.readinto(memoryview(raw)[:size]) != size:
                     raise DataFormatError("the capture changed while it was read", path=self.path, offset=first)
                 chunk = rows[: b - a]
-                _copy_rows(np.frombuffer(raw, np.uint8, size), start[a:b] - first, chunk)
+                copy_rows(np.frombuffer(raw, np.uint8, size), start[a:b] - first, chunk)
                 out = plan.gather(chunk, ts, a)  # type: ignore[attr-defined]
                 dups += int(out[11])
                 yield _cloud(out)
@@ -110,8 +110,8 @@ def open_vlp16_stream(path: str | os.PathLike[str], *, sensor: str = "auto",
         corrupt record.
     """
     from mtls.io.ouster import ouster_metadata_path
-    from mtls.io.pcap import _PCAP_MAGICS, _indexed_pcap, check_readable
-    from mtls.io.velodyne import _MODES, BLOCK_US, _select_packets, _Vlp16Plan
+    from mtls.io.pcap import PCAP_MAGICS, check_readable, index_libpcap
+    from mtls.io.velodyne import BLOCK_US, RETURN_MODES, Vlp16Plan, select_packets
     from mtls.io.velodyne_models import identify_model, model_by_name
 
     p = Path(path)
@@ -121,13 +121,13 @@ def open_vlp16_stream(path: str | os.PathLike[str], *, sensor: str = "auto",
         return None
     check_readable(p)
     with p.open("rb") as fh:
-        if fh.read(4) not in _PCAP_MAGICS or os.fstat(fh.fileno()).st_size < 24:
+        if fh.read(4) not in PCAP_MAGICS or os.fstat(fh.fileno()).st_size < 24:
             return None
         if sensor != "auto":
             model_by_name(sensor)
         with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            packets = _indexed_pcap(mm, p)  # type: ignore[arg-type]
-            data_idx, positions, counts = _select_packets(packets, p, data_port, position_port)
+            packets = index_libpcap(mm, p)  # type: ignore[arg-type]
+            data_idx, positions, counts = select_packets(packets, p, data_port, position_port)
             start = np.ascontiguousarray(packets.payloads.start[data_idx])  # type: ignore[attr-defined]
             buf = np.frombuffer(mm, np.uint8)
             head = np.empty((start.size, 12, 4), np.uint8)  # one byte column at a time: no (P, 48) index array
@@ -154,11 +154,11 @@ def open_vlp16_stream(path: str | os.PathLike[str], *, sensor: str = "auto",
     if 0x21 in models:
         log.info("%s: model byte 0x21 (early VLP-16 firmware writes the HDL-32E code); decoding as VLP-16", p)
     modes = np.unique(mode_bytes)
-    mode = _MODES.get(int(modes[0]), f"unknown 0x{int(modes[0]):02x}")
+    mode = RETURN_MODES.get(int(modes[0]), f"unknown 0x{int(modes[0]):02x}")
     if modes.size > 1:
         log.warning("%s: return mode changes within the recording (%s); using %s", p, modes.tolist(), mode)
     az = head[:, :, 2].astype(np.int64) | (head[:, :, 3].astype(np.int64) << 8)
-    plan = _Vlp16Plan.of(az, mode, vertical_offsets=vertical_offsets, keep_partial=False)
+    plan = Vlp16Plan.of(az, mode, vertical_offsets=vertical_offsets, keep_partial=False)
     if plan.dual:
         counts["dual_duplicates_removed"] = 0  # counted as the chunks are decoded (the key in its place)
     period = 12 * BLOCK_US / plan.step

@@ -28,7 +28,7 @@ from mtls.provenance import hash_in_background, provenance
 __all__ = ["georeference_files", "georeference_recordings", "georeference_inputs", "odometry_params_from_toml",
            "qc_summary", "align_recordings", "stated_sigma", "recordings_in_memory", "georeference_one",
            "cloud_layout", "georeference_defaults", "write_clouds", "recording_track", "finish_qc",
-           "recording_record", "joined_report"]
+           "recording_record", "joined_report", "hash_recording_inputs"]
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +163,7 @@ def georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str]
                       progress: Callable[[str], None] | None = None) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """One recording and its track: (UTM cloud, QC report, provenance record)."""
     say = progress or (lambda stage: None)
-    _hash_inputs(lidar, gnss, rig, imu, calibration, metadata)
+    hash_recording_inputs(lidar, gnss, rig, imu, calibration, metadata)
     say(f"decoding {Path(lidar).name}")
     topic: dict[str, Any] = {"lidar_topic": lidar_topic} if lidar_topic else {}
     if metadata is not None:
@@ -188,7 +188,7 @@ def georeference_one(lidar: str | os.PathLike[str], gnss: str | os.PathLike[str]
     return cloud, qc, record
 
 
-def _hash_inputs(lidar: Any, gnss: Any, rig: Any, imu: Any, calibration: Any, metadata: Any) -> None:
+def hash_recording_inputs(lidar: Any, gnss: Any, rig: Any, imu: Any, calibration: Any, metadata: Any) -> None:
     """The inputs' SHA-256 started in the background (the provenance record waits for them)."""
     hash_in_background(*[p for p in (lidar, gnss, imu, calibration, metadata, None if isinstance(rig, Rig) else rig)
                          if p is not None])

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from mtls.georef.rig import Rig
-from mtls.pipeline.stream import BackgroundWrite, StreamedRow, _Stopped
+from mtls.pipeline.stream import BackgroundWrite, StreamedRow, WriteStopped
 
 __all__ = ["stream_recordings"]
 
@@ -75,9 +75,9 @@ def stream_recordings(lidar: list[str | os.PathLike[str]], gnss: list[str | os.P
     from mtls.georef.chunked import ChunkGeoreference
     from mtls.io.velodyne_stream import open_vlp16_stream
     from mtls.pipeline.georef import (
-        _hash_inputs,
         finish_qc,
         georeference_defaults,
+        hash_recording_inputs,
         joined_report,
         recording_record,
         recording_track,
@@ -124,7 +124,7 @@ def stream_recordings(lidar: list[str | os.PathLike[str]], gnss: list[str | os.P
 
     for k, (stream, log_path) in enumerate(zip(streams, gnss, strict=True)):
         step = (lambda stage, k=k: say(f"recording {k + 1} of {len(lidar)}: {stage}")) if multi else say
-        _hash_inputs(lidar[k], log_path, rig, opts["imu"], opts["calibration"], opts["metadata"])
+        hash_recording_inputs(lidar[k], log_path, rig, opts["imu"], opts["calibration"], opts["metadata"])
         track, traj, rig_obj, day = recording_track(stream.recording, lidar[k], log_path, rig, say=step, **track_opts)
         rec = stream.recording
         step(f"georeferencing {stream.n_packets:,} data packets in chunks (pass 1: the row's layout)")
@@ -172,7 +172,7 @@ def _written(dst: Path, qc: dict[str, Any], record: dict[str, Any], layout: Any,
         def collected() -> Iterator[Any]:
             for chunk in chunks():
                 if stop.is_set():
-                    raise _Stopped
+                    raise WriteStopped
                 collect.add(chunk)
                 yield chunk
 

@@ -32,14 +32,14 @@ from typing import Any
 
 from mtls.errors import OutputError
 
-__all__ = ["BackgroundWrite", "StreamedRow", "stream_row", "CHUNK_POINTS"]
+__all__ = ["BackgroundWrite", "StreamedRow", "stream_row", "CHUNK_POINTS", "WriteStopped"]
 
 log = logging.getLogger(__name__)
 
 CHUNK_POINTS = 1 << 20  #: rows handed to the candidate collector (and the writer) at a time
 
 
-class _Stopped(Exception):
+class WriteStopped(Exception):
     """The run failed elsewhere: the writer stops between slices (its staging folder is removed)."""
 
 
@@ -99,7 +99,7 @@ class BackgroundWrite:
             raise
         if self._error is not None:
             exc = self._error
-            if isinstance(exc, _Stopped):
+            if isinstance(exc, WriteStopped):
                 raise OutputError(f"{self.path}: not written: the run stopped before it was complete")
             why = f"{exc.strerror} ({exc.filename})" if isinstance(exc, OSError) and exc.strerror else \
                 f"{type(exc).__name__}: {exc}"
@@ -167,10 +167,10 @@ def stream_row(clouds: list[Any], qc: dict[str, Any], record: dict[str, Any], ds
 
 
 def _chunks(clouds: list[Any], stop: threading.Event | None = None) -> Iterator[Any]:
-    """The clouds one after another in slices of :data:`CHUNK_POINTS` rows; raises ``_Stopped`` between slices
+    """The clouds one after another in slices of :data:`CHUNK_POINTS` rows; raises ``WriteStopped`` between slices
     once ``stop`` is set."""
     for cloud in clouds:
         for a in range(0, cloud.n_points, CHUNK_POINTS):
             if stop is not None and stop.is_set():
-                raise _Stopped
+                raise WriteStopped
             yield cloud.select(slice(a, min(cloud.n_points, a + CHUNK_POINTS)))

@@ -38,7 +38,7 @@ def test_resolve_hours_reference_after_rollover():
 def test_point_gps_kernel_equals_numpy():
     """The compiled per-point GPS time is utc_to_gps(hour_start[packet] + past_hour) to the bit, and across a
     leap second (2017-01-01) it hands over to NumPy's per-instant table."""
-    from mtls.io.clock import _gps_of_points
+    from mtls.io.clock import gps_of_points
 
     rng = np.random.default_rng(8)
     for start in (1.7e9, 1483228800.0 - 1800.0):  # a recording in 2023; one that spans the 2017 leap second
@@ -46,4 +46,4 @@ def test_point_gps_kernel_equals_numpy():
         packet = np.sort(rng.integers(0, 2, 200_000)).astype(np.int32)
         past = rng.uniform(0, 3600, packet.size)
         want = utc_to_gps(hour_start[packet] + past)
-        np.testing.assert_array_equal(_gps_of_points(hour_start, packet, past), want)
+        np.testing.assert_array_equal(gps_of_points(hour_start, packet, past), want)

@@ -258,8 +258,9 @@ def _read_floor(paths: list[Path]) -> float:
 def _interpreter_rss() -> int:
     """Peak RSS of an interpreter that imports what ``mtls run`` imports and does nothing (the floor under any
     run's peak: the libraries' code and data, before a kernel is loaded)."""
-    code = ("import resource, numpy, scipy, numba, laspy, pyproj, mtls.cli.main, mtls.pipeline.pipeline\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    # VmHWM, not ru_maxrss: Linux carries a child's ru_maxrss over from its parent's RSS at the fork
+    code = ("import numpy, scipy, numba, laspy, pyproj, mtls.cli.main, mtls.pipeline.pipeline\n"
+            "print([line for line in open('/proc/self/status') if line.startswith('VmHWM')][0].split()[1])")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     return int(out.split()[-1]) * 1024
 

@@ -1,5 +1,9 @@
 """``mtls run`` in one process: the georeferenced row written as it goes, its candidates handed to the detector.
 
+This is the route of a row georeferenced whole, in memory (LiDAR odometry, pass alignment, a recording the
+chunked reader does not read); a VLP-16 pcap is georeferenced chunk by chunk and never held whole
+(:mod:`mtls.pipeline.georef_stream`, which shares :class:`BackgroundWrite` and :class:`StreamedRow`).
+
 The two-command route writes the row (``mtls georef``), starts a second process, reads the whole
 row back and keeps the few per cent of its points past the reflectance threshold (``mtls
 detect``). Here, once the recordings are georeferenced (in their own arrays: no second copy,

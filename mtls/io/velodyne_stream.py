@@ -25,7 +25,7 @@ import numpy as np
 
 from mtls.cloud import PointCloud, TimeReference
 from mtls.errors import DataFormatError
-from mtls.io.velodyne import DATA_PACKET_SIZE, Vlp16Recording
+from mtls.io.velodyne import DATA_PACKET_SIZE, Vlp16Plan, Vlp16Recording
 
 __all__ = ["Vlp16Stream", "open_vlp16_stream", "CHUNK_PACKETS"]
 
@@ -42,7 +42,7 @@ class Vlp16Stream:
     ``recording.counts["dual_duplicates_removed"]`` (dual return) is complete once :meth:`chunks` has run through.
     """
 
-    def __init__(self, path: Path, recording: Vlp16Recording, plan: object, start: np.ndarray) -> None:
+    def __init__(self, path: Path, recording: Vlp16Recording, plan: Vlp16Plan, start: np.ndarray) -> None:
         self.path = path
         self.recording = recording
         self._plan = plan
@@ -76,10 +76,10 @@ class Vlp16Stream:
                     raise DataFormatError("the capture changed while it was read", path=self.path, offset=first)
                 chunk = rows[: b - a]
                 copy_rows(np.frombuffer(raw, np.uint8, size), start[a:b] - first, chunk)
-                out = plan.gather(chunk, ts, a)  # type: ignore[attr-defined]
+                out = plan.gather(chunk, ts, a)
                 dups += int(out[11])
                 yield _cloud(out)
-        if plan.dual:  # type: ignore[attr-defined]
+        if plan.dual:
             self.recording.counts["dual_duplicates_removed"] = dups
 
 
@@ -111,7 +111,7 @@ def open_vlp16_stream(path: str | os.PathLike[str], *, sensor: str = "auto",
     """
     from mtls.io.ouster import ouster_metadata_path
     from mtls.io.pcap import PCAP_MAGICS, check_readable, index_libpcap
-    from mtls.io.velodyne import BLOCK_US, RETURN_MODES, Vlp16Plan, select_packets
+    from mtls.io.velodyne import BLOCK_US, RETURN_MODES, select_packets
     from mtls.io.velodyne_models import identify_model, model_by_name
 
     p = Path(path)

@@ -43,8 +43,8 @@ from mtls.reflectance import reflectance_statement
 from mtls.take import take
 from mtls.time import gps_to_utc
 
-__all__ = ["georeference", "measure_clock_offset", "transform_points", "odometry_trajectory", "OUTPUT_COLUMNS",
-           "CHUNK_POINTS"]
+__all__ = ["georeference", "measure_clock_offset", "recording_qc", "transform_points", "odometry_trajectory",
+           "OUTPUT_COLUMNS", "CHUNK_POINTS", "reprojected"]
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ OUTPUT_COLUMNS = ("time", "reflectance", "laser_id", "ring", "azimuth_deg", "ran
 CHUNK_POINTS = 1 << 18  #: rows transformed and moved at a time by ``georeference(reuse_recording=True)``
 
 
-def _reprojected(xyz: np.ndarray, to_crs: Any) -> np.ndarray:
+def reprojected(xyz: np.ndarray, to_crs: Any) -> np.ndarray:
     """``xyz`` in the output CRS (``to_crs``: a pyproj Transformer, or None for the trajectory's own)."""
     if to_crs is None:
         return xyz
@@ -80,7 +80,7 @@ def _compacted(pc: PointCloud, t_gnss: np.ndarray, sel: np.ndarray, motion: Traj
         b = min(n, a + CHUNK_POINTS)
         idx = sel[a:b]
         world = transform_points(xyz, t_gnss, motion, rig, index=idx, out=buf[: b - a])
-        xyz[a:b] = _reprojected(world, to_crs)
+        xyz[a:b] = reprojected(world, to_crs)
         for values in columns.values():
             values[a:b] = values[idx]
     return xyz[:n], {name: values[:n] for name, values in columns.items()}
@@ -260,13 +260,23 @@ def georeference(
     if reuse_recording and _reusable(pc.xyz, t_gnss, *(pc[name] for name in OUTPUT_COLUMNS[1:])):
         xyz, cols = _compacted(pc, t_gnss, sel, motion, rig, to_crs)
     else:
-        xyz = _reprojected(transform_points(pc.xyz, t_gnss, motion, rig, index=sel), to_crs)
+        xyz = reprojected(transform_points(pc.xyz, t_gnss, motion, rig, index=sel), to_crs)
         cols = {"time": take(t_gnss, sel)}  # on the GNSS clock: the best estimate of the true time
         for name in OUTPUT_COLUMNS[1:]:
             cols[name] = take(pc[name], sel)
     statement = reflectance_statement(rec.reflectance_scale, sensor=rec.model, meaning=rec.reflectance_meaning)
     cloud = PointCloud(xyz, cols, crs=out_crs, frame="utm", time_reference=TimeReference.GPS,
                        metadata={"reflectance": statement})
+    qc = recording_qc(rec, track, traj, motion, qc_time=qc_time, offset=offset, clock=clock, counts=counts,
+                      out_crs=out_crs, odometry_report=odometry_report)
+    return cloud, qc
+
+
+def recording_qc(rec: Vlp16Recording, track: GnssTrack, traj: Trajectory, motion: Trajectory, *,
+                 qc_time: dict[str, Any], offset: float, clock: dict[str, Any] | None, counts: dict[str, int],
+                 out_crs: Any, odometry_report: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The QC report of a georeferenced recording (:func:`georeference`'s, and the chunked georeferencer's:
+    :class:`mtls.georef.chunked.ChunkGeoreference`)."""
     qc = {
         "time": qc_time,
         "time_offset_s": offset,
@@ -287,4 +297,4 @@ def georeference(
         s = track.stats
         qc["gnss_track"]["nmea"] = {"sentences": s.sentences, "bad_checksum": s.bad_checksum,
                                     "bad_fields": s.bad_fields, "first_bad": s.first_bad}
-    return cloud, qc
+    return qc

@@ -75,7 +75,9 @@ class Vlp16Stream:
                 if fh.readinto(memoryview(raw)[:size]) != size:
                     raise DataFormatError("the capture changed while it was read", path=self.path, offset=first)
                 chunk = rows[: b - a]
-                copy_rows(np.frombuffer(raw, np.uint8, size), start[a:b] - first, chunk)
+                view = np.frombuffer(raw, np.uint8, size)
+                view.flags.writeable = False  # read-only as the whole capture's bytes are: copy_rows' one signature
+                copy_rows(view, start[a:b] - first, chunk)
                 out = plan.gather(chunk, ts, a)
                 dups += int(out[11])
                 yield _cloud(out)

@@ -270,17 +270,16 @@ class Pipeline:
 
             call["align_params"] = AlignParams(method=opts["align_method"])
         job = self._detect_job()
+        # one recording: nothing to align onto
+        one = {k: v for k, v in call.items() if k not in ("align", "align_params")} if len(self.lidar) == 1 else call
         streamed = None
         if job.labels == "candidates":  # the row georeferenced and written chunk by chunk, never whole in memory
             from mtls.pipeline.georef_stream import stream_recordings
 
-            one = {k: v for k, v in call.items() if k not in ("align", "align_params")} if len(self.lidar) == 1 \
-                else call
             streamed = stream_recordings(list(self.lidar), gnss, rig, dst, options=one,
                                          floor_pct=job.candidate_floor(), progress=status, writers=writers)
         if streamed is None:  # georeferenced whole (odometry, alignment, another reader: logged; or --labels all)
             if len(self.lidar) == 1:
-                one = {k: v for k, v in call.items() if k not in ("align", "align_params")}
                 if opts.get("align"):
                     log.info("pass alignment: one recording, nothing to align onto")
                 cloud, qc, record = georeference_one(self.lidar[0], gnss[0], rig, **georeference_defaults(one),

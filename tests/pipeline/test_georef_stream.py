@@ -95,8 +95,11 @@ def whole(name):
     return stream_row([cloud], qc, record, out / name / "row.las", floor_pct=60.0)
 
 streamed("warm_s"), whole("warm_w")  # every kernel compiled and loaded: what is measured is the data
-g_stream, row = grown(lambda: streamed("s"))
-g_whole, _ = grown(lambda: whole("w"))
+# the least of three runs: with the other core busy, the allocator's timing can leave one run's freed chunks
+# unreturned for a while (measured once in a loaded suite run: 22.8 MB where idle runs give 7.8 MB)
+runs = [(grown(lambda k=k: streamed(f"s{k}")), grown(lambda k=k: whole(f"w{k}"))) for k in range(3)]
+g_stream, row = min((s for s, _ in runs), key=lambda r: r[0])
+g_whole = min(w[0] for _, w in runs)
 n = row.candidates.n_points
 print(json.dumps({"stream": g_stream, "whole": g_whole, "n_points": n}))
 """
